@@ -1,0 +1,196 @@
+"""Typed, validated configuration of the simulated cell and the primitives.
+
+Hydra composes plain dicts (`conf/cell/sim.yaml`); these dataclasses give them types, defaults and
+range checks, so a bad value fails at construction with the field's name and accepted range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import math
+
+
+class ConfigError(ValueError):
+    """A configuration value outside its accepted range."""
+
+
+def _check(name: str, value: Any, lo: float | None = None, hi: float | None = None, *, lo_open=False) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{name}={value!r}: expected a finite number")
+    if lo is not None and (value <= lo if lo_open else value < lo):
+        raise ConfigError(f"{name}={value!r}: expected {'>' if lo_open else '>='} {lo}" + (f" and <= {hi}" if hi is not None else ""))
+    if hi is not None and value > hi:
+        raise ConfigError(f"{name}={value!r}: expected <= {hi}" + (f" and >= {lo}" if lo is not None else ""))
+
+
+def _rgb(name: str, value: Any) -> tuple[float, float, float]:
+    named = {"blue": (0.08, 0.22, 0.75), "red": (0.75, 0.1, 0.1), "green": (0.1, 0.55, 0.2), "navy": (0.05, 0.08, 0.4)}
+    if isinstance(value, str):
+        if value not in named:
+            raise ConfigError(f"{name}={value!r}: expected one of {sorted(named)} or an [r, g, b] list in [0, 1]")
+        return named[value]
+    try:
+        rgb = tuple(float(v) for v in value)
+    except TypeError:
+        raise ConfigError(f"{name}={value!r}: expected a colour name or an [r, g, b] list in [0, 1]") from None
+    if len(rgb) != 3 or not all(0.0 <= c <= 1.0 for c in rgb):
+        raise ConfigError(f"{name}={value!r}: expected three components in [0, 1]")
+    return rgb  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class GarmentConfig:
+    chest_width: float = 0.30  # m, flat width of the body
+    body_length: float = 0.38  # m, hem to shoulder
+    sleeve_length: float = 0.12  # m, shoulder to cuff along the sleeve
+    spacing: float = 0.035  # m, mesh edge length (the resolution)
+    color: Any = "blue"
+    mass: float = 0.10  # kg
+    young: float = 2e5  # Pa, membrane stiffness (stretch and bending)
+    poisson: float = 0.3
+    thickness: float = 1.5e-3  # m, shell thickness: sets the bending stiffness
+    damping: float = 1e-4  # elasticity damping
+    friction: float = 0.5  # cloth-cloth and cloth-mat sliding friction
+    radius: float = 0.004  # m, collision radius of the cloth (half the layer thickness)
+    selfcollide: bool = True
+
+    def __post_init__(self):
+        for f in ("chest_width", "body_length", "sleeve_length"):
+            _check(f"garment.{f}", getattr(self, f), 0.02, 2.0)
+        _check("garment.spacing", self.spacing, 0.005, 0.2, lo_open=True)
+        _check("garment.mass", self.mass, 0.0, 10.0, lo_open=True)
+        _check("garment.young", self.young, 0.0, 1e9, lo_open=True)
+        _check("garment.poisson", self.poisson, 0.0, 0.49)
+        _check("garment.thickness", self.thickness, 0.0, 0.05, lo_open=True)
+        _check("garment.damping", self.damping, 0.0, 1.0)
+        _check("garment.friction", self.friction, 0.0, 5.0)
+        _check("garment.radius", self.radius, 0.0, 0.05, lo_open=True)
+        object.__setattr__(self, "color", _rgb("garment.color", self.color))
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    width: int = 640
+    height: int = 360
+    fovy: float = 42.0  # degrees, vertical (RealSense D415 colour at 640x360)
+    distance: float = 0.773  # m, camera height above the mat, straight down over the workspace centre
+
+    def __post_init__(self):
+        for f in ("width", "height"):
+            v = getattr(self, f)
+            if not isinstance(v, int) or isinstance(v, bool) or not 16 <= v <= 4096:
+                raise ConfigError(f"camera.{f}={v!r}: expected an integer in [16, 4096]")
+        _check("camera.fovy", self.fovy, 1.0, 150.0)
+        _check("camera.distance", self.distance, 0.1, 10.0)
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    timestep: float = 0.008  # s; 16 ms lets layers pass through each other
+    iterations: int = 30
+    mat_friction: float = 0.8
+    mat_color: Any = (1.0, 0.55, 0.72)  # the pink silicone mat
+    rest_speed: float = 0.03  # m/s: the cloth is at rest when no vertex moves faster
+    settle_timeout: float = 4.0  # s of sim time at most to wait for rest
+    max_vertex_speed: float = 50.0  # m/s: beyond this the state is unstable
+    sink_tolerance: float = 0.05  # m below the mat surface at which a vertex has fallen through it
+
+    def __post_init__(self):
+        _check("physics.timestep", self.timestep, 1e-4, 0.02)
+        if not isinstance(self.iterations, int) or not 1 <= self.iterations <= 1000:
+            raise ConfigError(f"physics.iterations={self.iterations!r}: expected an integer in [1, 1000]")
+        _check("physics.mat_friction", self.mat_friction, 0.0, 5.0)
+        _check("physics.rest_speed", self.rest_speed, 0.0, 1.0, lo_open=True)
+        _check("physics.settle_timeout", self.settle_timeout, 0.0, 60.0)
+        _check("physics.max_vertex_speed", self.max_vertex_speed, 1.0, 1e4)
+        _check("physics.sink_tolerance", self.sink_tolerance, 0.0, 1.0, lo_open=True)
+        object.__setattr__(self, "mat_color", _rgb("physics.mat_color", self.mat_color))
+
+
+@dataclass(frozen=True)
+class ToolConfig:
+    speed: float = 1.0  # m/s Cartesian limit (the real arm's joint limits give ~0.5 m/s)
+    acceleration: float = 4.0  # m/s^2
+    grasp_radius: float = 0.025  # m: vertices this close (horizontally) to the jaws are grasped
+    max_grasp_vertices: int = 16  # size of the grasp-constraint pool in the model
+
+    def __post_init__(self):
+        _check("tool.speed", self.speed, 0.0, 10.0, lo_open=True)
+        _check("tool.acceleration", self.acceleration, 0.0, 100.0, lo_open=True)
+        _check("tool.grasp_radius", self.grasp_radius, 0.001, 0.2)
+        if not isinstance(self.max_grasp_vertices, int) or not 1 <= self.max_grasp_vertices <= 256:
+            raise ConfigError(f"tool.max_grasp_vertices={self.max_grasp_vertices!r}: expected an integer in [1, 256]")
+
+
+@dataclass(frozen=True)
+class WorkspaceConfig:
+    size_x: float = 0.7  # m
+    size_y: float = 0.5  # m
+
+    def __post_init__(self):
+        _check("workspace.size_x", self.size_x, 0.05, 5.0)
+        _check("workspace.size_y", self.size_y, 0.05, 5.0)
+
+
+@dataclass(frozen=True)
+class SimCellConfig:
+    garment: GarmentConfig = field(default_factory=GarmentConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    tool: ToolConfig = field(default_factory=ToolConfig)
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, Any] | None = None) -> "SimCellConfig":
+        """Build from a (Hydra) mapping; unknown keys are errors, not silently dropped."""
+        raw = dict(raw or {})
+        parts = {}
+        for f in dataclasses.fields(cls):
+            sub = raw.pop(f.name, None) or {}
+            sub_cls = f.default_factory  # type: ignore[misc]
+            known = {g.name for g in dataclasses.fields(sub_cls)}
+            unknown = set(sub) - known
+            if unknown:
+                raise ConfigError(f"{f.name}: unknown key(s) {sorted(unknown)}; expected some of {sorted(known)}")
+            parts[f.name] = sub_cls(**{k: _plain(v) for k, v in dict(sub).items()})
+        raw.pop("_target_", None)
+        if raw:
+            raise ConfigError(f"cell: unknown key(s) {sorted(raw)}; expected some of {[f.name for f in dataclasses.fields(cls)]}")
+        return cls(**parts)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _plain(v: Any) -> Any:
+    """OmegaConf ListConfig → list, so colour lists validate like plain ones."""
+    if hasattr(v, "__iter__") and not isinstance(v, (str, bytes, dict)):
+        return list(v)
+    return v
+
+
+@dataclass(frozen=True)
+class PrimitiveConfig:
+    """Heights and speeds of the paper's primitives (appendix "Action Primitive Details")."""
+
+    approach_height: float = 0.2  # m above the mat: the fixed initial pose
+    lift_height: float = 0.1  # m raised after grasping
+    fold_depth: float = 0.1  # m below the surface point the folding pick may go
+    fold_speed_factor: float = 0.25  # folding translation is 4x slower
+    drop_height: float = 0.3  # m above the workspace centre for drops and crumples
+    crumple_drops: int = 6
+    crumple_offset: float = 0.1  # m, uniform +- offset of each crumple grasp
+    recenter_threshold_px: float = 100.0
+    recenter_noise_px: float = 12.5
+
+    def __post_init__(self):
+        for f in ("approach_height", "lift_height", "fold_depth", "drop_height", "crumple_offset"):
+            _check(f"primitives.{f}", getattr(self, f), 0.0, 2.0)
+        _check("primitives.fold_speed_factor", self.fold_speed_factor, 0.0, 1.0, lo_open=True)
+        if not isinstance(self.crumple_drops, int) or not 0 <= self.crumple_drops <= 100:
+            raise ConfigError(f"primitives.crumple_drops={self.crumple_drops!r}: expected an integer in [0, 100]")
+        _check("primitives.recenter_threshold_px", self.recenter_threshold_px, 0.0, 10000.0)
+        _check("primitives.recenter_noise_px", self.recenter_noise_px, 0.0, 1000.0)

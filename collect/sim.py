@@ -1,0 +1,352 @@
+"""`SimCell`: the fold cell simulated in MuJoCo with a flex-cloth T-shirt.
+
+The tool is a mocap body with no collision geometry; closing the gripper attaches the cloth
+vertices under the jaws to it through a pool of `connect` equality constraints declared in the
+model (re-pointed and switched on at grasp time), opening switches them off.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering on Mesa; must precede `import mujoco`
+
+import cv2
+import mujoco
+import numpy as np
+
+from collect.camera import CameraInfo, overhead_camera
+from collect.cell import TOP_DOWN, Cell, Observation, SimulationUnstable
+from collect.config import SimCellConfig
+from collect.garment import KEYPOINT_NAMES, GarmentMesh, build_tshirt
+
+STOW_POSITION = np.array([0.0, 0.0, 1.5])  # above and behind the camera: out of its view
+GRASP_SLOT = "grasp{}"
+
+
+@dataclass(frozen=True)
+class SimState:
+    """Privileged simulator state: for labels and for checking perception, never for a policy."""
+
+    vertices: np.ndarray  # (n, 3) world m
+    keypoint_ids: dict[str, int]
+    keypoint_pixels: np.ndarray  # (5, 2) in KEYPOINT_NAMES order
+    keypoint_visible: np.ndarray  # (5,) bool: not occluded by cloth above it
+    true_coverage_px: int  # pixels covered by the projected mesh
+
+
+class SimCell(Cell):
+    def __init__(self, config: SimCellConfig | Mapping[str, Any] | None = None, **overrides):
+        if not isinstance(config, SimCellConfig):
+            raw = dict(config or {})
+            raw.update(overrides)
+            config = SimCellConfig.from_dict(raw)
+        self.config = config
+        g = config.garment
+        self.mesh: GarmentMesh = build_tshirt(g.chest_width, g.body_length, g.sleeve_length, g.spacing)
+        self.model = mujoco.MjModel.from_xml_string(self._mjcf())
+        self.data = mujoco.MjData(self.model)
+        self._slots = [self.model.equality(GRASP_SLOT.format(i)).id for i in range(config.tool.max_grasp_vertices)]
+        self._vert_body = self.model.flex_vertbodyid[: self.model.nflexvert].copy()
+        self._edges = self.model.flex_edge[: self.model.nflexedge].copy()
+        w, h = config.camera.width, config.camera.height
+        self._camera = overhead_camera(w, h, config.camera.fovy, (0.0, 0.0), config.camera.distance)
+        self._gl: mujoco.GLContext | None = None
+        self._grasped: list[int] = []
+        self._skipped_time = 0.0
+        self.instabilities = 0  # how often the cell had to be reset after an unstable step
+        self.reset()
+
+    # ---- model -------------------------------------------------------------------------------
+    def _mjcf(self) -> str:
+        c = self.config
+        g, p, cam = c.garment, c.physics, c.camera
+        r = g.radius
+        points = " ".join(f"{x:.6f} {y:.6f} {r:.6f}" for x, y in self.mesh.vertices)
+        elements = " ".join(f"{a} {b} {e}" for a, b, e in self.mesh.triangles)
+        rgba = " ".join(f"{v:.4f}" for v in (*g.color, 1.0))
+        mat = " ".join(f"{v:.4f}" for v in (*p.mat_color, 1.0))
+        slots = "\n".join(
+            f'    <connect name="{GRASP_SLOT.format(i)}" body1="tool" body2="shirt_0" anchor="0 0 0" active="false"/>'
+            for i in range(c.tool.max_grasp_vertices)
+        )
+        return f"""
+<mujoco model="foldcell">
+  <option timestep="{p.timestep}" integrator="discrete" solver="CG" iterations="{p.iterations}"/>
+  <visual>
+    <global offwidth="{cam.width}" offheight="{cam.height}"/>
+    <headlight ambient="0.45 0.45 0.45" diffuse="0.45 0.45 0.45" specular="0 0 0"/>
+    <map znear="0.05" zfar="4"/>
+  </visual>
+  <worldbody>
+    <light directional="true" pos="0 0 2" dir="0 0 -1" diffuse="0.3 0.3 0.3" specular="0 0 0" castshadow="false"/>
+    <!-- A plane collides everywhere; its drawn size only needs to fill the camera's view. -->
+    <geom name="mat" type="plane" size="2 2 0.01" rgba="{mat}" friction="{p.mat_friction} 0.005 0.0001"/>
+    <camera name="overhead" pos="0 0 {cam.distance}" fovy="{cam.fovy}" mode="fixed"/>
+    <body name="tool" mocap="true" pos="{STOW_POSITION[0]} {STOW_POSITION[1]} {STOW_POSITION[2]}">
+      <geom type="cylinder" size="0.012 0.04" pos="0 0 0.04" rgba="0.6 0.6 0.6 1" contype="0" conaffinity="0"/>
+    </body>
+    <flexcomp name="shirt" type="direct" dim="2" radius="{r}" mass="{g.mass}" rgba="{rgba}"
+              point="{points}" element="{elements}">
+      <elasticity young="{g.young}" poisson="{g.poisson}" thickness="{g.thickness}" elastic2d="both" damping="{g.damping}"/>
+      <contact selfcollide="{'auto' if g.selfcollide else 'none'}" condim="3" friction="{g.friction}"/>
+    </flexcomp>
+  </worldbody>
+  <equality>
+{slots}
+  </equality>
+</mujoco>"""
+
+    # ---- Cell interface ----------------------------------------------------------------------
+    @property
+    def camera(self) -> CameraInfo:
+        return self._camera
+
+    @property
+    def workspace_bounds(self) -> np.ndarray:
+        hx, hy = self.config.workspace.size_x / 2, self.config.workspace.size_y / 2
+        return np.array([[-hx, -hy], [hx, hy]])
+
+    @property
+    def nominal_speed(self) -> float:
+        return self.config.tool.speed
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time) + self._skipped_time
+
+    def reset(self) -> None:
+        """The flat shirt, centred on the mat, collar towards the top of the image."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.eq_active[:] = 0
+        self.data.mocap_pos[0] = STOW_POSITION
+        self._grasped = []
+        self._skipped_time = 0.0
+        self._warnings = self._warning_count()
+        mujoco.mj_forward(self.model, self.data)
+
+    def observe(self) -> Observation:
+        rgb, depth = self.render()
+        return Observation(
+            rgb=rgb,
+            depth=depth,
+            camera=self._camera,
+            tool_position=self.data.mocap_pos[0].copy(),
+            tool_quaternion=TOP_DOWN.copy(),
+            gripper_closed=bool(self._grasped) or self._closed_empty,
+            time=self.time,
+        )
+
+    _closed_empty = False
+
+    def move_tool(self, position, speed: float | None = None, acceleration: float | None = None) -> None:
+        target = np.asarray(position, dtype=np.float64)
+        if target.shape != (3,) or not np.all(np.isfinite(target)):
+            raise ValueError(f"position={position!r}: expected three finite world coordinates (m)")
+        tool = self.config.tool
+        vmax = tool.speed if speed is None else float(speed)
+        amax = tool.acceleration if acceleration is None else float(acceleration)
+        if not (np.isfinite(vmax) and vmax > 0 and np.isfinite(amax) and amax > 0):
+            raise ValueError(f"speed={speed!r}, acceleration={acceleration!r}: expected finite values > 0")
+        start = self.data.mocap_pos[0].copy()
+        dist = float(np.linalg.norm(target - start))
+        if dist == 0.0:
+            return
+        duration, profile = _trapezoid(dist, vmax, amax)
+        if not self._grasped:
+            # Nothing held and the tool has no collision geometry: the cloth only needs to keep
+            # settling for the motion's duration, and once at rest it stays at rest.
+            self._skipped_time += max(0.0, duration - self._run_until_rest(duration))
+            self.data.mocap_pos[0] = target
+            return
+        dt = self.model.opt.timestep
+        n = max(1, int(np.ceil(duration / dt)))
+        for i in range(1, n + 1):
+            self.data.mocap_pos[0] = start + (target - start) * profile(min(i * dt, duration)) / dist
+            self._step()
+
+    def close_gripper(self, layer_depth: float | None = None) -> int:
+        """Grasp the cloth vertices under the jaws: within the grasp radius, at or above the tip.
+
+        The jaws reach `layer_depth` (default one cloth layer, 2 radii) below the tip, so a tip
+        lowered onto the surface takes the top layer, and a tip pushed down takes every layer.
+        """
+        if self._grasped:
+            return len(self._grasped)
+        tip = self.data.mocap_pos[0].copy()
+        depth = 2 * self.config.garment.radius if layer_depth is None else float(layer_depth)
+        pos = self.data.flexvert_xpos
+        horiz = np.linalg.norm(pos[:, :2] - tip[:2], axis=1)
+        ok = (horiz <= self.config.tool.grasp_radius) & (pos[:, 2] >= tip[2] - depth - self.config.garment.radius)
+        ok &= pos[:, 2] <= tip[2] + 2 * self.config.garment.radius + 0.01
+        candidates = np.flatnonzero(ok)
+        candidates = candidates[np.argsort(horiz[candidates], kind="stable")][: len(self._slots)]
+        for slot, v in zip(self._slots, candidates):
+            self.model.eq_obj2id[slot] = self._vert_body[v]
+            self.model.eq_data[slot, 0:3] = pos[v] - tip  # anchor in the tool frame (no rotation)
+            self.model.eq_data[slot, 3:6] = 0.0  # at the vertex
+            self.data.eq_active[slot] = 1
+        self._grasped = [int(v) for v in candidates]
+        self._closed_empty = not self._grasped
+        return len(self._grasped)
+
+    def open_gripper(self) -> None:
+        self.data.eq_active[self._slots] = 0
+        self._grasped = []
+        self._closed_empty = False
+
+    def stow(self) -> None:
+        self.move_tool(STOW_POSITION)
+
+    def settle(self) -> None:
+        self._run_until_rest(self.config.physics.settle_timeout)
+
+    # ---- simulation --------------------------------------------------------------------------
+    def _warning_count(self) -> int:
+        return int(sum(self.data.warning[i].number for i in range(len(self.data.warning))))
+
+    def _step(self) -> None:
+        mujoco.mj_step(self.model, self.data)
+        self._check_stable()
+
+    def _check_stable(self) -> None:
+        pos = self.data.flexvert_xpos
+        vel = self.data.qvel
+        problem = None
+        if self._warning_count() != self._warnings:
+            problem = "MuJoCo reported a numerical warning (bad acceleration or constraint)"
+        elif not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            problem = "non-finite vertex position or velocity"
+        elif pos[:, 2].min() < -self.config.physics.sink_tolerance:
+            problem = f"cloth sank {-pos[:, 2].min():.3f} m through the mat"
+        elif np.abs(vel).max() > self.config.physics.max_vertex_speed:
+            problem = f"vertex speed {np.abs(vel).max():.1f} m/s"
+        if problem is not None:
+            t = self.time
+            self.instabilities += 1
+            self.reset()
+            raise SimulationUnstable(f"simulation unstable at t={t:.3f} s: {problem}; the cell was reset to the flat shirt")
+
+    def at_rest(self) -> bool:
+        return float(np.abs(self.data.qvel).max(initial=0.0)) < self.config.physics.rest_speed
+
+    def _run_until_rest(self, max_seconds: float) -> float:
+        """Step until the cloth is at rest or `max_seconds` have passed; returns the time stepped."""
+        dt = self.model.opt.timestep
+        elapsed = 0.0
+        while elapsed < max_seconds and not self.at_rest():
+            self._step()
+            elapsed += dt
+        return elapsed
+
+    # ---- rendering and privileged state ------------------------------------------------------
+    def render(self) -> tuple[np.ndarray, np.ndarray]:
+        """RGB and metric depth from one render pass (colour and depth buffers read together)."""
+        if self._gl is None:
+            self._open_renderer()
+        m, w, h = self.model, self.config.camera.width, self.config.camera.height
+        self._gl.make_current()
+        mujoco.mjv_updateScene(m, self.data, self._vopt, None, self._vcam, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        mujoco.mjr_render(self._viewport, self._scene, self._mjr)
+        mujoco.mjr_readPixels(self._rgb_buf, self._depth_buf, self._viewport, self._mjr)
+        # OpenGL's rows run bottom-up; its depth buffer holds non-linear [0, 1] values.
+        rgb = np.flipud(self._rgb_buf).copy()
+        near = m.vis.map.znear * m.stat.extent
+        far = m.vis.map.zfar * m.stat.extent
+        depth = (near / (1.0 - np.flipud(self._depth_buf) * (1.0 - near / far))).astype(np.float32)
+        return rgb, depth
+
+    def _open_renderer(self) -> None:
+        w, h = self.config.camera.width, self.config.camera.height
+        self._gl = mujoco.GLContext(w, h)
+        self._gl.make_current()
+        self._mjr = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
+        self._scene = mujoco.MjvScene(self.model, maxgeom=1000)
+        self._vopt = mujoco.MjvOption()
+        self._vcam = mujoco.MjvCamera()
+        self._vcam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._vcam.fixedcamid = self.model.camera("overhead").id
+        self._viewport = mujoco.MjrRect(0, 0, w, h)
+        self._rgb_buf = np.zeros((h, w, 3), dtype=np.uint8)
+        self._depth_buf = np.zeros((h, w), dtype=np.float32)
+
+    def close(self) -> None:
+        if self._gl is not None:
+            self._mjr.free()
+            self._gl.free()
+            self._gl = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    @property
+    def vertices(self) -> np.ndarray:
+        return self.data.flexvert_xpos.copy()
+
+    @property
+    def grasped_vertices(self) -> list[int]:
+        return list(self._grasped)
+
+    def true_coverage_mask(self) -> np.ndarray:
+        """Pixels covered by the mesh triangles projected through the camera (no occlusion test needed)."""
+        px = self._camera.project(self.vertices)
+        mask = np.zeros((self.config.camera.height, self.config.camera.width), np.uint8)
+        tris = np.round(px[self.mesh.triangles] * 8).astype(np.int32)  # 3 bits of sub-pixel precision
+        cv2.fillPoly(mask, list(tris), 1, lineType=cv2.LINE_8, shift=3)
+        return mask.astype(bool)
+
+    def privileged(self, depth: np.ndarray | None = None) -> SimState:
+        verts = self.vertices
+        ids = self.mesh.keypoints
+        kp = verts[[ids[k] for k in KEYPOINT_NAMES]]
+        pixels = self._camera.project(kp)
+        if depth is None:
+            depth = self.render()[1]
+        visible = np.zeros(len(kp), dtype=bool)
+        cam_from_world = self._camera.camera_from_world
+        for i, (p, w) in enumerate(zip(pixels, kp)):
+            u, v = int(round(p[0])), int(round(p[1]))
+            if 0 <= u < depth.shape[1] and 0 <= v < depth.shape[0]:
+                z_cam = (cam_from_world[:3, :3] @ w + cam_from_world[:3, 3])[2]
+                # Visible when the surface seen at its pixel is this vertex's own surface.
+                visible[i] = depth[v, u] >= z_cam - 3 * self.config.garment.radius
+        return SimState(
+            vertices=verts,
+            keypoint_ids=dict(ids),
+            keypoint_pixels=pixels,
+            keypoint_visible=visible,
+            true_coverage_px=int(self.true_coverage_mask().sum()),
+        )
+
+    def max_edge_strain(self) -> float:
+        pos = self.data.flexvert_xpos
+        rest = np.linalg.norm(self.mesh.vertices[self._edges[:, 0]] - self.mesh.vertices[self._edges[:, 1]], axis=1)
+        now = np.linalg.norm(pos[self._edges[:, 0]] - pos[self._edges[:, 1]], axis=1)
+        return float((now / rest).max())
+
+
+def _trapezoid(dist: float, vmax: float, amax: float):
+    """Duration and s(t) of a rest-to-rest trapezoidal (or triangular) velocity profile."""
+    t_acc = vmax / amax
+    if amax * t_acc * t_acc >= dist:  # never reaches vmax: triangular
+        t_acc = float(np.sqrt(dist / amax))
+        vmax = amax * t_acc
+    d_acc = 0.5 * amax * t_acc * t_acc
+    t_flat = (dist - 2 * d_acc) / vmax
+    duration = 2 * t_acc + t_flat
+
+    def s(t: float) -> float:
+        if t < t_acc:
+            return 0.5 * amax * t * t
+        if t < t_acc + t_flat:
+            return d_acc + vmax * (t - t_acc)
+        td = duration - t
+        return dist - 0.5 * amax * td * td
+
+    return duration, s
