@@ -1,1 +1,7 @@
-"""foldcell: collect stage."""
+"""foldcell collect stage: the cell (sim or real), primitives, perception, policies, episode logs."""
+
+import gymnasium
+
+ENV_ID = "foldcell/FoldCell-v0"
+if ENV_ID not in gymnasium.registry:
+    gymnasium.register(id=ENV_ID, entry_point="collect.env:FoldCellEnv", max_episode_steps=100)

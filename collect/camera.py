@@ -26,7 +26,7 @@ class CameraInfo:
         if p.shape != (2,):
             raise ValueError(f"{name}={pixel!r}: expected (u, v)")
         if not np.all(np.isfinite(p)):
-            raise ValueError(f"{name}={tuple(p)}: expected finite pixel coordinates")
+            raise ValueError(f"{name}={tuple(float(x) for x in p)}: expected finite pixel coordinates")
         if not (0 <= p[0] <= self.width - 1 and 0 <= p[1] <= self.height - 1):
             raise ValueError(
                 f"{name}={tuple(float(x) for x in p)}: outside the image; expected u in [0, {self.width - 1}], "

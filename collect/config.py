@@ -194,3 +194,30 @@ class PrimitiveConfig:
             raise ConfigError(f"primitives.crumple_drops={self.crumple_drops!r}: expected an integer in [0, 100]")
         _check("primitives.recenter_threshold_px", self.recenter_threshold_px, 0.0, 10000.0)
         _check("primitives.recenter_noise_px", self.recenter_noise_px, 0.0, 1000.0)
+
+
+def register_configs() -> None:
+    """Register the dataclass defaults with Hydra as `cell/sim_base` and `primitives/paper_base`."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    cell = {"_target_": "collect.sim.SimCell", "_convert_": "all", **dataclasses.asdict(SimCellConfig())}
+    cs.store(group="cell", name="sim_base", node=cell)
+    cs.store(group="primitives", name="paper_base", node=dataclasses.asdict(PrimitiveConfig()))
+
+
+def compose(overrides: list[str] | None = None, config_name: str = "collect"):
+    """The composed Hydra config of conf/ (the composition root) with command-line overrides."""
+    from pathlib import Path
+
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    conf_dir = Path(__file__).resolve().parents[1] / "conf"
+    if not conf_dir.is_dir():
+        raise FileNotFoundError(f"{conf_dir}: foldcell's Hydra configs are missing (install from a source checkout)")
+    register_configs()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
+        return hydra_compose(config_name=config_name, overrides=list(overrides or []))

@@ -165,3 +165,27 @@ def random_recovery(cell: Cell, obs: Observation, rng: np.random.Generator, *, k
 
 def _clip(p, obs: Observation) -> np.ndarray:
     return np.clip(np.asarray(p, dtype=np.float64), [0, 0], [obs.camera.width - 1, obs.camera.height - 1])
+
+
+def run_primitive(
+    cell: Cell,
+    obs: Observation,
+    name: str,
+    pick_px=None,
+    place_px=None,
+    rng: np.random.Generator | None = None,
+    *,
+    cfg: PrimitiveConfig = PrimitiveConfig(),
+) -> PrimitiveResult:
+    """Dispatch by name: the primitive-level action space shared by the Gym env and the policies."""
+    if name in ("flatten", "fold"):
+        if pick_px is None or place_px is None:
+            raise ValueError(f"primitive {name!r}: needs pick_px and place_px")
+        return pick_and_place(cell, obs, pick_px, place_px, fold=name == "fold", cfg=cfg)
+    if name == "drop":
+        return com_drop(cell, obs, cfg=cfg)
+    if name in ("recenter", "recover"):
+        if rng is None:
+            raise ValueError(f"primitive {name!r}: needs a random generator (rng)")
+        return (recenter if name == "recenter" else random_recovery)(cell, obs, rng, cfg=cfg)
+    raise ValueError(f"primitive={name!r}: unknown; expected one of {list(PRIMITIVES)}")

@@ -160,6 +160,7 @@ class SimCell(Cell):
             # settling for the motion's duration, and once at rest it stays at rest.
             self._skipped_time += max(0.0, duration - self._run_until_rest(duration))
             self.data.mocap_pos[0] = target
+            mujoco.mj_kinematics(self.model, self.data)  # so the render shows the tool where it is
             return
         dt = self.model.opt.timestep
         n = max(1, int(np.ceil(duration / dt)))
@@ -170,13 +171,14 @@ class SimCell(Cell):
     def close_gripper(self, layer_depth: float | None = None) -> int:
         """Grasp the cloth vertices under the jaws: within the grasp radius, at or above the tip.
 
-        The jaws reach `layer_depth` (default one cloth layer, 2 radii) below the tip, so a tip
-        lowered onto the surface takes the top layer, and a tip pushed down takes every layer.
+        A vertex centre lies one radius below the surface it shows; the jaws take those down to
+        `layer_depth` further (default one radius: the next layer down sits two radii lower), so a
+        tip lowered onto the surface takes the top layer and a tip pushed down takes every layer.
         """
         if self._grasped:
             return len(self._grasped)
         tip = self.data.mocap_pos[0].copy()
-        depth = 2 * self.config.garment.radius if layer_depth is None else float(layer_depth)
+        depth = self.config.garment.radius if layer_depth is None else float(layer_depth)
         pos = self.data.flexvert_xpos
         horiz = np.linalg.norm(pos[:, :2] - tip[:2], axis=1)
         ok = (horiz <= self.config.tool.grasp_radius) & (pos[:, 2] >= tip[2] - depth - self.config.garment.radius)

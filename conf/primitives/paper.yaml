@@ -1,0 +1,5 @@
+# The paper's primitive heights and speeds (collect/config.py PrimitiveConfig holds the defaults),
+# e.g. `primitives.crumple_drops=3`.
+defaults:
+  - paper_base
+  - _self_

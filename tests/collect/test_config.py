@@ -1,0 +1,47 @@
+import pytest
+from hydra.errors import InstantiationException
+from hydra.utils import instantiate
+
+from collect.config import ConfigError, GarmentConfig, PrimitiveConfig, SimCellConfig, compose
+
+
+@pytest.mark.parametrize(
+    "section, field, value, needle",
+    [
+        ("garment", "mass", -0.1, "garment.mass=-0.1: expected > 0.0"),
+        ("garment", "spacing", 0, "garment.spacing=0: expected > 0.005"),
+        ("garment", "color", "purple", "garment.color='purple': expected one of"),
+        ("garment", "young", float("nan"), "garment.young=nan: expected a finite number"),
+        ("camera", "width", 0, "camera.width=0: expected an integer in [16, 4096]"),
+        ("physics", "timestep", 0.5, "physics.timestep=0.5: expected <= 0.02"),
+        ("tool", "speed", 0, "tool.speed=0: expected > 0.0"),
+    ],
+)
+def test_invalid_values_name_the_field_and_range(section, field, value, needle):
+    with pytest.raises(ConfigError) as err:
+        SimCellConfig.from_dict({section: {field: value}})
+    assert needle in str(err.value)
+
+
+def test_unknown_keys_are_errors_not_ignored():
+    with pytest.raises(ConfigError, match=r"garment: unknown key\(s\) \['colour'\]"):
+        SimCellConfig.from_dict({"garment": {"colour": "red"}})
+    with pytest.raises(ConfigError, match=r"cell: unknown key\(s\) \['gripper'\]"):
+        SimCellConfig.from_dict({"gripper": {}})
+
+
+def test_hydra_composes_the_cell_with_overrides():
+    cfg = compose(["cell.garment.color=red", "cell.garment.spacing=0.05", "primitives.crumple_drops=2"])
+    cell = instantiate(cfg.cell)
+    try:
+        assert cell.config.garment.color == GarmentConfig(color="red").color
+        assert cell.config.garment.spacing == 0.05
+        assert cell.model.nflexvert < SimCellConfig().garment.spacing * 1e4  # coarser mesh, fewer vertices
+    finally:
+        cell.close()
+    assert PrimitiveConfig(**cfg.primitives).crumple_drops == 2
+
+
+def test_hydra_reports_a_bad_value_before_building_the_cell():
+    with pytest.raises(InstantiationException, match="garment.mass=-1: expected > 0.0"):
+        instantiate(compose(["cell.garment.mass=-1"]).cell)

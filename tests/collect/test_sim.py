@@ -1,0 +1,175 @@
+"""Physical plausibility of the simulated cell, checked on the real MuJoCo sim."""
+
+import cv2
+import numpy as np
+import pytest
+
+from collect import perception as P
+from collect import primitives
+from collect.cell import SimulationUnstable
+from collect.garment import KEYPOINT_NAMES
+from collect.sim import SimCell
+
+
+def test_flat_shirt_mask_matches_the_paper_and_the_true_area(flat_cell):
+    obs = flat_cell.observe()
+    mask_px = P.coverage_px(P.garment_mask(obs.rgb))
+    state = flat_cell.privileged(obs.depth)
+    assert abs(mask_px - 47_000) <= 0.05 * 47_000
+    assert abs(mask_px - state.true_coverage_px) <= 0.02 * state.true_coverage_px
+    assert obs.rgb.shape == (360, 640, 3) and obs.rgb.dtype == np.uint8
+    assert obs.depth.shape == (360, 640) and obs.depth.dtype == np.float32
+
+
+def test_keypoints_of_the_flat_shirt_are_visible_where_the_template_puts_them(flat_cell):
+    state = flat_cell.privileged()
+    assert state.keypoint_visible.all()
+    px = dict(zip(KEYPOINT_NAMES, state.keypoint_pixels))
+    assert px["collar"][1] < px["left_base"][1]  # collar towards the top of the image
+    assert px["left_sleeve"][0] < px["collar"][0] < px["right_sleeve"][0]
+
+
+def test_deprojection_round_trip_on_mat_and_cloth(flat_cell, rng):
+    obs = flat_cell.observe()
+    cam = obs.camera
+    # Mat points beside the shirt (it spans |x| < 0.27 m); cloth vertices away from its outline,
+    # where a pixel's footprint lies wholly on the cloth.
+    mat = np.c_[rng.choice([-1, 1], 20) * rng.uniform(0.29, 0.34, 20), rng.uniform(-0.24, 0.24, 20), np.zeros(20)]
+    outline = flat_cell.mesh.outline.astype(np.float32)
+    inner = [i for i, v in enumerate(flat_cell.mesh.vertices) if cv2.pointPolygonTest(outline, tuple(map(float, v)), True) > 0.01]
+    verts = flat_cell.vertices[rng.choice(inner, 20, replace=False)]
+    cloth = verts + [0, 0, flat_cell.config.garment.radius]  # the surface the camera sees
+    for world in list(mat) + list(cloth):
+        px = cam.project(world)
+        back = cam.deproject(px, obs.depth)
+        assert np.linalg.norm(back - world) < 0.005, (world, back)
+
+
+def test_same_seed_same_actions_bit_identical(rng):
+    def episode():
+        c = SimCell()
+        try:
+            r = np.random.default_rng(7)
+            primitives.crumple(c, r, cfg=primitives.PrimitiveConfig(crumple_drops=2))
+            obs = c.observe()
+            m = P.garment_mask(obs.rgb)
+            p0 = P.sample_pixel(m, r)
+            primitives.pick_and_place(c, obs, p0, p0 + [40, 10])
+            out = c.observe()
+            return out.rgb, out.depth, c.vertices, out.time
+        finally:
+            c.close()
+
+    a, b = episode(), episode()
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_pick_beside_the_shirt_changes_nothing(flat_cell):
+    obs = flat_cell.observe()
+    before = flat_cell.vertices
+    result = primitives.pick_and_place(flat_cell, obs, (40, 40), (200, 180))
+    assert result.grasped == 0
+    np.testing.assert_allclose(flat_cell.vertices, before, atol=1e-3)
+    assert P.coverage_px(P.garment_mask(flat_cell.observe().rgb)) == P.coverage_px(P.garment_mask(obs.rgb))
+
+
+def test_pulling_a_corner_moves_it(flat_cell):
+    obs = flat_cell.observe()
+    state = flat_cell.privileged(obs.depth)
+    i = KEYPOINT_NAMES.index("right_base")
+    corner_px = state.keypoint_pixels[i]
+    start = flat_cell.vertices[state.keypoint_ids["right_base"]]
+    target_px = corner_px + [60, 30]
+    result = primitives.pick_and_place(flat_cell, obs, corner_px, target_px)
+    assert result.grasped > 0
+    end = flat_cell.vertices[state.keypoint_ids["right_base"]]
+    target = obs.camera.deproject(target_px, obs.depth)
+    assert np.linalg.norm(end[:2] - start[:2]) > 0.07  # the 60x30 px pull is ~0.11 m
+    assert np.linalg.norm(end[:2] - target[:2]) < 0.04
+    assert np.isfinite(flat_cell.vertices).all() and flat_cell.vertices[:, 2].min() > -0.005
+
+
+def test_flattening_pick_takes_the_top_layer_and_folding_pick_every_layer(flat_cell):
+    # Fold the right sleeve onto the body, then pick through the two layers.
+    obs = flat_cell.observe()
+    state = flat_cell.privileged(obs.depth)
+    sleeve = state.keypoint_ids["right_sleeve"]
+    sleeve_px = state.keypoint_pixels[KEYPOINT_NAMES.index("right_sleeve")]
+    onto = sleeve_px + [-110, 0]
+    primitives.pick_and_place(flat_cell, obs, sleeve_px, onto, fold=True)
+    obs = flat_cell.observe()
+    verts = flat_cell.vertices
+    r = flat_cell.config.garment.radius
+    upper = np.flatnonzero(verts[:, 2] > 2.5 * r)  # the folded-over sleeve
+    assert len(upper) >= 3
+    # The upper-layer vertex with the most upper-layer neighbours: a pick well inside the fold.
+    near = np.linalg.norm(verts[upper, None, :2] - verts[None, upper, :2], axis=2) < 0.03
+    top = verts[upper[near.sum(1).argmax()]]
+    px = obs.camera.project(top + [0, 0, r])
+    flat_cell.move_tool(obs.camera.deproject(px, obs.depth))
+    top_layer = flat_cell.close_gripper()
+    z = flat_cell.vertices[flat_cell.grasped_vertices, 2]
+    flat_cell.open_gripper()
+    flat_cell.move_tool((*top[:2], 0.0))
+    all_layers = flat_cell.close_gripper(layer_depth=0.1)
+    z_all = flat_cell.vertices[flat_cell.grasped_vertices, 2]
+    flat_cell.open_gripper()
+    assert top_layer > 0 and z.min() > 2.5 * r  # only the folded-over layer
+    assert all_layers > top_layer and z_all.min() < 1.5 * r  # down to the mat
+
+
+def test_edge_pull_from_crumpled_usually_raises_coverage(cell):
+    from collect.demo import edge_pull_action
+
+    rng = np.random.default_rng(3)
+    gains = []
+    for _ in range(4):
+        cell.reset()
+        primitives.crumple(cell, rng)
+        obs = cell.observe()
+        for _ in range(4):
+            m = P.garment_mask(obs.rgb)
+            cov = P.coverage(m)
+            p0, p1 = edge_pull_action(m, rng, cov, 640, 360)
+            primitives.pick_and_place(cell, obs, p0, p1)
+            obs = cell.observe()
+            gains.append(P.coverage(P.garment_mask(obs.rgb)) - cov)
+    gains = np.array(gains)
+    assert (gains > 0).mean() > 0.5 and gains.mean() > 0.01
+
+
+@pytest.mark.parametrize(
+    "pick, place, needle",
+    [
+        ((700, 100), (100, 100), r"pick_px=\(700.0, 100.0\): outside the image; expected u in \[0, 639\], v in \[0, 359\]"),
+        ((100, 100), (100, -3), r"place_px=\(100.0, -3.0\): outside the image"),
+        ((np.nan, 100), (100, 100), r"pick_px=\(nan, 100.0\): expected finite pixel coordinates"),
+        ((100,), (100, 100), r"pick_px=\(100,\): expected \(u, v\)"),
+    ],
+)
+def test_bad_pixels_are_refused_and_the_cell_stays_usable(flat_cell, pick, place, needle):
+    obs = flat_cell.observe()
+    with pytest.raises(ValueError, match=needle):
+        primitives.pick_and_place(flat_cell, obs, pick, place)
+    result = primitives.pick_and_place(flat_cell, obs, (320, 200), (330, 200))
+    assert result.grasped > 0
+
+
+def test_unknown_primitive_and_bad_tool_targets_are_refused(flat_cell):
+    obs = flat_cell.observe()
+    with pytest.raises(ValueError, match=r"primitive='fling': unknown; expected one of \['flatten', 'fold', 'drop', 'recenter', 'recover'\]"):
+        primitives.run_primitive(flat_cell, obs, "fling", (1, 1), (2, 2))
+    with pytest.raises(ValueError, match="position=.*expected three finite world coordinates"):
+        flat_cell.move_tool((0.0, np.inf, 0.1))
+    flat_cell.move_tool((0.0, 0.0, 0.2))  # still usable
+
+
+def test_an_instability_is_reported_and_the_cell_reset(flat_cell):
+    flat_cell.data.qvel[:] = 1e3  # a blown-up state, as a NaN-producing contact would leave
+    count = flat_cell.instabilities
+    with pytest.raises(SimulationUnstable, match="simulation unstable .* the cell was reset"):
+        flat_cell.settle()
+    assert flat_cell.instabilities == count + 1
+    np.testing.assert_allclose(flat_cell.vertices[:, 2], flat_cell.config.garment.radius)  # flat again
+    assert P.coverage_px(P.garment_mask(flat_cell.observe().rgb)) > 44_000
