@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-actions", type=int, default=40, help="demo: actions at most")
     parser.add_argument("--crumples", type=int, default=5, help="bench: crumple resets to time")
     parser.add_argument("--json", action="store_true", help="bench: print the figures as JSON too")
-    args = parser.parse_args(argv)
+    args = parser.parse_intermixed_args(argv)
 
     bad = [o for o in args.overrides if "=" not in o]
     if bad:

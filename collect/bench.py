@@ -6,15 +6,18 @@ import time
 
 import numpy as np
 
-from collect import perception, primitives
+from collect import primitives
 from collect.config import PrimitiveConfig
-from collect.demo import edge_pull_action
+from collect.policies import EdgePullPolicy
 
 REAL_CELL_SECONDS_PER_ACTION = 25.6  # the paper's LP0AP1 time per action on the real cell
 
 
 def run_bench(cell, cfg: PrimitiveConfig, crumples: int = 5, actions_per_crumple: int = 10, renders: int = 50) -> dict:
     rng = np.random.default_rng(0)
+    # Pure edge pulls: every timed action is one flattening pick-and-place.
+    policy = EdgePullPolicy(recenter=False, recovery=False, workspace=cell.workspace_bounds, primitives=cfg)
+    policy.reset(rng)
     cell.reset()
     cell.observe()  # open the renderer outside the timings
     t_render = []
@@ -30,11 +33,9 @@ def run_bench(cell, cfg: PrimitiveConfig, crumples: int = 5, actions_per_crumple
         t_crumple.append(time.perf_counter() - t)
         obs = cell.observe()
         for _ in range(actions_per_crumple):
-            mask = perception.garment_mask(obs.rgb)
-            cov = perception.coverage(mask)
-            p0, p1 = edge_pull_action(mask, rng, cov, obs.camera.width, obs.camera.height)
+            action = policy.act(obs)
             t = time.perf_counter()
-            primitives.pick_and_place(cell, obs, p0, p1, cfg=cfg)
+            primitives.pick_and_place(cell, obs, action.pick_px, action.place_px, cfg=cfg)
             obs = cell.observe()  # an action includes the observation that follows it
             t_pnp.append(time.perf_counter() - t)
     pnp = float(np.median(t_pnp))

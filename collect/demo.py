@@ -12,22 +12,14 @@ from tqdm import tqdm
 from collect import perception, primitives
 from collect.cell import SimulationUnstable
 from collect.config import PrimitiveConfig
-
-K_FAR, K_NEAR, SHRINK_AT = 23.0, 14.0, 0.75  # AEP gains, shrunk at high coverage (paper appendix)
-
-
-def edge_pull_action(mask: np.ndarray, rng: np.random.Generator, cov: float, width: int, height: int):
-    """AEP: pick uniform in the 40 px edge band, place by the analytic edge pull."""
-    band = perception.edge_band(mask)
-    p0 = perception.sample_pixel(band if band.any() else mask, rng)
-    k = K_NEAR if cov >= SHRINK_AT else K_FAR
-    p1 = np.clip(perception.edge_pull_place(mask, p0, k), [0, 0], [width - 1, height - 1])
-    return p0, p1
+from collect.policies import EdgePullPolicy
 
 
 def run_demo(cell, cfg: PrimitiveConfig, seed: int, max_actions: int, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
+    policy = EdgePullPolicy(workspace=cell.workspace_bounds, primitives=cfg)
+    policy.reset(rng)
     cell.reset()
     primitives.crumple(cell, rng, cfg=cfg)
     obs = cell.observe()
@@ -35,15 +27,11 @@ def run_demo(cell, cfg: PrimitiveConfig, seed: int, max_actions: int, out: Path)
     cov = [perception.coverage(perception.garment_mask(obs.rgb))]
     bar = tqdm(range(max_actions), desc="edge-pull", unit="action")
     for _ in bar:
-        mask = perception.garment_mask(obs.rgb)
-        if cov[-1] >= 0.96 or not mask.any():
+        if policy.done(obs):
             break
+        action = policy.act(obs)
         try:
-            if primitives.recenter_needed(obs, cell, cfg):
-                primitives.recenter(cell, obs, rng, cfg=cfg)
-            else:
-                p0, p1 = edge_pull_action(mask, rng, cov[-1], obs.camera.width, obs.camera.height)
-                primitives.pick_and_place(cell, obs, p0, p1, cfg=cfg)
+            primitives.run_primitive(cell, obs, action.primitive, action.pick_px, action.place_px, rng, cfg=cfg)
         except SimulationUnstable as err:
             tqdm.write(f"warning: {err}")
         obs = cell.observe()

@@ -120,19 +120,20 @@ def test_flattening_pick_takes_the_top_layer_and_folding_pick_every_layer(flat_c
 
 
 def test_edge_pull_from_crumpled_usually_raises_coverage(cell):
-    from collect.demo import edge_pull_action
+    from collect.policies import EdgePullPolicy
 
     rng = np.random.default_rng(3)
+    policy = EdgePullPolicy(recenter=False, recovery=False)
+    policy.reset(rng)
     gains = []
     for _ in range(4):
         cell.reset()
         primitives.crumple(cell, rng)
         obs = cell.observe()
         for _ in range(4):
-            m = P.garment_mask(obs.rgb)
-            cov = P.coverage(m)
-            p0, p1 = edge_pull_action(m, rng, cov, 640, 360)
-            primitives.pick_and_place(cell, obs, p0, p1)
+            cov = P.coverage(P.garment_mask(obs.rgb))
+            action = policy.act(obs)
+            primitives.pick_and_place(cell, obs, action.pick_px, action.place_px)
             obs = cell.observe()
             gains.append(P.coverage(P.garment_mask(obs.rgb)) - cov)
     gains = np.array(gains)

@@ -1,0 +1,33 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "collect", *args], cwd=ROOT, capture_output=True, text=True, timeout=600)
+
+
+def test_help_lists_the_commands():
+    r = run("--help")
+    assert r.returncode == 0 and "demo" in r.stdout and "bench" in r.stdout
+
+
+def test_demo_writes_before_after_image(tmp_path):
+    r = run("demo", "--out", str(tmp_path), "--max-actions", "3", "primitives.crumple_drops=2")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["actions"] == 3 and len(summary["coverage"]) == 4
+    import cv2
+
+    img = cv2.imread(str(tmp_path / "before_after.png"))
+    assert img.shape == (360, 1280, 3)
+
+
+def test_bad_override_is_a_clear_error():
+    r = run("demo", "cell.garment.mass=-2")
+    assert r.returncode != 0 and "garment.mass=-2: expected > 0.0" in r.stderr
+    r = run("demo", "notanoverride")
+    assert r.returncode == 2 and "expected key=value" in r.stderr
