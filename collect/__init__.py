@@ -1,8 +1,15 @@
 """foldcell collect stage: the cell (sim or real), primitives, perception, policies, episode logs."""
 
+from importlib.metadata import PackageNotFoundError, version
+
 import gymnasium
 
 from collect import perception  # noqa: F401  (collect.perception for users of the package)
+
+try:
+    __version__ = version("foldcell")
+except PackageNotFoundError:  # running from a source tree that was not installed
+    __version__ = "0+unknown"
 
 ENV_ID = "foldcell/FoldCell-v0"
 if ENV_ID not in gymnasium.registry:

@@ -1,49 +1,89 @@
-"""`python -m collect <command> [options] [key=value Hydra overrides]`."""
+"""`python -m collect <policy|command> [options] [key=value Hydra overrides]`."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
+CONF = Path(__file__).resolve().parents[1] / "conf"
 COMMANDS = {
+    "inspect": "print a run directory's episodes, transitions, coverage statistics and crashed files",
     "demo": "crumple the simulated shirt, flatten it with the analytic edge pull, write a before/after image",
     "bench": "print wall-clock figures of the simulated cell (pick-and-place, crumple, render)",
 }
 
 
-def main(argv: list[str] | None = None) -> int:
+def policy_names() -> list[str]:
+    return sorted(p.stem for p in (CONF / "policy").glob("*.yaml"))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    policies = policy_names()
     parser = argparse.ArgumentParser(
         prog="python -m collect",
-        description="foldcell collection stage. Commands:\n"
+        description="foldcell collection stage.\n\nCollect N transitions with a policy:\n"
+        "  python -m collect <policy> --n N [options] [overrides]\n"
+        f"  policies: {', '.join(policies)}  (conf/policy/*.yaml)\n\nOther commands:\n"
         + "\n".join(f"  {k:8s} {v}" for k, v in COMMANDS.items())
-        + "\nAppend Hydra overrides for the cell, e.g. cell.garment.color=red primitives.crumple_drops=3",
+        + "\n\nOverrides are Hydra key=value pairs, e.g. cell.garment.color=red policy.recovery=false "
+        "primitives.crumple_drops=3",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("command", choices=sorted(COMMANDS))
-    parser.add_argument("overrides", nargs="*", help="Hydra overrides, key=value")
+    parser.add_argument("command", choices=sorted(COMMANDS) + policies, metavar="policy|command")
+    parser.add_argument("args", nargs="*", help="Hydra overrides key=value (inspect: the run directory)")
+    parser.add_argument("--n", type=int, default=None, help="transitions to collect (required for a policy)")
+    parser.add_argument("--out", type=Path, default=None, help="run directory (default: resume the latest unfinished runs/<policy>-* of the same config, else a new runs/<policy>-<time>)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (default: cores)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=None, help="demo output directory (default runs/demo-<time>)")
-    parser.add_argument("--max-actions", type=int, default=40, help="demo: actions at most")
+    parser.add_argument("--reset-every", type=int, default=100, help="crumple (start a new episode) after this many actions")
+    parser.add_argument("--max-actions", type=int, default=None, help="cap on actions per episode")
+    parser.add_argument("--stop-at-flat", action=argparse.BooleanOptionalAction, default=True, help="end an episode when the policy reaches 96%% coverage")
+    parser.add_argument("--ckpt", type=Path, default=None, help="checkpoint of a learned policy")
     parser.add_argument("--crumples", type=int, default=5, help="bench: crumple resets to time")
-    parser.add_argument("--json", action="store_true", help="bench: print the figures as JSON too")
-    args = parser.parse_intermixed_args(argv)
+    parser.add_argument("--json", action="store_true", help="bench/inspect: print the figures as JSON too")
+    return parser
 
-    bad = [o for o in args.overrides if "=" not in o]
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_intermixed_args(argv)
+    if args.command == "inspect":
+        if len(args.args) != 1:
+            parser.error("inspect: expected one run directory, e.g. python -m collect inspect runs/rand-...")
+        from collect.inspect import format_inspection, inspect_run
+
+        report = inspect_run(Path(args.args[0]))
+        print(format_inspection(report))
+        if args.json:
+            print(json.dumps(report, default=str))
+        return 0
+
+    bad = [o for o in args.args if "=" not in o]
     if bad:
         parser.error(f"override(s) {bad}: expected key=value, e.g. cell.garment.color=red")
-    if args.max_actions <= 0:
+    for name in ("workers", "reset_every", "crumples"):
+        if getattr(args, name) <= 0:
+            parser.error(f"--{name.replace('_', '-')}={getattr(args, name)}: expected a positive integer")
+    if args.max_actions is not None and args.max_actions <= 0:
         parser.error(f"--max-actions={args.max_actions}: expected a positive integer")
-    if args.crumples <= 0:
-        parser.error(f"--crumples={args.crumples}: expected a positive integer")
 
     from hydra.utils import instantiate
+    from omegaconf import OmegaConf
 
     from collect.config import PrimitiveConfig, compose
 
-    cfg = compose(args.overrides)
+    overrides = list(args.args)
+    if args.command in policy_names():
+        overrides.insert(0, f"policy={args.command}")
+    cfg = compose(overrides)
+
+    if args.command in policy_names():
+        return _collect(parser, args, cfg)
+
     cell = instantiate(cfg.cell)
     prim_cfg = PrimitiveConfig(**cfg.primitives)
     try:
@@ -51,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
             from collect.demo import run_demo
 
             out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
-            summary = run_demo(cell, prim_cfg, args.seed, args.max_actions, out)
+            summary = run_demo(cell, prim_cfg, args.seed, args.max_actions or 40, out)
             cov = summary["coverage"]
             print(f"coverage {cov[0]:.1%} after crumple -> {cov[-1]:.1%} after {summary['actions']} edge-pull actions")
             print(f"wrote {out / 'before_after.png'} and {out / 'summary.json'}")
@@ -64,6 +104,46 @@ def main(argv: list[str] | None = None) -> int:
                 print(json.dumps(figures))
     finally:
         cell.close()
+    del OmegaConf
+    return 0
+
+
+def _collect(parser, args, cfg) -> int:
+    from omegaconf import OmegaConf
+
+    from collect.collector import CollectError, RunSpec, collect, find_resumable
+
+    if args.n is None:
+        parser.error(f"{args.command}: --n is required (transitions to collect)")
+    if args.n <= 0:
+        parser.error(f"--n={args.n}: expected a positive number of transitions")
+    policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
+    if args.ckpt is not None:
+        if "ckpt" not in policy_cfg:
+            parser.error(f"policy {args.command!r} takes no checkpoint (--ckpt is for learned policies)")
+        policy_cfg["ckpt"] = str(args.ckpt)
+    length = min(args.reset_every, args.max_actions or args.reset_every)
+    spec = RunSpec(
+        policy=policy_cfg,
+        cell=OmegaConf.to_container(cfg.cell, resolve=True),
+        primitives=OmegaConf.to_container(cfg.primitives, resolve=True),
+        n=args.n,
+        seed=args.seed,
+        episode_length=length,
+        stop_at_flat=args.stop_at_flat,
+    )
+    out = args.out or find_resumable(Path("runs"), args.command, spec) or Path("runs") / f"{args.command}-{time.strftime('%Y%m%d-%H%M%S')}"
+    print(f"run directory: {out}")
+    try:
+        figures = collect(spec, out, workers=args.workers, label=args.command)
+    except CollectError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(
+        f"{figures['transitions']} transitions in {figures['episodes']} episodes in {out}; "
+        f"this session: {figures['new_transitions']} new at {figures['transitions_per_second']:.2f} transitions/s "
+        f"with {figures['workers']} worker(s), log writing {figures['log_fraction']:.1%} of collection time"
+    )
     return 0
 
 

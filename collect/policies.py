@@ -43,6 +43,11 @@ class Policy(abc.ABC):
         self.rng = np.random.default_rng(0)
         self.coverage_history: list[float] = []
 
+    @classmethod
+    def for_cell(cls, cell, **kwargs) -> "Policy":
+        """Build for a cell (its workspace); the Hydra `_target_` of every policy config."""
+        return cls(workspace=cell.workspace_bounds.tolist(), **kwargs)
+
     def reset(self, rng: np.random.Generator) -> None:
         self.rng = rng
         self.coverage_history = []
@@ -89,10 +94,12 @@ class RandomPolicy(Policy):
             return Action("drop", info={"reason": "no garment in view"})
         lo, hi = workspace_pixels(obs, self.workspace)
         limit = self.max_fraction * (hi - lo)
-        while True:
-            p1 = np.floor(self.rng.uniform(lo, hi + 1)).clip(lo, hi)
-            if np.all(np.abs(p1 - p0) <= limit):
-                return Action("flatten", p0, p1)
+        # Uniform on the workspace points within `limit` of the pick: the same distribution as
+        # resampling until one is, without a loop that never ends for a pick far off the mat.
+        centre = np.clip(p0, lo, hi)
+        box_lo, box_hi = np.maximum(lo, centre - limit), np.minimum(hi, centre + limit)
+        p1 = np.floor(self.rng.uniform(box_lo, box_hi + 1)).clip(box_lo, box_hi)
+        return Action("flatten", p0, p1)
 
     def config(self) -> dict[str, Any]:
         return {"name": self.name, "workspace": self.workspace.tolist(), "max_fraction": self.max_fraction}

@@ -300,7 +300,8 @@ class SimCell(Cell):
         px = self._camera.project(self.vertices)
         mask = np.zeros((self.config.camera.height, self.config.camera.width), np.uint8)
         tris = np.round(px[self.mesh.triangles] * 8).astype(np.int32)  # 3 bits of sub-pixel precision
-        cv2.fillPoly(mask, list(tris), 1, lineType=cv2.LINE_8, shift=3)
+        for tri in tris:  # one at a time: fillPoly's even-odd rule would cancel overlapping layers
+            cv2.fillConvexPoly(mask, tri, 1, lineType=cv2.LINE_8, shift=3)
         return mask.astype(bool)
 
     def privileged(self, depth: np.ndarray | None = None) -> SimState:

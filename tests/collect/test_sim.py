@@ -174,3 +174,13 @@ def test_an_instability_is_reported_and_the_cell_reset(flat_cell):
     assert flat_cell.instabilities == count + 1
     np.testing.assert_allclose(flat_cell.vertices[:, 2], flat_cell.config.garment.radius)  # flat again
     assert P.coverage_px(P.garment_mask(flat_cell.observe().rgb)) > 44_000
+
+
+def test_true_coverage_counts_overlapping_layers_once(cell):
+    cell.reset()
+    primitives.crumple(cell, np.random.default_rng(0))
+    obs = cell.observe()
+    mask_px = P.coverage_px(P.garment_mask(obs.rgb))
+    true_px = cell.privileged(obs.depth).true_coverage_px
+    # Perception sees the union of the layers; it draws the cloth 1-3 % larger (its radius).
+    assert 0.9 * mask_px < true_px <= 1.02 * mask_px

@@ -6,6 +6,7 @@ import pytest
 from collect import perception as P
 from collect import primitives
 from collect.cell import SimulationUnstable
+from collect.policies import RandomPolicy
 
 pytestmark = pytest.mark.slow
 
@@ -23,15 +24,10 @@ def test_crumple_coverage_matches_the_paper(cell):
     assert covs.std() >= 0.05
 
 
-def workspace_pixels(cell):
-    lo, hi = cell.workspace_bounds
-    corners = cell.camera.project(np.array([[lo[0], lo[1], 0], [hi[0], hi[1], 0]]))
-    return corners.min(0), corners.max(0)
-
-
 def test_a_thousand_random_actions_stay_physical(cell):
     rng = np.random.default_rng(2026)
-    lo, hi = workspace_pixels(cell)
+    policy = RandomPolicy.for_cell(cell)
+    policy.reset(rng)
     caught = 0
     start = cell.instabilities
     cell.reset()
@@ -40,19 +36,11 @@ def test_a_thousand_random_actions_stay_physical(cell):
         if i % 100 == 0:
             primitives.crumple(cell, rng)
             obs = cell.observe()
-        mask = P.garment_mask(obs.rgb)
-        p0 = P.sample_pixel(mask, rng)
-        if p0 is None:
-            cell.reset()
-            obs = cell.observe()
-            continue
-        while True:  # RAND's place: uniform in the workspace, within half its size of the pick
-            p1 = rng.uniform(lo, hi)
-            if np.all(np.abs(p1 - p0) <= 0.5 * (hi - lo)):
-                break
-        name = "drop" if i % 50 == 25 else "fold" if i % 10 == 5 else "flatten"
+        action = policy.act(obs)
+        # RAND's pick and place, executed by the three primitives a policy can choose.
+        name = "drop" if i % 50 == 25 else "fold" if i % 10 == 5 else action.primitive
         try:
-            primitives.run_primitive(cell, obs, name, p0, p1, rng)
+            primitives.run_primitive(cell, obs, name, action.pick_px, action.place_px, rng)
         except SimulationUnstable:
             caught += 1
         v = cell.vertices

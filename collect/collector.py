@@ -1,0 +1,408 @@
+"""Collection runs: N transitions with a policy on the cell, as crash-safe episode logs, in parallel.
+
+Episode i starts with a crumple and is seeded from (seed, i) alone, so its bytes do not depend on
+how many workers run or in which order. An episode holds at most `episode_length` transitions
+and ends early when the policy's goal is reached (`stop_at_flat`) or the simulation was unstable.
+The run ends with exactly N transitions in complete episodes: episode i may hold at most
+min(episode_length, N - transitions of episodes 0..i-1), so near the end the scheduler waits for
+earlier episodes before it starts the next one.
+
+Run directory: `run.json` (the run's identity: config, N, seed, schedule), `episodes/*.mcap`,
+`crashed/` (partial files of killed runs, kept, never deleted), `collect.log` (events).
+Re-running the same command on the same directory resumes: complete episodes are kept, each
+`.part` is moved to `crashed/` and its episode re-collected from scratch (same seed, so the same
+content as the lost one would have had).
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import json
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import shutil
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from collect import perception, primitives
+from collect.cell import SimulationUnstable
+from collect.config import PrimitiveConfig
+from collect.log import PART_SUFFIX, EpisodeWriter, LogError, episode_summary, git_commit
+
+RUN_FILE = "run.json"
+EPISODES_DIR = "episodes"
+CRASHED_DIR = "crashed"
+
+
+class CollectError(RuntimeError):
+    """A collection run that cannot start or continue; the message says why and what to do."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that determines a run's episodes (its identity on disk)."""
+
+    policy: dict  # Hydra config of the policy (with _target_)
+    cell: dict  # Hydra config of the cell
+    primitives: dict
+    n: int
+    seed: int
+    episode_length: int
+    stop_at_flat: bool
+
+    def to_dict(self) -> dict:
+        from collect.log import LOG_SCHEMA_VERSION
+
+        return {
+            "policy": self.policy,
+            "cell": self.cell,
+            "primitives": self.primitives,
+            "n": self.n,
+            "seed": self.seed,
+            "episode_length": self.episode_length,
+            "stop_at_flat": self.stop_at_flat,
+            "log_schema_version": LOG_SCHEMA_VERSION,
+        }
+
+
+def episode_name(i: int) -> str:
+    return f"episode-{i:06d}.mcap"
+
+
+def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += _differences(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append(f"{prefix}{k}: {va!r} on disk vs {vb!r} now")
+    return out
+
+
+# ---- worker side ---------------------------------------------------------------------------
+
+_worker: dict[str, Any] = {}
+
+
+def _init_worker(spec_dict: dict, progress, parent_pid: int) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from hydra.utils import instantiate
+
+    cell = instantiate(spec_dict["cell"])
+    policy = instantiate(spec_dict["policy"], cell=cell, primitives=spec_dict["primitives"])
+    _worker.update(cell=cell, policy=policy, progress=progress, parent=parent_pid, spec=spec_dict)
+
+
+def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, path: Path, progress=None, parent_pid=None) -> dict:
+    """Collect episode `index` into `path` (via `path.part`); returns its summary."""
+    started = time.perf_counter()
+    rng = np.random.default_rng([spec["seed"], index])
+    prim_cfg = PrimitiveConfig(**spec["primitives"])
+    cell.reset()
+    primitives.crumple(cell, rng, cfg=prim_cfg)
+    policy.reset(rng)
+    from collect import __version__
+
+    writer = EpisodeWriter(
+        path,
+        {
+            "episode_index": str(index),
+            "policy_name": policy.name,
+            "seed": str(spec["seed"]),
+            "policy": spec["policy"],
+            "cell": spec["cell"],
+            "primitives": spec["primitives"],
+            "max_transitions": str(max_transitions),
+            "foldcell_version": __version__,
+            "git_commit": git_commit(),
+        },
+    )
+    privileged = hasattr(cell, "privileged")
+    try:
+        obs = cell.observe()
+        state = cell.privileged(obs.depth) if privileged else None
+        writer.write_observation(0, obs, state)
+        coverages = [perception.coverage_px(perception.garment_mask(obs.rgb))]
+        ended = "max_transitions"
+        for t in range(max_transitions):
+            if parent_pid is not None and os.getppid() != parent_pid:
+                raise CollectError("the collection run's main process is gone; stopping this worker")
+            if spec["stop_at_flat"] and policy.done(obs):
+                ended = "flat"
+                break
+            action = policy.act(obs, state if policy.needs_privileged else None)
+            t0 = cell.time
+            try:
+                result = primitives.run_primitive(cell, obs, action.primitive, action.pick_px, action.place_px, rng, cfg=prim_cfg)
+            except SimulationUnstable as err:
+                ended = f"unstable: {err}"  # the cell was reset: this transition is not a valid one
+                break
+            next_obs = cell.observe()
+            next_state = cell.privileged(next_obs.depth) if privileged else None
+            cov_after = perception.coverage_px(perception.garment_mask(next_obs.rgb))
+            writer.write_observation(t + 1, next_obs, next_state)
+            flags = [] if result.grasped else ["missed"]
+            if "skipped" in result.info:
+                flags.append("skipped")
+            writer.write_step(
+                t,
+                {**result.to_dict(), "primitive": result.primitive, "policy": policy.name, "policy_info": _jsonable(action.info)},
+                {
+                    "coverage_before_px": coverages[-1],
+                    "coverage_after_px": cov_after,
+                    "coverage_before": coverages[-1] / perception.FLAT_COVERAGE_PX,
+                    "coverage_after": cov_after / perception.FLAT_COVERAGE_PX,
+                    "true_coverage_before_px": state.true_coverage_px if state else None,
+                    "true_coverage_after_px": next_state.true_coverage_px if next_state else None,
+                    "sim_seconds": cell.time - t0,
+                    "grasped": int(result.grasped),
+                    "flags": flags,
+                },
+            )
+            coverages.append(cov_after)
+            obs, state = next_obs, next_state
+            if progress is not None:
+                progress.put(1)
+        writer.close(ended=ended)
+    except BaseException:
+        writer.abandon()
+        raise
+    return {
+        "index": index,
+        "transitions": writer.steps,
+        "ended": ended,
+        "wall_seconds": time.perf_counter() - started,
+        "log_seconds": writer.write_seconds,
+    }
+
+
+def _jsonable(obj):
+    return json.loads(json.dumps(obj, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+
+
+def _run_in_worker(index: int, max_transitions: int, path: str) -> dict:
+    w = _worker
+    return collect_episode(w["cell"], w["policy"], w["spec"], index, max_transitions, Path(path), w["progress"], w["parent"])
+
+
+# ---- main side -----------------------------------------------------------------------------
+
+
+class Run:
+    def __init__(self, out: Path, spec: RunSpec):
+        self.out = Path(out)
+        self.spec = spec
+        self.episodes_dir = self.out / EPISODES_DIR
+        self.log_path = self.out / "collect.log"
+
+    def log(self, message: str) -> None:
+        line = f"{time.strftime('%Y-%m-%d %H:%M:%S')} {message}"
+        with open(self.log_path, "a") as f:
+            f.write(line + "\n")
+
+    def prepare(self) -> dict[int, int]:
+        """Create or check the run directory; returns {episode index: transitions} already complete."""
+        try:
+            self.episodes_dir.mkdir(parents=True, exist_ok=True)
+            probe = self.out / ".write-probe"
+            probe.write_bytes(b"ok")
+            probe.unlink()
+        except OSError as err:
+            raise CollectError(f"{self.out}: cannot write the run directory ({err.strerror or err}); choose another --out") from err
+        run_file = self.out / RUN_FILE
+        wanted = self.spec.to_dict()
+        if run_file.exists():
+            try:
+                on_disk = json.loads(run_file.read_text())
+            except ValueError as err:
+                raise CollectError(f"{run_file}: unreadable ({err}); this directory is not a foldcell run") from err
+            diff = _differences(on_disk, wanted)
+            if diff:
+                raise CollectError(
+                    f"{self.out} holds another run's logs (its {RUN_FILE} differs: " + "; ".join(diff[:8])
+                    + "). Refusing to mix runs: choose another --out, or repeat that run's exact command to resume it."
+                )
+        else:
+            if any(self.episodes_dir.iterdir()):
+                raise CollectError(f"{self.episodes_dir}: holds files but {run_file} is missing; refusing to mix with an unknown run")
+            tmp = run_file.with_suffix(".json.tmp")
+            tmp.write_text(json.dumps(wanted, indent=1, sort_keys=True))
+            os.replace(tmp, run_file)
+            self.log(f"new run: n={self.spec.n} seed={self.spec.seed} policy={self.spec.policy.get('_target_')}")
+        done: dict[int, int] = {}
+        for part in sorted(self.episodes_dir.glob(f"*{PART_SUFFIX}")):
+            crashed = self.out / CRASHED_DIR
+            crashed.mkdir(exist_ok=True)
+            # Still ends in .part, so readers treat it as the crashed episode it is.
+            dest = crashed / f"{part.name[: -len(PART_SUFFIX)]}-{time.strftime('%Y%m%d-%H%M%S')}{PART_SUFFIX}"
+            shutil.move(str(part), dest)
+            self.log(f"crashed episode {part.name}: moved to {dest.relative_to(self.out)}; it will be re-collected from scratch")
+            tqdm.write(f"found crashed episode {part.name}: kept as {dest.relative_to(self.out)}, re-collecting it")
+        for f in sorted(self.episodes_dir.glob("episode-*.mcap")):
+            try:
+                info = episode_summary(f)
+                done[int(info["metadata"]["episode_index"])] = int(info["summary"]["transitions"])
+            except (LogError, KeyError, ValueError) as err:
+                raise CollectError(f"{f}: a complete-looking episode that does not read ({err}); move it away and re-run") from err
+        return done
+
+
+def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect") -> dict:
+    """Run (or resume) a collection into `out`; returns the run's figures."""
+    if spec.n <= 0:
+        raise CollectError(f"--n={spec.n}: expected a positive number of transitions")
+    if spec.episode_length <= 0:
+        raise CollectError(f"episode length {spec.episode_length}: expected a positive number of actions")
+    if workers <= 0:
+        raise CollectError(f"--workers={workers}: expected a positive number of processes")
+    run = Run(out, spec)
+    try:
+        run.out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise CollectError(f"{run.out}: cannot create the run directory ({err.strerror or err}); choose another --out") from err
+    lock = _lock(run.out)
+    try:
+        done = run.prepare()
+        return _schedule(run, spec, done, workers, label)
+    finally:
+        lock.close()
+
+
+def _lock(out: Path):
+    f = open(out / ".lock", "w")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        raise CollectError(f"{out}: another collection is writing this directory right now") from None
+    return f
+
+
+def _schedule(run: Run, spec: RunSpec, done: dict[int, int], workers: int, label: str) -> dict:
+    n, length = spec.n, spec.episode_length
+    have = sum(done.values())
+    if have > n:
+        raise CollectError(f"{run.out}: holds {have} transitions, more than --n={n}; not a prefix of this run")
+    spec_dict = spec.to_dict()
+    ctx = mp.get_context("spawn")  # no fork after MuJoCo/EGL have started
+    progress = ctx.Queue()
+    bar = tqdm(total=n, initial=have, unit="transition", desc=label, smoothing=0.05)
+    known = dict(done)  # episode index -> transitions, of finished episodes
+    assigned: dict[int, int] = {}  # running episode index -> its transition budget
+    running: dict[Any, int] = {}  # future -> episode index
+    next_index = 0
+    empty_in_a_row = 0
+    started = time.perf_counter()
+    figures = {"wall": 0.0, "log": 0.0, "new": 0}
+
+    def budget(i: int) -> int | None:
+        """Episode i's budget min(length, n - transitions before it), or None until it is certain.
+
+        Every episode before i is finished or running (dispatch is in index order); a running one
+        ends with at most its budget, so the true remainder is at least `floor`."""
+        floor = n - sum(known.get(j, 0) for j in range(i)) - sum(b for j, b in assigned.items() if j < i)
+        if floor >= length:
+            return length
+        if any(j < i for j in assigned):
+            return None
+        return max(0, floor)
+
+    try:
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(spec_dict, progress, os.getpid())) as pool:
+            while True:
+                while len(running) < workers:
+                    while next_index in known:
+                        next_index += 1
+                    b = budget(next_index)
+                    if not b:
+                        break
+                    path = run.episodes_dir / episode_name(next_index)
+                    running[pool.submit(_run_in_worker, next_index, b, str(path))] = next_index
+                    assigned[next_index] = b
+                    next_index += 1
+                if not running:
+                    break  # nothing left to run: every budget is known and zero
+                finished, _ = wait(list(running), timeout=0.2, return_when=FIRST_COMPLETED)
+                _drain(progress, bar)
+                for fut in finished:
+                    i = running.pop(fut)
+                    del assigned[i]
+                    result = fut.result()
+                    known[i] = result["transitions"]
+                    figures["wall"] += result["wall_seconds"]
+                    figures["log"] += result["log_seconds"]
+                    figures["new"] += result["transitions"]
+                    run.log(f"episode {i}: {result['transitions']} transitions, ended: {result['ended']}")
+                    empty_in_a_row = empty_in_a_row + 1 if result["transitions"] == 0 else 0
+                    if empty_in_a_row >= 20:
+                        raise CollectError(f"20 episodes in a row ended with no transition (last: {result['ended']}); check the policy and cell")
+                    bar.n = sum(known.values())
+                    bar.refresh()
+    except BrokenProcessPool as err:
+        run.log(f"a worker died: {err}")
+        raise CollectError(
+            f"a collection worker died (killed?). Complete episodes in {run.episodes_dir} are safe; "
+            "re-run the same command to resume (its partial episode is re-collected)."
+        ) from err
+    except OSError as err:
+        run.log(f"write error: {err}")
+        what = "the disk is full" if err.errno == errno.ENOSPC else (err.strerror or str(err))
+        raise CollectError(
+            f"writing {getattr(err, 'filename', None) or run.episodes_dir}: {what}. Complete episodes are untouched; "
+            "free space (or fix permissions) and re-run the same command to resume."
+        ) from err
+    finally:
+        _drain(progress, bar)
+        bar.close()
+    elapsed = time.perf_counter() - started
+    if sum(known.values()) != n:
+        raise CollectError(f"{run.out}: ended with {sum(known.values())} transitions instead of {n}")
+    out = {
+        "transitions": n,
+        "new_transitions": figures["new"],
+        "episodes": len(known),
+        "seconds": elapsed,
+        "transitions_per_second": figures["new"] / elapsed if elapsed > 0 else 0.0,
+        "log_fraction": figures["log"] / figures["wall"] if figures["wall"] > 0 else 0.0,
+        "workers": workers,
+    }
+    run.log(f"complete: {json.dumps(out)}")
+    return out
+
+
+def _drain(progress, bar) -> None:
+    n = 0
+    while True:
+        try:
+            n += progress.get_nowait()
+        except queue_mod.Empty:
+            break
+        except (OSError, ValueError, EOFError):
+            break
+    if n:
+        bar.update(n)
+
+
+def find_resumable(root: Path, policy: str, spec: RunSpec) -> Path | None:
+    """The newest unfinished `root/<policy>-*` run of exactly this spec (so a bare re-run resumes)."""
+    wanted = spec.to_dict()
+    for run_dir in sorted(root.glob(f"{policy}-*"), reverse=True):
+        try:
+            if json.loads((run_dir / RUN_FILE).read_text()) != wanted:
+                continue
+        except (OSError, ValueError):
+            continue
+        log = run_dir / "collect.log"
+        if not (log.exists() and "complete:" in log.read_text()):
+            return run_dir
+    return None

@@ -1,0 +1,187 @@
+"""ORACLE: a flattening supervisor on privileged simulator state (sim only).
+
+Each action fits the flat template rigidly (rotation about z + translation) to the current cloth,
+then pulls the visible vertex that is farthest from its template target onto that target.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from collect.cell import Observation
+from collect.config import ConfigError
+from collect.policies import Action, Policy
+
+
+def fit_rigid_xy(src: np.ndarray, dst: np.ndarray, mirror: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Kabsch in the plane: R (2, 2), t (2,) minimising sum |R src + t - dst|^2; R a rotation, or
+    with `mirror` the best rotation or reflection (the shirt lies face up or face down)."""
+    ms, md = src.mean(0), dst.mean(0)
+    u, _, vt = np.linalg.svd((src - ms).T @ (dst - md))
+    d = 1.0 if mirror else np.sign(np.linalg.det(vt.T @ u.T))
+    r = vt.T @ np.diag([1.0, d]) @ u.T
+    return r, md - r @ ms
+
+
+class OraclePolicy(Policy):
+    name = "oracle"
+    needs_privileged = True
+
+    def __init__(
+        self,
+        template_xy,
+        radius: float = 0.004,
+        visible_layers: float = 3.0,
+        margin: float = 0.01,
+        grasp_radius: float = 0.025,
+        max_grasp: int = 16,
+        patch_radius: float = 0.06,
+        inlier_tol: float = 0.02,
+        workspace=None,
+        primitives=None,
+    ):
+        super().__init__(workspace, primitives)
+        self.template = np.asarray(template_xy, dtype=np.float64)
+        if self.template.ndim != 2 or self.template.shape[1] != 2 or len(self.template) < 3 or not np.all(np.isfinite(self.template)):
+            raise ConfigError(f"oracle.template_xy: expected an (n >= 3, 2) array of finite metres, got shape {self.template.shape}")
+        checks = (("radius", radius, 0.0, 0.05), ("visible_layers", visible_layers, 0.0, 20.0), ("margin", margin, 0.0, 0.2))
+        for key, v, lo, hi in checks:
+            if not (np.isfinite(v) and lo < v <= hi):
+                raise ConfigError(f"oracle.{key}={v!r}: expected a value in ({lo}, {hi}]")
+        self.radius, self.visible_layers, self.margin = float(radius), float(visible_layers), float(margin)
+        self.grasp_radius, self.max_grasp = float(grasp_radius), int(max_grasp)
+        self.patch_radius, self.inlier_tol = float(patch_radius), float(inlier_tol)
+        d = np.linalg.norm(self.template[:, None] - self.template[None], axis=2)
+        self._patches = [np.flatnonzero(row <= self.patch_radius) for row in d]
+        self._rest = d  # rest distances between vertices: how far apart the cloth lets them get
+
+    @classmethod
+    def for_cell(cls, cell, **kwargs) -> "OraclePolicy":
+        kwargs.setdefault("radius", cell.config.garment.radius)
+        kwargs.setdefault("workspace", cell.workspace_bounds)
+        kwargs.setdefault("grasp_radius", cell.config.tool.grasp_radius)
+        kwargs.setdefault("max_grasp", cell.config.tool.max_grasp_vertices)
+        return cls(cell.mesh.vertices, **kwargs)
+
+    def targets(self, vertices: np.ndarray) -> np.ndarray:
+        """Template targets (n, 2) under the rigid pose of the largest flat patch of the cloth.
+
+        Each vertex's template neighbourhood proposes a pose (Kabsch); the pose that puts the most
+        vertices on the mat at their targets (inliers) wins and is refit to them. Anchoring on what
+        is already flat leaves it in place; a global fit would average a fold's flipped layer in.
+        """
+        xy = vertices[:, :2]
+        low = vertices[:, 2] < 3 * self.radius  # on the mat: the bottom layer
+        best = (-1, None)
+        for nb in self._patches:
+            if low[nb].sum() < 3:
+                continue
+            r, t = fit_rigid_xy(self.template[nb], xy[nb], mirror=True)
+            inl = low & (np.linalg.norm(self.template @ r.T + t - xy, axis=1) < self.inlier_tol)
+            if inl.sum() > best[0]:
+                best = (int(inl.sum()), inl)
+        inl = best[1] if best[0] >= 3 else np.ones(len(xy), bool)
+        r, t = fit_rigid_xy(self.template[inl], xy[inl], mirror=True)
+        target = self.template @ r.T + t
+        lo, hi = self.workspace[0] + self.margin, self.workspace[1] - self.margin
+        return target + np.clip(0.0, lo - target.min(0), hi - target.max(0))  # zero when it fits
+
+    def grasp(self, tip: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+        """The vertices a flattening pick with the jaws at `tip` takes (SimCell.close_gripper's rule)."""
+        horiz = np.linalg.norm(vertices[:, :2] - tip[:2], axis=1)
+        z = vertices[:, 2]
+        ok = (horiz <= self.grasp_radius) & (z >= tip[2] - 2 * self.radius) & (z <= tip[2] + 2 * self.radius + 0.01)
+        ids = np.flatnonzero(ok)
+        return ids[np.argsort(horiz[ids], kind="stable")][: self.max_grasp]
+
+    def place_pixel(self, obs: Observation, xy: np.ndarray) -> np.ndarray:
+        """The pixel whose deprojected surface point lies above world `xy` (one fixed-point step)."""
+        cam, top = obs.camera, [obs.camera.width - 1, obs.camera.height - 1]
+        p = np.clip(cam.project(np.array([*xy, 0.0])), 0, top)
+        z = cam.deproject(p, obs.depth)[2]
+        return np.clip(cam.project(np.array([*xy, z])), 0, top)
+
+    def predict(self, xy: np.ndarray, g: np.ndarray, moves: np.ndarray) -> np.ndarray:
+        """Cloth xy (m, n, 2) after moving the grasped vertices `g` by each of `moves` (m, 2).
+
+        A rope model: a vertex stays put unless it ends farther from a grasped vertex than their
+        rest distance, then it is dragged along the line to that grasped vertex, up to that distance.
+        """
+        held = xy[g][None] + moves[:, None]  # (m, k, 2)
+        off = xy[None, None] - held[:, :, None]  # (m, k, n, 2)
+        ratio = np.linalg.norm(off, axis=3) / np.maximum(self._rest[g][None], 1e-9)  # (m, k, n)
+        w = ratio.argmax(1)  # the grasped vertex each one is most overstretched from
+        worst = np.take_along_axis(ratio, w[:, None], 1)[:, 0]
+        anchor = np.take_along_axis(held, w[..., None], 1)  # (m, n, 2)
+        pulled = anchor + np.take_along_axis(off, w[:, None, :, None], 1)[:, 0] / np.maximum(worst, 1.0)[..., None]
+        pulled[:, g] = held
+        return pulled
+
+    def act(self, obs: Observation, privileged) -> Action:
+        verts = privileged.vertices
+        xy = verts[:, :2]
+        target = self.targets(verts)
+        err = target - xy
+        before = np.linalg.norm(err, axis=1).sum()
+        cam, top = obs.camera, [obs.camera.width - 1, obs.camera.height - 1]
+        picks = np.unique(np.round(np.clip(cam.project(verts), 0, top)), axis=0)
+        best = (0.0, None, None)
+        for p in picks:
+            tip = cam.deproject(p, obs.depth)
+            g = self.grasp(tip, verts)
+            if len(g) == 0:
+                continue
+            # Candidate moves: each grasped vertex's error; scored by the predicted total error.
+            after = np.linalg.norm(target[None] - self.predict(xy, g, err[g]), axis=2).sum(1)
+            k = int(np.argmin(after))
+            if before - after[k] > best[0]:
+                best = (float(before - after[k]), p, tip[:2] + err[g[k]])
+        gain, pick, goal = best
+        if pick is None:
+            return Action("drop", info={"reason": "no pick improves the fit"})
+        return Action("flatten", pick, self.place_pixel(obs, goal), info={"gain_m": gain})
+
+    def config(self) -> dict[str, Any]:
+        keys = ("radius", "visible_layers", "margin")
+        return {"name": self.name, "workspace": self.workspace.tolist(), **{k: getattr(self, k) for k in keys}}
+
+
+def evaluate_oracle(episodes: int = 10, max_actions: int = 30, seed: int = 0, **policy_kwargs) -> dict[str, Any]:
+    """Crumple and flatten `episodes` shirts (rng = default_rng([seed, i])); actions to 96 % each."""
+    from collect import perception, primitives
+    from collect.policies import FLAT_THRESHOLD
+    from collect.sim import SimCell
+
+    cell = SimCell()
+    actions, final = [], []
+    try:
+        for i in range(episodes):
+            rng = np.random.default_rng([seed, i])
+            cell.reset()
+            primitives.crumple(cell, rng)
+            policy = OraclePolicy.for_cell(cell, **policy_kwargs)
+            policy.reset(rng)
+            obs = cell.observe()
+            n = None
+            for t in range(max_actions + 1):
+                if perception.coverage(perception.garment_mask(obs.rgb)) >= FLAT_THRESHOLD:
+                    n = t
+                    break
+                if t == max_actions:
+                    break
+                a = policy.act(obs, cell.privileged(obs.depth))
+                primitives.run_primitive(cell, obs, a.primitive, a.pick_px, a.place_px, rng)
+                obs = cell.observe()
+            actions.append(n)
+            final.append(perception.coverage(perception.garment_mask(obs.rgb)))
+    finally:
+        cell.close()
+    done = [n for n in actions if n is not None]
+    return {
+        "actions_to_flat": actions,
+        "mean_actions": float(np.mean(done)) if done else None,
+        "success_rate": len(done) / episodes,
+        "final_coverage": final,
+    }

@@ -1,0 +1,105 @@
+"""Collection runs through the real CLI: workers, determinism, kill -9 and resume, refusals."""
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from collect.inspect import inspect_run
+from collect.log import read_episode
+
+ROOT = Path(__file__).resolve().parents[2]
+BASE = ["rand", "--n", "7", "--reset-every", "3", "--seed", "5", "primitives.crumple_drops=2"]
+
+
+def run(*args, out, check=True, **kw):
+    r = subprocess.run([sys.executable, "-m", "collect", *args, "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600, **kw)
+    if check:
+        assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+def hashes(out: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted((out / "episodes").glob("*.mcap"))}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref") / "run"
+    r = run(*BASE, "--workers", "1", out=out)
+    assert "7 transitions in 3 episodes" in r.stdout and "transitions/s" in r.stdout
+    return out
+
+
+def test_exactly_n_transitions_in_complete_episodes(reference):
+    lengths = [len(read_episode(p).steps) for p in sorted((reference / "episodes").glob("*.mcap"))]
+    assert lengths == [3, 3, 1]
+    report = inspect_run(reference)
+    assert report["transitions"] == 7 and report["crashed"] == [] and report["policies"]["rand"]["episodes"] == 3
+
+
+def test_same_command_same_bytes_whatever_the_workers(reference, tmp_path):
+    out = tmp_path / "two"
+    run(*BASE, "--workers", "2", out=out)
+    assert hashes(out) == hashes(reference)
+
+
+def test_kill_minus_nine_then_rerun_resumes_to_the_same_episodes(reference, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "collect", *BASE, "--workers", "1", "--out", str(out)]
+    main = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # Wait until the second episode is being written, then kill its worker mid-episode.
+        deadline = time.time() + 300
+        part = out / "episodes" / "episode-000001.mcap.part"
+        while not (part.exists() and part.stat().st_size > 50_000) and time.time() < deadline:
+            time.sleep(0.05)
+        assert part.exists(), "the run never reached its second episode"
+        children = subprocess.run(["pgrep", "-P", str(main.pid)], capture_output=True, text=True).stdout.split()
+        # The pool's workers, not multiprocessing's resource tracker.
+        workers = [int(c) for c in children if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
+        assert workers
+        for pid in workers:
+            os.kill(pid, signal.SIGKILL)
+        _, err = main.communicate(timeout=120)
+    finally:
+        if main.poll() is None:
+            main.kill()
+    assert main.returncode == 1 and "worker died" in err
+    first = out / "episodes" / "episode-000000.mcap"
+    assert hashes(out)[first.name] == hashes(reference)[first.name]  # the complete file is intact
+    assert part.exists() and read_episode(part).complete is False
+
+    r = run(*BASE, "--workers", "1", out=out)
+    assert "found crashed episode episode-000001.mcap.part" in r.stdout
+    assert hashes(out) == hashes(reference)  # re-collected: exactly the episodes of an unbroken run
+    report = inspect_run(out)
+    assert report["transitions"] == 7
+    assert len(report["crashed"]) == 1 and "crashed/" in report["crashed"][0]["file"]
+    assert "re-collected" in (out / "collect.log").read_text()
+
+
+def test_refuses_to_mix_runs_and_bad_input(reference, tmp_path):
+    r = run("rand", "--n", "7", "--reset-every", "3", "--seed", "6", "primitives.crumple_drops=2", out=reference, check=False)
+    assert r.returncode == 1 and "holds another run's logs" in r.stderr and "seed: 5 on disk vs 6 now" in r.stderr
+    r = run("rand", "--n", "0", out=tmp_path / "x", check=False)
+    assert r.returncode == 2 and "--n=0: expected a positive number" in r.stderr
+    r = run("fling", "--n", "3", out=tmp_path / "x", check=False)
+    assert r.returncode == 2 and "invalid choice: 'fling'" in r.stderr
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    r = run("rand", "--n", "3", out=blocker / "run", check=False)
+    assert r.returncode == 1 and "cannot create the run directory" in r.stderr
+    assert hashes(reference) and len(hashes(reference)) == 3  # nothing already complete was touched
+
+
+def test_help_lists_the_policies():
+    r = subprocess.run([sys.executable, "-m", "collect", "--help"], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0
+    for name in ("rand", "aep", "drop", "inspect", "demo", "bench"):
+        assert name in r.stdout
