@@ -44,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--stop-at-flat", action=argparse.BooleanOptionalAction, default=True, help="end an episode when the policy reaches 96%% coverage")
     parser.add_argument("--ckpt", type=Path, default=None, help="checkpoint of a learned policy")
     parser.add_argument("--crumples", type=int, default=5, help="bench: crumple resets to time")
+    parser.add_argument("--collect", type=int, default=0, metavar="N", help="bench: also time a RAND collection of N transitions with 1 and 2 workers")
     parser.add_argument("--json", action="store_true", help="bench/inspect: print the figures as JSON too")
     return parser
 
@@ -72,7 +73,6 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--max-actions={args.max_actions}: expected a positive integer")
 
     from hydra.utils import instantiate
-    from omegaconf import OmegaConf
 
     from collect.config import PrimitiveConfig, compose
 
@@ -100,18 +100,38 @@ def main(argv: list[str] | None = None) -> int:
 
             figures = run_bench(cell, prim_cfg, crumples=args.crumples)
             print(format_bench(figures))
+            if args.collect:
+                from collect.bench import format_collect_bench, run_collect_bench
+
+                figures["collect"] = run_collect_bench(_spec(args, cfg, n=args.collect), args.collect)
+                print(format_collect_bench(figures["collect"]))
             if args.json:
                 print(json.dumps(figures))
     finally:
         cell.close()
-    del OmegaConf
     return 0
+
+
+def _spec(args, cfg, n: int, policy_cfg: dict | None = None):
+    from omegaconf import OmegaConf
+
+    from collect.collector import RunSpec
+
+    return RunSpec(
+        policy=policy_cfg or OmegaConf.to_container(cfg.policy, resolve=True),
+        cell=OmegaConf.to_container(cfg.cell, resolve=True),
+        primitives=OmegaConf.to_container(cfg.primitives, resolve=True),
+        n=n,
+        seed=args.seed,
+        episode_length=min(args.reset_every, args.max_actions or args.reset_every),
+        stop_at_flat=args.stop_at_flat,
+    )
 
 
 def _collect(parser, args, cfg) -> int:
     from omegaconf import OmegaConf
 
-    from collect.collector import CollectError, RunSpec, collect, find_resumable
+    from collect.collector import CollectError, collect, find_resumable
 
     if args.n is None:
         parser.error(f"{args.command}: --n is required (transitions to collect)")
@@ -122,16 +142,7 @@ def _collect(parser, args, cfg) -> int:
         if "ckpt" not in policy_cfg:
             parser.error(f"policy {args.command!r} takes no checkpoint (--ckpt is for learned policies)")
         policy_cfg["ckpt"] = str(args.ckpt)
-    length = min(args.reset_every, args.max_actions or args.reset_every)
-    spec = RunSpec(
-        policy=policy_cfg,
-        cell=OmegaConf.to_container(cfg.cell, resolve=True),
-        primitives=OmegaConf.to_container(cfg.primitives, resolve=True),
-        n=args.n,
-        seed=args.seed,
-        episode_length=length,
-        stop_at_flat=args.stop_at_flat,
-    )
+    spec = _spec(args, cfg, args.n, policy_cfg)
     out = args.out or find_resumable(Path("runs"), args.command, spec) or Path("runs") / f"{args.command}-{time.strftime('%Y%m%d-%H%M%S')}"
     print(f"run directory: {out}")
     try:

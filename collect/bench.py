@@ -44,6 +44,7 @@ def run_bench(cell, cfg: PrimitiveConfig, crumples: int = 5, actions_per_crumple
         "selfcollide": bool(cell.config.garment.selfcollide),
         "pick_and_place_s": pnp,
         "crumple_s": float(np.median(t_crumple)),
+        "crumple_drops": cfg.crumple_drops,
         "render_ms": 1000 * float(np.median(t_render)),
         "speedup_vs_real_cell": REAL_CELL_SECONDS_PER_ACTION / pnp,
         "samples": {"pick_and_place": len(t_pnp), "crumple": len(t_crumple), "render": len(t_render)},
@@ -55,8 +56,41 @@ def format_bench(r: dict) -> str:
         [
             f"sim cell: {r['vertices']} cloth vertices, self-collision {'on' if r['selfcollide'] else 'off'} (medians)",
             f"  flattening pick-and-place incl. render : {r['pick_and_place_s']:.3f} s   (target <= 0.5 s, n={r['samples']['pick_and_place']})",
-            f"  crumple reset (6 drops)                : {r['crumple_s']:.2f} s    (target <= 5 s, n={r['samples']['crumple']})",
+            f"  crumple reset ({r['crumple_drops']} drops)                : {r['crumple_s']:.2f} s    (target <= 5 s, n={r['samples']['crumple']})",
             f"  RGB+depth render 640x360               : {r['render_ms']:.1f} ms   (target <= 15 ms, n={r['samples']['render']})",
             f"  vs the paper's real cell (25.6 s/action): {r['speedup_vs_real_cell']:.0f}x faster (target >= 50x)",
         ]
     )
+
+
+def run_collect_bench(spec, transitions: int, workers: tuple[int, ...] = (1, 2)) -> dict:
+    """Side by side: the same RAND collection with 1 and with 2 workers, in throwaway directories."""
+    import dataclasses
+    import tempfile
+    from pathlib import Path
+
+    from collect.collector import collect
+
+    spec = dataclasses.replace(spec, n=transitions)
+    rows = {}
+    with tempfile.TemporaryDirectory(prefix="foldcell-bench-") as tmp:
+        for w in workers:
+            rows[w] = collect(spec, Path(tmp) / f"w{w}", workers=w, label=f"bench {w} worker(s)")
+    base = rows[workers[0]]["transitions_per_second"]
+    return {
+        "transitions": transitions,
+        "per_workers": {w: {"transitions_per_second": r["transitions_per_second"], "log_fraction": r["log_fraction"]} for w, r in rows.items()},
+        "speedup": {w: r["transitions_per_second"] / base for w, r in rows.items()},
+        "eta_4402_minutes": {w: 4402 / r["transitions_per_second"] / 60 for w, r in rows.items()},
+    }
+
+
+def format_collect_bench(r: dict) -> str:
+    lines = [f"collection of {r['transitions']} RAND transitions, side by side:"]
+    for w, row in r["per_workers"].items():
+        lines.append(
+            f"  {w} worker(s): {row['transitions_per_second']:.2f} transitions/s, speed-up {r['speedup'][w]:.2f}x, "
+            f"log writing {row['log_fraction']:.1%} of collection time, 4,402 transitions in ~{r['eta_4402_minutes'][w]:.0f} min"
+        )
+    lines.append("  (the paper's real cell: about 29 hours for its 4,402 random actions)")
+    return "\n".join(lines)

@@ -15,11 +15,12 @@ from collect.config import ConfigError
 from collect.policies import Action, Policy
 
 
-def fit_rigid_xy(src: np.ndarray, dst: np.ndarray, mirror: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Kabsch in the plane: R (2, 2), t (2,) minimising sum |R src + t - dst|^2; R a rotation, or
-    with `mirror` the best rotation or reflection (the shirt lies face up or face down)."""
-    ms, md = src.mean(0), dst.mean(0)
-    u, _, vt = np.linalg.svd((src - ms).T @ (dst - md))
+def fit_rigid_xy(src: np.ndarray, dst: np.ndarray, mirror: bool = False, weights=None) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted Kabsch in the plane: R (2, 2), t (2,) minimising sum w |R src + t - dst|^2; R a
+    rotation, or with `mirror` the best rotation or reflection (the shirt face up or face down)."""
+    w = np.full(len(src), 1.0 / len(src)) if weights is None else weights / weights.sum()
+    ms, md = w @ src, w @ dst
+    u, _, vt = np.linalg.svd((src - ms).T @ ((dst - md) * w[:, None]))
     d = 1.0 if mirror else np.sign(np.linalg.det(vt.T @ u.T))
     r = vt.T @ np.diag([1.0, d]) @ u.T
     return r, md - r @ ms
@@ -39,6 +40,7 @@ class OraclePolicy(Policy):
         max_grasp: int = 16,
         patch_radius: float = 0.06,
         inlier_tol: float = 0.02,
+        outlier_weight: float = 0.2,
         workspace=None,
         primitives=None,
     ):
@@ -52,7 +54,7 @@ class OraclePolicy(Policy):
                 raise ConfigError(f"oracle.{key}={v!r}: expected a value in ({lo}, {hi}]")
         self.radius, self.visible_layers, self.margin = float(radius), float(visible_layers), float(margin)
         self.grasp_radius, self.max_grasp = float(grasp_radius), int(max_grasp)
-        self.patch_radius, self.inlier_tol = float(patch_radius), float(inlier_tol)
+        self.patch_radius, self.inlier_tol, self.outlier_weight = float(patch_radius), float(inlier_tol), float(outlier_weight)
         d = np.linalg.norm(self.template[:, None] - self.template[None], axis=2)
         self._patches = [np.flatnonzero(row <= self.patch_radius) for row in d]
         self._rest = d  # rest distances between vertices: how far apart the cloth lets them get
@@ -82,11 +84,29 @@ class OraclePolicy(Policy):
             inl = low & (np.linalg.norm(self.template @ r.T + t - xy, axis=1) < self.inlier_tol)
             if inl.sum() > best[0]:
                 best = (int(inl.sum()), inl)
-        inl = best[1] if best[0] >= 3 else np.ones(len(xy), bool)
-        r, t = fit_rigid_xy(self.template[inl], xy[inl], mirror=True)
+        # The flat patch sets the pose, the rest (down-weighted) keeps the targets around the cloth
+        # while that patch is small: moving the whole shirt flattens nothing.
+        w = np.where(best[1], 1.0, self.outlier_weight) if best[0] >= 3 else np.ones(len(xy))
+        r, t = fit_rigid_xy(self.template, xy, mirror=True, weights=w)
         target = self.template @ r.T + t
         lo, hi = self.workspace[0] + self.margin, self.workspace[1] - self.margin
+        self._fit = (w / w.sum(), np.linalg.det(r) < 0)
         return target + np.clip(0.0, lo - target.min(0), hi - target.max(0))  # zero when it fits
+
+    def shape_error(self, xy: np.ndarray) -> np.ndarray:
+        """Sum of vertex distances to the template refit (same weights and handedness) for each
+        cloth (m, n, 2): blind to where the shirt lies, so moving it whole gains nothing."""
+        w, mirrored = self._fit
+        a = self.template * ([-1.0, 1.0] if mirrored else [1.0, 1.0])
+        a = a - w @ a
+        mean = np.einsum("j,mjk->mk", w, xy)
+        b = xy - mean[:, None]
+        dot = np.einsum("j,mj->m", w, (a[None] * b).sum(2))
+        cross = np.einsum("j,mj->m", w, a[None, :, 0] * b[..., 1] - a[None, :, 1] * b[..., 0])
+        th = np.arctan2(cross, dot)
+        c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+        fit = np.stack([c * a[:, 0] - s * a[:, 1], s * a[:, 0] + c * a[:, 1]], axis=2) + mean[:, None]
+        return np.linalg.norm(fit - xy, axis=2).sum(1)
 
     def grasp(self, tip: np.ndarray, vertices: np.ndarray) -> np.ndarray:
         """The vertices a flattening pick with the jaws at `tip` takes (SimCell.close_gripper's rule)."""
@@ -124,7 +144,7 @@ class OraclePolicy(Policy):
         xy = verts[:, :2]
         target = self.targets(verts)
         err = target - xy
-        before = np.linalg.norm(err, axis=1).sum()
+        before = self.shape_error(xy[None])[0]
         cam, top = obs.camera, [obs.camera.width - 1, obs.camera.height - 1]
         picks = np.unique(np.round(np.clip(cam.project(verts), 0, top)), axis=0)
         best = (0.0, None, None)
@@ -134,7 +154,7 @@ class OraclePolicy(Policy):
             if len(g) == 0:
                 continue
             # Candidate moves: each grasped vertex's error; scored by the predicted total error.
-            after = np.linalg.norm(target[None] - self.predict(xy, g, err[g]), axis=2).sum(1)
+            after = self.shape_error(self.predict(xy, g, err[g]))
             k = int(np.argmin(after))
             if before - after[k] > best[0]:
                 best = (float(before - after[k]), p, tip[:2] + err[g[k]])

@@ -1,53 +1,87 @@
-"""Long statistics on the real sim: crumple coverage and robustness under random actions."""
+"""Long statistics on the real sim: crumple coverage and robustness under random actions.
+
+Each runs in two processes (CI has two cores); every process builds its own cell.
+"""
+
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
 
-from collect import perception as P
-from collect import primitives
-from collect.cell import SimulationUnstable
-from collect.policies import RandomPolicy
-
 pytestmark = pytest.mark.slow
 
 
-def test_crumple_coverage_matches_the_paper(cell):
-    # The paper: 37.5 % +- 14.9 % of flat over 45 crumples.
-    covs = []
-    for seed in range(45):
+def _crumple_coverages(seeds: list[int]) -> list[float]:
+    from collect import perception as P
+    from collect import primitives
+    from collect.sim import SimCell
+
+    cell = SimCell()
+    out = []
+    for seed in seeds:
         cell.reset()
         primitives.crumple(cell, np.random.default_rng(seed))
-        covs.append(P.coverage(P.garment_mask(cell.observe().rgb)))
-    covs = np.array(covs)
-    print(f"crumple coverage over 45 seeds: {covs.mean():.3f} +- {covs.std():.3f}")
-    assert 0.30 <= covs.mean() <= 0.45
-    assert covs.std() >= 0.05
+        out.append(P.coverage(P.garment_mask(cell.observe().rgb)))
+    cell.close()
+    return out
 
 
-def test_a_thousand_random_actions_stay_physical(cell):
-    rng = np.random.default_rng(2026)
+def _random_actions(seed: int, count: int) -> dict:
+    """RAND's picks and places through the flatten, fold and drop primitives; what went wrong."""
+    from collect import primitives
+    from collect.cell import SimulationUnstable
+    from collect.policies import RandomPolicy
+    from collect.sim import SimCell
+
+    cell = SimCell()
+    rng = np.random.default_rng(seed)
     policy = RandomPolicy.for_cell(cell)
     policy.reset(rng)
-    caught = 0
-    start = cell.instabilities
-    cell.reset()
+    caught, problems = 0, []
     obs = cell.observe()
-    for i in range(1000):
+    for i in range(count):
         if i % 100 == 0:
             primitives.crumple(cell, rng)
             obs = cell.observe()
         action = policy.act(obs)
-        # RAND's pick and place, executed by the three primitives a policy can choose.
         name = "drop" if i % 50 == 25 else "fold" if i % 10 == 5 else action.primitive
         try:
             primitives.run_primitive(cell, obs, name, action.pick_px, action.place_px, rng)
         except SimulationUnstable:
             caught += 1
         v = cell.vertices
-        assert np.isfinite(v).all(), f"action {i}: non-finite state kept"
-        assert v[:, 2].min() > -2 * cell.config.garment.radius, f"action {i}: cloth below the mat"
-        assert np.abs(v[:, :2]).max() < 1.0, f"action {i}: cloth flew off the mat"
+        if not np.isfinite(v).all():
+            problems.append(f"action {i}: non-finite state kept")
+        elif v[:, 2].min() < -2 * cell.config.garment.radius:
+            problems.append(f"action {i}: cloth {v[:, 2].min():.3f} m below the mat")
+        elif np.abs(v[:, :2]).max() > 1.0:
+            problems.append(f"action {i}: cloth flew off the mat")
         obs = cell.observe()
+    result = {"caught": caught, "reported": cell.instabilities, "problems": problems}
+    cell.close()
+    return result
+
+
+def _pool():
+    return ProcessPoolExecutor(2, mp_context=mp.get_context("spawn"))
+
+
+def test_crumple_coverage_matches_the_paper():
+    # The paper: 37.5 % +- 14.9 % of flat over 45 crumples.
+    with _pool() as pool:
+        covs = np.concatenate(list(pool.map(_crumple_coverages, [list(range(0, 45, 2)), list(range(1, 45, 2))])))
+    print(f"crumple coverage over 45 seeds: {covs.mean():.3f} +- {covs.std():.3f}")
+    assert len(covs) == 45
+    assert 0.30 <= covs.mean() <= 0.45
+    assert covs.std() >= 0.05
+
+
+def test_a_thousand_random_actions_stay_physical():
+    with _pool() as pool:
+        results = list(pool.map(_random_actions, [2026, 2027], [500, 500]))
+    caught = sum(r["caught"] for r in results)
     print(f"instabilities detected and reset: {caught} in 1000 actions")
-    assert cell.instabilities - start == caught  # every one reported, none silently kept
+    assert [p for r in results for p in r["problems"]] == []
+    assert all(r["reported"] == r["caught"] for r in results)  # every one reported, none silently kept
     assert caught <= 5
