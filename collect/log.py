@@ -306,15 +306,45 @@ class EpisodeWriter:
 
 @dataclass
 class LoggedObservation:
+    """An observation as logged; the images are decoded on first access (`rgb`, `depth`)."""
+
     index: int
     time: float
-    rgb: np.ndarray
-    depth: np.ndarray
+    rgb_png: bytes  # the logged PNG, as encoded
+    depth_u16: bytes  # the logged 16UC1 millimetres, row-major little-endian
+    width: int
+    height: int
     camera: CameraInfo
     tool_position: np.ndarray
     tool_quaternion: np.ndarray  # (w, x, y, z)
     gripper_closed: bool
     sim: dict | None = None  # vertices, keypoints, true_coverage_px
+    _rgb: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def rgb(self) -> np.ndarray:
+        if self._rgb is None:
+            self._rgb = decode_png(self.rgb_png, f"observation {self.index}")
+        return self._rgb
+
+    @property
+    def depth(self) -> np.ndarray:
+        return decode_depth(self.depth_u16, self.height, self.width)
+
+
+def decode_png(png: bytes, what: str = "image") -> np.ndarray:
+    """PNG bytes -> (H, W, 3) uint8 RGB."""
+    bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise LogError(f"{what}: RGB PNG does not decode")
+    return np.ascontiguousarray(bgr[..., ::-1])
+
+
+def decode_depth(raw: bytes, height: int, width: int) -> np.ndarray:
+    """16UC1 millimetre bytes -> (H, W) float32 metres."""
+    if len(raw) != 2 * height * width:
+        raise LogError(f"depth: {len(raw)} bytes for a {width}x{height} 16UC1 image (expected {2 * height * width})")
+    return np.frombuffer(raw, "<u2").reshape(height, width).astype(np.float32) / 1000.0
 
 
 @dataclass
@@ -348,12 +378,6 @@ def _maybe_json(v: str):
 
 def _decode_observation(k: int, parts: dict[str, dict], camera: CameraInfo) -> LoggedObservation:
     rgb_msg, depth_msg, tf, grip = (parts[t] for t in OBSERVATION_TOPICS)
-    png = np.frombuffer(base64.b64decode(rgb_msg["data"]), np.uint8)
-    bgr = cv2.imdecode(png, cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise LogError(f"observation {k}: RGB PNG does not decode")
-    raw = np.frombuffer(base64.b64decode(depth_msg["data"]), "<u2")
-    depth = (raw.reshape(depth_msg["height"], depth_msg["width"]).astype(np.float32) / 1000.0)
     tr = tf["transforms"][0]
     q = tr["rotation"]
     sim = None
@@ -368,8 +392,10 @@ def _decode_observation(k: int, parts: dict[str, dict], camera: CameraInfo) -> L
     return LoggedObservation(
         index=k,
         time=ts["sec"] + ts["nsec"] * 1e-9,
-        rgb=np.ascontiguousarray(bgr[..., ::-1]),
-        depth=depth,
+        rgb_png=base64.b64decode(rgb_msg["data"]),
+        depth_u16=base64.b64decode(depth_msg["data"]),
+        width=int(depth_msg["width"]),
+        height=int(depth_msg["height"]),
         camera=camera,
         tool_position=np.array([tr["translation"][a] for a in "xyz"]),
         tool_quaternion=np.array([q["w"], q["x"], q["y"], q["z"]]),

@@ -123,6 +123,7 @@ class SimCell(Cell):
         self.data.eq_active[:] = 0
         self.data.mocap_pos[0] = STOW_POSITION
         self._grasped = []
+        self._gripper_closed = False
         self._skipped_time = 0.0
         self._warnings = self._warning_count()
         mujoco.mj_forward(self.model, self.data)
@@ -135,11 +136,9 @@ class SimCell(Cell):
             camera=self._camera,
             tool_position=self.data.mocap_pos[0].copy(),
             tool_quaternion=TOP_DOWN.copy(),
-            gripper_closed=bool(self._grasped) or self._closed_empty,
+            gripper_closed=self._gripper_closed,
             time=self.time,
         )
-
-    _closed_empty = False
 
     def move_tool(self, position, speed: float | None = None, acceleration: float | None = None) -> None:
         target = np.asarray(position, dtype=np.float64)
@@ -191,13 +190,13 @@ class SimCell(Cell):
             self.model.eq_data[slot, 3:6] = 0.0  # at the vertex
             self.data.eq_active[slot] = 1
         self._grasped = [int(v) for v in candidates]
-        self._closed_empty = not self._grasped
+        self._gripper_closed = True
         return len(self._grasped)
 
     def open_gripper(self) -> None:
         self.data.eq_active[self._slots] = 0
         self._grasped = []
-        self._closed_empty = False
+        self._gripper_closed = False
 
     def stow(self) -> None:
         self.move_tool(STOW_POSITION)

@@ -1,0 +1,110 @@
+"""The dataset contract (design.md §4): tables, their columns, and the directory layout.
+
+A dataset is a directory:
+  transitions/<episode_id>.parquet   one row per (o_t, a_t, o_t+1); one file (one row group) per episode
+  episodes.parquet                   one row per episode: source log, its hash, policy, camera, coverage
+  labels/<name>.parquet              labels keyed by (episode_id, obs_index); never inside observations
+  manifest.json                      schema version, sources with hashes, counts, the command
+Images are stored as the log's encoded bytes (PNG for RGB, raw little-endian uint16 millimetres for
+depth), never re-encoded; Parquet compression is off for the PNG columns (it gains nothing).
+Observation k of an episode is o_t of step t = k and o_t+1 of step t = k - 1.
+"""
+
+from __future__ import annotations
+
+import pyarrow as pa
+
+SCHEMA_VERSION = 1
+TRANSITIONS_DIR = "transitions"
+LABELS_DIR = "labels"
+EPISODES_FILE = "episodes.parquet"
+MANIFEST_FILE = "manifest.json"
+
+_f64, _i32, _str, _bin, _bool = pa.float64(), pa.int32(), pa.string(), pa.binary(), pa.bool_()
+
+TRANSITIONS = pa.schema(
+    [
+        ("episode_id", _str),  # first 16 hex digits of the source log's sha256
+        ("step", _i32),
+        ("policy", _str),
+        ("primitive", _str),
+        ("obs_rgb", _bin),  # PNG
+        ("next_rgb", _bin),
+        ("obs_depth", _bin),  # uint16 mm, row-major, little-endian (foxglove 16UC1)
+        ("next_depth", _bin),
+        ("height", _i32),
+        ("width", _i32),
+        ("pick_u", _f64),
+        ("pick_v", _f64),
+        ("place_u", _f64),
+        ("place_v", _f64),
+        ("pick_x", _f64),
+        ("pick_y", _f64),
+        ("pick_z", _f64),
+        ("place_x", _f64),
+        ("place_y", _f64),
+        ("place_z", _f64),
+        ("coverage_before", _f64),
+        ("coverage_after", _f64),
+        ("coverage_before_px", _i32),
+        ("coverage_after_px", _i32),
+        ("true_coverage_before_px", _i32),
+        ("true_coverage_after_px", _i32),
+        ("grasped", _i32),
+        ("sim_seconds", _f64),
+        ("flags", pa.list_(_str)),
+        # Privileged sim state of o_t and o_t+1 (null for a real cell): for labelling only.
+        ("obs_vertices", _bin),  # float64 (n, 3), little-endian
+        ("next_vertices", _bin),
+        ("obs_keypoints_px", pa.list_(_f64)),  # 5 x (u, v) in collect.garment.KEYPOINT_NAMES order
+        ("next_keypoints_px", pa.list_(_f64)),
+        ("obs_keypoints_visible", pa.list_(_bool)),
+        ("next_keypoints_visible", pa.list_(_bool)),
+    ]
+)
+UNCOMPRESSED_COLUMNS = ("obs_rgb", "next_rgb")
+
+EPISODES = pa.schema(
+    [
+        ("episode_id", _str),
+        ("source", _str),  # path of the log as given to build
+        ("source_sha256", _str),
+        ("episode_index", _i32),
+        ("seed", pa.int64()),
+        ("policy", _str),
+        ("transitions", _i32),
+        ("ended", _str),
+        ("coverage_start", _f64),
+        ("coverage_final", _f64),
+        ("coverage_max", _f64),
+        ("camera_K", pa.list_(_f64)),  # 3x3 row-major
+        ("world_from_camera", pa.list_(_f64)),  # 4x4 row-major
+        ("width", _i32),
+        ("height", _i32),
+        ("keypoint_vertex_ids", pa.list_(_i32)),
+    ]
+)
+
+LABEL_KINDS = ("pick", "keypoint", "fold")
+LABEL_SOURCES = ("oracle", "human", "policy")
+LABELS = pa.schema(
+    [
+        ("episode_id", _str),
+        ("obs_index", _i32),  # observation k of the episode
+        ("kind", _str),  # pick | keypoint | fold
+        ("u", _f64),  # pick point, keypoint, or fold pick
+        ("v", _f64),
+        ("u2", _f64),  # fold place (null otherwise)
+        ("v2", _f64),
+        ("keypoint_class", _i32),  # 0 collar, 1 sleeve, 2 base corner (null otherwise)
+        ("keypoint_name", _str),
+        ("visible", _bool),
+        ("source", _str),  # oracle | human | policy
+        ("labeler", _str),
+        ("round", _i32),  # DAgger round (0 = initial demonstrations)
+    ]
+)
+
+
+class DatasetError(ValueError):
+    """A dataset or source that is not what it must be; the message names the file and the problem."""

@@ -1,0 +1,106 @@
+"""Dataset build, info and validate on real logs collected from the sim."""
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from datasets import schema as S
+from datasets.build import build
+from datasets.validate import info, validate
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def digests(d: Path) -> dict:
+    return {str(p.relative_to(d)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.rglob("*.parquet"))}
+
+
+def test_build_is_complete_deterministic_and_incremental(run_dir, tmp_path):
+    logs = sorted((run_dir / "episodes").glob("*.mcap"))
+    once = tmp_path / "once"
+    r = build([run_dir], once, ["test"])
+    assert r["added"] == len(logs) and r["transitions"] == 7
+    t = pq.read_table(once / S.TRANSITIONS_DIR)
+    assert t.num_rows == 7 and t.schema.equals(S.TRANSITIONS, check_metadata=False)
+    assert set(t.column("policy").to_pylist()) == {"rand"}
+    # The images are the log's own PNG bytes, not re-encoded.
+    from collect.log import read_episode
+
+    ep = read_episode(logs[0])
+    eid = hashlib.sha256(logs[0].read_bytes()).hexdigest()[:16]
+    first = pq.read_table(once / S.TRANSITIONS_DIR / f"{eid}.parquet").to_pylist()[0]
+    assert first["obs_rgb"] == ep.steps[0].observation.rgb_png and first["next_depth"] == ep.steps[0].next_observation.depth_u16
+
+    inc = tmp_path / "inc"
+    build([logs[0]], inc, ["test"])
+    before = digests(inc)
+    r = build([run_dir], inc, ["test"])
+    assert r["added"] == len(logs) - 1 and r["already_present"] == 1
+    after = digests(inc)
+    assert {k: v for k, v in after.items() if k in before and k.startswith("transitions")} == {k: v for k, v in before.items() if k.startswith("transitions")}
+    assert after == digests(once)  # same logs, same bytes, however they were added
+    assert validate(inc) == []
+    assert info(inc)["counts"] == {"episodes": 3, "transitions": 7, "labels": 0}
+
+
+def test_partial_logs_are_skipped_or_refused(run_dir, tmp_path):
+    src = tmp_path / "src"
+    shutil.copytree(run_dir / "episodes", src)
+    data = (src / "episode-000000.mcap").read_bytes()
+    (src / "episode-000009.mcap.part").write_bytes(data[: len(data) // 2])
+    r = build([src], tmp_path / "ds", ["test"])
+    assert r["skipped_partial"] == 1 and r["episodes"] == 3
+    with pytest.raises(S.DatasetError, match=r"crashed \(partial\) logs: .*episode-000009.mcap.part"):
+        build([src], tmp_path / "strict", ["test"], strict=True)
+    assert not (tmp_path / "strict").exists()
+
+
+def test_a_corrupt_log_fails_the_build_and_keeps_the_good_dataset(run_dir, tmp_path):
+    ds = tmp_path / "ds"
+    build([run_dir], ds, ["test"])
+    good = digests(ds)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 100)
+    with pytest.raises(S.DatasetError, match="bad.mcap"):
+        build([bad], ds, ["test"])
+    assert digests(ds) == good and validate(ds) == []
+    assert not list(tmp_path.glob(".ds.building-*"))
+
+
+def test_validate_reports_each_problem_with_its_file(run_dir, tmp_path):
+    ds = tmp_path / "ds"
+    build([run_dir], ds, ["test"])
+    manifest = json.loads((ds / S.MANIFEST_FILE).read_text())
+    eid = manifest["sources"][0]["episode_id"]
+    import pyarrow as pa
+
+    labels = pa.Table.from_pylist(
+        [
+            {"episode_id": eid, "obs_index": 0, "kind": "pick", "u": 700.0, "v": 10.0, "source": "human", "labeler": "x", "round": 0},
+            {"episode_id": eid, "obs_index": 99, "kind": "pick", "u": 10.0, "v": 10.0, "source": "human", "labeler": "x", "round": 0},
+        ],
+        schema=S.LABELS,
+    )
+    pq.write_table(labels, ds / S.LABELS_DIR / "bad.parquet")
+    problems = validate(ds)
+    assert any("bad.parquet: row 0 label point (700.0, 10.0) lies outside the 640x360 image" in p for p in problems)
+    assert any("bad.parquet: row 1 points at observation 99" in p for p in problems)
+    assert any("counts 0 labels, the tables hold 2" in p for p in problems)
+    r = subprocess.run([sys.executable, "-m", "datasets", "validate", str(ds)], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 1 and "problem(s)" in r.stderr
+
+
+def test_a_dataset_of_another_schema_version_is_refused(run_dir, tmp_path):
+    ds = tmp_path / "ds"
+    build([run_dir], ds, ["test"])
+    m = json.loads((ds / S.MANIFEST_FILE).read_text())
+    m["schema_version"] = 0
+    (ds / S.MANIFEST_FILE).write_text(json.dumps(m))
+    with pytest.raises(S.DatasetError, match="built with dataset schema version 0; this foldcell reads version 1"):
+        build([run_dir], ds, ["test"])
