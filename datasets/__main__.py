@@ -22,7 +22,26 @@ def main(argv: list[str] | None = None) -> int:
         p = sub.add_parser(name, help=text)
         p.add_argument("dir", type=Path)
         p.add_argument("--json", action="store_true")
-    args = parser.parse_args(argv)
+    lab = sub.add_parser("label", help="label every unlabelled observation (oracle: from the privileged sim state)")
+    lab.add_argument("dir", type=Path)
+    lab.add_argument("--labeler", choices=["oracle"], required=True)
+    lab.add_argument("--round", type=int, default=0)
+    dag = sub.add_parser("dagger", help="one DAgger round (--parent/--round/--policy/--n) or a whole recipe (--recipe)")
+    dag.add_argument("--out", type=Path, required=True, help="the new dataset version (a recipe writes OUT-r0, OUT-r1, ...)")
+    dag.add_argument("--recipe", default=None, help="conf/dagger/<name>.yaml or a path, e.g. lp0ap1")
+    dag.add_argument("--parent", type=Path, default=None, help="the dataset version this round adds to")
+    dag.add_argument("--round", type=int, default=None)
+    dag.add_argument("--policy", default=None, help="policy to roll out (conf/policy/*.yaml)")
+    dag.add_argument("--ckpt", default=None, help="its checkpoint, for a learned policy")
+    dag.add_argument("--n", type=int, default=None, help="on-policy transitions to collect")
+    dag.add_argument("--labeler", default="oracle")
+    dag.add_argument("--seed", type=int, default=None)
+    dag.add_argument("--workers", type=int, default=1)
+    dag.add_argument("--runs", type=Path, default=Path("runs/dagger"), help="where the rollouts' episode logs go")
+    args, extra = parser.parse_known_args(argv)
+    args.overrides = [e for e in extra if "=" in e and not e.startswith("-")]  # Hydra key=value for dagger rollouts
+    if len(args.overrides) != len(extra) or (extra and args.command != "dagger"):
+        parser.error(f"unrecognized arguments: {' '.join(e for e in extra if e not in args.overrides) or ' '.join(extra)}")
     try:
         if args.command == "build":
             from datasets.build import build
@@ -44,7 +63,35 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"  {p}", file=sys.stderr)
                 return 1
             print(f"{args.dir}: valid")
+        elif args.command == "label":
+            from datasets.labels import label_with_oracle
+
+            r = label_with_oracle(args.dir, round_=args.round, labeler=args.labeler)
+            print(f"{args.dir}: {r['labels']} labels on {r['observations']} observations ({r['skipped_no_privileged_state']} without privileged state) -> {r['file']}")
+        elif args.command == "dagger":
+            from datasets import dagger
+
+            if args.recipe:
+                recipe = dagger.load_recipe(args.recipe)
+                print(f"recipe {args.recipe}: {dagger.describe(recipe)}")
+                for r in dagger.run_recipe(recipe, args.out, runs=args.runs, workers=args.workers):
+                    print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions, +{r['labels']} labels")
+            else:
+                missing = [f"--{k}" for k in ("round", "policy", "n") if getattr(args, k) is None]
+                if missing:
+                    parser.error(f"dagger: {', '.join(missing)} required for one round (or give --recipe)")
+                if args.n <= 0:
+                    parser.error(f"--n={args.n}: expected a positive number of transitions")
+                r = dagger.dagger_round(args.parent, args.out, args.round, args.policy, args.n, args.labeler, args.seed, args.runs, args.ckpt, args.overrides, args.workers)
+                print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions in {r['episodes']} episodes, +{r['labels']} labels")
     except DatasetError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    except Exception as err:  # a collection error inside a DAgger round, with its own message
+        from collect.collector import CollectError
+
+        if not isinstance(err, CollectError):
+            raise
         print(f"error: {err}", file=sys.stderr)
         return 1
     return 0

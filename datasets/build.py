@@ -8,6 +8,7 @@ dataset where a good one was.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -144,7 +145,7 @@ def episode_tables(path: Path, digest: str) -> tuple[pa.Table, dict]:
         "source_sha256": digest,
         "episode_index": int(ep.metadata.get("episode_index", -1)),
         "seed": int(ep.metadata.get("seed", -1)),
-        "policy": ep.metadata.get("policy_name", ""),
+        "policy": ep.metadata.get("policy_name") or (ep.steps[0].action.get("policy", "") if ep.steps else ""),
         "transitions": len(ep.steps),
         "ended": ep.summary.get("ended", ""),
         "coverage_start": cov[0] if cov else None,
@@ -155,6 +156,7 @@ def episode_tables(path: Path, digest: str) -> tuple[pa.Table, dict]:
         "width": None if cam is None else cam.width,
         "height": None if cam is None else cam.height,
         "keypoint_vertex_ids": None if first_sim is None else [int(i) for i in first_sim["keypoints"]["vertex_ids"]],
+        "cell": ep.metadata.get("cell", ""),
     }
     return table, episode
 
@@ -175,23 +177,10 @@ def build(sources: list[Path], out: Path, command: list[str], strict: bool = Fal
         "rounds": [],
     }
     known = {s["sha256"] for s in manifest["sources"]}
-    tmp = out.with_name(f".{out.name}.building-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    (tmp / S.TRANSITIONS_DIR).mkdir(parents=True)
-    (tmp / S.LABELS_DIR).mkdir()
-    try:
-        if out.exists():  # keep what is there: hard links, never modified in place
-            for f in out.rglob("*"):
-                if f.is_file() and f.name not in (S.EPISODES_FILE, S.MANIFEST_FILE):
-                    dest = tmp / f.relative_to(out)
-                    dest.parent.mkdir(parents=True, exist_ok=True)
-                    os.link(f, dest)
+    with staged(out) as tmp:
         episodes = pq.read_table(out / S.EPISODES_FILE).to_pylist() if (out / S.EPISODES_FILE).exists() else []
         added, skipped_dupes = 0, 0
-        digests = {}
-        for path in tqdm(complete, desc="hash", unit="log", leave=False):
-            digests[path] = sha256(path)
+        digests = {path: sha256(path) for path in tqdm(complete, desc="hash", unit="log", leave=False)}
         new = []
         for path in complete:
             if digests[path] in known or digests[path] in {d for _, d in new}:
@@ -209,17 +198,46 @@ def build(sources: list[Path], out: Path, command: list[str], strict: bool = Fal
             added += 1
         episodes.sort(key=lambda e: e["episode_id"])
         manifest["sources"].sort(key=lambda s: s["episode_id"])
+        (tmp / S.EPISODES_FILE).unlink(missing_ok=True)  # a link to the old version: replace, never modify
         pq.write_table(pa.Table.from_pylist(episodes, schema=S.EPISODES), tmp / S.EPISODES_FILE)
         manifest["counts"]["episodes"] = len(episodes)
         manifest["counts"]["transitions"] = int(sum(e["transitions"] for e in episodes))
-        manifest["counts"]["labels"] = count_labels(tmp)
         manifest["commands"].append(command)
-        (tmp / S.MANIFEST_FILE).write_text(json.dumps(manifest, indent=1, sort_keys=True))
+        write_manifest(tmp, manifest)
+    return {"added": added, "already_present": skipped_dupes, "skipped_partial": len(partial), **manifest["counts"]}
+
+
+@contextlib.contextmanager
+def staged(out: Path, source: Path | None = None):
+    """A temporary sibling of `out` holding hard links to the files of `source` (default `out`);
+    swapped into place as `out` when the block succeeds, deleted when it fails. Files are only
+    ever added or replaced in it, never modified, so the links never alter the original."""
+    source = out if source is None else source
+    tmp = out.with_name(f".{out.name}.building-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    (tmp / S.TRANSITIONS_DIR).mkdir(parents=True)
+    (tmp / S.LABELS_DIR).mkdir()
+    try:
+        if source.exists():
+            for f in source.rglob("*"):
+                if f.is_file():
+                    dest = tmp / f.relative_to(source)
+                    dest.parent.mkdir(parents=True, exist_ok=True)
+                    os.link(f, dest)
+        yield tmp
         swap_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return {"added": added, "already_present": skipped_dupes, "skipped_partial": len(partial), **manifest["counts"]}
+
+
+def write_manifest(root: Path, manifest: dict) -> None:
+    """Recount the labels and (re)write the manifest as a new file (the old one may be a link)."""
+    manifest["counts"]["labels"] = count_labels(root)
+    path = root / S.MANIFEST_FILE
+    path.unlink(missing_ok=True)
+    path.write_text(json.dumps(manifest, indent=1, sort_keys=True))
 
 
 def count_labels(root: Path) -> int:

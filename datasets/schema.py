@@ -82,6 +82,7 @@ EPISODES = pa.schema(
         ("width", _i32),
         ("height", _i32),
         ("keypoint_vertex_ids", pa.list_(_i32)),
+        ("cell", _str),  # the cell's config (JSON) as logged: rebuilds the garment for labelling
     ]
 )
 

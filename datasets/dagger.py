@@ -1,0 +1,152 @@
+"""DAgger rounds: roll a policy out on the cell, label the states it visited, write a new version.
+
+A round never modifies its parent dataset: round k is a new dataset directory holding the parent's
+files (hard links) plus the round's episodes and labels, and its manifest records which rounds,
+runs and parent it aggregates. `run_recipe` strings the demonstrations and the rounds of a recipe
+config (`conf/dagger/*.yaml`) together; a recipe's `train` step (a Hydra `_target_`, from the
+`train` stage) makes the checkpoint each round's policy runs with.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+from datasets import schema as S
+from datasets.build import build, load_manifest, staged, write_manifest
+from datasets.labels import label_with_oracle
+
+LABELERS = ("oracle",)
+
+
+def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None, episode_length: int):
+    from omegaconf import OmegaConf
+
+    from collect.collector import RunSpec
+    from collect.config import compose
+
+    cfg = compose([f"policy={policy}", *overrides])
+    policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
+    if ckpt is not None:
+        if "ckpt" not in policy_cfg:
+            raise S.DatasetError(f"policy {policy!r} takes no checkpoint")
+        policy_cfg["ckpt"] = str(ckpt)
+    return RunSpec(
+        policy=policy_cfg,
+        cell=OmegaConf.to_container(cfg.cell, resolve=True),
+        primitives=OmegaConf.to_container(cfg.primitives, resolve=True),
+        n=n,
+        seed=seed,
+        episode_length=episode_length,
+        stop_at_flat=True,
+    )
+
+
+def dagger_round(
+    parent: Path | None,
+    out: Path,
+    round_: int,
+    policy: str,
+    n: int,
+    labeler: str = "oracle",
+    seed: int | None = None,
+    runs: Path = Path("runs/dagger"),
+    ckpt: str | None = None,
+    overrides: list[str] | None = None,
+    workers: int = 1,
+    episode_length: int = 100,
+) -> dict:
+    """One round end to end: collect `n` on-policy transitions, build, label, write version `out`."""
+    from collect.collector import collect
+
+    out, runs = Path(out), Path(runs)
+    if labeler not in LABELERS:
+        raise S.DatasetError(f"--labeler={labeler!r}: expected one of {LABELERS} (human labels arrive through datasets.labels.add_labels)")
+    if out.exists():
+        raise S.DatasetError(f"{out}: exists; a DAgger round writes a new dataset version, never over another")
+    parent_manifest = None
+    if parent is not None:
+        parent_manifest = load_manifest(Path(parent))
+        if parent_manifest is None:
+            raise S.DatasetError(f"{parent}: not a dataset (no {S.MANIFEST_FILE})")
+        if any(r["round"] == round_ for r in parent_manifest.get("rounds", [])):
+            raise S.DatasetError(f"{parent}: already holds round {round_}")
+    seed = round_ if seed is None else seed
+    run_dir = runs / f"{out.name}-round{round_}"
+    spec = _spec(policy, n, seed, list(overrides or []), ckpt, episode_length)
+    figures = collect(spec, run_dir, workers=workers, label=f"dagger round {round_}")
+    with staged(out, source=Path(parent) if parent is not None else out) as tmp:
+        before = {s["episode_id"] for s in (parent_manifest or {}).get("sources", [])}
+        build([run_dir], tmp, ["dagger", str(round_)])
+        manifest = load_manifest(tmp)
+        new_ids = sorted({s["episode_id"] for s in manifest["sources"]} - before)
+        labels = label_with_oracle(tmp, round_=round_, labeler=labeler, episode_ids=new_ids)
+        manifest = load_manifest(tmp)
+        manifest.setdefault("rounds", []).append(
+            {
+                "round": round_,
+                "policy": spec.policy,
+                "labeler": labeler,
+                "run": str(run_dir),
+                "episodes": new_ids,
+                "transitions": figures["transitions"],
+                "labels": labels["labels"],
+                "parent": None if parent is None else str(parent),
+                "parent_manifest_sha256": None
+                if parent is None
+                else hashlib.sha256((Path(parent) / S.MANIFEST_FILE).read_bytes()).hexdigest(),
+            }
+        )
+        manifest["aggregates_rounds"] = sorted(r["round"] for r in manifest["rounds"])
+        write_manifest(tmp, manifest)
+    return {"out": str(out), "round": round_, "episodes": len(new_ids), "transitions": figures["transitions"], "labels": labels["labels"]}
+
+
+def load_recipe(name_or_path: str) -> dict:
+    from omegaconf import OmegaConf
+
+    path = Path(name_or_path)
+    if not path.exists():
+        path = Path(__file__).resolve().parents[1] / "conf" / "dagger" / f"{name_or_path}.yaml"
+    if not path.exists():
+        raise S.DatasetError(f"recipe {name_or_path!r}: no such file or conf/dagger/{name_or_path}.yaml")
+    recipe = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    for key in ("demonstrations", "rounds"):
+        if key not in recipe:
+            raise S.DatasetError(f"{path}: missing '{key}'")
+    return recipe
+
+
+def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), workers: int = 1, train_fn=None) -> list[dict]:
+    """Demonstrations (round 0) then each round, as dataset versions `out-r0`, `out-r1`, ...
+
+    `train_fn(dataset_dir) -> checkpoint path` (the recipe's `train` target) runs between rounds;
+    without it each round runs its policy as configured (a fixed stand-in learner)."""
+    from hydra.utils import instantiate
+
+    out = Path(out)
+    results = []
+    demo = recipe["demonstrations"]
+    version = out.with_name(f"{out.name}-r0")
+    results.append(dagger_round(None, version, 0, demo["policy"], int(demo["n"]), demo.get("labeler", "oracle"), runs=runs, workers=workers,
+                                overrides=demo.get("overrides", [])))
+    if train_fn is None and recipe.get("train"):
+        train_fn = instantiate(recipe["train"], _partial_=True)
+    for k, rd in enumerate(recipe["rounds"], start=1):
+        ckpt = train_fn(version) if train_fn is not None else None
+        nxt = out.with_name(f"{out.name}-r{k}")
+        results.append(dagger_round(version, nxt, k, rd["policy"], int(rd["n"]), rd.get("labeler", "oracle"), runs=runs, ckpt=ckpt,
+                                    workers=workers, overrides=rd.get("overrides", [])))
+        version = nxt
+    return results
+
+
+def recipe_totals(recipe: dict) -> dict[str, Any]:
+    n = [int(recipe["demonstrations"]["n"])] + [int(r["n"]) for r in recipe["rounds"]]
+    return {"demonstrations": n[0], "rounds": len(n) - 1, "samples": sum(n)}
+
+
+def describe(recipe: dict) -> str:
+    return json.dumps(recipe_totals(recipe))

@@ -1,0 +1,151 @@
+"""Labels beside the observations: pick points, keypoints, fold pick/place pairs.
+
+Every label row names its observation (episode_id, obs_index), its source (`oracle`, `human`,
+`policy`), its labeller and its DAgger round. `add_labels` is the one way in — the oracle
+labeller below and a human labelling tool both go through it: it validates the rows against the
+dataset and writes them as a new file of `labels/`, atomically with the manifest.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
+from datasets import schema as S
+from datasets.build import load_manifest, staged, write_manifest
+
+
+def _observation_index(out: Path) -> dict[str, tuple[int, int, int]]:
+    """episode_id -> (observations in it, width, height)."""
+    eps = pq.read_table(out / S.EPISODES_FILE, columns=["episode_id", "transitions", "width", "height"]).to_pylist()
+    return {e["episode_id"]: (e["transitions"] + 1, e["width"], e["height"]) for e in eps}
+
+
+def check_rows(out: Path, rows: list[dict]) -> pa.Table:
+    """The rows as a LABELS table, or a DatasetError naming the first bad row and field."""
+    index = _observation_index(out)
+    for i, r in enumerate(rows):
+        where = f"label {i} ({r.get('episode_id')}, obs {r.get('obs_index')})"
+        if r.get("kind") not in S.LABEL_KINDS:
+            raise S.DatasetError(f"{where}: kind={r.get('kind')!r}; expected one of {S.LABEL_KINDS}")
+        if r.get("source") not in S.LABEL_SOURCES:
+            raise S.DatasetError(f"{where}: source={r.get('source')!r}; expected one of {S.LABEL_SOURCES}")
+        if r.get("episode_id") not in index or not 0 <= int(r.get("obs_index", -1)) < index[r["episode_id"]][0]:
+            raise S.DatasetError(f"{where}: no such observation in {out}")
+        _, w, h = index[r["episode_id"]]
+        points = [("u", "v")] + ([("u2", "v2")] if r["kind"] == "fold" else [])
+        for a, b in points:
+            u, v = r.get(a), r.get(b)
+            if u is None or v is None or not (np.isfinite(u) and np.isfinite(v)) or not (0 <= u <= w - 1 and 0 <= v <= h - 1):
+                raise S.DatasetError(f"{where}: point {a},{b}=({u}, {v}) outside the {w}x{h} image; expected u in [0, {w - 1}], v in [0, {h - 1}]")
+        if r["kind"] == "keypoint" and r.get("keypoint_name") not in KEYPOINT_CLASSES:
+            raise S.DatasetError(f"{where}: keypoint_name={r.get('keypoint_name')!r}; expected one of {list(KEYPOINT_NAMES)}")
+    return pa.Table.from_pylist(rows, schema=S.LABELS)
+
+
+def add_labels(out: Path, rows: list[dict], name: str) -> Path:
+    """Validate and add label rows as `labels/<name>-<content hash>.parquet`; returns that path."""
+    out = Path(out)
+    manifest = load_manifest(out)
+    if manifest is None:
+        raise S.DatasetError(f"{out}: not a dataset (no {S.MANIFEST_FILE})")
+    table = check_rows(out, rows)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    data = sink.getvalue().to_pybytes()
+    fname = f"{name}-{hashlib.sha256(data).hexdigest()[:12]}.parquet"
+    with staged(out) as tmp:
+        (tmp / S.LABELS_DIR / fname).write_bytes(data)
+        write_manifest(tmp, manifest)
+    return out / S.LABELS_DIR / fname
+
+
+def labelled(out: Path, source: str, labeler: str) -> set[tuple[str, int]]:
+    """Observations that already carry labels of this source and labeller."""
+    done = set()
+    for f in sorted((Path(out) / S.LABELS_DIR).glob("*.parquet")):
+        for r in pq.read_table(f, columns=["episode_id", "obs_index", "source", "labeler"]).to_pylist():
+            if r["source"] == source and r["labeler"] == labeler:
+                done.add((r["episode_id"], r["obs_index"]))
+    return done
+
+
+def iter_observations(out: Path, episode_ids: Iterable[str] | None = None):
+    """(episode row, obs_index, rgb PNG, depth bytes, vertices bytes, keypoint px, keypoint visible)."""
+    out = Path(out)
+    wanted = None if episode_ids is None else set(episode_ids)
+    for e in pq.read_table(out / S.EPISODES_FILE).to_pylist():
+        if wanted is not None and e["episode_id"] not in wanted:
+            continue
+        t = pq.read_table(out / S.TRANSITIONS_DIR / f"{e['episode_id']}.parquet").to_pylist()
+        for row in t:
+            yield e, row["step"], row["obs_rgb"], row["obs_depth"], row["obs_vertices"], row["obs_keypoints_px"], row["obs_keypoints_visible"]
+        if t:
+            last = t[-1]
+            yield e, last["step"] + 1, last["next_rgb"], last["next_depth"], last["next_vertices"], last["next_keypoints_px"], last["next_keypoints_visible"]
+
+
+def keypoint_rows(episode_id: str, k: int, kp_px, kp_visible, round_: int, labeler: str) -> list[dict]:
+    """Keypoint labels from the mesh's keypoint vertices, visible ones only."""
+    rows = []
+    for j, name in enumerate(KEYPOINT_NAMES):
+        u, v = kp_px[2 * j], kp_px[2 * j + 1]
+        if kp_visible[j]:
+            rows.append(
+                {"episode_id": episode_id, "obs_index": k, "kind": "keypoint", "u": u, "v": v, "keypoint_class": KEYPOINT_CLASSES[name],
+                 "keypoint_name": name, "visible": True, "source": "oracle", "labeler": labeler, "round": round_}
+            )
+    return rows
+
+
+def label_with_oracle(out: Path, round_: int = 0, labeler: str = "oracle", episode_ids=None) -> dict:
+    """Label every observation not yet labelled by this labeller: ORACLE's pick point from the
+    privileged state, and the visible keypoints. (Fold pairs come from folding demonstrations.)"""
+    from collect.camera import CameraInfo
+    from collect.cell import Observation
+    from collect.log import decode_depth, decode_png
+    from collect.oracle import OraclePolicy
+    from collect.sim import SimCell, SimState
+
+    out = Path(out)
+    done = labelled(out, "oracle", labeler)
+    rows: list[dict] = []
+    oracles: dict[str, OraclePolicy] = {}
+    skipped = 0
+    todo = [o for o in iter_observations(out, episode_ids) if (o[0]["episode_id"], o[1]) not in done]
+    for e, k, png, depth_raw, verts_raw, kp_px, kp_vis in tqdm(todo, desc="label oracle", unit="obs"):
+        if verts_raw is None:
+            skipped += 1  # a real-cell observation: no privileged state to label from
+            continue
+        cell_cfg = e["cell"]
+        if cell_cfg not in oracles:
+            cfg = json.loads(cell_cfg) if cell_cfg else {}
+            cfg.pop("_target_", None), cfg.pop("_convert_", None)
+            cell = SimCell(cfg)  # rebuilds the logged garment: the template the oracle needs
+            oracles[cell_cfg] = OraclePolicy.for_cell(cell)
+            cell.close()
+        oracle = oracles[cell_cfg]
+        cam = CameraInfo(e["width"], e["height"], np.array(e["camera_K"]).reshape(3, 3), np.array(e["world_from_camera"]).reshape(4, 4))
+        obs = Observation(
+            rgb=decode_png(png), depth=decode_depth(depth_raw, e["height"], e["width"]), camera=cam,
+            tool_position=np.zeros(3), tool_quaternion=np.array([0.0, 1.0, 0.0, 0.0]), gripper_closed=False, time=0.0,
+        )
+        vertices = np.frombuffer(verts_raw, "<f8").reshape(-1, 3)
+        ids = dict(zip(KEYPOINT_NAMES, e["keypoint_vertex_ids"]))
+        state = SimState(vertices, ids, np.array(kp_px).reshape(5, 2), np.array(kp_vis, bool), 0)
+        oracle.reset(np.random.default_rng([round_, k]))
+        action = oracle.act(obs, state)
+        base = {"episode_id": e["episode_id"], "obs_index": k, "source": "oracle", "labeler": labeler, "round": round_, "visible": True}
+        if action.pick_px is not None:
+            rows.append({**base, "kind": "pick", "u": float(action.pick_px[0]), "v": float(action.pick_px[1])})
+        rows += keypoint_rows(e["episode_id"], k, kp_px, kp_vis, round_, labeler)
+    path = add_labels(out, rows, f"oracle-r{round_}") if rows else None
+    return {"observations": len(todo) - skipped, "labels": len(rows), "skipped_no_privileged_state": skipped, "file": str(path) if path else None}

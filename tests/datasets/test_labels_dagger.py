@@ -1,0 +1,82 @@
+"""Labels and DAgger rounds on real data from the sim."""
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from collect import perception
+from collect.log import decode_png
+from datasets import schema as S
+from datasets.build import build
+from datasets.dagger import dagger_round, load_recipe, recipe_totals
+from datasets.labels import add_labels, label_with_oracle
+from datasets.validate import validate
+
+
+@pytest.fixture
+def dataset(run_dir, tmp_path):
+    out = tmp_path / "ds"
+    build([run_dir], out, ["test"])
+    return out
+
+
+def test_oracle_labels_every_observation_once_with_visible_keypoints_only(dataset):
+    r = label_with_oracle(dataset)
+    assert r["observations"] == 7 + 3  # o_0 .. o_T of each of the 3 episodes
+    labels = pq.read_table(dataset / S.LABELS_DIR).to_pylist()
+    picks = [l for l in labels if l["kind"] == "pick"]
+    assert len(picks) >= 8 and all(l["source"] == "oracle" and l["round"] == 0 for l in labels)
+    # A pick label lies on the garment in its own observation.
+    t = {(row["episode_id"], row["step"]): row for f in (dataset / S.TRANSITIONS_DIR).glob("*.parquet") for row in pq.read_table(f).to_pylist()}
+    for l in picks:
+        row = t.get((l["episode_id"], l["obs_index"]))
+        if row is None:
+            continue  # the final observation of an episode
+        mask = perception.garment_mask(decode_png(row["obs_rgb"]))
+        near = mask[max(0, int(l["v"]) - 6) : int(l["v"]) + 7, max(0, int(l["u"]) - 6) : int(l["u"]) + 7]
+        assert near.any()
+    kps = [l for l in labels if l["kind"] == "keypoint"]
+    for l in kps:
+        row = t.get((l["episode_id"], l["obs_index"]))
+        if row is not None:
+            assert row["obs_keypoints_visible"][["collar", "left_sleeve", "right_sleeve", "left_base", "right_base"].index(l["keypoint_name"])]
+    assert label_with_oracle(dataset)["labels"] == 0  # nothing left unlabelled
+    assert validate(dataset) == []
+
+
+def test_human_labels_go_through_the_same_api_and_bad_ones_are_refused(dataset):
+    eid = json.loads((dataset / S.MANIFEST_FILE).read_text())["sources"][0]["episode_id"]
+    row = {"episode_id": eid, "obs_index": 1, "kind": "fold", "u": 100.0, "v": 120.0, "u2": 300.0, "v2": 200.0, "source": "human", "labeler": "alice", "round": 0}
+    path = add_labels(dataset, [row], "human-alice")
+    assert path.exists() and json.loads((dataset / S.MANIFEST_FILE).read_text())["counts"]["labels"] == 1
+    with pytest.raises(S.DatasetError, match=r"point u2,v2=\(900.0, 200.0\) outside the 640x360 image"):
+        add_labels(dataset, [{**row, "u2": 900.0}], "human-alice")
+    with pytest.raises(S.DatasetError, match="no such observation"):
+        add_labels(dataset, [{**row, "obs_index": 50}], "human-alice")
+    assert json.loads((dataset / S.MANIFEST_FILE).read_text())["counts"]["labels"] == 1  # nothing half-written
+    assert validate(dataset) == []
+
+
+def test_a_dagger_round_writes_a_new_version_that_aggregates_its_parent(dataset, tmp_path):
+    label_with_oracle(dataset)
+    parent_files = sorted(p.name for p in dataset.rglob("*") if p.is_file())
+    out = tmp_path / "ds-r1"
+    r = dagger_round(dataset, out, 1, "aep", 3, runs=tmp_path / "runs", overrides=["primitives.crumple_drops=2"])
+    assert r["transitions"] == 3 and r["labels"] > 0
+    m = json.loads((out / S.MANIFEST_FILE).read_text())
+    assert m["counts"]["transitions"] == 10 and m["aggregates_rounds"] == [1]
+    assert m["rounds"][0]["parent"] == str(dataset) and m["rounds"][0]["policy"]["_target_"].endswith("EdgePullPolicy.for_cell")
+    rounds = {l["round"] for l in pq.read_table(out / S.LABELS_DIR).to_pylist()}
+    assert rounds == {0, 1}
+    assert sorted(p.name for p in dataset.rglob("*") if p.is_file()) == parent_files  # the parent is untouched
+    assert validate(out) == []
+    with pytest.raises(S.DatasetError, match="exists; a DAgger round writes a new dataset version"):
+        dagger_round(dataset, out, 1, "aep", 3, runs=tmp_path / "runs")
+
+
+def test_the_papers_lp0ap1_recipe_is_one_config():
+    recipe = load_recipe("lp0ap1")
+    assert recipe_totals(recipe) == {"demonstrations": 108, "rounds": 3, "samples": 524}
+    assert np.all([r["labeler"] == "oracle" for r in recipe["rounds"]])
