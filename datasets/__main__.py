@@ -1,4 +1,4 @@
-"""`python -m datasets build|info|validate ...`."""
+"""`python -m datasets build|info|validate|export ...`."""
 
 from __future__ import annotations
 
@@ -38,6 +38,12 @@ def main(argv: list[str] | None = None) -> int:
     dag.add_argument("--seed", type=int, default=None)
     dag.add_argument("--workers", type=int, default=1)
     dag.add_argument("--runs", type=Path, default=Path("runs/dagger"), help="where the rollouts' episode logs go")
+    exp = sub.add_parser("export", help="write a dataset in another format (LeRobot v3.0) into a new directory")
+    exp.add_argument("dir", type=Path)
+    exp.add_argument("--format", choices=["lerobot"], required=True)
+    exp.add_argument("--out", type=Path, required=True, help="a new or empty directory")
+    exp.add_argument("--fps", type=int, default=1, help="nominal frames (actions) per second for the timestamps (default 1)")
+    exp.add_argument("--depth", action="store_true", help="add observation.images.depth (uint16 mm)")
     args, extra = parser.parse_known_args(argv)
     args.overrides = [e for e in extra if "=" in e and not e.startswith("-")]  # Hydra key=value for dagger rollouts
     if len(args.overrides) != len(extra) or (extra and args.command != "dagger"):
@@ -63,6 +69,11 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"  {p}", file=sys.stderr)
                 return 1
             print(f"{args.dir}: valid")
+        elif args.command == "export":
+            from datasets.export_lerobot import export_lerobot
+
+            r = export_lerobot(args.dir, args.out, fps=args.fps, depth=args.depth)
+            print(f"{args.out}: LeRobot v3.0 dataset, {r['episodes']} episodes, {r['frames']} frames, {r['tasks']} task(s), {r['data_files']} data file(s)")
         elif args.command == "label":
             from datasets.labels import label_with_oracle
 
