@@ -1,0 +1,91 @@
+"""LightningModules: the paper's losses and metrics around the pure models of `train.models`."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import lightning as L
+import torch
+from torch import nn
+
+from train.models import CoverageCRL, HeatmapFCN, SiameseIDYN
+
+
+def heatmap_peaks(maps: torch.Tensor) -> torch.Tensor:
+    """(B, C, H, W) -> (B, C, 2) pixel (u, v) of each channel's maximum."""
+    b, c, h, w = maps.shape
+    idx = maps.flatten(2).argmax(2)
+    return torch.stack([idx % w, idx // w], dim=2).float()
+
+
+class _Base(L.LightningModule):
+    def __init__(self, model: nn.Module, optimizer: Callable[..., torch.optim.Optimizer]):
+        super().__init__()
+        self.model = model
+        self.optimizer_factory = optimizer
+
+    def configure_optimizers(self):
+        return self.optimizer_factory(self.parameters())
+
+    def training_step(self, batch, _):
+        loss, _ = self.loss_and_metrics(batch)
+        self.log("train_loss", loss, prog_bar=True, batch_size=self.batch_size(batch))
+        return loss
+
+    def validation_step(self, batch, _):
+        loss, metrics = self.loss_and_metrics(batch)
+        n = self.batch_size(batch)
+        self.log("val_loss", loss, prog_bar=True, batch_size=n)
+        for k, v in metrics.items():
+            self.log(f"val_{k}", v, batch_size=n)
+
+    def batch_size(self, batch) -> int:
+        return len(next(iter(batch.values())))
+
+
+class HeatmapModule(_Base):
+    """LP0AP1 / KP / LP0LP1: BCE on Gaussian heatmap targets; metric: pixel error of the peaks."""
+
+    def __init__(self, model: HeatmapFCN, optimizer):
+        super().__init__(model, optimizer)
+        self.save_hyperparameters(ignore=["model", "optimizer"])
+
+    def loss_and_metrics(self, batch) -> tuple[torch.Tensor, dict[str, Any]]:
+        logits = self.model(batch["image"])
+        target = batch["heatmap"]
+        loss = nn.functional.binary_cross_entropy_with_logits(logits, target)
+        has = target.flatten(2).amax(2) > 0.5  # channels with a label
+        err = (heatmap_peaks(logits) - heatmap_peaks(target)).norm(dim=2)
+        px = err[has].mean() if has.any() else torch.tensor(float("nan"))
+        return loss, {"pixel_error": px}
+
+
+class IDYNModule(_Base):
+    """IDYN: regression of the normalised (pick, place); metric: mean l2 pixel error in the crop."""
+
+    def __init__(self, model: SiameseIDYN, optimizer, crop_px: int = 360):
+        super().__init__(model, optimizer)
+        self.crop_px = crop_px
+        self.save_hyperparameters(ignore=["model", "optimizer"])
+
+    def loss_and_metrics(self, batch):
+        pick, place = self.model(batch["obs"], batch["next"])
+        pred = torch.cat([pick, place], dim=1)
+        target = batch["action"]
+        loss = nn.functional.mse_loss(pred, target)
+        err = (pred - target).view(-1, 2, 2).norm(dim=2) * self.crop_px
+        return loss, {"pixel_error": err.mean()}
+
+
+class CRLModule(_Base):
+    """CRL: regression of the coverage change in [-1, 1]."""
+
+    def __init__(self, model: CoverageCRL, optimizer):
+        super().__init__(model, optimizer)
+        self.save_hyperparameters(ignore=["model", "optimizer"])
+
+    def loss_and_metrics(self, batch):
+        pred = self.model(batch["obs"], batch["action"])
+        target = batch["delta"].view(-1)
+        loss = nn.functional.mse_loss(pred, target)
+        return loss, {"abs_error": (pred - target).abs().mean()}

@@ -1,0 +1,95 @@
+"""One training run from a composed config: data split, model, Lightning trainer, outputs.
+
+Outputs in the run directory: `config.yaml` (resolved), `logs/` (CSV metrics), `checkpoints/best.ckpt`
+(lowest validation loss; carries the model name and network config for `train.policies`), and
+`metrics.json`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import lightning as L
+import torch
+from hydra.utils import instantiate
+from lightning.pytorch.callbacks import ModelCheckpoint
+from omegaconf import DictConfig, OmegaConf
+from torch.utils.data import DataLoader, Subset
+
+from datasets.schema import MANIFEST_FILE, DatasetError
+from datasets.torch_data import worker_init_fn
+
+
+class TrainError(ValueError):
+    """A run that cannot start: the message names the setting and what was expected."""
+
+
+def _held_out(episode_id: str, fraction: float) -> bool:
+    """Whole episodes to validation, by a hash of their id: stable as a dataset grows."""
+    return int(hashlib.sha256(episode_id.encode()).hexdigest()[:8], 16) / 0xFFFFFFFF < fraction
+
+
+def split(train_full, val_full, fraction: float, max_samples: int | None):
+    keys = [train_full.key(i) for i in range(len(train_full))]
+    val_idx = [i for i, k in enumerate(keys) if _held_out(k[0], fraction)]
+    train_idx = [i for i, k in enumerate(keys) if not _held_out(k[0], fraction)]
+    if not val_idx and fraction > 0 and len(train_idx) > 1:  # too few episodes to hold one out by hash
+        val_idx, train_idx = train_idx[-1:], train_idx[:-1]
+    if max_samples:
+        train_idx = train_idx[:max_samples]
+    if not train_idx:
+        raise TrainError("the training split is empty: add data, or lower data.val_fraction")
+    return Subset(train_full, train_idx), Subset(val_full, val_idx or train_idx[:1])
+
+
+class FoldcellCheckpoint(L.Callback):
+    """Stores what a policy needs to rebuild the network from a checkpoint alone."""
+
+    def __init__(self, model_cfg: dict):
+        self.model_cfg = model_cfg
+
+    def on_save_checkpoint(self, trainer, pl_module, checkpoint):
+        checkpoint["foldcell"] = {"model": self.model_cfg["name"], "net": self.model_cfg["net"]}
+
+
+def fit(cfg: DictConfig, out: Path) -> dict:
+    out = Path(out)
+    data = cfg.data
+    root = Path(str(data.path))
+    if not (root / MANIFEST_FILE).exists():
+        raise TrainError(f"data.path={root}: not a dataset directory (no {MANIFEST_FILE}); build one with `python -m datasets build`")
+    L.seed_everything(int(cfg.seed), workers=True)
+    make = instantiate(cfg.model.dataset)
+    try:
+        train_full = make(root, augment=bool(data.augment), seed=int(cfg.seed), resolution=data.resolution)
+        val_full = make(root, augment=False, seed=int(cfg.seed), resolution=data.resolution)
+    except DatasetError as err:
+        raise TrainError(f"model {cfg.model.name}: {err}") from err
+    train_ds, val_ds = split(train_full, val_full, float(data.val_fraction), data.max_samples)
+    net = instantiate(cfg.model.net)  # a wrong weights file fails here, before any training
+    module = instantiate(cfg.model.module)(model=net, optimizer=instantiate(cfg.optimizer))
+    loader = dict(batch_size=int(data.batch_size), num_workers=int(data.num_workers), worker_init_fn=worker_init_fn,
+                  persistent_workers=int(data.num_workers) > 0)
+    gen = torch.Generator().manual_seed(int(cfg.seed))
+    train_loader = DataLoader(train_ds, shuffle=True, generator=gen, **loader)
+    val_loader = DataLoader(val_ds, shuffle=False, **loader)
+    best = ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor="val_loss", mode="min", save_top_k=1)
+    model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
+    trainer = L.Trainer(**OmegaConf.to_container(cfg.trainer, resolve=True), logger=instantiate(cfg.logger, save_dir=str(out)),
+                        callbacks=[best, FoldcellCheckpoint(model_cfg)], default_root_dir=str(out), enable_model_summary=False)
+    (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    trainer.fit(module, train_loader, val_loader)
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
+    result = {
+        "model": cfg.model.name,
+        "train_samples": len(train_ds),
+        "val_samples": len(val_ds),
+        "epochs": trainer.current_epoch,
+        "best_checkpoint": best.best_model_path,
+        "best_val_loss": float(best.best_model_score) if best.best_model_score is not None else None,
+        **metrics,
+    }
+    (out / "metrics.json").write_text(json.dumps(result, indent=1))
+    return result
