@@ -25,5 +25,3 @@ hydra:
   sweep:
     dir: multirun/train/${now:%Y%m%d-%H%M%S}
     subdir: ${hydra.job.num}
-  launcher:
-    n_jobs: 2

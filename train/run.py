@@ -47,11 +47,11 @@ def split(train_full, val_full, fraction: float, max_samples: int | None):
 class FoldcellCheckpoint(L.Callback):
     """Stores what a policy needs to rebuild the network from a checkpoint alone."""
 
-    def __init__(self, model_cfg: dict):
-        self.model_cfg = model_cfg
+    def __init__(self, model_cfg: dict, resolution: int, crop: int):
+        self.meta = {"model": model_cfg["name"], "net": model_cfg["net"], "resolution": resolution, "crop": crop}
 
     def on_save_checkpoint(self, trainer, pl_module, checkpoint):
-        checkpoint["foldcell"] = {"model": self.model_cfg["name"], "net": self.model_cfg["net"]}
+        checkpoint["foldcell"] = dict(self.meta)
 
 
 def fit(cfg: DictConfig, out: Path) -> dict:
@@ -78,7 +78,7 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     best = ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor="val_loss", mode="min", save_top_k=1)
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     trainer = L.Trainer(**OmegaConf.to_container(cfg.trainer, resolve=True), logger=instantiate(cfg.logger, save_dir=str(out)),
-                        callbacks=[best, FoldcellCheckpoint(model_cfg)], default_root_dir=str(out), enable_model_summary=False)
+                        callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side)], default_root_dir=str(out), enable_model_summary=False)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     trainer.fit(module, train_loader, val_loader)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
