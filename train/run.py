@@ -32,16 +32,19 @@ def _held_out(episode_id: str, fraction: float) -> bool:
 
 
 def split(train_full, val_full, fraction: float, max_samples: int | None):
-    keys = [train_full.key(i) for i in range(len(train_full))]
-    val_idx = [i for i, k in enumerate(keys) if _held_out(k[0], fraction)]
-    train_idx = [i for i, k in enumerate(keys) if not _held_out(k[0], fraction)]
+    """Train items from `train_full`, validation items from `val_full` (they may differ in length:
+    an augmented dataset can hold several copies of a sample), split by whole episodes."""
+    train_idx = [i for i in range(len(train_full)) if not _held_out(train_full.key(i)[0], fraction)]
+    val_idx = [i for i in range(len(val_full)) if _held_out(val_full.key(i)[0], fraction)]
     if not val_idx and fraction > 0 and len(train_idx) > 1:  # too few episodes to hold one out by hash
-        val_idx, train_idx = train_idx[-1:], train_idx[:-1]
+        last = train_full.key(train_idx[-1])[0]
+        train_idx = [i for i in train_idx if train_full.key(i)[0] != last] or train_idx[:-1]
+        val_idx = [i for i in range(len(val_full)) if val_full.key(i)[0] == last]
     if max_samples:
         train_idx = train_idx[:max_samples]
     if not train_idx:
         raise TrainError("the training split is empty: add data, or lower data.val_fraction")
-    return Subset(train_full, train_idx), Subset(val_full, val_idx or train_idx[:1])
+    return Subset(train_full, train_idx), Subset(val_full, val_idx or [0])
 
 
 class FoldcellCheckpoint(L.Callback):
