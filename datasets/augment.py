@@ -117,17 +117,28 @@ def transform_points(m: np.ndarray, points, size: tuple[int, int]) -> tuple[np.n
 def warp_image(image: np.ndarray, m: np.ndarray, size: tuple[int, int], interpolation: int = cv2.INTER_LINEAR, border: int = cv2.BORDER_REPLICATE) -> np.ndarray:
     """`image` warped by `m` into a (width, height) output.
 
-    When `m` shrinks the image by more than 4/3 (a small training resolution), the source is first
-    reduced with area averaging (anti-aliasing bilinear sampling cannot give) and `m` adjusted to
-    match, so the points mapped by `m` still land on the same content.
+    When `m` shrinks the image by 2x or more (a small training resolution), the part of the source
+    the output sees is first reduced by the integer factor n = floor(1 / shrink) with area
+    averaging (anti-aliasing that bilinear sampling cannot give; integer factors are OpenCV's fast
+    path) and `m` adjusted to match, so the points mapped by `m` still land on the same content.
     """
-    linear = m[:2, :2]
-    shrink = math.sqrt(abs(float(np.linalg.det(linear))))
-    if shrink < 0.75:
+    shrink = math.sqrt(abs(float(np.linalg.det(m[:2, :2]))))
+    n = int(1.0 / shrink) if shrink > 0 else 1
+    if n >= 2:
         h, w = image.shape[:2]
-        dw, dh = max(1, round(w * shrink)), max(1, round(h * shrink))
-        image = cv2.resize(image, (dw, dh), interpolation=cv2.INTER_AREA)
-        m = m @ np.linalg.inv(resize(dw / w, dh / h))
+        inv = np.linalg.inv(m)
+        corners = np.array([[-0.5, -0.5, 1], [size[0] - 0.5, -0.5, 1], [-0.5, size[1] - 0.5, 1], [size[0] - 0.5, size[1] - 0.5, 1]]) @ inv[:2].T
+        # The part starts on the n-pixel grid through the source pixel at the output's first edge, so
+        # that a plain crop-and-shrink averages exactly the blocks that make each output pixel; two
+        # blocks of margin keep every bilinear tap inside the part.
+        lo, hi = corners.min(0), corners.max(0)
+        x0, y0 = (int(round(c + 0.5)) - 2 * n for c in lo)
+        x0, y0 = x0 + n * max(0, -(x0 // n)), y0 + n * max(0, -(y0 // n))  # inside the image, still on the grid
+        x1, y1 = min(w, int(math.ceil(hi[0])) + 2 * n), min(h, int(math.ceil(hi[1])) + 2 * n)
+        ww, hh = (x1 - x0) // n * n, (y1 - y0) // n * n
+        if ww >= n and hh >= n:
+            part = cv2.resize(image[y0 : y0 + hh, x0 : x0 + ww], (ww // n, hh // n), interpolation=cv2.INTER_AREA)
+            image, m = part, m @ np.linalg.inv(resize(1.0 / n, 1.0 / n) @ crop(x0, y0))
     # BORDER_REPLICATE is imgaug's mode='edge' that the paper's code uses: the mat continues.
     return cv2.warpAffine(image, m[:2], size, flags=interpolation, borderMode=border)
 

@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Subset
 
 from datasets.schema import MANIFEST_FILE, DatasetError
-from datasets.torch_data import worker_init_fn
+from datasets.torch_data import collate, worker_init_fn
 
 
 class TrainError(ValueError):
@@ -45,6 +45,16 @@ def split(train_full, val_full, fraction: float, max_samples: int | None):
     if not train_idx:
         raise TrainError("the training split is empty: add data, or lower data.val_fraction")
     return Subset(train_full, train_idx), Subset(val_full, val_idx or [0])
+
+
+class EpochAugmentation(L.Callback):
+    """New augmentations every epoch: the datasets draw them from (seed, epoch, item)."""
+
+    def __init__(self, dataset):
+        self.dataset = dataset
+
+    def on_train_epoch_start(self, trainer, pl_module):
+        self.dataset.set_epoch(trainer.current_epoch)
 
 
 class FoldcellCheckpoint(L.Callback):
@@ -74,14 +84,14 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     net = instantiate(cfg.model.net)  # a wrong weights file fails here, before any training
     module = instantiate(cfg.model.module)(model=net, optimizer=instantiate(cfg.optimizer))
     loader = dict(batch_size=int(data.batch_size), num_workers=int(data.num_workers), worker_init_fn=worker_init_fn,
-                  persistent_workers=int(data.num_workers) > 0)
+                  persistent_workers=int(data.num_workers) > 0, collate_fn=collate)
     gen = torch.Generator().manual_seed(int(cfg.seed))
     train_loader = DataLoader(train_ds, shuffle=True, generator=gen, **loader)
     val_loader = DataLoader(val_ds, shuffle=False, **loader)
     best = ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor="val_loss", mode="min", save_top_k=1)
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     trainer = L.Trainer(**OmegaConf.to_container(cfg.trainer, resolve=True), logger=instantiate(cfg.logger, save_dir=str(out)),
-                        callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side)], default_root_dir=str(out), enable_model_summary=False)
+                        callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side), EpochAugmentation(train_full)], default_root_dir=str(out), enable_model_summary=False)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     trainer.fit(module, train_loader, val_loader)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
