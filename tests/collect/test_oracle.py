@@ -1,0 +1,78 @@
+"""ORACLE on the real sim: flattens crumples, unfolds a fold first, names bad hyperparameters."""
+
+import numpy as np
+import pytest
+
+from collect import perception, primitives
+from collect.config import ConfigError
+from collect.oracle import OraclePolicy, evaluate_oracle
+
+
+def coverage(obs) -> float:
+    return perception.coverage(perception.garment_mask(obs.rgb))
+
+
+@pytest.mark.parametrize("seed", [5, 8, 9])
+def test_oracle_flattens_a_seeded_crumple_within_15_actions(cell, seed):
+    rng = np.random.default_rng([seed, 0])
+    cell.reset()
+    primitives.crumple(cell, rng)
+    policy = OraclePolicy.for_cell(cell)
+    policy.reset(rng)
+    obs = cell.observe()
+    covs = [coverage(obs)]
+    while covs[-1] < 0.96 and len(covs) <= 15:
+        a = policy.act(obs, cell.privileged(obs.depth))
+        assert a.primitive == "flatten"
+        primitives.run_primitive(cell, obs, a.primitive, a.pick_px, a.place_px, rng)
+        obs = cell.observe()
+        covs.append(coverage(obs))
+    assert covs[0] < 0.6 and covs[-1] >= 0.96, np.round(covs, 3)
+
+
+@pytest.mark.parametrize("pick, place", [((0.22, 0.07), (0.05, 0.07)), ((0.14, -0.18), (0.02, -0.04))], ids=["sleeve", "corner"])
+def test_first_action_picks_the_folded_part_and_unfolds_it(flat_cell, pick, place):
+    cam = flat_cell.camera
+    obs = flat_cell.observe()
+    primitives.run_primitive(flat_cell, obs, "flatten", cam.project((*pick, 0.0)), cam.project((*place, 0.0)))
+    obs = flat_cell.observe()
+    state = flat_cell.privileged(obs.depth)
+    folded = np.linalg.norm(state.vertices[:, :2] - flat_cell.mesh.vertices, axis=1) > 0.05
+    before = coverage(obs)
+    assert folded.sum() >= 2 and before < 0.93
+
+    policy = OraclePolicy.for_cell(flat_cell)
+    policy.reset(np.random.default_rng(0))
+    a = policy.act(obs, state)
+    grasp = policy.grasp(cam.deproject(a.pick_px, obs.depth), state.vertices)
+    assert len(grasp) and folded[grasp].all(), (grasp, np.flatnonzero(folded))
+    primitives.run_primitive(flat_cell, obs, a.primitive, a.pick_px, a.place_px)
+    assert coverage(flat_cell.observe()) >= max(before + 0.04, 0.96)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"inlier_tol": 0.0}, r"oracle.inlier_tol=0.0: expected a value in \(0.0, 0.2\]"),
+        ({"margin": -0.1}, r"oracle.margin=-0.1: expected a value in \[0.0, 0.2\]"),
+        ({"max_grasp": 0}, r"oracle.max_grasp=0: expected an integer in \[1, 256\]"),
+        ({"patience": 2.5}, r"oracle.patience=2.5: expected an integer in \[1, 100\]"),
+        ({"height_weight": float("nan")}, r"oracle.height_weight=nan"),
+    ],
+)
+def test_bad_hyperparameter_raises_config_error_naming_it(cell, kwargs, message):
+    with pytest.raises(ConfigError, match=message):
+        OraclePolicy.for_cell(cell, **kwargs)
+
+
+def test_config_lists_the_hyperparameters(cell):
+    cfg = OraclePolicy.for_cell(cell, inlier_tol=0.03).config()
+    assert cfg["name"] == "oracle" and cfg["inlier_tol"] == 0.03 and cfg["max_grasp"] == cell.config.tool.max_grasp_vertices
+
+
+def test_evaluate_oracle_reports_each_episode():
+    r = evaluate_oracle(episodes=1, max_actions=1, seed=3)
+    assert set(r) == {"actions_to_flat", "mean_actions", "success_rate", "final_coverage"}
+    assert len(r["actions_to_flat"]) == len(r["final_coverage"]) == 1
+    assert r["actions_to_flat"][0] in (None, 0, 1) and r["success_rate"] == (r["actions_to_flat"][0] is not None)
+    assert 0.0 < r["final_coverage"][0] <= 1.1
