@@ -11,9 +11,9 @@ from gymnasium import spaces
 from collect import perception, primitives
 from collect.cell import SimulationUnstable
 from collect.config import PrimitiveConfig
+from collect.policies import FLAT_THRESHOLD
 from collect.sim import SimCell
 
-FLAT_THRESHOLD = 0.96  # the paper's success: 45,000 of 47,000 px
 
 
 class FoldCellEnv(gym.Env):

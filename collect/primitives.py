@@ -129,15 +129,6 @@ def crumple(cell: Cell, rng: np.random.Generator, *, cfg: PrimitiveConfig = Prim
     return held
 
 
-def recenter_needed(obs: Observation, cell: Cell, cfg: PrimitiveConfig = PrimitiveConfig()) -> bool:
-    mask = perception.garment_mask(obs.rgb)
-    com = perception.center_of_mass(mask)
-    if com is None:
-        return False
-    center_px = obs.camera.project((*cell.workspace_center, 0.0))
-    return bool(np.any(np.abs(com - center_px) > cfg.recenter_threshold_px))
-
-
 def recenter(cell: Cell, obs: Observation, rng: np.random.Generator, *, cfg: PrimitiveConfig = PrimitiveConfig()) -> PrimitiveResult:
     """Pick the garment pixel nearest the workspace centre (+- noise), place it at the centre."""
     mask = perception.garment_mask(obs.rgb)
