@@ -93,7 +93,8 @@ class PhysicsConfig:
     iterations: int = 30
     mat_friction: float = 0.8
     mat_color: Any = (1.0, 0.55, 0.72)  # the pink silicone mat
-    rest_speed: float = 0.03  # m/s: the cloth is at rest when no vertex moves faster
+    rest_speed: float = 0.03  # m/s: the cloth is at rest when no vertex moves faster (averaged over rest_window)
+    rest_window: float = 0.1  # s: contact chatter makes instantaneous speeds of a resting cloth reach 0.4 m/s
     settle_timeout: float = 4.0  # s of sim time at most to wait for rest
     max_vertex_speed: float = 50.0  # m/s: beyond this the state is unstable
     sink_tolerance: float = 0.05  # m below the mat surface at which a vertex has fallen through it
@@ -105,6 +106,7 @@ class PhysicsConfig:
         _check("physics.mat_friction", self.mat_friction, 0.0, 5.0)
         _check("physics.rest_speed", self.rest_speed, 0.0, 1.0, lo_open=True)
         _check("physics.settle_timeout", self.settle_timeout, 0.0, 60.0)
+        _check("physics.rest_window", self.rest_window, 0.0, 1.0)
         _check("physics.max_vertex_speed", self.max_vertex_speed, 1.0, 1e4)
         _check("physics.sink_tolerance", self.sink_tolerance, 0.0, 1.0, lo_open=True)
         object.__setattr__(self, "mat_color", _rgb("physics.mat_color", self.mat_color))

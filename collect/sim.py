@@ -7,6 +7,8 @@ model (re-pointed and switched on at grasp time), opening switches them off.
 
 from __future__ import annotations
 
+import copy
+import importlib.util
 import os
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -231,16 +233,51 @@ class SimCell(Cell):
             raise SimulationUnstable(f"simulation unstable at t={t:.3f} s: {problem}; the cell was reset to the flat shirt")
 
     def at_rest(self) -> bool:
+        """No vertex moving faster than `rest_speed` at this instant (sufficient, not necessary: see
+        `_run_until_rest`)."""
         return float(np.abs(self.data.qvel).max(initial=0.0)) < self.config.physics.rest_speed
 
     def _run_until_rest(self, max_seconds: float) -> float:
-        """Step until the cloth is at rest or `max_seconds` have passed; returns the time stepped."""
+        """Step until the cloth is at rest or `max_seconds` have passed; returns the time stepped.
+
+        At rest: no vertex faster than `rest_speed` now, or none that moved further than
+        `rest_speed` x `rest_window` over the last window. The second test is needed because a
+        crumpled cloth resting in many self-contacts chatters (measured: instantaneous speeds of
+        0.1-0.4 m/s, yet under 3 mm of motion in 0.2 s) and would otherwise be simulated to the
+        timeout after every motion — 4x the sim time of a RAND transition.
+        """
+        phys = self.config.physics
         dt = self.model.opt.timestep
-        elapsed = 0.0
+        window = max(1, int(round(phys.rest_window / dt)))
+        elapsed, steps = 0.0, 0
+        start = self.data.flexvert_xpos.copy()
         while elapsed < max_seconds and not self.at_rest():
             self._step()
             elapsed += dt
+            steps += 1
+            if steps % window == 0:
+                pos = self.data.flexvert_xpos
+                if float(np.abs(pos - start).max(initial=0.0)) < phys.rest_speed * window * dt:
+                    break
+                start = pos.copy()
         return elapsed
+
+    # ---- look-ahead (privileged) --------------------------------------------------------------
+    def snapshot(self) -> dict:
+        """The whole simulation state, for `restore`: a supervisor may try an action and undo it."""
+        return {
+            "data": copy.copy(self.data),  # mj_copyData: stepping on from it is bit-identical
+            "eq_obj2id": self.model.eq_obj2id.copy(),
+            "eq_data": self.model.eq_data.copy(),
+            "cell": (list(self._grasped), self._gripper_closed, self._skipped_time, self._warnings, self.instabilities),
+        }
+
+    def restore(self, snap: dict) -> None:
+        self.data = copy.copy(snap["data"])
+        self.model.eq_obj2id[:] = snap["eq_obj2id"]
+        self.model.eq_data[:] = snap["eq_data"]
+        grasped, self._gripper_closed, self._skipped_time, self._warnings, self.instabilities = snap["cell"]
+        self._grasped = list(grasped)
 
     # ---- rendering and privileged state ------------------------------------------------------
     def render(self) -> tuple[np.ndarray, np.ndarray]:
@@ -260,6 +297,7 @@ class SimCell(Cell):
         return rgb, depth
 
     def _open_renderer(self) -> None:
+        _load_triton_llvm_first()
         w, h = self.config.camera.width, self.config.camera.height
         self._gl = mujoco.GLContext(w, h)
         self._gl.make_current()
@@ -316,8 +354,9 @@ class SimCell(Cell):
             u, v = int(round(p[0])), int(round(p[1]))
             if 0 <= u < depth.shape[1] and 0 <= v < depth.shape[0]:
                 z_cam = (cam_from_world[:3, :3] @ w + cam_from_world[:3, 3])[2]
-                # Visible when the surface seen at its pixel is this vertex's own surface.
-                visible[i] = depth[v, u] >= z_cam - 3 * self.config.garment.radius
+                # Visible when the surface seen at its pixel is this vertex's own (one radius above
+                # its centre), not a layer lying on it (three radii above): the threshold is halfway.
+                visible[i] = depth[v, u] >= z_cam - 2 * self.config.garment.radius
         return SimState(
             vertices=verts,
             keypoint_ids=dict(ids),
@@ -331,6 +370,18 @@ class SimCell(Cell):
         rest = np.linalg.norm(self.mesh.vertices[self._edges[:, 0]] - self.mesh.vertices[self._edges[:, 1]], axis=1)
         now = np.linalg.norm(pos[self._edges[:, 0]] - pos[self._edges[:, 1]], axis=1)
         return float((now / rest).max())
+
+
+def _load_triton_llvm_first() -> None:
+    """Mesa's llvmpipe (the EGL renderer) and Triton (which torch imports with torchvision) each
+    bring their own LLVM: loading Triton's after an EGL context exists segfaults (measured with
+    torch 2.14.1 and Mesa on Debian 12), the other order works. So where Triton is installed, a
+    process loads it (~0.2 s) before its first render; a learned policy can then load its model."""
+    if importlib.util.find_spec("triton") is not None:
+        try:
+            import triton._C.libtriton  # noqa: F401
+        except Exception:  # noqa: BLE001 - a broken Triton is torch's concern, not the renderer's
+            pass
 
 
 def _trapezoid(dist: float, vmax: float, amax: float):

@@ -184,3 +184,23 @@ def test_true_coverage_counts_overlapping_layers_once(cell):
     true_px = cell.privileged(obs.depth).true_coverage_px
     # Perception sees the union of the layers; it draws the cloth 1-3 % larger (its radius).
     assert 0.9 * mask_px < true_px <= 1.02 * mask_px
+
+
+def test_snapshot_and_restore_undo_an_action_bit_for_bit(cell, rng):
+    cell.reset()
+    primitives.crumple(cell, rng, cfg=primitives.PrimitiveConfig(crumple_drops=2))
+    obs = cell.observe()
+    p0 = P.sample_pixel(P.garment_mask(obs.rgb), rng)
+    snap = cell.snapshot()
+    primitives.pick_and_place(cell, obs, p0, p0 + [60, -20])
+    first = cell.observe()
+    assert not np.array_equal(first.rgb, obs.rgb)
+    cell.restore(snap)
+    again = cell.observe()
+    np.testing.assert_array_equal(again.rgb, obs.rgb)
+    np.testing.assert_array_equal(again.depth, obs.depth)
+    assert again.time == obs.time
+    primitives.pick_and_place(cell, obs, p0, p0 + [60, -20])  # the same action from the restored state
+    redo = cell.observe()
+    np.testing.assert_array_equal(redo.rgb, first.rgb)
+    assert redo.time == first.time
