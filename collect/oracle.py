@@ -7,7 +7,9 @@ moving the grasp by one grasped vertex's error, predicts where the cloth ends wi
 takes the pull that most reduces the summed distance of all vertices from their targets (height
 above the mat included). Fallbacks: drag the layer covering a tucked-under flap off it; pull the
 visible vertex farthest from its target; after `patience` actions without gain, a random one of
-the `explore` best pulls.
+the `explore` best pulls. With `lookahead` = K > 0 (and the live simulated cell), the K best
+pulls by the rope model, one more drawn from the next `explore`, and the fallbacks are each tried
+on the simulator and undone, and the one that leaves the highest coverage is taken.
 """
 
 from __future__ import annotations
@@ -64,8 +66,10 @@ class OraclePolicy(Policy):
         min_gain: float = 0.1,
         patience: int = 3,
         explore: int = 8,
+        lookahead: int = 0,
         workspace=None,
         primitives=None,
+        sim=None,
     ):
         super().__init__(workspace, primitives)
         self.template = np.asarray(template_xy, dtype=np.float64)
@@ -81,8 +85,11 @@ class OraclePolicy(Policy):
             _check(key, v, lo, hi)
         for key, v, hi in (("margin", margin, 0.2), ("height_weight", height_weight, 10.0), ("min_gain", min_gain, 10.0)):
             _check(key, v, 0.0, hi, lo_open=False)
-        for key, v, lo, hi in (("max_grasp", max_grasp, 1, 256), ("patience", patience, 1, 100), ("explore", explore, 1, 1000)):
+        for key, v, lo, hi in (("max_grasp", max_grasp, 1, 256), ("patience", patience, 1, 100), ("explore", explore, 1, 1000), ("lookahead", lookahead, 0, 100)):
             _check(key, v, lo, hi, lo_open=False, integer=True)
+        if lookahead and sim is None:
+            raise ConfigError("oracle.lookahead > 0 needs the simulated cell to try its pulls on (OraclePolicy.for_cell)")
+        self.lookahead, self.sim = int(lookahead), (sim if lookahead else None)
         self.radius, self.visible_layers, self.margin = float(radius), float(visible_layers), float(margin)
         self.grasp_radius, self.max_grasp = float(grasp_radius), int(max_grasp)
         self.patch_radius, self.inlier_tol = float(patch_radius), float(inlier_tol)
@@ -100,7 +107,7 @@ class OraclePolicy(Policy):
         kwargs.setdefault("workspace", cell.workspace_bounds)
         kwargs.setdefault("grasp_radius", cell.config.tool.grasp_radius)
         kwargs.setdefault("max_grasp", cell.config.tool.max_grasp_vertices)
-        return cls(cell.mesh.vertices, **kwargs)
+        return cls(cell.mesh.vertices, sim=cell, **kwargs)
 
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)
@@ -220,20 +227,51 @@ class OraclePolicy(Policy):
             # The last action changed nothing (its grasp missed): do not repeat it.
             cands = [c for c in cands if np.linalg.norm(c.pick_px - self._last[1]) > 10] or cands
         self.coverage_history.append(privileged.true_coverage_px)
-        h, n = self.coverage_history, self.patience
         pulls = [c for c in cands if c.rule == "pull"]
+        if self.lookahead:
+            best, info = self._look_ahead(obs, pulls, [c for c in cands if c.rule != "pull"])
+        else:
+            best, info = self._by_model(cands, pulls), {}
+        self._last = (privileged.vertices, best.pick_px)
+        return Action("flatten", best.pick_px, self.place_pixel(obs, best.goal_xy), info={"rule": best.rule, "gain_m": best.gain, **info})
+
+    def _by_model(self, cands: list[Candidate], pulls: list[Candidate]) -> Candidate:
+        h, n = self.coverage_history, self.patience
         if len(h) > n and max(h[-n:]) <= max(h[:-n]) and pulls:
             # No gain for `patience` actions: the rope model misjudges this state; try another pull.
-            best = pulls[self.rng.integers(min(len(pulls), self.explore))]
-        elif pulls and pulls[0].gain >= self.min_gain:
-            best = pulls[0]
-        else:
-            best = next((c for c in cands if c.rule != "pull"), cands[0])
-        self._last = (privileged.vertices, best.pick_px)
-        return Action("flatten", best.pick_px, self.place_pixel(obs, best.goal_xy), info={"rule": best.rule, "gain_m": best.gain})
+            return pulls[self.rng.integers(min(len(pulls), self.explore))]
+        if pulls and pulls[0].gain >= self.min_gain:
+            return pulls[0]
+        return next((c for c in cands if c.rule != "pull"), cands[0])
+
+    def _look_ahead(self, obs: Observation, pulls: list[Candidate], fallbacks: list[Candidate]) -> tuple[Candidate, dict]:
+        """Try the `lookahead` best pulls by the rope model, a random one of the next `explore`, and
+        the fallbacks on the simulator itself (snapshot, run, measure, restore) and keep the one
+        whose result has the highest coverage (the garment mask, what the task measures). The
+        trials leave the cell exactly as it was."""
+        from collect.cell import SimulationUnstable
+        from collect.primitives import pick_and_place
+
+        tried = pulls[: self.lookahead]
+        rest = pulls[self.lookahead : self.lookahead + self.explore]
+        if rest:
+            tried.append(rest[int(self.rng.integers(len(rest)))])
+        tried += fallbacks
+        scores = []
+        for c in tried:
+            snap = self.sim.snapshot()
+            try:
+                pick_and_place(self.sim, obs, c.pick_px, self.place_pixel(obs, c.goal_xy), cfg=self.primitives)
+                scores.append(perception.coverage(perception.garment_mask(self.sim.observe().rgb)))
+            except SimulationUnstable:
+                scores.append(-1.0)
+            finally:
+                self.sim.restore(snap)
+        k = int(np.argmax(scores))
+        return tried[k], {"predicted_coverage": scores[k], "tried": len(tried)}
 
     def config(self) -> dict[str, Any]:
-        keys = ("radius", "visible_layers", "margin", "grasp_radius", "max_grasp", "patch_radius", "inlier_tol", "height_weight", "min_gain", "patience", "explore")
+        keys = ("radius", "visible_layers", "margin", "grasp_radius", "max_grasp", "patch_radius", "inlier_tol", "height_weight", "min_gain", "patience", "explore", "lookahead")
         return {"name": self.name, "workspace": self.workspace.tolist(), **{k: getattr(self, k) for k in keys}}
 
 

@@ -70,6 +70,36 @@ def test_config_lists_the_hyperparameters(cell):
     assert cfg["name"] == "oracle" and cfg["inlier_tol"] == 0.03 and cfg["max_grasp"] == cell.config.tool.max_grasp_vertices
 
 
+def test_look_ahead_tries_pulls_on_the_sim_leaves_it_untouched_and_beats_the_model_alone(cell):
+    """On a seeded crumple the look-ahead's action must do at least as well as the rope model's own
+    pick (it is among those tried) and the trials must leave the cell exactly as it was."""
+    rng = np.random.default_rng([8, 0])
+    cell.reset()
+    primitives.crumple(cell, rng)
+    obs = cell.observe()
+    state = cell.privileged(obs.depth)
+    model_only = OraclePolicy.for_cell(cell)
+    model_only.reset(np.random.default_rng(0))
+    looking = OraclePolicy.for_cell(cell, lookahead=3)
+    looking.reset(np.random.default_rng(0))
+    a = looking.act(obs, state)
+    np.testing.assert_array_equal(cell.observe().rgb, obs.rgb)  # trials undone
+    assert a.info["tried"] >= 4
+    snap = cell.snapshot()
+    b = model_only.act(obs, state)
+    primitives.run_primitive(cell, obs, b.primitive, b.pick_px, b.place_px)
+    by_model = coverage(cell.observe())
+    cell.restore(snap)
+    primitives.run_primitive(cell, obs, a.primitive, a.pick_px, a.place_px)
+    achieved = coverage(cell.observe())
+    assert achieved == pytest.approx(a.info["predicted_coverage"]) and achieved >= by_model
+
+
+def test_look_ahead_needs_the_sim():
+    with pytest.raises(ConfigError, match="lookahead > 0 needs the simulated cell"):
+        OraclePolicy(np.zeros((4, 2)) + np.arange(4)[:, None], lookahead=2)
+
+
 def test_evaluate_oracle_reports_each_episode():
     r = evaluate_oracle(episodes=1, max_actions=1, seed=3)
     assert set(r) == {"actions_to_flat", "mean_actions", "success_rate", "final_coverage"}
