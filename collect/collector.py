@@ -1,6 +1,6 @@
 """Collection runs: N transitions with a policy on the cell, as crash-safe episode logs, in parallel.
 
-Episode i starts with a crumple and is seeded from (seed, i) alone, so its bytes do not depend on
+Episode i starts with a crumple (a folding policy's from the flat shirt) and is seeded from (seed, i) alone, so its bytes do not depend on
 how many workers run or in which order. An episode holds at most `episode_length` transitions
 and ends early when the policy's goal is reached (`stop_at_flat`) or the simulation was unstable.
 The run ends with exactly N transitions in complete episodes: episode i may hold at most
@@ -109,7 +109,8 @@ def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, 
     rng = np.random.default_rng([spec["seed"], index])
     prim_cfg = PrimitiveConfig(**spec["primitives"])
     cell.reset()
-    primitives.crumple(cell, rng, cfg=prim_cfg)
+    if policy.start == "crumpled":
+        primitives.crumple(cell, rng, cfg=prim_cfg)
     policy.reset(rng)
     from collect import __version__
 

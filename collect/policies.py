@@ -34,6 +34,7 @@ class Action:
 class Policy(abc.ABC):
     name: str = "policy"
     needs_privileged = False
+    start = "crumpled"  # an episode starts from the crumple reset; "flat" for folding policies
 
     def __init__(self, workspace=None, primitives: PrimitiveConfig | dict | None = None):
         self.primitives = primitives if isinstance(primitives, PrimitiveConfig) else PrimitiveConfig(**(primitives or {}))

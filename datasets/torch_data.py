@@ -176,6 +176,37 @@ def collate(batch: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     return {k: torch.from_numpy(np.stack([b[k].numpy() for b in batch])) for k in batch[0]}
 
 
+def view_matrix(origin: tuple[int, int], crop_side: int, resolution: int, aug: np.ndarray | None = None) -> np.ndarray:
+    """Image pixel -> model pixel: crop at `origin`, then `aug` (about the crop), then resize to
+    `resolution`. The one geometry of training and of the policies that run the trained models."""
+    m = A.crop(*origin)
+    if aug is not None:
+        m = aug @ m
+    if resolution != crop_side:
+        m = A.resize(resolution / crop_side, resolution / crop_side) @ m
+    return m
+
+
+def points_to_unit(q: np.ndarray, resolution: int) -> np.ndarray:
+    """Model pixels (pixel centres at integers) -> [0, 1] of the model input (0 and 1 its edges)."""
+    return np.clip((np.asarray(q, np.float64) + 0.5) / resolution, 0.0, 1.0)
+
+
+def unit_to_points(a: np.ndarray, resolution: int) -> np.ndarray:
+    return np.asarray(a, np.float64) * resolution - 0.5
+
+
+def com_crop_origin(rgb: np.ndarray, side: int) -> tuple[int, int]:
+    """Top-left of the side x side crop centred on the garment's visual centre of mass, shifted to
+    stay inside the image (LP0LP1's crop); the centre crop when no garment is seen."""
+    h, w = rgb.shape[:2]
+    com = perception.center_of_mass(perception.garment_mask(rgb))
+    if com is None:
+        return A.center_crop_origin(w, h, side)
+    half = side // 2
+    return int(np.clip(round(com[0]) - half, 0, w - side)), int(np.clip(round(com[1]) - half, 0, h - side))
+
+
 def decode_bgr(png: bytes) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
@@ -296,13 +327,7 @@ class _Base(Dataset):
         return A.center_crop_origin(w, h, self.crop_side)
 
     def matrix(self, origin: tuple[int, int], aug: np.ndarray | None) -> np.ndarray:
-        """Source pixel -> output pixel: crop at `origin`, then `aug` (about the crop), then resize."""
-        m = A.crop(*origin)
-        if aug is not None:
-            m = aug @ m
-        if self.resolution != self.crop_side:
-            m = A.resize(self.factor, self.factor) @ m
-        return m
+        return view_matrix(origin, self.crop_side, self.resolution, aug)
 
     def warp(self, bgr: np.ndarray, m: np.ndarray) -> torch.Tensor:
         return to_chw(A.warp_image(bgr, m, (self.resolution, self.resolution)))
@@ -443,16 +468,9 @@ class FoldHeatmapDataset(_HeatmapDataset):
         return i // self.copies if self.augment else i
 
     def _crop_origin(self, eid: str, bgr: np.ndarray) -> tuple[int, int]:
-        h, w = bgr.shape[:2]
         if self.crop == "center":
-            return A.center_crop_origin(w, h, self.crop_side)
-        com = perception.center_of_mass(perception.garment_mask(bgr[..., ::-1]))
-        if com is None:
-            return A.center_crop_origin(w, h, self.crop_side)
-        half = self.crop_side // 2
-        x0 = int(np.clip(round(com[0]) - half, 0, w - self.crop_side))
-        y0 = int(np.clip(round(com[1]) - half, 0, h - self.crop_side))
-        return x0, y0
+            return A.center_crop_origin(bgr.shape[1], bgr.shape[0], self.crop_side)
+        return com_crop_origin(bgr[..., ::-1], self.crop_side)
 
 
 # --- transition datasets (IDYN, CRL) ----------------------------------------------------------
@@ -518,8 +536,7 @@ class _TransitionDataset(_Base):
                     m = cand
                     break
         q, _ = A.transform_points(m, xy, side)
-        action = np.clip((q + 0.5) / self.resolution, 0.0, 1.0)
-        return m, action.reshape(4).astype(np.float32)
+        return m, points_to_unit(q, self.resolution).reshape(4).astype(np.float32)
 
 
 class InverseDynamicsDataset(_TransitionDataset):
