@@ -38,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     dag.add_argument("--seed", type=int, default=None)
     dag.add_argument("--workers", type=int, default=1)
     dag.add_argument("--runs", type=Path, default=Path("runs/dagger"), help="where the rollouts' episode logs go")
+    dag.add_argument("--train-override", action="append", default=[], metavar="KEY=VALUE",
+                     help="recipe: a Hydra override for its train step, e.g. model.net.backbone=resnet18 (repeatable)")
     exp = sub.add_parser("export", help="write a dataset in another format (LeRobot v3.0) into a new directory")
     exp.add_argument("dir", type=Path)
     exp.add_argument("--format", choices=["lerobot"], required=True)
@@ -84,6 +86,10 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.recipe:
                 recipe = dagger.load_recipe(args.recipe)
+                if args.train_override:
+                    if not recipe.get("train"):
+                        parser.error(f"--train-override: recipe {args.recipe} has no train step")
+                    recipe["train"]["overrides"] = [*recipe["train"].get("overrides", []), *args.train_override]
                 print(f"recipe {args.recipe}: {dagger.describe(recipe)}")
                 for r in dagger.run_recipe(recipe, args.out, runs=args.runs, workers=args.workers):
                     print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions, +{r['labels']} labels")

@@ -8,6 +8,7 @@ import lightning as L
 import torch
 from torch import nn
 
+from datasets.torch_data import DYNAMICS_CROP, HEATMAP_CROP
 from train.models import CoverageCRL, HeatmapFCN, SiameseIDYN
 
 
@@ -32,6 +33,12 @@ class _Base(L.LightningModule):
         self.log("train_loss", loss, prog_bar=True, batch_size=self.batch_size(batch))
         return loss
 
+    metric = "pixel_error"  # what `loss_and_errors` measures per point or sample
+
+    def loss_and_metrics(self, batch) -> tuple[torch.Tensor, dict[str, Any]]:
+        loss, errors = self.loss_and_errors(batch)
+        return loss, {self.metric: errors.mean() if errors.numel() else torch.tensor(float("nan"))}
+
     def validation_step(self, batch, _):
         loss, metrics = self.loss_and_metrics(batch)
         n = self.batch_size(batch)
@@ -46,35 +53,38 @@ class _Base(L.LightningModule):
 class HeatmapModule(_Base):
     """LP0AP1 / KP / LP0LP1: BCE on Gaussian heatmap targets; metric: pixel error of the peaks."""
 
-    def __init__(self, model: HeatmapFCN, optimizer):
+    def __init__(self, model: HeatmapFCN, optimizer, crop_px: int = HEATMAP_CROP):
         super().__init__(model, optimizer)
+        self.crop_px = crop_px
         self.save_hyperparameters(ignore=["model", "optimizer"])
 
-    def loss_and_metrics(self, batch) -> tuple[torch.Tensor, dict[str, Any]]:
+    def loss_and_errors(self, batch):
+        """BCE, and per labelled channel the distance of the predicted peak from the label's, in
+        pixels of the crop (whatever the training resolution)."""
         logits = self.model(batch["image"])
         target = batch["heatmap"]
         loss = nn.functional.binary_cross_entropy_with_logits(logits, target)
         has = target.flatten(2).amax(2) > 0.5  # channels with a label
-        err = (heatmap_peaks(logits) - heatmap_peaks(target)).norm(dim=2)
-        px = err[has].mean() if has.any() else torch.tensor(float("nan"))
-        return loss, {"pixel_error": px}
+        err = (heatmap_peaks(logits) - heatmap_peaks(target)).norm(dim=2) * (self.crop_px / logits.shape[-1])
+        return loss, err[has]
 
 
 class IDYNModule(_Base):
     """IDYN: regression of the normalised (pick, place); metric: mean l2 pixel error in the crop."""
 
-    def __init__(self, model: SiameseIDYN, optimizer, crop_px: int = 360):
+    def __init__(self, model: SiameseIDYN, optimizer, crop_px: int = DYNAMICS_CROP):
         super().__init__(model, optimizer)
         self.crop_px = crop_px
         self.save_hyperparameters(ignore=["model", "optimizer"])
 
-    def loss_and_metrics(self, batch):
+    def loss_and_errors(self, batch):
+        """MSE, and the l2 distance of each predicted point (pick and place) from the true one in
+        pixels of the crop (the paper's 51.1 +- 22.8 px)."""
         pick, place = self.model(batch["obs"], batch["next"])
         pred = torch.cat([pick, place], dim=1)
         target = batch["action"]
         loss = nn.functional.mse_loss(pred, target)
-        err = (pred - target).view(-1, 2, 2).norm(dim=2) * self.crop_px
-        return loss, {"pixel_error": err.mean()}
+        return loss, (pred - target).view(-1, 2, 2).norm(dim=2).flatten() * self.crop_px
 
 
 class CRLModule(_Base):
@@ -84,8 +94,10 @@ class CRLModule(_Base):
         super().__init__(model, optimizer)
         self.save_hyperparameters(ignore=["model", "optimizer"])
 
-    def loss_and_metrics(self, batch):
+    metric = "abs_error"
+
+    def loss_and_errors(self, batch):
+        """MSE, and each sample's absolute error of the coverage change (flat-shirt fractions)."""
         pred = self.model(batch["obs"], batch["action"])
         target = batch["delta"].view(-1)
-        loss = nn.functional.mse_loss(pred, target)
-        return loss, {"abs_error": (pred - target).abs().mean()}
+        return nn.functional.mse_loss(pred, target), (pred - target).abs()

@@ -67,6 +67,19 @@ class FoldcellCheckpoint(L.Callback):
         checkpoint["foldcell"] = dict(self.meta)
 
 
+@torch.no_grad()
+def error_distribution(module, ckpt: str, loader) -> dict[str, float]:
+    """The best checkpoint's per-point (or per-sample) validation errors: mean, std and count."""
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
+    module.load_state_dict(state)
+    module.eval()
+    errors = torch.cat([module.loss_and_errors(batch)[1].float().cpu() for batch in loader])
+    name = f"best_val_{module.metric}"
+    if errors.numel() == 0:
+        return {f"{name}_n": 0}
+    return {f"{name}_mean": float(errors.mean()), f"{name}_std": float(errors.std(unbiased=False)), f"{name}_n": int(errors.numel())}
+
+
 def fit(cfg: DictConfig, out: Path) -> dict:
     out = Path(out)
     data = cfg.data
@@ -95,6 +108,8 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     trainer.fit(module, train_loader, val_loader)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
+    if best.best_model_path:
+        metrics.update(error_distribution(module, best.best_model_path, val_loader))
     result = {
         "model": cfg.model.name,
         "train_samples": len(train_ds),
@@ -104,5 +119,29 @@ def fit(cfg: DictConfig, out: Path) -> dict:
         "best_val_loss": float(best.best_model_score) if best.best_model_score is not None else None,
         **metrics,
     }
-    (out / "metrics.json").write_text(json.dumps(result, indent=1))
+    if trainer.is_global_zero:  # under DDP every rank gets here; one writes
+        (out / "metrics.json").write_text(json.dumps(result, indent=1))
     return result
+
+
+def train_round(dataset: Path, overrides: list[str] | tuple[str, ...] = (), out_root: str | Path = "runs/dagger/train") -> str:
+    """A DAgger recipe's `train` step: fit on dataset version `dataset` with the train config and
+    `overrides` (e.g. ["experiment=lp0ap1"]) into `out_root/<version name>`, and return its best
+    checkpoint, which the next round's policy runs. A run already finished there is reused, so a
+    recipe that stopped part way resumes without training again."""
+    from hydra import compose, initialize_config_dir
+
+    dataset = Path(dataset)
+    out = Path(out_root) / dataset.name
+    done = out / "metrics.json"
+    if done.exists():
+        ckpt = json.loads(done.read_text()).get("best_checkpoint")
+        if ckpt and Path(ckpt).is_file():
+            return ckpt
+    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=[f"data.path={dataset}", *overrides])
+    out.mkdir(parents=True, exist_ok=True)
+    result = fit(cfg, out)
+    if not result["best_checkpoint"]:
+        raise TrainError(f"training on {dataset} saved no checkpoint (no validation loss?)")
+    return result["best_checkpoint"]

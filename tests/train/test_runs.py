@@ -32,6 +32,9 @@ def pick_run(labelled_dataset, tmp_path_factory):
 def test_a_run_writes_config_logs_best_checkpoint_and_metrics(pick_run):
     metrics = json.loads((pick_run / "metrics.json").read_text())
     assert metrics["model"] == "pick_fcn" and metrics["epochs"] == 3 and np.isfinite(metrics["val_pixel_error"])
+    # the best checkpoint's per-label errors on the validation split, in pixels of the 320 crop
+    assert metrics["best_val_pixel_error_n"] > 0 and 0 <= metrics["best_val_pixel_error_mean"] <= 320 * 2**0.5
+    assert metrics["best_val_pixel_error_std"] >= 0
     assert (pick_run / "checkpoints" / "best.ckpt").exists() and (pick_run / "config.yaml").exists()
     import csv
 
@@ -83,3 +86,19 @@ def test_a_sweep_of_two_runs_through_submitit_local(labelled_dataset, tmp_path):
     assert len(runs) == 2
     lrs = sorted(float(next(l for l in (p / "config.yaml").read_text().splitlines() if l.strip().startswith("lr:")).split(":")[1]) for p in runs)
     assert lrs == [1e-4, 1e-3]
+
+
+def test_the_ddp_and_bf16_switches_run_here_on_two_cpu_processes(labelled_dataset, tmp_path):
+    """trainer=ddp with the accelerator switched to CPU: two processes (gloo), bf16 autocast, one
+    epoch, one metrics.json and a checkpoint a policy loads. (On GPUs the same config uses NCCL.)"""
+    r = train("trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.max_epochs=1", f"data.path={labelled_dataset}",
+              "data.val_fraction=0.3", f"hydra.run.dir={tmp_path}")
+    assert r.returncode == 0, r.stderr[-3000:]
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["epochs"] == 1 and np.isfinite(metrics["best_val_pixel_error_mean"])
+    cfg = (tmp_path / "config.yaml").read_text()
+    assert "strategy: ddp" in cfg and "precision: bf16-mixed" in cfg
+    from train.policies import load_network
+
+    net, meta = load_network(tmp_path / "checkpoints" / "best.ckpt", ("pick_fcn",))
+    assert meta["resolution"] == 64

@@ -1,0 +1,220 @@
+"""KP, IDYN and LP0LP1: their geometry on exact inputs, and each from a real trained checkpoint on the sim cell."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from collect import perception, primitives
+from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
+from collect.template import FlatTemplate, TemplateError
+from datasets.labels import add_labels, iter_observations
+from train.policies import (
+    CheckpointError,
+    IDYNPolicy,
+    KPPolicy,
+    LP0LP1Policy,
+    fit_template_rotation,
+    heatmap_points,
+    onto_garment,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+QUICK = ["model.net.backbone=resnet18", "data.resolution=64", "data.num_workers=0", "trainer.max_epochs=1", "data.val_fraction=0.3"]
+CLASSES = np.array([KEYPOINT_CLASSES[k] for k in KEYPOINT_NAMES])
+
+
+def rotate(points, theta, about):
+    r = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    return (np.asarray(points) - about) @ r.T + about
+
+
+@pytest.fixture(scope="module")
+def template(cell):
+    return FlatTemplate.of_sim(cell)
+
+
+@pytest.fixture(scope="module")
+def checkpoints(labelled_dataset, tmp_path_factory):
+    """kp_fcn, idyn and fold_fcn trained one epoch on a real labelled RAND dataset (plus fold labels)."""
+    base = tmp_path_factory.mktemp("learned")
+    ds = base / "ds"
+    shutil.copytree(labelled_dataset, ds)
+    rows = []
+    for ep, k, png, *_ in iter_observations(ds):
+        mask = perception.garment_mask(perception_rgb(png))
+        com = perception.center_of_mass(mask)
+        rows.append(dict(episode_id=ep["episode_id"], obs_index=k, kind="fold", u=float(com[0]), v=float(com[1]), u2=float(com[0]) + 40.0,
+                         v2=float(com[1]), source="human", labeler="test", round=0, visible=True))
+    add_labels(ds, rows, "folds")
+    out = {}
+    for model in ("kp_fcn", "idyn", "fold_fcn"):
+        run = base / model
+        r = subprocess.run([sys.executable, "-m", "train", f"model={model}", f"data.path={ds}", f"hydra.run.dir={run}", *QUICK],
+                           cwd=ROOT, capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert json.loads((run / "metrics.json").read_text())["model"] == model
+        out[model] = str(run / "checkpoints" / "best.ckpt")
+    return out
+
+
+def perception_rgb(png: bytes) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy()
+
+
+# --- geometry -------------------------------------------------------------------------------
+
+
+def test_the_flat_template_is_the_flat_shirt_with_its_keypoints(cell, template, tmp_path):
+    cell.reset()
+    obs = cell.observe()
+    assert np.array_equal(template.rgb, obs.rgb)
+    np.testing.assert_allclose(template.keypoints_px, cell.privileged(obs.depth).keypoint_pixels)
+    assert perception.coverage(template.mask) > 0.95
+    template.save(tmp_path / "t.npz")
+    back = FlatTemplate.load(tmp_path / "t.npz")
+    assert np.array_equal(back.rgb, template.rgb) and np.array_equal(back.keypoints_px, template.keypoints_px)
+    np.savez(tmp_path / "bad.npz", rgb=template.rgb, keypoints_px=template.keypoints_px[:3], keypoint_names=np.array(KEYPOINT_NAMES))
+    with pytest.raises(TemplateError, match=r"bad.npz: template keypoints_px: expected 5 finite"):
+        FlatTemplate.load(tmp_path / "bad.npz")
+    with pytest.raises(TemplateError, match="no such file"):
+        FlatTemplate.load(tmp_path / "missing.npz")
+
+
+def test_template_fit_recovers_a_rotation_from_partial_keypoints_with_sleeves_either_way_round(template):
+    com = template.com + np.array([37.0, -12.0])
+    for theta in (0.4, -1.3, 2.9):
+        seen = rotate(template.keypoints_px - template.com + com, theta, com)
+        keep = [0, 2, 1, 4]  # collar, the sleeves listed the other way round, one base corner
+        targets, fitted, cost = fit_template_rotation(seen[keep], CLASSES[keep], template.keypoints_px, CLASSES, com, template.com)
+        assert abs(np.angle(np.exp(1j * (fitted - theta)))) < 1e-9 and cost < 1e-12
+        np.testing.assert_allclose(targets, seen[keep], atol=1e-9)
+    # one keypoint moved away: the fit keeps the others and that one has the largest error
+    seen = rotate(template.keypoints_px - template.com + com, 0.4, com)
+    moved = seen.copy()
+    moved[3] += [-60.0, 45.0]
+    targets, _, _ = fit_template_rotation(moved, CLASSES, template.keypoints_px, CLASSES, com, template.com)
+    assert int(np.linalg.norm(moved - targets, axis=1).argmax()) == 3
+
+
+def test_heatmap_points_threshold_cap_and_separation():
+    heat = np.zeros((64, 64), np.float32)
+    for (u, v), peak in (((10, 10), 0.9), ((50, 20), 0.6), ((30, 50), 0.3), ((12, 12), 0.5), ((40, 40), 0.15)):
+        yy, xx = np.mgrid[:64, :64]
+        heat = np.maximum(heat, peak * np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / 8.0))
+    pts = heatmap_points(heat, 0.2, 5, 4.0)
+    assert pts.tolist() == [[10, 10], [50, 20], [30, 50]]  # (12, 12) is within 4 px of a stronger one; (40, 40) is below 0.2
+    assert heatmap_points(heat, 0.2, 2, 4.0).tolist() == [[10, 10], [50, 20]]
+    assert len(heatmap_points(heat, 0.95, 2, 4.0)) == 0
+
+
+def test_a_pick_off_the_garment_moves_to_the_nearest_garment_pixel(template):
+    mask = template.mask
+    vs, us = np.nonzero(mask)
+    outside = np.array([us.min() - 15.0, vs[us.argmin()]])
+    moved = onto_garment(mask, outside)
+    assert mask[int(moved[1]), int(moved[0])] and np.linalg.norm(moved - outside) < 16.5
+    inside = np.array([float(us[0]), float(vs[0])])
+    assert onto_garment(mask, inside) is inside
+
+
+def test_kp_planning_pulls_the_displaced_corner_towards_its_place_with_true_keypoints(cell, template):
+    """KP's planning half on the real cell: fold a base corner in, give the fit the true visible
+    keypoints; the keypoint with the largest error must be that corner, and pulling it to its
+    place on the fitted template must bring it at least halfway there."""
+    cell.reset()
+    cam = cell.camera
+    obs = cell.observe()
+    primitives.run_primitive(cell, obs, "flatten", cam.project((0.14, -0.18, 0.0)), cam.project((0.02, -0.04, 0.0)))
+    obs = cell.observe()
+    state = cell.privileged(obs.depth)
+    vis = state.keypoint_visible
+    mask = perception.garment_mask(obs.rgb)
+    pts, cls = state.keypoint_pixels[vis], CLASSES[vis]
+    targets, _, _ = fit_template_rotation(pts, cls, template.keypoints_px, CLASSES, perception.center_of_mass(mask), template.com)
+    err = np.linalg.norm(pts - targets, axis=1)
+    j = int(err.argmax())
+    moved = np.flatnonzero(vis)[j]
+    assert KEYPOINT_NAMES[moved] == "right_base" and err[j] > 60, err
+    primitives.pick_and_place(cell, obs, onto_garment(mask, np.round(pts[j])), np.round(targets[j]))
+    assert np.linalg.norm(cell.privileged().keypoint_pixels[moved] - targets[j]) < err[j] / 2
+
+
+# --- from real checkpoints ------------------------------------------------------------------
+
+
+def crumpled(cell, seed):
+    rng = np.random.default_rng(seed)
+    cell.reset()
+    primitives.crumple(cell, rng, cfg=primitives.PrimitiveConfig(crumple_drops=2))
+    return rng, cell.observe()
+
+
+def test_kp_and_idyn_from_checkpoints_act_on_the_sim_cell(checkpoints, cell):
+    for cls, ckpt in ((KPPolicy, checkpoints["kp_fcn"]), (IDYNPolicy, checkpoints["idyn"])):
+        policy = cls.for_cell(cell, ckpt=ckpt, recenter=False, recovery=False)
+        rng, obs = crumpled(cell, 3)
+        policy.reset(rng)
+        action = policy.act(obs)
+        mask = perception.garment_mask(obs.rgb)
+        assert action.primitive == "flatten" and mask[int(action.pick_px[1]), int(action.pick_px[0])]
+        assert 0 <= action.place_px[0] < 640 and 0 <= action.place_px[1] < 360
+        result = primitives.run_primitive(cell, obs, action.primitive, action.pick_px, action.place_px, rng)
+        assert result.primitive == "flatten" and np.isfinite(cell.vertices).all()
+    kp = KPPolicy.for_cell(cell, ckpt=checkpoints["kp_fcn"])
+    pts, classes = kp.keypoints(obs.rgb)
+    assert len(pts) <= 5 and all((classes == c).sum() <= cap for c, cap in enumerate((1, 2, 2)))
+
+
+def test_lp0lp1_episodes_are_four_folds_from_the_flat_shirt_through_collect(checkpoints, tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "collect", "lp0lp1", "--n", "8", "--ckpt", checkpoints["fold_fcn"], "--workers", "1", "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    from collect.log import read_episode
+
+    paths = sorted((out / "episodes").glob("*.mcap"))
+    assert len(paths) == 2  # each episode ends after its 4 folds
+    for path in paths:
+        ep = read_episode(path)
+        assert [s.action["primitive"] for s in ep.steps] == ["fold"] * 4
+        assert ep.steps[0].record["coverage_before"] > 0.95  # folding starts from the flat shirt
+
+
+def test_learned_policies_refuse_other_checkpoints(checkpoints, cell, template):
+    with pytest.raises(CheckpointError, match=r"a 'idyn' checkpoint; this policy needs one of \['kp_fcn'\]"):
+        KPPolicy(ckpt=checkpoints["idyn"], template=template)
+    with pytest.raises(CheckpointError, match=r"a 'kp_fcn' checkpoint; this policy needs one of \['fold_fcn'\]"):
+        LP0LP1Policy(ckpt=checkpoints["kp_fcn"])
+    with pytest.raises(CheckpointError, match=r"a 'fold_fcn' checkpoint; this policy needs one of \['idyn'\]"):
+        IDYNPolicy(ckpt=checkpoints["fold_fcn"], template=template)
+
+
+def test_a_dagger_recipe_trains_between_rounds_and_rolls_out_the_new_checkpoint(tmp_path):
+    """The LP0AP1 recipe's shape, small: demonstrations, train, one round with the trained policy."""
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text(
+        "demonstrations: {policy: oracle, labeler: oracle, n: 4, overrides: [primitives.crumple_drops=2]}\n"
+        "rounds:\n  - {policy: lp0ap1, labeler: oracle, n: 3, overrides: [primitives.crumple_drops=2]}\n"
+        f"train: {{_target_: train.run.train_round, overrides: [experiment=lp0ap1], out_root: '{tmp_path / 'train'}'}}\n"
+    )
+    cmd = [sys.executable, "-m", "datasets", "dagger", "--recipe", str(recipe), "--out", str(tmp_path / "ds"), "--runs", str(tmp_path / "runs"),
+           *[f"--train-override={o}" for o in QUICK]]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert (tmp_path / "train" / "ds-r0" / "checkpoints" / "best.ckpt").is_file()
+    cfg = (tmp_path / "train" / "ds-r0" / "config.yaml").read_text()
+    assert "backbone: resnet18" in cfg and "max_epochs: 1" in cfg  # the recipe's experiment with the CPU overrides
+    manifest = json.loads((tmp_path / "ds-r1" / "manifest.json").read_text())
+    assert manifest["aggregates_rounds"] == [0, 1]
+    from collect.log import read_episode
+
+    rolled = [read_episode(p) for p in sorted((tmp_path / "runs").rglob("*.mcap"))]
+    lp = [s for ep in rolled for s in ep.steps if s.action["policy"] == "lp0ap1"]
+    assert len(lp) == 3  # round 1 ran the checkpoint trained on round 0
