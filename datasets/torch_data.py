@@ -8,8 +8,10 @@
 | `InverseDynamicsDataset`  | IDYN    | o_t and o_t+1, 360x360 centre crops | action (p0u, p0v, p1u, p1v) in [0, 1] of the crop |
 | `CoverageDynamicsDataset` | CRL     | o_t, 360x360 centre crop; action as IDYN | coverage_after - coverage_before (flat-shirt fractions), clipped to [-1, 1] |
 
-Each item is a dict of float32 tensors: images CHW RGB in [0, 1] (`image`, or `obs`/`next`),
-heatmaps CHW in [0, 1] (`heatmap`), `action` (4,), `delta` (1,).
+Each item is a dict of tensors: images CHW RGB uint8 (`image`, or `obs`/`next`; `as_float` makes
+them float32 in [0, 1], which the training modules do after the batch reaches the device: a
+quarter of the bytes through worker queues and host-to-GPU copies), float32 heatmaps CHW in
+[0, 1] (`heatmap`), `action` (4,), `delta` (1,).
 
 Crops. The observation is 640x360. The 320x320 crop is the centre one, columns 160..479 and rows
 20..339 (the paper: "we center-crop the input images to 320 x 320"); the 360x360 crop is columns
@@ -215,11 +217,14 @@ def decode_bgr(png: bytes) -> np.ndarray:
 
 
 def to_chw(bgr: np.ndarray) -> torch.Tensor:
-    """(H, W, 3) uint8 BGR -> float32 (3, H, W) RGB in [0, 1]."""
+    """(H, W, 3) uint8 BGR -> uint8 (3, H, W) RGB."""
     # numpy, not torch ops: torch's intra-op threads cost 40x here on a busy 2-core machine
-    chw = np.ascontiguousarray(bgr.transpose(2, 0, 1)[::-1], dtype=np.float32)
-    chw *= np.float32(1.0 / 255.0)
-    return torch.from_numpy(chw)
+    return torch.from_numpy(np.ascontiguousarray(bgr.transpose(2, 0, 1)[::-1]))
+
+
+def as_float(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The batch with its uint8 images as float32 in [0, 1] (on whatever device they are)."""
+    return {k: v.float().div_(255.0) if v.dtype == torch.uint8 else v for k, v in batch.items()}
 
 
 def gaussian_heatmap(points: np.ndarray, side: int, sigma: float) -> np.ndarray:

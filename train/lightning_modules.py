@@ -8,7 +8,7 @@ import lightning as L
 import torch
 from torch import nn
 
-from datasets.torch_data import DYNAMICS_CROP, HEATMAP_CROP
+from datasets.torch_data import DYNAMICS_CROP, HEATMAP_CROP, as_float
 from train.models import CoverageCRL, HeatmapFCN, SiameseIDYN
 
 
@@ -24,6 +24,9 @@ class _Base(L.LightningModule):
         super().__init__()
         self.model = model
         self.optimizer_factory = optimizer
+
+    def on_after_batch_transfer(self, batch, dataloader_idx):
+        return as_float(batch)  # uint8 images travel to the device, become float there
 
     def configure_optimizers(self):
         return self.optimizer_factory(self.parameters())

@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Subset
 
 from datasets.schema import MANIFEST_FILE, DatasetError
-from datasets.torch_data import collate, worker_init_fn
+from datasets.torch_data import as_float, collate, worker_init_fn
 
 
 class TrainError(ValueError):
@@ -73,7 +73,7 @@ def error_distribution(module, ckpt: str, loader) -> dict[str, float]:
     state = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
     module.load_state_dict(state)
     module.eval()
-    errors = torch.cat([module.loss_and_errors(batch)[1].float().cpu() for batch in loader])
+    errors = torch.cat([module.loss_and_errors(as_float({k: v.to(module.device) for k, v in batch.items()}))[1].float().cpu() for batch in loader])
     name = f"best_val_{module.metric}"
     if errors.numel() == 0:
         return {f"{name}_n": 0}

@@ -17,6 +17,7 @@ from datasets import augment as A
 from datasets import schema as S
 from datasets.build import build
 from datasets.torch_data import (
+    as_float,
     PAPER_CODE_COVERAGE_SCALE_PX,
     CoverageDynamicsDataset,
     FoldHeatmapDataset,
@@ -89,8 +90,9 @@ def obs(ds_dir):
 
 
 def image_u8(t: torch.Tensor) -> np.ndarray:
-    """A dataset's CHW float RGB back to HWC uint8 (exact: the values are k / 255)."""
-    return np.ascontiguousarray(np.rint(t.numpy().transpose(1, 2, 0) * 255).astype(np.uint8))
+    """A dataset's CHW uint8 RGB as HWC."""
+    assert t.dtype == torch.uint8
+    return np.ascontiguousarray(t.numpy().transpose(1, 2, 0))
 
 
 def peak(h: torch.Tensor):
@@ -156,7 +158,7 @@ def test_augmentation_ranges_follow_the_paper():
 # --- datasets: shapes, dtypes, targets -----------------------------------------------------------
 
 
-def test_every_dataset_gives_float_chw_tensors(ds_dir):
+def test_every_dataset_gives_uint8_chw_images_and_float_targets(ds_dir):
     for cls, keys in [
         (PickHeatmapDataset, {"image": (3, 320, 320), "heatmap": (1, 320, 320)}),
         (KeypointHeatmapDataset, {"image": (3, 320, 320), "heatmap": (3, 320, 320)}),
@@ -172,9 +174,12 @@ def test_every_dataset_gives_float_chw_tensors(ds_dir):
                 want = {k: (s if len(s) == 1 else (s[0], side, side)) for k, s in keys.items()}
                 assert {k: tuple(v.shape) for k, v in x.items()} == want, cls.__name__
                 for k, v in x.items():
-                    assert v.dtype == torch.float32
-                    if v.ndim == 3:
+                    assert v.dtype == (torch.uint8 if k in ("image", "obs", "next") else torch.float32), (k, v.dtype)
+                    if k == "heatmap":
                         assert 0.0 <= float(v.min()) and float(v.max()) <= 1.0
+                f = as_float(x)
+                assert all(v.dtype == torch.float32 for v in f.values())
+                assert all(torch.equal(f[k], x[k].float() / 255) for k in ("image", "obs", "next") if k in x)
     assert len(KeypointHeatmapDataset(ds_dir)) == 10  # 7 transitions in 3 episodes: 10 observations
     assert len(FoldHeatmapDataset(ds_dir, augment=True)) == 10 * A.LP0LP1_COPIES
 
