@@ -5,9 +5,9 @@ defaults:
   - optimizer: adam
   - trainer: cpu
   - logger: csv
-  - experiment: null
-  - override hydra/launcher: joblib
   - _self_
+  - experiment: null   # after _self_: an experiment's values win over this file's defaults
+  - override hydra/launcher: joblib
 
 seed: 0
 data:

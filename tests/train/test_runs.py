@@ -102,3 +102,17 @@ def test_the_ddp_and_bf16_switches_run_here_on_two_cpu_processes(labelled_datase
 
     net, meta = load_network(tmp_path / "checkpoints" / "best.ckpt", ("pick_fcn",))
     assert meta["resolution"] == 64
+
+
+def test_an_experiment_sets_its_hyperparameters_and_the_command_line_still_wins():
+    def job(*overrides):
+        r = subprocess.run([sys.executable, "-m", "train", "data.path=x", *overrides, "--cfg", "job"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        import yaml
+
+        return yaml.safe_load(r.stdout)
+
+    assert job()["data"]["batch_size"] == 4 and job()["model"]["name"] == "pick_fcn"
+    idyn = job("experiment=idyn")
+    assert idyn["data"]["batch_size"] == 16 and idyn["model"]["name"] == "idyn" and idyn["trainer"]["max_epochs"] == 100
+    assert job("experiment=idyn", "data.batch_size=2")["data"]["batch_size"] == 2
