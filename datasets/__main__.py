@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
                     recipe["train"]["overrides"] = [*recipe["train"].get("overrides", []), *args.train_override]
                 print(f"recipe {args.recipe}: {dagger.describe(recipe)}")
                 for r in dagger.run_recipe(recipe, args.out, runs=args.runs, workers=args.workers):
-                    print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions, +{r['labels']} labels")
+                    kept = " (kept from an earlier run)" if r.get("kept") else ""
+                    print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions, +{r['labels']} labels{kept}")
             else:
                 missing = [f"--{k}" for k in ("round", "policy", "n") if getattr(args, k) is None]
                 if missing:

@@ -123,24 +123,37 @@ def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), worker
     """Demonstrations (round 0) then each round, as dataset versions `out-r0`, `out-r1`, ...
 
     `train_fn(dataset_dir) -> checkpoint path` (the recipe's `train` target) runs between rounds;
-    without it each round runs its policy as configured (a fixed stand-in learner)."""
+    without it each round runs its policy as configured (a fixed stand-in learner). Re-running a
+    recipe that stopped part way keeps the versions it wrote and goes on from the first missing one."""
     from hydra.utils import instantiate
 
     out = Path(out)
     results = []
     demo = recipe["demonstrations"]
     version = out.with_name(f"{out.name}-r0")
-    results.append(dagger_round(None, version, 0, demo["policy"], int(demo["n"]), demo.get("labeler", "oracle"), runs=runs, workers=workers,
-                                overrides=demo.get("overrides", [])))
+    results.append(_done(version, 0) or dagger_round(None, version, 0, demo["policy"], int(demo["n"]), demo.get("labeler", "oracle"), runs=runs,
+                                                     workers=workers, overrides=demo.get("overrides", [])))
     if train_fn is None and recipe.get("train"):
         train_fn = instantiate(recipe["train"], _partial_=True)
     for k, rd in enumerate(recipe["rounds"], start=1):
-        ckpt = train_fn(version) if train_fn is not None else None
         nxt = out.with_name(f"{out.name}-r{k}")
-        results.append(dagger_round(version, nxt, k, rd["policy"], int(rd["n"]), rd.get("labeler", "oracle"), runs=runs, ckpt=ckpt,
-                                    workers=workers, overrides=rd.get("overrides", [])))
+        done = _done(nxt, k)
+        if done is None:
+            ckpt = train_fn(version) if train_fn is not None else None
+            done = dagger_round(version, nxt, k, rd["policy"], int(rd["n"]), rd.get("labeler", "oracle"), runs=runs, ckpt=ckpt,
+                                workers=workers, overrides=rd.get("overrides", []))
+        results.append(done)
         version = nxt
     return results
+
+
+def _done(version: Path, round_: int) -> dict | None:
+    """A round a stopped recipe already wrote (a version is written whole or not at all): kept."""
+    manifest = load_manifest(version) if version.exists() else None
+    rec = next((r for r in (manifest or {}).get("rounds", []) if r["round"] == round_), None)
+    if rec is None:
+        return None
+    return {"out": str(version), "round": round_, "episodes": len(rec["episodes"]), "transitions": rec["transitions"], "labels": rec["labels"], "kept": True}
 
 
 def recipe_totals(recipe: dict) -> dict[str, Any]:

@@ -44,8 +44,8 @@ def check_rows(out: Path, rows: list[dict]) -> pa.Table:
         points = [("u", "v")] + ([("u2", "v2")] if r["kind"] == "fold" else [])
         for a, b in points:
             u, v = r.get(a), r.get(b)
-            if u is None or v is None or not (np.isfinite(u) and np.isfinite(v)) or not (0 <= u <= w - 1 and 0 <= v <= h - 1):
-                raise S.DatasetError(f"{where}: point {a},{b}=({u}, {v}) outside the {w}x{h} image; expected u in [0, {w - 1}], v in [0, {h - 1}]")
+            if not S.point_in_image(u, v, w, h):
+                raise S.DatasetError(f"{where}: point {a},{b}=({u}, {v}) outside the {w}x{h} image; expected {S.image_range(w, h)}")
         if r["kind"] == "keypoint" and r.get("keypoint_name") not in KEYPOINT_CLASSES:
             raise S.DatasetError(f"{where}: keypoint_name={r.get('keypoint_name')!r}; expected one of {list(KEYPOINT_NAMES)}")
     return pa.Table.from_pylist(rows, schema=S.LABELS)

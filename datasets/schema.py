@@ -12,6 +12,7 @@ Observation k of an episode is o_t of step t = k and o_t+1 of step t = k - 1.
 
 from __future__ import annotations
 
+import numpy as np
 import pyarrow as pa
 
 SCHEMA_VERSION = 1
@@ -105,6 +106,16 @@ LABELS = pa.schema(
         ("round", _i32),  # DAgger round (0 = initial demonstrations)
     ]
 )
+
+
+def point_in_image(u, v, width: int, height: int) -> bool:
+    """A label point (continuous pixel coordinates, pixel centres at integers) lies on the image:
+    -0.5 <= u < width - 0.5 and the same for v (pixel k covers [k - 0.5, k + 0.5))."""
+    return u is not None and v is not None and bool(np.isfinite(u) and np.isfinite(v)) and -0.5 <= u < width - 0.5 and -0.5 <= v < height - 0.5
+
+
+def image_range(width: int, height: int) -> str:
+    return f"u in [-0.5, {width - 0.5}), v in [-0.5, {height - 0.5})"
 
 
 class DatasetError(ValueError):

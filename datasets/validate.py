@@ -136,8 +136,8 @@ def validate_labels(f: Path, observations: dict[str, int], episodes: dict[str, d
             continue
         w, h = e["width"], e["height"]
         for u, v in ((r["u"], r["v"]), (r["u2"], r["v2"])):
-            if u is not None and not (0 <= u <= w - 1 and 0 <= v <= h - 1):
-                problems.append(f"{f}: row {i} label point ({u}, {v}) lies outside the {w}x{h} image")
+            if u is not None and not S.point_in_image(u, v, w, h):
+                problems.append(f"{f}: row {i} label point ({u}, {v}) lies outside the {w}x{h} image ({S.image_range(w, h)})")
         if r["kind"] not in S.LABEL_KINDS or r["source"] not in S.LABEL_SOURCES:
             problems.append(f"{f}: row {i} kind {r['kind']!r} / source {r['source']!r}: expected {S.LABEL_KINDS} / {S.LABEL_SOURCES}")
         key = (r["episode_id"], r["obs_index"], r["kind"], r["keypoint_name"], r["source"], r["labeler"], r["round"], r["u"], r["v"])

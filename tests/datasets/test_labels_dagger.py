@@ -55,7 +55,12 @@ def test_human_labels_go_through_the_same_api_and_bad_ones_are_refused(dataset):
         add_labels(dataset, [{**row, "u2": 900.0}], "human-alice")
     with pytest.raises(S.DatasetError, match="no such observation"):
         add_labels(dataset, [{**row, "obs_index": 50}], "human-alice")
+    # points are continuous pixel coordinates: the last row of pixels covers v in [358.5, 359.5)
+    with pytest.raises(S.DatasetError, match=r"point u,v=\(100.0, 359.5\) outside the 640x360 image; expected u in \[-0.5, 639.5\), v in \[-0.5, 359.5\)"):
+        add_labels(dataset, [{**row, "v": 359.5}], "human-alice")
     assert json.loads((dataset / S.MANIFEST_FILE).read_text())["counts"]["labels"] == 1  # nothing half-written
+    add_labels(dataset, [{**row, "kind": "keypoint", "v": 359.19, "keypoint_name": "left_base", "keypoint_class": 2, "visible": True,
+                          "u2": None, "v2": None}], "human-alice-edge")  # a keypoint seen on the last row (found at scale)
     assert validate(dataset) == []
 
 

@@ -218,3 +218,5 @@ def test_a_dagger_recipe_trains_between_rounds_and_rolls_out_the_new_checkpoint(
     rolled = [read_episode(p) for p in sorted((tmp_path / "runs").rglob("*.mcap"))]
     lp = [s for ep in rolled for s in ep.steps if s.action["policy"] == "lp0ap1"]
     assert len(lp) == 3  # round 1 ran the checkpoint trained on round 0
+    again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)  # a finished recipe: every version kept
+    assert again.returncode == 0 and again.stdout.count("(kept from an earlier run)") == 2, again.stdout + again.stderr
