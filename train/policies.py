@@ -94,7 +94,22 @@ def heatmap_points(heat: np.ndarray, threshold: float, k: int, min_distance: flo
     return np.array(kept, np.float64).reshape(-1, 2)
 
 
-class LP0AP1Policy(EdgePullPolicy):
+class LearnedFlattening(EdgePullPolicy):
+    """A flattening policy whose pull comes from a model: the paper's recentering and random
+    recovery, and AEP's pull as the fallback, come from `EdgePullPolicy`; a subclass's
+    `model_action(obs, mask, fallback)` replaces the pull."""
+
+    def act(self, obs: Observation, privileged=None) -> Action:
+        action = super().act(obs)  # recentering / recovery / the analytic pull
+        if action.primitive != "flatten":
+            return action
+        return self.model_action(obs, perception.garment_mask(obs.rgb), action)
+
+    def model_action(self, obs: Observation, mask: np.ndarray, fallback: Action) -> Action:
+        raise NotImplementedError
+
+
+class LP0AP1Policy(LearnedFlattening):
     """LP0AP1: sample the pick from the FCN heatmap thresholded at 0.1 with probability proportional
     to its intensity; place by the AEP rule; the paper's recentering and recovery; stop at 96 %."""
 
@@ -112,15 +127,11 @@ class LP0AP1Policy(EdgePullPolicy):
         x, m = model_input(rgb, centre_origin(rgb, self.meta["crop"]), self.meta["crop"], self.meta["resolution"])
         return torch.sigmoid(self.net(x))[0, 0].numpy(), m
 
-    def act(self, obs: Observation, privileged=None) -> Action:
-        action = super().act(obs)  # recentering / recovery / the analytic place rule
-        if action.primitive != "flatten":
-            return action
-        mask = perception.garment_mask(obs.rgb)
+    def model_action(self, obs: Observation, mask: np.ndarray, fallback: Action) -> Action:
         heat, m = self.heatmap(obs.rgb)
         p = np.where(heat > self.threshold, heat, 0.0).ravel()
         if p.sum() <= 0:
-            return Action("flatten", action.pick_px, action.place_px, info={"pick": "aep (empty heatmap)"})
+            return Action("flatten", fallback.pick_px, fallback.place_px, info={"pick": "aep (empty heatmap)"})
         i = self.rng.choice(len(p), p=p / p.sum())
         pick = onto_garment(mask, on_image(obs, to_image(m, [[i % heat.shape[1], i // heat.shape[1]]])[0]))
         cov = perception.coverage(mask)
@@ -197,7 +208,7 @@ def fit_template_rotation(obs_pts: np.ndarray, obs_cls: np.ndarray, tmpl_pts: np
     return best
 
 
-class KPPolicy(EdgePullPolicy):
+class KPPolicy(LearnedFlattening):
     """KP: keypoints from the 3 thresholded heatmaps (>= 0.2; at most 1 collar, 2 sleeves, 2 base
     corners), the flat template rotated about the shirt's centre of mass to fit them, and a pull of
     the keypoint with the largest error to its place on the template. Recentering and recovery as
@@ -231,20 +242,16 @@ class KPPolicy(EdgePullPolicy):
             cls.extend([c] * len(q))
         return np.array(pts, np.float64).reshape(-1, 2), np.array(cls, np.int64)
 
-    def act(self, obs: Observation, privileged=None) -> Action:
-        action = super().act(obs)
-        if action.primitive != "flatten":
-            return action
-        mask = perception.garment_mask(obs.rgb)
+    def model_action(self, obs: Observation, mask: np.ndarray, fallback: Action) -> Action:
         pts, cls = self.keypoints(obs.rgb)
         if len(pts) == 0:
-            return Action("flatten", action.pick_px, action.place_px, info={"pick": "aep (no keypoint seen)"})
+            return Action("flatten", fallback.pick_px, fallback.place_px, info={"pick": "aep (no keypoint seen)"})
         t = self.template
         targets, theta, _ = fit_template_rotation(pts, cls, t.keypoints_px, t.keypoint_classes, perception.center_of_mass(mask), t.com)
         err = np.linalg.norm(pts - targets, axis=1)
         j = int(err.argmax())
         if err[j] < self.min_error_px:
-            return Action("flatten", action.pick_px, action.place_px, info={"pick": "aep (keypoints in place)"})
+            return Action("flatten", fallback.pick_px, fallback.place_px, info={"pick": "aep (keypoints in place)"})
         pick = onto_garment(mask, on_image(obs, pts[j]))
         info = {"pick": "keypoint", "class": int(cls[j]), "error_px": float(err[j]), "theta": theta, "keypoints": pts.tolist()}
         return Action("flatten", pick, on_image(obs, targets[j]), info=info)
@@ -253,7 +260,7 @@ class KPPolicy(EdgePullPolicy):
         return {**super().config(), "name": self.name, "ckpt": self.ckpt, "threshold": self.threshold, "min_error_px": self.min_error_px}
 
 
-class IDYNPolicy(EdgePullPolicy):
+class IDYNPolicy(LearnedFlattening):
     """IDYN: the inverse dynamics model on (o_t, the flat template image) gives the action; a pick
     that misses the garment is moved to the nearest garment pixel. Recentering and recovery as the
     other flattening policies."""
@@ -281,11 +288,7 @@ class IDYNPolicy(EdgePullPolicy):
         p = to_image(m, q)
         return p[0], p[1]
 
-    def act(self, obs: Observation, privileged=None) -> Action:
-        action = super().act(obs)
-        if action.primitive != "flatten":
-            return action
-        mask = perception.garment_mask(obs.rgb)
+    def model_action(self, obs: Observation, mask: np.ndarray, fallback: Action) -> Action:
         pick, place = self.predict(obs.rgb)
         info = {"pick": "model", "model_pick": pick.tolist()}
         return Action("flatten", onto_garment(mask, on_image(obs, pick)), on_image(obs, place), info=info)
