@@ -41,6 +41,17 @@ class CameraInfo:
         uvw = cam @ self.intrinsics.T
         return uvw[..., :2] / uvw[..., 2:3]
 
+    def visible(self, points, depth_image: np.ndarray, tolerance: float) -> np.ndarray:
+        """(N,) bool: world points whose pixel is in the image and whose depth there is at most
+        `tolerance` (m) nearer than the point itself, i.e. nothing lies over them (a cloth vertex's
+        own surface is one radius nearer; a layer on it three radii)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        z_cam = (pts @ self.camera_from_world[:3, :3].T + self.camera_from_world[:3, 3])[:, 2]
+        uv = np.round(self.project(pts)).astype(int)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < self.width) & (uv[:, 1] >= 0) & (uv[:, 1] < self.height)
+        uv = uv.clip(0, [self.width - 1, self.height - 1])
+        return inside & (depth_image[uv[:, 1], uv[:, 0]] >= z_cam - tolerance)
+
     def deproject(self, pixel, depth_image: np.ndarray) -> np.ndarray:
         """Pixel (u, v) → world point of the surface seen there, using the metric depth image."""
         p = self.check_pixel(pixel)

@@ -162,12 +162,7 @@ class OraclePolicy(Policy):
 
     def visible(self, obs: Observation, vertices: np.ndarray) -> np.ndarray:
         """Vertices whose own surface is what the depth image shows at their pixel."""
-        cam = obs.camera
-        z_cam = (vertices @ cam.camera_from_world[:3, :3].T + cam.camera_from_world[:3, 3])[:, 2]
-        uv = np.round(cam.project(vertices)).astype(int)
-        inside = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
-        uv = uv.clip(0, [cam.width - 1, cam.height - 1])
-        return inside & (obs.depth[uv[:, 1], uv[:, 0]] >= z_cam - self.visible_layers * self.radius)
+        return obs.camera.visible(vertices, obs.depth, self.visible_layers * self.radius)
 
     def place_pixel(self, obs: Observation, xy: np.ndarray) -> np.ndarray:
         """The pixel whose deprojected surface point lies above world `xy` (one fixed-point step)."""

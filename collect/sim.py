@@ -348,15 +348,9 @@ class SimCell(Cell):
         pixels = self._camera.project(kp)
         if depth is None:
             depth = self.render()[1]
-        visible = np.zeros(len(kp), dtype=bool)
-        cam_from_world = self._camera.camera_from_world
-        for i, (p, w) in enumerate(zip(pixels, kp)):
-            u, v = int(round(p[0])), int(round(p[1]))
-            if 0 <= u < depth.shape[1] and 0 <= v < depth.shape[0]:
-                z_cam = (cam_from_world[:3, :3] @ w + cam_from_world[:3, 3])[2]
-                # Visible when the surface seen at its pixel is this vertex's own (one radius above
-                # its centre), not a layer lying on it (three radii above): the threshold is halfway.
-                visible[i] = depth[v, u] >= z_cam - 2 * self.config.garment.radius
+        # Visible when the surface seen at its pixel is the vertex's own (one radius above its
+        # centre), not a layer lying on it (three radii above): the threshold is halfway.
+        visible = self._camera.visible(kp, depth, 2 * self.config.garment.radius)
         return SimState(
             vertices=verts,
             keypoint_ids=dict(ids),

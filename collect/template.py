@@ -8,6 +8,7 @@ real cell loads one recorded and labelled once (`FlatTemplate.load`, an `.npz` f
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,15 +37,16 @@ class FlatTemplate:
         if self.com is None:
             raise TemplateError("template rgb: no garment pixel in the image (perception.garment_mask is empty)")
 
-    @property
+    # derived once (KP asks for them every action); cached_property writes past the frozen __setattr__
+    @functools.cached_property
     def mask(self) -> np.ndarray:
         return perception.garment_mask(self.rgb)
 
-    @property
+    @functools.cached_property
     def com(self) -> np.ndarray | None:
         return perception.center_of_mass(self.mask)
 
-    @property
+    @functools.cached_property
     def keypoint_classes(self) -> np.ndarray:
         return np.array([KEYPOINT_CLASSES[k] for k in KEYPOINT_NAMES], dtype=np.int64)
 
