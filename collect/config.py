@@ -54,7 +54,9 @@ class GarmentConfig:
     thickness: float = 1.5e-3  # m, shell thickness: sets the bending stiffness
     damping: float = 1e-4  # elasticity damping
     friction: float = 0.5  # cloth-cloth and cloth-mat sliding friction
-    radius: float = 0.004  # m, collision radius of the cloth (half the layer thickness)
+    # m, collision radius of the cloth (half the layer thickness). At 4 mm, 4 of 10 crumples passed
+    # the 3.5 cm triangles through each other (interlocked states no pull undoes); 6 mm: 2 of 30.
+    radius: float = 0.006
     selfcollide: bool = True
 
     def __post_init__(self):
@@ -76,7 +78,7 @@ class CameraConfig:
     width: int = 640
     height: int = 360
     fovy: float = 42.0  # degrees, vertical (RealSense D415 colour at 640x360)
-    distance: float = 0.773  # m, camera height above the mat, straight down over the workspace centre
+    distance: float = 0.777  # m, camera height above the mat, straight down over the workspace centre (flat mask ~47,000 px)
 
     def __post_init__(self):
         for f in ("width", "height"):

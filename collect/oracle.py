@@ -20,7 +20,7 @@ import numpy as np
 
 from collect import perception
 from collect.cell import Observation
-from collect.config import ConfigError
+from collect.config import ConfigError, GarmentConfig
 from collect.policies import Action, Policy
 
 
@@ -55,7 +55,7 @@ class OraclePolicy(Policy):
     def __init__(
         self,
         template_xy,
-        radius: float = 0.004,
+        radius: float = GarmentConfig.radius,
         visible_layers: float = 3.0,
         margin: float = 0.01,
         grasp_radius: float = 0.025,

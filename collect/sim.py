@@ -365,6 +365,25 @@ class SimCell(Cell):
         now = np.linalg.norm(pos[self._edges[:, 0]] - pos[self._edges[:, 1]], axis=1)
         return float((now / rest).max())
 
+    def self_intersections(self) -> int:
+        """Mesh edges that pass through a triangle they do not belong to: cloth that went through
+        itself. Real cloth cannot; such a state is interlocked and no pick-and-place undoes it."""
+        pos, tris, edges = self.data.flexvert_xpos, self.mesh.triangles, self._edges
+        a, e1, e2 = pos[tris[:, 0]], pos[tris[:, 1]] - pos[tris[:, 0]], pos[tris[:, 2]] - pos[tris[:, 0]]
+        p, d = pos[edges[:, 0]], pos[edges[:, 1]] - pos[edges[:, 0]]
+        # Moller-Trumbore for every (edge, triangle) pair: the segment p + s d meets the triangle.
+        h = np.cross(d[:, None], e2[None])
+        det = (e1[None] * h).sum(-1)
+        inv = np.divide(1.0, det, out=np.zeros_like(det), where=np.abs(det) > 1e-12)
+        off = p[:, None] - a[None]
+        u = inv * (off * h).sum(-1)
+        q = np.cross(off, e1[None])
+        v = inv * (d[:, None] * q).sum(-1)
+        s = inv * (e2[None] * q).sum(-1)
+        hit = (inv != 0) & (u > 0) & (v > 0) & (u + v < 1) & (s > 0) & (s < 1)
+        shares_vertex = (edges[:, None, :, None] == tris[None, :, None, :]).any((2, 3))
+        return int((hit & ~shares_vertex).sum())
+
 
 def _load_triton_llvm_first() -> None:
     """Mesa's llvmpipe (the EGL renderer) and Triton (which torch imports with torchvision) each

@@ -204,3 +204,29 @@ def test_snapshot_and_restore_undo_an_action_bit_for_bit(cell, rng):
     redo = cell.observe()
     np.testing.assert_array_equal(redo.rgb, first.rgb)
     assert redo.time == first.time
+
+
+def test_self_intersections_finds_a_vertex_pushed_through_the_layer_below(flat_cell):
+    import mujoco
+
+    # Lay the left half exactly onto the right one (a fold along x = 0, one layer up): no crossing.
+    r = flat_cell.config.garment.radius
+    rest = flat_cell.mesh.vertices
+    offset = flat_cell.data.qpos.reshape(-1, 3)  # vertex displacement from its rest position
+    left = np.flatnonzero(rest[:, 0] < 0)
+    offset[left] = np.c_[-2 * rest[left, 0], np.zeros(len(left)), np.full(len(left), 2 * r)]
+    mujoco.mj_forward(flat_cell.model, flat_cell.data)
+    assert flat_cell.self_intersections() == 0
+    # Then push one vertex of the top layer through the bottom one, to below the mat.
+    i = left[np.argmin(np.linalg.norm(flat_cell.vertices[left, :2] - [0.08, 0.0], axis=1))]
+    offset[i, 2] = -0.01 - r
+    mujoco.mj_forward(flat_cell.model, flat_cell.data)
+    assert flat_cell.self_intersections() >= 3  # its edges to the top layer's neighbours
+
+
+@pytest.mark.parametrize("episode", range(5))
+def test_a_seeded_crumple_does_not_pass_the_cloth_through_itself(cell, episode):
+    # At a 4 mm collision radius 4 of these 10 crumples did (up to 15 edges through the other layer).
+    cell.reset()
+    primitives.crumple(cell, np.random.default_rng([0, episode]))
+    assert cell.self_intersections() == 0
