@@ -200,7 +200,7 @@ def test_a_dagger_recipe_trains_between_rounds_and_rolls_out_the_new_checkpoint(
     """The LP0AP1 recipe's shape, small: demonstrations, train, one round with the trained policy."""
     recipe = tmp_path / "recipe.yaml"
     recipe.write_text(
-        "demonstrations: {policy: oracle, labeler: oracle, n: 8, overrides: [primitives.crumple_drops=2, policy.lookahead=0]}\n"
+        "demonstrations: {policy: oracle, labeler: oracle, n: 8, overrides: [primitives.crumple_drops=2]}\n"
         "rounds:\n  - {policy: lp0ap1, labeler: oracle, n: 3, overrides: [primitives.crumple_drops=2]}\n"
         f"train: {{_target_: train.run.train_round, overrides: [experiment=lp0ap1], out_root: '{tmp_path / 'train'}'}}\n"
     )
