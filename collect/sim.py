@@ -53,6 +53,8 @@ class SimCell(Cell):
         self._slots = [self.model.equality(GRASP_SLOT.format(i)).id for i in range(config.tool.max_grasp_vertices)]
         self._vert_body = self.model.flex_vertbodyid[: self.model.nflexvert].copy()
         self._edges = self.model.flex_edge[: self.model.nflexedge].copy()
+        # (edge, triangle) pairs sharing a vertex: fixed by the mesh, excluded from self_intersections
+        self._edge_in_triangle = (self._edges[:, None, :, None] == self.mesh.triangles[None, :, None, :]).any((2, 3))
         w, h = config.camera.width, config.camera.height
         self._camera = overhead_camera(w, h, config.camera.fovy, (0.0, 0.0), config.camera.distance)
         self._gl: mujoco.GLContext | None = None
@@ -381,8 +383,7 @@ class SimCell(Cell):
         v = inv * (d[:, None] * q).sum(-1)
         s = inv * (e2[None] * q).sum(-1)
         hit = (inv != 0) & (u > 0) & (v > 0) & (u + v < 1) & (s > 0) & (s < 1)
-        shares_vertex = (edges[:, None, :, None] == tris[None, :, None, :]).any((2, 3))
-        return int((hit & ~shares_vertex).sum())
+        return int((hit & ~self._edge_in_triangle).sum())
 
 
 def _load_triton_llvm_first() -> None:
