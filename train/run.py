@@ -34,12 +34,18 @@ def _held_out(episode_id: str, fraction: float) -> bool:
 def split(train_full, val_full, fraction: float, max_samples: int | None):
     """Train items from `train_full`, validation items from `val_full` (they may differ in length:
     an augmented dataset can hold several copies of a sample), split by whole episodes."""
-    train_idx = [i for i in range(len(train_full)) if not _held_out(train_full.key(i)[0], fraction)]
-    val_idx = [i for i in range(len(val_full)) if _held_out(val_full.key(i)[0], fraction)]
-    if not val_idx and fraction > 0 and len(train_idx) > 1:  # too few episodes to hold one out by hash
-        last = train_full.key(train_idx[-1])[0]
-        train_idx = [i for i in train_idx if train_full.key(i)[0] != last] or train_idx[:-1]
-        val_idx = [i for i in range(len(val_full)) if val_full.key(i)[0] == last]
+    episodes = sorted({train_full.key(i)[0] for i in range(len(train_full))})
+    held = {e for e in episodes if _held_out(e, fraction)}
+    # Few episodes: the hash may hold out none or all of them; keep one on each side.
+    if len(episodes) == 1:
+        held = set()  # train on it; validation falls back to its first item
+    elif fraction > 0 and episodes:
+        if not held:
+            held = {episodes[-1]}
+        elif held == set(episodes):
+            held.discard(episodes[0])
+    train_idx = [i for i in range(len(train_full)) if train_full.key(i)[0] not in held]
+    val_idx = [i for i in range(len(val_full)) if val_full.key(i)[0] in held]
     if max_samples:
         train_idx = train_idx[:max_samples]
     if not train_idx:
