@@ -38,6 +38,11 @@ class _Base(L.LightningModule):
 
     metric = "pixel_error"  # what `loss_and_errors` measures per point or sample
 
+    def targets(self, batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, K, D) true points (or values) in the units of `metric`, and the (B, K) mask of those
+        labelled; `loss_and_errors` measures its predictions against these."""
+        raise NotImplementedError
+
     def loss_and_metrics(self, batch) -> tuple[torch.Tensor, dict[str, Any]]:
         loss, errors = self.loss_and_errors(batch)
         return loss, {self.metric: errors.mean() if errors.numel() else torch.tensor(float("nan"))}
@@ -65,11 +70,15 @@ class HeatmapModule(_Base):
         """BCE, and per labelled channel the distance of the predicted peak from the label's, in
         pixels of the crop (whatever the training resolution)."""
         logits = self.model(batch["image"])
-        target = batch["heatmap"]
-        loss = nn.functional.binary_cross_entropy_with_logits(logits, target)
-        has = target.flatten(2).amax(2) > 0.5  # channels with a label
-        err = (heatmap_peaks(logits) - heatmap_peaks(target)).norm(dim=2) * (self.crop_px / logits.shape[-1])
+        loss = nn.functional.binary_cross_entropy_with_logits(logits, batch["heatmap"])
+        true, has = self.targets(batch)
+        err = (heatmap_peaks(logits) * (self.crop_px / logits.shape[-1]) - true).norm(dim=2)
         return loss, err[has]
+
+    def targets(self, batch):
+        target = batch["heatmap"]
+        has = target.flatten(2).amax(2) > 0.5  # channels with a label
+        return heatmap_peaks(target) * (self.crop_px / target.shape[-1]), has
 
 
 class IDYNModule(_Base):
@@ -85,9 +94,13 @@ class IDYNModule(_Base):
         pixels of the crop (the paper's 51.1 +- 22.8 px)."""
         pick, place = self.model(batch["obs"], batch["next"])
         pred = torch.cat([pick, place], dim=1)
-        target = batch["action"]
-        loss = nn.functional.mse_loss(pred, target)
-        return loss, (pred - target).view(-1, 2, 2).norm(dim=2).flatten() * self.crop_px
+        loss = nn.functional.mse_loss(pred, batch["action"])
+        true, has = self.targets(batch)
+        return loss, (pred.view(-1, 2, 2) * self.crop_px - true).norm(dim=2)[has]
+
+    def targets(self, batch):
+        true = batch["action"].view(-1, 2, 2) * self.crop_px  # pick, place
+        return true, torch.ones(true.shape[:2], dtype=torch.bool, device=true.device)
 
 
 class CRLModule(_Base):
@@ -104,3 +117,7 @@ class CRLModule(_Base):
         pred = self.model(batch["obs"], batch["action"])
         target = batch["delta"].view(-1)
         return nn.functional.mse_loss(pred, target), (pred - target).abs()
+
+    def targets(self, batch):
+        true = batch["delta"].view(-1, 1, 1)
+        return true, torch.ones(true.shape[:2], dtype=torch.bool, device=true.device)

@@ -86,6 +86,26 @@ def error_distribution(module, ckpt: str, loader) -> dict[str, float]:
     return {f"{name}_mean": float(errors.mean()), f"{name}_std": float(errors.std(unbiased=False)), f"{name}_n": int(errors.numel())}
 
 
+@torch.no_grad()
+def mean_target_baseline(module, train_loader, val_loader) -> dict[str, float]:
+    """Validation errors of always answering the training split's mean target (per point: collar,
+    pick, place, ...): the floor a model has to beat, in the units of its own errors."""
+    total = count = None
+    for batch in train_loader:
+        true, has = module.targets(as_float(batch))
+        weight = has.unsqueeze(2).to(true.dtype)
+        total = (true * weight).sum(0) + (0 if total is None else total)
+        count = weight.sum(0) + (0 if count is None else count)
+    name = f"baseline_val_{module.metric}"
+    if total is None:
+        return {f"{name}_n": 0}
+    mean = total / count.clamp(min=1)
+    errors = torch.cat([(true - mean).norm(dim=2)[has] for true, has in (module.targets(as_float(b)) for b in val_loader)])
+    if errors.numel() == 0:
+        return {f"{name}_n": 0}
+    return {f"{name}_mean": float(errors.mean()), f"{name}_std": float(errors.std(unbiased=False)), f"{name}_n": int(errors.numel())}
+
+
 def fit(cfg: DictConfig, out: Path) -> dict:
     out = Path(out)
     data = cfg.data
@@ -116,6 +136,7 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     if best.best_model_path:
         metrics.update(error_distribution(module, best.best_model_path, val_loader))
+    metrics.update(mean_target_baseline(module, train_loader, val_loader))
     result = {
         "model": cfg.model.name,
         "train_samples": len(train_ds),

@@ -71,3 +71,18 @@ def test_weights_of_the_wrong_shape_are_refused(tmp_path):
     with pytest.raises(ModelError, match="no such weights file"):
         resnet("resnet34", tmp_path / "missing.pth")
     assert resnet("resnet18", bad) is not None  # the right shape loads
+
+
+def test_the_mean_target_baseline_answers_the_training_mean_per_point():
+    from train.lightning_modules import IDYNModule
+    from train.run import mean_target_baseline
+
+    module = IDYNModule(SiameseIDYN(backbone="resnet18"), optimizer=torch.optim.SGD, crop_px=100)
+    # pick at (0.2, 0.4) and (0.4, 0.4): mean (0.3, 0.4); place always (0.5, 0.5)
+    train = [{"action": torch.tensor([[0.2, 0.4, 0.5, 0.5], [0.4, 0.4, 0.5, 0.5]])}]
+    val = [{"action": torch.tensor([[0.3, 0.7, 0.5, 0.9]])}]
+    r = mean_target_baseline(module, train, val)
+    # pick 30 px and place 40 px from the training means, in pixels of the 100 px crop
+    assert r["baseline_val_pixel_error_n"] == 2
+    assert r["baseline_val_pixel_error_mean"] == pytest.approx(35.0, abs=1e-4)
+    assert r["baseline_val_pixel_error_std"] == pytest.approx(5.0, abs=1e-4)

@@ -35,6 +35,8 @@ def test_a_run_writes_config_logs_best_checkpoint_and_metrics(pick_run):
     # the best checkpoint's per-label errors on the validation split, in pixels of the 320 crop
     assert metrics["best_val_pixel_error_n"] > 0 and 0 <= metrics["best_val_pixel_error_mean"] <= 320 * 2**0.5
     assert metrics["best_val_pixel_error_std"] >= 0
+    # the floor to beat, over the same validation points: always the training split's mean pick
+    assert metrics["baseline_val_pixel_error_n"] == metrics["best_val_pixel_error_n"] and metrics["baseline_val_pixel_error_mean"] > 0
     assert (pick_run / "checkpoints" / "best.ckpt").exists() and (pick_run / "config.yaml").exists()
     import csv
 
