@@ -36,7 +36,7 @@ from tqdm import tqdm
 from collect import perception, primitives
 from collect.cell import SimulationUnstable
 from collect.config import PrimitiveConfig
-from collect.log import PART_SUFFIX, EpisodeWriter, LogError, episode_summary, git_commit
+from collect.log import PART_SUFFIX, EpisodeWriter, LogError, episode_summary, git_commit, git_dirty
 
 RUN_FILE = "run.json"
 EPISODES_DIR = "episodes"
@@ -126,6 +126,7 @@ def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, 
             "max_transitions": str(max_transitions),
             "foldcell_version": __version__,
             "git_commit": git_commit(),
+            "git_dirty": git_dirty(),
         },
     )
     privileged = hasattr(cell, "privileged")

@@ -157,12 +157,23 @@ OBSERVATION_TOPICS = ("/camera/rgb", "/camera/depth", "/tf", "/tool/gripper")
 SIM_TOPICS = ("/sim/vertices", "/sim/keypoints", "/sim/coverage")
 
 
-def git_commit() -> str:
+def _git(*args: str) -> str | None:
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=5)
-        return out.stdout.strip() or "unknown"
+        out = subprocess.run(["git", *args], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
+        return None
+    return out.stdout if out.returncode == 0 else None
+
+
+def git_commit() -> str:
+    return (_git("rev-parse", "HEAD") or "").strip() or "unknown"
+
+
+def git_dirty() -> str:
+    """Whether tracked files differ from the logged commit (then it is not the code that ran):
+    "true", "false", or "unknown" outside a git checkout."""
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return "unknown" if status is None else str(bool(status.strip())).lower()
 
 
 def _json(obj: Any) -> bytes:

@@ -4,6 +4,8 @@ import errno
 import hashlib
 import os
 import shutil
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -44,6 +46,8 @@ def test_every_transition_is_recoverable_from_the_file(logged):
     ep = read_episode(path)
     assert ep.complete and len(ep.steps) == summary["transitions"] == 4
     assert ep.metadata["seed"] == "3" and ep.metadata["policy_name"] == "rand" and "git_commit" in ep.metadata
+    changed = subprocess.run(["git", "diff", "--quiet", "HEAD"], cwd=Path(__file__).parent).returncode
+    assert ep.metadata["git_dirty"] == {0: "false", 1: "true"}.get(changed, "unknown")  # the code that ran is the commit's, or not
     for step in ep.steps:
         before, after = seen[step.index], seen[step.index + 1]
         np.testing.assert_array_equal(step.observation.rgb, before.rgb)  # PNG is lossless
