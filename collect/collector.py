@@ -94,12 +94,38 @@ def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
 _worker: dict[str, Any] = {}
 
 
-def _init_worker(spec_dict: dict, progress, parent_pid: int) -> None:
-    os.environ.setdefault("MUJOCO_GL", "egl")
+def build_cell_and_policy(spec_dict: dict):
+    """The run's cell and policy from its config, as every worker builds them; a bad value fails
+    with a CollectError that names it."""
     from hydra.utils import instantiate
 
-    cell = instantiate(spec_dict["cell"])
-    policy = instantiate(spec_dict["policy"], cell=cell, primitives=spec_dict["primitives"])
+    try:
+        PrimitiveConfig(**spec_dict["primitives"])
+        cell = instantiate(spec_dict["cell"])
+    except Exception as err:
+        raise CollectError(f"the cell config: {_root_cause(err)}") from err
+    try:
+        policy = instantiate(spec_dict["policy"], cell=cell, primitives=spec_dict["primitives"])
+    except Exception as err:
+        cell.close()
+        raise CollectError(f"the policy config ({spec_dict['policy'].get('_target_')}): {_root_cause(err)}") from err
+    return cell, policy
+
+
+def _root_cause(err: BaseException) -> str:
+    """Hydra wraps a target's own error (which names the field) in an InstantiationException."""
+    while err.__cause__ is not None:
+        err = err.__cause__
+    return str(err)
+
+
+def _init_worker(spec_dict: dict, progress, parent_pid: int) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        cell, policy = build_cell_and_policy(spec_dict)
+    except Exception as err:  # reported by the worker's first episode: a failing initializer only breaks the pool
+        _worker.update(init_error=f"a collection worker could not start: {_root_cause(err)}")
+        return
     _worker.update(cell=cell, policy=policy, progress=progress, parent=parent_pid, spec=spec_dict)
 
 
@@ -194,6 +220,8 @@ def _jsonable(obj):
 
 def _run_in_worker(index: int, max_transitions: int, path: str) -> dict:
     w = _worker
+    if "init_error" in w:
+        raise CollectError(w["init_error"])
     return collect_episode(w["cell"], w["policy"], w["spec"], index, max_transitions, Path(path), w["progress"], w["parent"])
 
 
@@ -267,6 +295,10 @@ def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect") 
         raise CollectError(f"episode length {spec.episode_length}: expected a positive number of actions")
     if workers <= 0:
         raise CollectError(f"--workers={workers}: expected a positive number of processes")
+    # Build the cell and policy once here: a bad config value or checkpoint is refused with its own
+    # message before the run directory is touched.
+    cell, _ = build_cell_and_policy(spec.to_dict())
+    cell.close()
     run = Run(out, spec)
     try:
         run.out.mkdir(parents=True, exist_ok=True)

@@ -98,6 +98,28 @@ def test_refuses_to_mix_runs_and_bad_input(reference, tmp_path):
     assert hashes(reference) and len(hashes(reference)) == 3  # nothing already complete was touched
 
 
+def test_a_bad_config_value_is_refused_by_name_before_the_run_directory_exists(tmp_path):
+    r = run("rand", "--n", "3", "cell.garment.color=purple", out=tmp_path / "bad-cell", check=False)
+    assert r.returncode == 1 and "garment.color='purple': expected one of" in r.stderr
+    r = run("oracle", "--n", "3", "policy.lookahead=-2", out=tmp_path / "bad-policy", check=False)
+    assert r.returncode == 1 and "oracle.lookahead=-2: expected an integer" in r.stderr
+    r = run("lp0ap1", "--n", "3", "--ckpt", str(tmp_path / "missing.ckpt"), out=tmp_path / "bad-ckpt", check=False)
+    assert r.returncode == 1 and "missing.ckpt: no such checkpoint file" in r.stderr
+    assert not any(tmp_path.glob("bad-*"))
+
+
+def test_a_worker_that_cannot_start_reports_why_with_its_first_episode():
+    from collect.collector import CollectError, _init_worker, _run_in_worker, _worker
+
+    spec = {"cell": {"_target_": "collect.sim.SimCell", "garment": {"color": "purple"}}, "policy": {}, "primitives": {}}
+    try:
+        _init_worker(spec, None, os.getpid())
+        with pytest.raises(CollectError, match="worker could not start: garment.color='purple'"):
+            _run_in_worker(0, 3, "unused.mcap")
+    finally:
+        _worker.clear()
+
+
 def test_help_lists_the_policies():
     r = subprocess.run([sys.executable, "-m", "collect", "--help"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0
