@@ -115,7 +115,7 @@ class CRLModule(_Base):
     def loss_and_errors(self, batch):
         """MSE, and each sample's absolute error of the coverage change (flat-shirt fractions)."""
         pred = self.model(batch["obs"], batch["action"])
-        target = batch["delta"].view(-1)
+        target = self.targets(batch)[0].view(-1)
         return nn.functional.mse_loss(pred, target), (pred - target).abs()
 
     def targets(self, batch):

@@ -80,8 +80,11 @@ def error_distribution(module, ckpt: str, loader) -> dict[str, float]:
     module.load_state_dict(state)
     module.eval()
     errors = torch.cat([module.loss_and_errors(as_float({k: v.to(module.device) for k, v in batch.items()}))[1].float().cpu() for batch in loader])
-    name = f"best_val_{module.metric}"
-    if errors.numel() == 0:
+    return _distribution(f"best_val_{module.metric}", errors)
+
+
+def _distribution(name: str, errors: torch.Tensor | None) -> dict[str, float]:
+    if errors is None or errors.numel() == 0:
         return {f"{name}_n": 0}
     return {f"{name}_mean": float(errors.mean()), f"{name}_std": float(errors.std(unbiased=False)), f"{name}_n": int(errors.numel())}
 
@@ -96,14 +99,11 @@ def mean_target_baseline(module, train_loader, val_loader) -> dict[str, float]:
         weight = has.unsqueeze(2).to(true.dtype)
         total = (true * weight).sum(0) + (0 if total is None else total)
         count = weight.sum(0) + (0 if count is None else count)
-    name = f"baseline_val_{module.metric}"
-    if total is None:
-        return {f"{name}_n": 0}
-    mean = total / count.clamp(min=1)
-    errors = torch.cat([(true - mean).norm(dim=2)[has] for true, has in (module.targets(as_float(b)) for b in val_loader)])
-    if errors.numel() == 0:
-        return {f"{name}_n": 0}
-    return {f"{name}_mean": float(errors.mean()), f"{name}_std": float(errors.std(unbiased=False)), f"{name}_n": int(errors.numel())}
+    errors = None
+    if total is not None:
+        mean = total / count.clamp(min=1)
+        errors = torch.cat([(true - mean).norm(dim=2)[has] for true, has in (module.targets(as_float(b)) for b in val_loader)])
+    return _distribution(f"baseline_val_{module.metric}", errors)
 
 
 def fit(cfg: DictConfig, out: Path) -> dict:
