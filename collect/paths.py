@@ -12,7 +12,7 @@ def conf_dir() -> Path:
     """foldcell's Hydra config directory, `conf/`, the sibling of the `collect` package.
 
     A source checkout (and so an editable install) has it at the top level, beside `collect/`; a
-    wheel installs it as the data package `conf` (pyproject.toml ships its `**/*.yaml`) into the
+    wheel installs it as the data package `conf` (pyproject.toml ships all its *.yaml) into the
     same site-packages as `collect`. It is found by location on purpose, not by `import conf` /
     importlib.resources: `conf` is a generic top-level name, and a user's own Hydra `conf/` in the
     working directory (first on sys.path) would be imported instead. The sibling of this package
