@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "inspect":
         if len(args.args) != 1:
             parser.error("inspect: expected one run directory, e.g. python -m collect inspect runs/rand-...")
-        from collect.inspect import format_inspection, inspect_run
+        from collect.inspection import format_inspection, inspect_run
 
         report = inspect_run(Path(args.args[0]))
         print(format_inspection(report))

@@ -1,9 +1,10 @@
 """Episode logs: one MCAP file per episode, crash-safe, readable by standard MCAP tools.
 
-Layout (design.md §3). Observation k (k = 0 after the crumple, k = t + 1 after action t) is a set
-of messages with MCAP `sequence` = k: `/camera/rgb` (foxglove.CompressedImage, PNG),
-`/camera/depth` (foxglove.RawImage, 16UC1 millimetres), `/tf` (foxglove.FrameTransforms, the tool
-pose), `/tool/gripper`, and in simulation `/sim/vertices`, `/sim/keypoints`, `/sim/coverage`.
+Layout (the contract, in full: docs/log-format.md). Observation k (k = 0 after the crumple,
+k = t + 1 after action t) is a set of messages with MCAP `sequence` = k: `/camera/rgb`
+(foxglove.CompressedImage, PNG), `/camera/depth` (foxglove.RawImage, 16UC1 millimetres), `/tf`
+(foxglove.FrameTransforms, the tool pose), `/tool/gripper`, and in simulation `/sim/vertices`,
+`/sim/keypoints`, `/sim/coverage`.
 `/camera/calibration` (foxglove.CameraCalibration) is written once. Action t is `/action` and its
 outcome `/step` (both `sequence` = t); the `/step` record is written last, so a step counts as
 complete only once it and observation t + 1 are on disk. Timestamps are sim time, so the same
@@ -126,6 +127,8 @@ SCHEMAS: dict[str, dict] = {
             "coverage_after_px": {"type": "integer"},
             "coverage_before": {"type": "number"},
             "coverage_after": {"type": "number"},
+            "true_coverage_before_px": {"type": ["integer", "null"]},  # sim only: from the privileged state
+            "true_coverage_after_px": {"type": ["integer", "null"]},
             "sim_seconds": {"type": "number"},
             "grasped": {"type": "integer"},
             "flags": {"type": "array", "items": {"type": "string"}},
@@ -154,7 +157,6 @@ TOPICS: dict[str, str] = {
     "/sim/coverage": "foldcell.SimCoverage",
 }
 OBSERVATION_TOPICS = ("/camera/rgb", "/camera/depth", "/tf", "/tool/gripper")
-SIM_TOPICS = ("/sim/vertices", "/sim/keypoints", "/sim/coverage")
 
 
 def _git(*args: str) -> str | None:

@@ -201,8 +201,6 @@ class Augmentation:
 
 NONE = Augmentation("none", random_order=False)
 LP0AP1 = Augmentation("lp0ap1", flip_lr_p=0.5, flip_ud_p=0.5, rot90=True, rotate_deg=90.0, scale_x=(0.9, 1.1), scale_y=(0.9, 1.1), translate_frac=0.05)
-KP = LP0AP1
 LP0LP1 = Augmentation("lp0lp1", rot90=True, rotate_deg=45.0, scale_x=(0.95, 1.05), scale_y=(0.95, 1.05), translate_frac=0.05, affine_as_one=False)
 DYNAMICS = Augmentation("dynamics", rotate_deg=2.0, scale_x=(0.98, 1.02), scale_y=(0.98, 1.02), translate_frac=0.02)
 EXACT = Augmentation("exact", flip_lr_p=0.5, flip_ud_p=0.5, rot90=True)  # the pixel-exact subset of LP0AP1
-PRESETS = {a.name: a for a in (NONE, LP0AP1, LP0LP1, DYNAMICS, EXACT)}

@@ -1,4 +1,4 @@
-"""The dataset contract (design.md §4): tables, their columns, and the directory layout.
+"""The dataset contract (docs/dataset-format.md): tables, their columns, and the directory layout.
 
 A dataset is a directory:
   transitions/<episode_id>.parquet   one row per (o_t, a_t, o_t+1); one file (one row group) per episode

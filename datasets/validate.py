@@ -106,10 +106,10 @@ def validate(out: Path, check_sources: bool = True) -> list[str]:
                 if len(row[col]) != 2 * h * w:
                     problems.append(f"{f}: row {i} {col} has {len(row[col])} bytes, expected {2 * h * w}")
         observations[f.stem] = t.num_rows + 1  # o_0 .. o_T
-        for col, kind in (("pick_u", "u"), ("place_u", "u")):
-            vals = [v for v in t.column(col).to_pylist() if v is not None]
-            if vals and (min(vals) < 0 or max(vals) > w - 1):
-                problems.append(f"{f}: {col} outside [0, {w - 1}]")
+        for a, b in (("pick_u", "pick_v"), ("place_u", "place_v")):
+            for i, (u, v) in enumerate(zip(t.column(a).to_pylist(), t.column(b).to_pylist())):
+                if (u is not None or v is not None) and not S.point_in_image(u, v, w, h):
+                    problems.append(f"{f}: row {i} {a},{b}=({u}, {v}) outside the {w}x{h} image ({S.image_range(w, h)})")
         total += t.num_rows
     if total != manifest["counts"]["transitions"]:
         problems.append(f"{out / S.MANIFEST_FILE}: counts {manifest['counts']['transitions']} transitions, the tables hold {total}")
@@ -135,8 +135,9 @@ def validate_labels(f: Path, observations: dict[str, int], episodes: dict[str, d
             problems.append(f"{f}: row {i} points at observation {r['obs_index']} of episode {r['episode_id']}, which the dataset does not hold")
             continue
         w, h = e["width"], e["height"]
-        for u, v in ((r["u"], r["v"]), (r["u2"], r["v2"])):
-            if u is not None and not S.point_in_image(u, v, w, h):
+        # The label's point always; the second point (u2, v2) where either coordinate is given.
+        for j, (u, v) in enumerate(((r["u"], r["v"]), (r["u2"], r["v2"]))):
+            if (j == 0 or u is not None or v is not None) and not S.point_in_image(u, v, w, h):
                 problems.append(f"{f}: row {i} label point ({u}, {v}) lies outside the {w}x{h} image ({S.image_range(w, h)})")
         if r["kind"] not in S.LABEL_KINDS or r["source"] not in S.LABEL_SOURCES:
             problems.append(f"{f}: row {i} kind {r['kind']!r} / source {r['source']!r}: expected {S.LABEL_KINDS} / {S.LABEL_SOURCES}")

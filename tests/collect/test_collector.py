@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from collect.inspect import inspect_run
+from collect.inspection import inspect_run
 from collect.log import read_episode
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -76,6 +76,21 @@ def test_standard_mcap_reader_reads_summary_and_indexes(logged):
         assert len(steps) == 4
 
 
+def test_the_step_schema_lists_every_field_of_the_step_records(logged):
+    """The foldcell.Step JSON schema in the file describes what the collector writes on /step."""
+    import json
+
+    path, _, _ = logged
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        schema = next(s for s in reader.get_summary().schemas.values() if s.name == "foldcell.Step")
+        records = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/step"])]
+    props = json.loads(schema.data)["properties"]
+    assert records and all(set(r) <= set(props) for r in records), sorted(set().union(*records) - set(props))
+    assert props["true_coverage_before_px"]["type"] == props["true_coverage_after_px"]["type"] == ["integer", "null"]
+    assert all(isinstance(r["true_coverage_before_px"], int) and isinstance(r["true_coverage_after_px"], int) for r in records)  # sim: known
+
+
 def test_a_truncated_part_file_is_salvaged_to_its_complete_steps(logged, tmp_path):
     path, _, _ = logged
     data = path.read_bytes()

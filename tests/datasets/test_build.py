@@ -96,6 +96,40 @@ def test_validate_reports_each_problem_with_its_file(run_dir, tmp_path):
     assert r.returncode == 1 and "problem(s)" in r.stderr
 
 
+def test_validate_checks_v_as_well_as_u_of_every_point(run_dir, tmp_path):
+    """Both coordinates of a point lie on the image: a v off the bottom is reported as u off the side is."""
+    ds = tmp_path / "ds"
+    build([run_dir], ds, ["test"])
+    eid = json.loads((ds / S.MANIFEST_FILE).read_text())["sources"][0]["episode_id"]
+    import pyarrow as pa
+
+    base = {"episode_id": eid, "obs_index": 0, "source": "human", "labeler": "x", "round": 0}
+    labels = pa.Table.from_pylist(
+        [
+            {**base, "kind": "pick", "u": 10.0, "v": 400.0},  # v past the 360-row image
+            {**base, "kind": "fold", "u": 10.0, "v": 10.0, "u2": 20.0, "v2": 359.5},  # v2 on the edge: outside
+            {**base, "kind": "fold", "u": 10.0, "v": 10.0, "u2": None, "v2": 20.0},  # half a point
+            {**base, "kind": "pick", "u": 639.0, "v": 359.0},  # the last pixel: fine
+        ],
+        schema=S.LABELS,
+    )
+    pq.write_table(labels, ds / S.LABELS_DIR / "bad.parquet")
+    f = ds / S.TRANSITIONS_DIR / f"{eid}.parquet"
+    t = pq.read_table(f)
+    pick_v = t.column("pick_v").to_pylist()
+    pick_v[0] = 360.0
+    t = t.set_column(t.schema.get_field_index("pick_v"), "pick_v", pa.array(pick_v, pa.float64()))
+    f.unlink()
+    pq.write_table(t, f)
+    problems = validate(ds)
+    assert any("bad.parquet: row 0 label point (10.0, 400.0) lies outside the 640x360 image" in p for p in problems)
+    assert any("bad.parquet: row 1 label point (20.0, 359.5) lies outside" in p for p in problems)
+    assert any("bad.parquet: row 2 label point (None, 20.0) lies outside" in p for p in problems)
+    assert not any("bad.parquet: row 3 " in p for p in problems)
+    assert any(f"{eid}.parquet: row 0 pick_u,pick_v=(" in p and ", 360.0) outside the 640x360 image" in p for p in problems)
+    assert not any("place_u,place_v" in p for p in problems)
+
+
 def test_a_dataset_of_another_schema_version_is_refused(run_dir, tmp_path):
     ds = tmp_path / "ds"
     build([run_dir], ds, ["test"])
