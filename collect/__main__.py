@@ -9,16 +9,12 @@ import sys
 import time
 from pathlib import Path
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+from collect.config import policy_names
 COMMANDS = {
     "inspect": "print a run directory's episodes, transitions, coverage statistics and crashed files",
     "demo": "crumple the simulated shirt, flatten it with the analytic edge pull, write a before/after image",
     "bench": "print wall-clock figures of the simulated cell (pick-and-place, crumple, render)",
 }
-
-
-def policy_names() -> list[str]:
-    return sorted(p.stem for p in (CONF / "policy").glob("*.yaml"))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -142,6 +138,8 @@ def _collect(parser, args, cfg) -> int:
         if "ckpt" not in policy_cfg:
             parser.error(f"policy {args.command!r} takes no checkpoint (--ckpt is for learned policies)")
         policy_cfg["ckpt"] = str(args.ckpt)
+    if policy_cfg.get("ckpt") == "???":
+        parser.error(f"{args.command}: --ckpt PATH is required (the checkpoint of a training run of this policy's model)")
     spec = _spec(args, cfg, args.n, policy_cfg)
     out = args.out or find_resumable(Path("runs"), args.command, spec) or Path("runs") / f"{args.command}-{time.strftime('%Y%m%d-%H%M%S')}"
     print(f"run directory: {out}")

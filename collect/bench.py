@@ -6,42 +6,36 @@ import time
 
 import numpy as np
 
-from collect import primitives
 from collect.config import PrimitiveConfig
-from collect.policies import EdgePullPolicy
+from collect.policies import EdgePullParams, EdgePullPolicy
+from collect.rollout import rollout
 
 REAL_CELL_SECONDS_PER_ACTION = 25.6  # the paper's LP0AP1 time per action on the real cell
 
 
 def run_bench(cell, cfg: PrimitiveConfig, crumples: int = 5, actions_per_crumple: int = 10, renders: int = 50) -> dict:
-    rng = np.random.default_rng(0)
-    # Pure edge pulls: every timed action is one flattening pick-and-place.
-    policy = EdgePullPolicy(recenter=False, recovery=False, workspace=cell.workspace_bounds, primitives=cfg)
-    policy.reset(rng)
+    # Pure edge pulls: every timed action is one flattening pick-and-place (with the observation after it).
+    policy = EdgePullPolicy(EdgePullParams(recenter=False, recovery=False), workspace=cell.workspace_bounds, primitives=cfg)
     cell.reset()
     cell.observe()  # open the renderer outside the timings
     t_render = []
     for _ in range(renders):
         t = time.perf_counter()
-        cell.render()
+        cell.observe()
         t_render.append(time.perf_counter() - t)
     t_crumple, t_pnp = [], []
-    for _ in range(crumples):
-        cell.reset()
+    for i in range(crumples):
         t = time.perf_counter()
-        primitives.crumple(cell, rng, cfg=cfg)
-        t_crumple.append(time.perf_counter() - t)
-        obs = cell.observe()
-        for _ in range(actions_per_crumple):
-            action = policy.act(obs)
-            t = time.perf_counter()
-            primitives.pick_and_place(cell, obs, action.pick_px, action.place_px, cfg=cfg)
-            obs = cell.observe()  # an action includes the observation that follows it
-            t_pnp.append(time.perf_counter() - t)
+        result = rollout(
+            cell, policy, np.random.default_rng([0, i]), max_actions=actions_per_crumple, primitive_config=cfg, start="crumpled",
+            stop_at_goal=False, on_start=lambda obs, state: t_crumple.append(time.perf_counter() - t),  # the crumple and o_0
+            on_step=lambda tr: t_pnp.append(tr.wall_seconds),
+        )
+        if result.ended.startswith("unstable"):
+            raise RuntimeError(f"bench: {result.ended}")
     pnp = float(np.median(t_pnp))
     return {
-        "vertices": int(cell.model.nflexvert),
-        "selfcollide": bool(cell.config.garment.selfcollide),
+        "cell": cell.describe(),
         "pick_and_place_s": pnp,
         "crumple_s": float(np.median(t_crumple)),
         "crumple_drops": cfg.crumple_drops,
@@ -54,7 +48,7 @@ def run_bench(cell, cfg: PrimitiveConfig, crumples: int = 5, actions_per_crumple
 def format_bench(r: dict) -> str:
     return "\n".join(
         [
-            f"sim cell: {r['vertices']} cloth vertices, self-collision {'on' if r['selfcollide'] else 'off'} (medians)",
+            f"cell: {', '.join(f'{k} {v}' for k, v in r['cell'].items())} (medians)",
             f"  flattening pick-and-place incl. render : {r['pick_and_place_s']:.3f} s   (target <= 0.5 s, n={r['samples']['pick_and_place']})",
             f"  crumple reset ({r['crumple_drops']} drops)                : {r['crumple_s']:.2f} s    (target <= 5 s, n={r['samples']['crumple']})",
             f"  RGB+depth render 640x360               : {r['render_ms']:.1f} ms   (target <= 15 ms, n={r['samples']['render']})",

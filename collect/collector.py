@@ -33,9 +33,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from collect import perception, primitives
-from collect.cell import SimulationUnstable
 from collect.config import PrimitiveConfig
+from collect.rollout import rollout
 from collect.log import PART_SUFFIX, EpisodeWriter, LogError, episode_summary, git_commit, git_dirty
 
 RUN_FILE = "run.json"
@@ -131,15 +130,9 @@ def _init_worker(spec_dict: dict, progress, parent_pid: int) -> None:
 
 def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, path: Path, progress=None, parent_pid=None) -> dict:
     """Collect episode `index` into `path` (via `path.part`); returns its summary."""
-    started = time.perf_counter()
-    rng = np.random.default_rng([spec["seed"], index])
-    prim_cfg = PrimitiveConfig(**spec["primitives"])
-    cell.reset()
-    if policy.start == "crumpled":
-        primitives.crumple(cell, rng, cfg=prim_cfg)
-    policy.reset(rng)
     from collect import __version__
 
+    started = time.perf_counter()
     writer = EpisodeWriter(
         path,
         {
@@ -147,7 +140,9 @@ def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, 
             "policy_name": policy.name,
             "seed": str(spec["seed"]),
             "policy": spec["policy"],
+            "policy_params": policy.config(),
             "cell": spec["cell"],
+            "perception": cell.perception.to_dict(),
             "primitives": spec["primitives"],
             "max_transitions": str(max_transitions),
             "foldcell_version": __version__,
@@ -155,60 +150,39 @@ def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, 
             "git_dirty": git_dirty(),
         },
     )
-    privileged = hasattr(cell, "privileged")
+
+    def log_step(tr) -> None:
+        writer.write_observation(tr.index + 1, tr.next_observation, tr.next_state)
+        action = {**tr.result.to_dict(), "primitive": tr.result.primitive, "policy": policy.name, "policy_info": _jsonable(tr.action.info)}
+        writer.write_step(tr.index, action, tr.record())
+        if progress is not None:
+            progress.put(1)
+
+    def parent_gone(t: int) -> str | None:
+        if parent_pid is not None and os.getppid() != parent_pid:
+            raise CollectError("the collection run's main process is gone; stopping this worker")
+        return None
+
     try:
-        obs = cell.observe()
-        state = cell.privileged(obs.depth) if privileged else None
-        writer.write_observation(0, obs, state)
-        coverages = [perception.coverage_px(perception.garment_mask(obs.rgb))]
-        ended = "max_transitions"
-        for t in range(max_transitions):
-            if parent_pid is not None and os.getppid() != parent_pid:
-                raise CollectError("the collection run's main process is gone; stopping this worker")
-            if spec["stop_at_flat"] and policy.done(obs):
-                ended = "flat"
-                break
-            action = policy.act(obs, state if policy.needs_privileged else None)
-            t0 = cell.time
-            try:
-                result = primitives.run_primitive(cell, obs, action.primitive, action.pick_px, action.place_px, rng, cfg=prim_cfg)
-            except SimulationUnstable as err:
-                ended = f"unstable: {err}"  # the cell was reset: this transition is not a valid one
-                break
-            next_obs = cell.observe()
-            next_state = cell.privileged(next_obs.depth) if privileged else None
-            cov_after = perception.coverage_px(perception.garment_mask(next_obs.rgb))
-            writer.write_observation(t + 1, next_obs, next_state)
-            flags = [] if result.grasped else ["missed"]
-            if "skipped" in result.info:
-                flags.append("skipped")
-            writer.write_step(
-                t,
-                {**result.to_dict(), "primitive": result.primitive, "policy": policy.name, "policy_info": _jsonable(action.info)},
-                {
-                    "coverage_before_px": coverages[-1],
-                    "coverage_after_px": cov_after,
-                    "coverage_before": coverages[-1] / perception.FLAT_COVERAGE_PX,
-                    "coverage_after": cov_after / perception.FLAT_COVERAGE_PX,
-                    "true_coverage_before_px": state.true_coverage_px if state else None,
-                    "true_coverage_after_px": next_state.true_coverage_px if next_state else None,
-                    "sim_seconds": cell.time - t0,
-                    "grasped": int(result.grasped),
-                    "flags": flags,
-                },
-            )
-            coverages.append(cov_after)
-            obs, state = next_obs, next_state
-            if progress is not None:
-                progress.put(1)
-        writer.close(ended=ended)
+        result = rollout(
+            cell,
+            policy,
+            np.random.default_rng([spec["seed"], index]),
+            max_actions=max_transitions,
+            primitive_config=spec["primitives"],
+            stop_at_goal=spec["stop_at_flat"],
+            on_start=lambda obs, state: writer.write_observation(0, obs, state),
+            on_step=log_step,
+            should_stop=parent_gone,
+        )
+        writer.close(ended=result.ended)
     except BaseException:
         writer.abandon()
         raise
     return {
         "index": index,
         "transitions": writer.steps,
-        "ended": ended,
+        "ended": result.ended,
         "wall_seconds": time.perf_counter() - started,
         "log_seconds": writer.write_seconds,
     }

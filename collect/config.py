@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Mapping
 
 import math
@@ -200,28 +201,173 @@ class PrimitiveConfig:
         _check("primitives.recenter_noise_px", self.recenter_noise_px, 0.0, 1000.0)
 
 
-def register_configs() -> None:
-    """Register the dataclass defaults with Hydra as `cell/sim_base` and `primitives/paper_base`."""
+# ---- typed parameters of policies (and anything else built from a flat Hydra mapping) --------
+
+
+def param(default: Any = dataclasses.MISSING, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, doc: str = ""):
+    """A dataclass field with an accepted range (checked by `parse`)."""
+    return field(default=default, metadata={"range": (lo, hi, lo_open), "doc": doc})
+
+
+_TYPES = {"bool": bool, "int": int, "float": float, "str": str}
+
+
+def parse(cls, raw: Mapping[str, Any] | None, prefix: str):
+    """An instance of dataclass `cls` from a (Hydra) mapping, every value checked against the
+    field's type and range; an unknown key, a wrong type or a value out of range raises a
+    ConfigError naming `prefix.key` and what was expected. Booleans accept true/false only."""
+    raw = {k: v for k, v in dict(raw or {}).items() if not str(k).startswith("_")}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(raw) - set(fields))
+    if unknown:
+        raise ConfigError(f"{prefix}: unknown key(s) {unknown}; expected some of {sorted(fields)}")
+    out = {}
+    for name, f in fields.items():
+        key = f"{prefix}.{name}"
+        if raw.get(name) == "???":  # Hydra's mandatory value, never given
+            raise ConfigError(f"{key}: missing; it has no default")
+        if name not in raw:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:  # type: ignore[misc]
+                raise ConfigError(f"{key}: missing; it has no default")
+            continue
+        value = raw[name]
+        kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+        optional = kind.endswith("| None")
+        kind = kind.replace("| None", "").strip()
+        if value is None and optional:
+            out[name] = None
+            continue
+        if kind == "bool":
+            if not isinstance(value, bool):
+                raise ConfigError(f"{key}={_show(value)}: expected true or false")
+        elif kind in ("int", "float"):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(f"{key}={_show(value)}: expected {'an integer' if kind == 'int' else 'a number'}")
+            if kind == "int":
+                if not float(value).is_integer():
+                    raise ConfigError(f"{key}={_show(value)}: expected an integer")
+                value = int(value)
+            else:
+                value = float(value)
+            lo, hi, lo_open = f.metadata.get("range", (None, None, False))
+            if lo is not None or hi is not None:
+                _check(key, value, lo, hi, lo_open=lo_open)
+        elif kind == "str":
+            if not isinstance(value, str):
+                raise ConfigError(f"{key}={_show(value)}: expected a string")
+        elif kind != "Any":
+            raise TypeError(f"{cls.__name__}.{name}: unsupported parameter type {kind!r}")
+        out[name] = value
+    try:
+        return cls(**out)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{prefix}: {err}") from err
+
+
+def _show(value: Any) -> str:
+    return value if isinstance(value, str) else repr(value)
+
+
+def defaults_of(cls) -> dict[str, Any]:
+    """The dataclass's defaults as a plain mapping (a required field maps to Hydra's '???')."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+            out[f.name] = f.default_factory()  # type: ignore[misc]
+        else:
+            out[f.name] = "???"
+    return out
+
+
+def register_configs(policies: list[str] | tuple[str, ...] = ()) -> None:
+    """Register the dataclass defaults with Hydra: `cell/sim_base`, `primitives/paper_base` and,
+    for each named policy, `policy_defaults/<name>` from its class's `Params` (found through the
+    `_target_` of `conf/policy/<name>.yaml`, imported only when that policy is used)."""
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
     cell = {"_target_": "collect.sim.SimCell", "_convert_": "all", **dataclasses.asdict(SimCellConfig())}
     cs.store(group="cell", name="sim_base", node=cell)
     cs.store(group="primitives", name="paper_base", node=dataclasses.asdict(PrimitiveConfig()))
+    for name in policies:
+        target = policy_target(name)
+        cs.store(group="policy_defaults", name=name, node={"_target_": target, **defaults_of(policy_class(target).Params)})
+
+
+def policy_names() -> list[str]:
+    from collect.paths import conf_dir
+
+    return sorted(p.stem for p in (conf_dir() / "policy").glob("*.yaml"))
+
+
+def policy_target(name: str) -> str:
+    from omegaconf import OmegaConf
+
+    from collect.paths import conf_dir
+
+    path = conf_dir() / "policy" / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"policy={name!r}: unknown; expected one of {policy_names()}")
+    target = OmegaConf.load(path).get("_target_")
+    if not target:
+        raise ConfigError(f"{path}: no _target_ naming the policy class")
+    return str(target)
+
+
+def policy_class(target: str):
+    """The policy class of a `_target_` such as `collect.policies.RandomPolicy.for_cell`."""
+    from hydra.utils import get_class
+
+    return get_class(target.rsplit(".", 1)[0] if target.endswith(".for_cell") else target)
+
+
+def _default_policy(primary) -> list[str]:
+    """The policy a primary config selects in its defaults list, if any."""
+    from omegaconf import OmegaConf
+
+    for entry in OmegaConf.load(primary).get("defaults", []) if Path(primary).is_file() else []:
+        if isinstance(entry, dict) or hasattr(entry, "keys"):
+            if "policy" in entry:
+                return [str(entry["policy"])]
+    return []
 
 
 def compose(overrides: list[str] | None = None, config_name: str = "collect"):
     """The composed Hydra config of conf/ (the composition root) with command-line overrides."""
-    from pathlib import Path
-
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    conf_dir = Path(__file__).resolve().parents[1] / "conf"
+    from collect.paths import conf_dir as _conf_dir
+
+    conf_dir = _conf_dir()
     if not conf_dir.is_dir():
         raise FileNotFoundError(f"{conf_dir}: foldcell's Hydra configs are missing (install from a source checkout)")
-    register_configs()
+    overrides = list(overrides or [])
+    chosen = [o.split("=", 1)[1] for o in overrides if o.startswith("policy=")]
+    register_configs(policies=[c for part in chosen for c in part.split(",")] or _default_policy(conf_dir / f"{config_name}.yaml"))
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
-        return hydra_compose(config_name=config_name, overrides=list(overrides or []))
+        return hydra_compose(config_name=config_name, overrides=overrides)
+
+
+DEFAULT_CELL_TARGET = "collect.sim.SimCell"
+
+
+def make_cell(cell=None):
+    """A `Cell` from its config: a mapping with a `_target_` (as `conf/cell/*.yaml` compose), a
+    mapping of the default simulated cell's overrides, or a cell itself (returned as is)."""
+    from hydra.utils import instantiate
+
+    from collect.cell import Cell
+
+    if isinstance(cell, Cell):
+        return cell
+    cfg = dict(cell or {})
+    cfg.setdefault("_target_", DEFAULT_CELL_TARGET)
+    cfg.setdefault("_convert_", "all")
+    return instantiate(cfg)

@@ -9,36 +9,25 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from collect import perception, primitives
-from collect.cell import SimulationUnstable
 from collect.config import PrimitiveConfig
 from collect.policies import EdgePullPolicy
+from collect.rollout import rollout
 
 
 def run_demo(cell, cfg: PrimitiveConfig, seed: int, max_actions: int, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
     policy = EdgePullPolicy(workspace=cell.workspace_bounds, primitives=cfg)
-    policy.reset(rng)
-    cell.reset()
-    primitives.crumple(cell, rng, cfg=cfg)
-    obs = cell.observe()
-    before = obs.rgb
-    cov = [perception.coverage(perception.garment_mask(obs.rgb))]
-    bar = tqdm(range(max_actions), desc="edge-pull", unit="action")
-    for _ in bar:
-        if policy.done(obs):
-            break
-        action = policy.act(obs)
-        try:
-            primitives.run_primitive(cell, obs, action.primitive, action.pick_px, action.place_px, rng, cfg=cfg)
-        except SimulationUnstable as err:
-            tqdm.write(f"warning: {err}")
-        obs = cell.observe()
-        cov.append(perception.coverage(perception.garment_mask(obs.rgb)))
-        bar.set_postfix(coverage=f"{cov[-1]:.1%}")
-    image = np.concatenate([before, obs.rgb], axis=1)[..., ::-1]
+    with tqdm(total=max_actions, desc="edge-pull", unit="action") as bar:
+
+        def progress(tr) -> None:
+            bar.update(1)
+            bar.set_postfix(coverage=f"{tr.next_observation.coverage:.1%}")
+
+        result = rollout(cell, policy, np.random.default_rng(seed), max_actions=max_actions, primitive_config=cfg, on_step=progress)
+    if result.ended.startswith("unstable"):
+        tqdm.write(f"warning: {result.ended}")
+    image = np.concatenate([result.first.rgb, result.last.rgb], axis=1)[..., ::-1]
     cv2.imwrite(str(out / "before_after.png"), image)
-    summary = {"seed": seed, "actions": len(cov) - 1, "coverage": [round(c, 4) for c in cov]}
+    summary = {"seed": seed, "actions": result.transitions, "ended": result.ended, "coverage": [round(c, 4) for c in result.coverage]}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary

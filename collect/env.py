@@ -8,22 +8,23 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from collect import perception, primitives
-from collect.cell import SimulationUnstable
-from collect.config import PrimitiveConfig
-from collect.policies import FLAT_THRESHOLD
-from collect.sim import SimCell
-
+from collect import primitives
+from collect.config import make_cell
+from collect.policies import Action
+from collect.rollout import Episode
 
 
 class FoldCellEnv(gym.Env):
-    """Observation {rgb, depth}; action {primitive, pick, place} in pixels; reset = crumple."""
+    """Observation {rgb, depth}; action {primitive, pick, place} in pixels; reset = crumple.
+
+    `cell` is a Cell, a cell config (with `_target_`) or overrides of the default simulated cell."""
 
     metadata = {"render_modes": ["rgb_array"]}
 
-    def __init__(self, cell: dict | None = None, primitive_config: dict | None = None, render_mode: str | None = None):
-        self.cell = SimCell(cell)
-        self.primitive_config = PrimitiveConfig(**(primitive_config or {}))
+    def __init__(self, cell=None, primitive_config: dict | None = None, render_mode: str | None = None, start: str = "crumpled"):
+        self.cell = make_cell(cell)
+        self.primitive_config = primitive_config
+        self.start = start
         self.render_mode = render_mode
         w, h = self.cell.camera.width, self.cell.camera.height
         max_px = np.array([w - 1, h - 1], dtype=np.float32)
@@ -40,47 +41,41 @@ class FoldCellEnv(gym.Env):
                 "place": spaces.Box(np.zeros(2, np.float32), max_px, dtype=np.float32),
             }
         )
-        self._obs = None
+        self._episode: Episode | None = None
 
-    def _observation(self) -> dict[str, np.ndarray]:
-        self._obs = self.cell.observe()
-        return {"rgb": self._obs.rgb, "depth": self._obs.depth}
-
-    def _coverage(self) -> float:
-        return perception.coverage(perception.garment_mask(self._obs.rgb))
+    @staticmethod
+    def _observation(obs) -> dict[str, np.ndarray]:
+        return {"rgb": obs.rgb, "depth": obs.depth}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        self.cell.reset()
-        primitives.crumple(self.cell, self.np_random, cfg=self.primitive_config)
-        obs = self._observation()
-        return obs, {"coverage": self._coverage()}
+        self._episode = Episode(self.cell, self.np_random, self.primitive_config, privileged=False)
+        obs = self._episode.start(self.start)
+        return self._observation(obs), {"coverage": obs.coverage}
 
     def step(self, action):
-        if self._obs is None:
+        ep = self._episode
+        if ep is None or ep.observation is None:
             raise RuntimeError("step() before reset()")
         index = int(action["primitive"])
         if not 0 <= index < len(primitives.PRIMITIVES):
             raise ValueError(f"action['primitive']={index}: expected 0..{len(primitives.PRIMITIVES) - 1} {primitives.PRIMITIVES}")
         name = primitives.PRIMITIVES[index]
-        before = self._coverage()
+        before = ep.observation.coverage
         info: dict[str, Any] = {"primitive": name}
-        try:
-            result = primitives.run_primitive(
-                self.cell, self._obs, name, action["pick"], action["place"], self.np_random, cfg=self.primitive_config
-            )
-            info["result"] = result.to_dict()
-            unstable = False
-        except SimulationUnstable as err:
-            info["unstable"] = str(err)  # the cell is back at the flat shirt: end the episode
-            unstable = True
-        obs = self._observation()
-        after = self._coverage()
+        tr = ep.step(Action(name, action["pick"], action["place"]))
+        if tr is None:  # unstable: the cell is back at the flat shirt; the episode is truncated
+            info["unstable"] = ep.ended
+            obs = self.cell.observe()
+            return self._observation(obs), 0.0, False, True, {**info, "coverage": obs.coverage}
+        info["result"] = tr.result.to_dict()
+        after = tr.next_observation.coverage
         info["coverage"] = after
-        return obs, float(after - before), bool(after >= FLAT_THRESHOLD and not unstable), unstable, info
+        return self._observation(tr.next_observation), float(after - before), bool(tr.next_observation.flat), False, info
 
     def render(self):
-        return None if self._obs is None else self._obs.rgb
+        ep = self._episode
+        return None if ep is None or ep.observation is None else ep.observation.rgb
 
     def close(self):
         self.cell.close()

@@ -14,13 +14,13 @@ on the simulator and undone, and the one that leaves the highest coverage is tak
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from collect import perception
-from collect.cell import Observation
-from collect.config import ConfigError, GarmentConfig
+from collect.cell import Observation, PrivilegedCell
+from collect.config import ConfigError, param, parse
 from collect.policies import Action, Policy
 
 
@@ -34,11 +34,17 @@ def fit_rigid_xy(src: np.ndarray, dst: np.ndarray, mirror: bool = False) -> tupl
     return r, md - r @ ms
 
 
-def _check(key: str, value, lo: float, hi: float, lo_open: bool = True, integer: bool = False) -> None:
-    number = not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating)) and np.isfinite(value)
-    if not (number and (lo < value if lo_open else lo <= value) and value <= hi and (not integer or float(value).is_integer())):
-        what = "an integer" if integer else "a value"
-        raise ConfigError(f"oracle.{key}={value!r}: expected {what} in {'(' if lo_open else '['}{lo}, {hi}]")
+@dataclass(frozen=True)
+class OracleParams:
+    visible_layers: float = param(3.0, 0.0, 20.0, lo_open=True, doc="a vertex is seen when within this many cloth radii of the depth")
+    margin: float = param(0.01, 0.0, 0.2, doc="m: targets kept this far inside the workspace")
+    patch_radius: float = param(0.06, 0.0, 0.5, lo_open=True, doc="m: template neighbourhood of each pose proposal")
+    inlier_tol: float = param(0.02, 0.0, 0.2, lo_open=True, doc="m: a vertex within this of its target lies flat")
+    height_weight: float = param(1.0, 0.0, 10.0)
+    min_gain: float = param(0.1, 0.0, 10.0, doc="m: a rope-model pull must gain this much, else a fallback")
+    patience: int = param(3, 1, 100, doc="actions without gain before exploring")
+    explore: int = param(8, 1, 1000)
+    lookahead: int = param(0, 0, 100, doc="best pulls tried on the simulator and undone (0: the rope model alone)")
 
 
 class Candidate(NamedTuple):
@@ -50,68 +56,31 @@ class Candidate(NamedTuple):
 
 class OraclePolicy(Policy):
     name = "oracle"
+    Params = OracleParams
     needs_privileged = True
 
-    def __init__(
-        self,
-        template_xy,
-        radius: float = GarmentConfig.radius,
-        visible_layers: float = 3.0,
-        margin: float = 0.01,
-        grasp_radius: float = 0.025,
-        max_grasp: int = 16,
-        patch_radius: float = 0.06,
-        inlier_tol: float = 0.02,
-        height_weight: float = 1.0,
-        min_gain: float = 0.1,
-        patience: int = 3,
-        explore: int = 8,
-        lookahead: int = 0,
-        workspace=None,
-        primitives=None,
-        sim=None,
-    ):
-        super().__init__(workspace, primitives)
-        self.template = np.asarray(template_xy, dtype=np.float64)
-        if self.template.ndim != 2 or self.template.shape[1] != 2 or len(self.template) < 3 or not np.all(np.isfinite(self.template)):
-            raise ConfigError(f"oracle.template_xy: expected an (n >= 3, 2) array of finite metres, got shape {self.template.shape}")
-        for key, v, lo, hi in (
-            ("radius", radius, 0.0, 0.05),
-            ("visible_layers", visible_layers, 0.0, 20.0),
-            ("grasp_radius", grasp_radius, 0.0, 0.2),
-            ("patch_radius", patch_radius, 0.0, 0.5),
-            ("inlier_tol", inlier_tol, 0.0, 0.2),
-        ):
-            _check(key, v, lo, hi)
-        for key, v, hi in (("margin", margin, 0.2), ("height_weight", height_weight, 10.0), ("min_gain", min_gain, 10.0)):
-            _check(key, v, 0.0, hi, lo_open=False)
-        for key, v, lo, hi in (("max_grasp", max_grasp, 1, 256), ("patience", patience, 1, 100), ("explore", explore, 1, 1000), ("lookahead", lookahead, 0, 100)):
-            _check(key, v, lo, hi, lo_open=False, integer=True)
-        if lookahead and sim is None:
-            raise ConfigError("oracle.lookahead > 0 needs the simulated cell to try its pulls on (OraclePolicy.for_cell)")
-        self.lookahead, self.sim = int(lookahead), (sim if lookahead else None)
-        self.radius, self.visible_layers, self.margin = float(radius), float(visible_layers), float(margin)
-        self.grasp_radius, self.max_grasp = float(grasp_radius), int(max_grasp)
-        self.patch_radius, self.inlier_tol = float(patch_radius), float(inlier_tol)
-        self.height_weight, self.min_gain = float(height_weight), float(min_gain)
-        self.patience, self.explore = int(patience), int(explore)
+    def __init__(self, cell: PrivilegedCell, params=None, *, primitives=None):
+        if not isinstance(cell, PrivilegedCell):
+            raise ConfigError(f"oracle: needs a simulated cell with privileged state (a PrivilegedCell); {type(cell).__name__} is not one")
+        super().__init__(params, workspace=cell.workspace_bounds, primitives=primitives)
+        self.cell = cell  # the grasp rule, the rest shape and (look-ahead) the simulator to try pulls on
+        self.template = np.asarray(cell.rest_vertices, dtype=np.float64)
+        self.radius = float(cell.cloth_radius)
+        p = self.params
         d = np.linalg.norm(self.template[:, None] - self.template[None], axis=2)
-        self._patches = [np.flatnonzero(row <= self.patch_radius) for row in d]
+        self._patches = [np.flatnonzero(row <= p.patch_radius) for row in d]
         self._rest = d  # rest distances between vertices: how far apart the cloth lets them get
         self._last: tuple[np.ndarray, np.ndarray] | None = None
+        self.coverage_history: list[int] = []
 
     @classmethod
-    def for_cell(cls, cell, **kwargs) -> "OraclePolicy":
-        """The oracle for a SimCell: its flat mesh as the template, its garment and tool sizes."""
-        kwargs.setdefault("radius", cell.config.garment.radius)
-        kwargs.setdefault("workspace", cell.workspace_bounds)
-        kwargs.setdefault("grasp_radius", cell.config.tool.grasp_radius)
-        kwargs.setdefault("max_grasp", cell.config.tool.max_grasp_vertices)
-        return cls(cell.mesh.vertices, sim=cell, **kwargs)
+    def for_cell(cls, cell, primitives=None, **params) -> "OraclePolicy":
+        return cls(cell, parse(OracleParams, params, "policy"), primitives=primitives)
 
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)
         self._last = None
+        self.coverage_history = []
 
     def targets(self, vertices: np.ndarray) -> np.ndarray:
         """Template targets (n, 2) under the rigid pose of the largest flat patch of the cloth.
@@ -128,21 +97,17 @@ class OraclePolicy(Policy):
             if low[nb].sum() < 3:
                 continue
             r, t = fit_rigid_xy(self.template[nb], xy[nb], mirror=True)
-            inl = low & (np.linalg.norm(self.template @ r.T + t - xy, axis=1) < self.inlier_tol)
+            inl = low & (np.linalg.norm(self.template @ r.T + t - xy, axis=1) < self.params.inlier_tol)
             if inl.sum() > count:
                 best, count = inl, int(inl.sum())
         r, t = fit_rigid_xy(self.template[best], xy[best], mirror=True)
         target = self.template @ r.T + t
-        lo, hi = self.workspace[0] + self.margin, self.workspace[1] - self.margin
+        lo, hi = self.workspace[0] + self.params.margin, self.workspace[1] - self.params.margin
         return target + np.clip(0.0, lo - target.min(0), hi - target.max(0))  # zero when it fits
 
     def grasp(self, tip: np.ndarray, vertices: np.ndarray) -> np.ndarray:
-        """The vertices a flattening pick with the jaws at `tip` takes (SimCell.close_gripper's rule)."""
-        horiz = np.linalg.norm(vertices[:, :2] - tip[:2], axis=1)
-        z = vertices[:, 2]
-        ok = (horiz <= self.grasp_radius) & (z >= tip[2] - 2 * self.radius) & (z <= tip[2] + 2 * self.radius + 0.01)
-        ids = np.flatnonzero(ok)
-        return ids[np.argsort(horiz[ids], kind="stable")][: self.max_grasp]
+        """The vertices a flattening pick with the jaws at `tip` takes: the cell's own grasp rule."""
+        return self.cell.grasp_ids(tip, vertices)
 
     def predict(self, xy: np.ndarray, g: np.ndarray, moves: np.ndarray) -> np.ndarray:
         """Cloth xy (m, n, 2) after moving the grasped vertices `g` by each of `moves` (m, 2).
@@ -162,7 +127,7 @@ class OraclePolicy(Policy):
 
     def visible(self, obs: Observation, vertices: np.ndarray) -> np.ndarray:
         """Vertices whose own surface is what the depth image shows at their pixel."""
-        return obs.camera.visible(vertices, obs.depth, self.visible_layers * self.radius)
+        return obs.camera.visible(vertices, obs.depth, self.params.visible_layers * self.radius)
 
     def place_pixel(self, obs: Observation, xy: np.ndarray) -> np.ndarray:
         """The pixel whose deprojected surface point lies above world `xy` (one fixed-point step)."""
@@ -179,14 +144,14 @@ class OraclePolicy(Policy):
         err = target - xy
         # Height above the mat is error too (a tented or stacked vertex is not lying flat); a vertex
         # the pull moves is taken to be laid down on the mat.
-        height2 = (self.height_weight * (verts[:, 2] - self.radius).clip(0)) ** 2
+        height2 = (self.params.height_weight * (verts[:, 2] - self.radius).clip(0)) ** 2
 
         def error(q):
             moved = np.abs(q - xy).sum(-1) > 1e-9
             return np.sqrt(((target - q) ** 2).sum(-1) + np.where(moved, 0.0, height2)).sum(-1)
 
         before = error(xy)
-        lo, hi = self.workspace[0] + self.margin, self.workspace[1] - self.margin
+        lo, hi = self.workspace[0] + self.params.margin, self.workspace[1] - self.params.margin
         cam, top = obs.camera, [obs.camera.width - 1, obs.camera.height - 1]
         out = []
         for p in np.unique(np.round(np.clip(cam.project(verts), 0, top)), axis=0):
@@ -203,7 +168,7 @@ class OraclePolicy(Policy):
         out.sort(key=lambda c: -c.gain)
         vis = self.visible(obs, verts)
         e = np.linalg.norm(err, axis=1)
-        hidden = np.flatnonzero(~vis & (e > self.inlier_tol))
+        hidden = np.flatnonzero(~vis & (e > self.params.inlier_tol))
         if len(hidden):
             # A flap tucked under: drag the layer covering its worst vertex the other way, by half
             # that vertex's error (the overlap), so the flap trails out from under it.
@@ -223,7 +188,7 @@ class OraclePolicy(Policy):
             cands = [c for c in cands if np.linalg.norm(c.pick_px - self._last[1]) > 10] or cands
         self.coverage_history.append(privileged.true_coverage_px)
         pulls = [c for c in cands if c.rule == "pull"]
-        if self.lookahead:
+        if self.params.lookahead:
             best, info = self._look_ahead(obs, pulls, [c for c in cands if c.rule != "pull"])
         else:
             best, info = self._by_model(cands, pulls), {}
@@ -231,11 +196,11 @@ class OraclePolicy(Policy):
         return Action("flatten", best.pick_px, self.place_pixel(obs, best.goal_xy), info={"rule": best.rule, "gain_m": best.gain, **info})
 
     def _by_model(self, cands: list[Candidate], pulls: list[Candidate]) -> Candidate:
-        h, n = self.coverage_history, self.patience
+        h, n = self.coverage_history, self.params.patience
         if len(h) > n and max(h[-n:]) <= max(h[:-n]) and pulls:
             # No gain for `patience` actions: the rope model misjudges this state; try another pull.
-            return pulls[self.rng.integers(min(len(pulls), self.explore))]
-        if pulls and pulls[0].gain >= self.min_gain:
+            return pulls[self.rng.integers(min(len(pulls), self.params.explore))]
+        if pulls and pulls[0].gain >= self.params.min_gain:
             return pulls[0]
         return next((c for c in cands if c.rule != "pull"), cands[0])
 
@@ -247,61 +212,46 @@ class OraclePolicy(Policy):
         from collect.cell import SimulationUnstable
         from collect.primitives import pick_and_place
 
-        tried = pulls[: self.lookahead]
-        rest = pulls[self.lookahead : self.lookahead + self.explore]
+        tried = pulls[: self.params.lookahead]
+        rest = pulls[self.params.lookahead : self.params.lookahead + self.params.explore]
         if rest:
             tried.append(rest[int(self.rng.integers(len(rest)))])
         tried += fallbacks
         scores = []
         for c in tried:
-            snap = self.sim.snapshot()
+            snap = self.cell.snapshot()
             try:
-                pick_and_place(self.sim, obs, c.pick_px, self.place_pixel(obs, c.goal_xy), cfg=self.primitives)
-                scores.append(perception.coverage(perception.garment_mask(self.sim.observe().rgb)))
+                pick_and_place(self.cell, obs, c.pick_px, self.place_pixel(obs, c.goal_xy), cfg=self.primitives)
+                scores.append(self.cell.observe().coverage)
             except SimulationUnstable:
                 scores.append(-1.0)
             finally:
-                self.sim.restore(snap)
+                self.cell.restore(snap)
         k = int(np.argmax(scores))
         return tried[k], {"predicted_coverage": scores[k], "tried": len(tried)}
 
-    def config(self) -> dict[str, Any]:
-        keys = ("radius", "visible_layers", "margin", "grasp_radius", "max_grasp", "patch_radius", "inlier_tol", "height_weight", "min_gain", "patience", "explore", "lookahead")
-        return {"name": self.name, "workspace": self.workspace.tolist(), **{k: getattr(self, k) for k in keys}}
+def evaluate_oracle(episodes: int = 10, max_actions: int = 30, seed: int = 0, cell=None, **params) -> dict[str, Any]:
+    """Crumple and flatten `episodes` shirts on `cell` (default: the default simulated cell),
+    episode i with rng default_rng([seed, i]).
 
-
-def evaluate_oracle(episodes: int = 10, max_actions: int = 30, seed: int = 0, **policy_kwargs) -> dict[str, Any]:
-    """Crumple and flatten `episodes` shirts, episode i with rng default_rng([seed, i]).
-
-    Returns the actions each took to reach 96 % coverage (None: not within `max_actions`), their
-    mean over the successes, the success rate and each episode's final coverage.
+    Returns the actions each took to reach the flat threshold (None: not within `max_actions`),
+    their mean over the successes, the success rate and each episode's final coverage.
     """
-    from collect import primitives
-    from collect.policies import FLAT_THRESHOLD
-    from collect.sim import SimCell
+    from collect.config import make_cell
+    from collect.rollout import rollout
 
-    cell = SimCell()
+    own = cell is None
+    cell = make_cell(cell)
     actions, final = [], []
     try:
+        policy = OraclePolicy.for_cell(cell, **params)
         for i in range(episodes):
-            rng = np.random.default_rng([seed, i])
-            cell.reset()
-            primitives.crumple(cell, rng)
-            policy = OraclePolicy.for_cell(cell, **policy_kwargs)
-            policy.reset(rng)
-            obs = cell.observe()
-            cov = perception.coverage(perception.garment_mask(obs.rgb))
-            n = 0
-            while cov < FLAT_THRESHOLD and n < max_actions:
-                a = policy.act(obs, cell.privileged(obs.depth))
-                primitives.run_primitive(cell, obs, a.primitive, a.pick_px, a.place_px, rng)
-                obs = cell.observe()
-                cov = perception.coverage(perception.garment_mask(obs.rgb))
-                n += 1
-            actions.append(n if cov >= FLAT_THRESHOLD else None)
-            final.append(cov)
+            r = rollout(cell, policy, np.random.default_rng([seed, i]), max_actions=max_actions)
+            actions.append(r.transitions if r.ended == "goal" else None)
+            final.append(r.coverage[-1])
     finally:
-        cell.close()
+        if own:
+            cell.close()
     done = [n for n in actions if n is not None]
     return {
         "actions_to_flat": actions,

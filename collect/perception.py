@@ -1,31 +1,92 @@
 """Garment perception from the overhead RGB image: the one place every policy and metric uses.
 
-The mask is the paper's colour threshold (a blue garment on a pink mat: blue exceeds red).
+The mask is the paper's colour threshold (its code: blue exceeds red, for a blue shirt on a pink
+mat), generalised to any garment and mat colour: a pixel is garment when, along the line from the
+mat's colour to the garment's as the camera renders them, it lies nearer the garment's. Coverage
+is in pixels, and as a fraction of the flat shirt's mask measured on the same cell (the paper's
+47,000 px on its cell), so a colour or camera change keeps the flat shirt at 100 %.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import cv2
 import numpy as np
 
-FLAT_COVERAGE_PX = 47_000  # the paper's fully flattened shirt mask
 EDGE_BAND_PX = 40  # AEP's erosion depth
+FLAT_THRESHOLD = 0.96  # the paper's C: 45,000 of its 47,000 px flat mask
 
 
-def garment_mask(rgb: np.ndarray, margin: int = 20) -> np.ndarray:
-    """Boolean (H, W) mask of garment pixels: B > R + margin (the code's B > R, made robust to noise)."""
+def _colour(name: str, value) -> tuple[float, float, float]:
+    c = tuple(float(x) for x in np.asarray(value, np.float64).ravel())
+    if len(c) != 3 or not all(np.isfinite(x) and 0.0 <= x <= 255.0 for x in c):
+        raise ValueError(f"perception.{name}={value!r}: expected an (r, g, b) colour in [0, 255]")
+    return c  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class GarmentPerception:
+    """How a cell's camera sees its garment: the rendered garment and mat colours (0-255 RGB) and
+    the flat shirt's mask area in pixels. Cells give one (`Cell.perception`); a recorded one loads
+    with `from_dict`."""
+
+    garment_rgb: tuple[float, float, float]
+    background_rgb: tuple[float, float, float]
+    flat_px: float
+
+    def __post_init__(self):
+        g, b = _colour("garment_rgb", self.garment_rgb), _colour("background_rgb", self.background_rgb)
+        object.__setattr__(self, "garment_rgb", g)
+        object.__setattr__(self, "background_rgb", b)
+        d = np.subtract(g, b)
+        if float(np.linalg.norm(d)) < 30.0:
+            raise ValueError(f"perception: garment colour {g} and mat colour {b} are too alike to tell apart (distance < 30)")
+        if not (np.isfinite(self.flat_px) and self.flat_px > 0):
+            raise ValueError(f"perception.flat_px={self.flat_px!r}: expected a positive pixel count")
+        object.__setattr__(self, "flat_px", float(self.flat_px))
+
+    @classmethod
+    def measure(cls, rgb: np.ndarray, garment: np.ndarray) -> "GarmentPerception":
+        """From an image of the flat shirt and its true garment pixels (a simulator knows them): the
+        mean colours inside and outside, and the flat area as this rule then measures it."""
+        _check_rgb(rgb)
+        inside, outside = rgb[garment], rgb[~cv2.dilate(garment.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)]
+        if len(inside) == 0 or len(outside) == 0:
+            raise ValueError("perception: the flat image needs both garment and mat pixels")
+        rule = cls(inside.mean(0), outside.mean(0), 1.0)
+        return cls(rule.garment_rgb, rule.background_rgb, coverage_px(rule.mask(rgb)))
+
+    def mask(self, rgb: np.ndarray) -> np.ndarray:
+        """Boolean (H, W) mask of garment pixels."""
+        _check_rgb(rgb)
+        g, b = np.asarray(self.garment_rgb), np.asarray(self.background_rgb)
+        d = g - b
+        return (rgb.astype(np.float32) @ d.astype(np.float32)) > np.float32(d @ (g + b) / 2)
+
+    def coverage(self, mask: np.ndarray) -> float:
+        """Coverage of a mask as a fraction of the flat shirt's."""
+        return coverage_px(mask) / self.flat_px
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"garment_rgb": list(self.garment_rgb), "background_rgb": list(self.background_rgb), "flat_px": self.flat_px}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "GarmentPerception":
+        try:
+            return cls(d["garment_rgb"], d["background_rgb"], d["flat_px"])
+        except (KeyError, TypeError) as err:
+            raise ValueError(f"perception {d!r}: expected garment_rgb, background_rgb and flat_px ({err})") from None
+
+
+def _check_rgb(rgb: np.ndarray) -> None:
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"rgb: expected an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
-    return rgb[..., 2].astype(np.int16) > rgb[..., 0].astype(np.int16) + margin
 
 
 def coverage_px(mask: np.ndarray) -> int:
     return int(np.count_nonzero(mask))
-
-
-def coverage(mask: np.ndarray, flat_px: float = FLAT_COVERAGE_PX) -> float:
-    """Coverage as a fraction of the flat reference."""
-    return coverage_px(mask) / float(flat_px)
 
 
 def center_of_mass(mask: np.ndarray) -> np.ndarray | None:

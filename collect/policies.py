@@ -1,13 +1,16 @@
 """Primitive-level policies: `act(observation) -> Action`, one small class per algorithm.
 
 A policy sees what a real cell gives (the `Observation`); a sim-only policy that needs privileged
-state says so with `needs_privileged = True` and receives a `SimState` too. Policies keep their own
-per-episode state (coverage history) and are reset with the episode's random generator.
+state says so with `needs_privileged = True` and receives a `SimState` too. Its parameters are one
+typed dataclass, `Params` (defaults and accepted ranges in one place; `conf/policy/<name>.yaml`
+only names the class). Adding a policy is one class here (or in a later stage) and one YAML
+naming it. Policies keep their own per-episode state and are reset with the episode's generator.
 """
 
 from __future__ import annotations
 
 import abc
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -15,7 +18,7 @@ import numpy as np
 
 from collect import perception
 from collect.cell import Observation
-from collect.config import ConfigError, PrimitiveConfig
+from collect.config import ConfigError, PrimitiveConfig, param, parse
 from collect.primitives import PRIMITIVES
 
 
@@ -31,40 +34,50 @@ class Action:
             raise ValueError(f"primitive={self.primitive!r}: unknown; expected one of {list(PRIMITIVES)}")
 
 
+@dataclass(frozen=True)
+class NoParams:
+    pass
+
+
 class Policy(abc.ABC):
     name: str = "policy"
+    Params: type = NoParams
     needs_privileged = False
-    start = "crumpled"  # an episode starts from the crumple reset; "flat" for folding policies
+    start = "crumpled"  # the episode's start state (collect.cell.START_STATES); "flat" for folding
 
-    def __init__(self, workspace=None, primitives: PrimitiveConfig | dict | None = None):
+    def __init__(self, params=None, *, workspace=None, primitives: PrimitiveConfig | dict | None = None):
+        self.params = params if isinstance(params, self.Params) else parse(self.Params, params, "policy")
         self.primitives = primitives if isinstance(primitives, PrimitiveConfig) else PrimitiveConfig(**(primitives or {}))
         self.workspace = np.asarray(workspace if workspace is not None else DEFAULT_WORKSPACE, dtype=np.float64)
         if self.workspace.shape != (2, 2) or not np.all(self.workspace[1] > self.workspace[0]):
             raise ConfigError(f"{self.name}.workspace={workspace!r}: expected [[x_min, y_min], [x_max, y_max]] with max > min")
         self.rng = np.random.default_rng(0)
-        self.coverage_history: list[float] = []
 
     @classmethod
-    def for_cell(cls, cell, **kwargs) -> "Policy":
-        """Build for a cell (its workspace); the Hydra `_target_` of every policy config."""
-        return cls(workspace=cell.workspace_bounds.tolist(), **kwargs)
+    def for_cell(cls, cell, primitives=None, **params) -> "Policy":
+        """Build for a cell (its workspace) from keyword parameters: the Hydra `_target_` of every
+        policy config; each parameter is checked against `Params`."""
+        return cls(parse(cls.Params, params, "policy"), workspace=cell.workspace_bounds, primitives=primitives)
 
     def reset(self, rng: np.random.Generator) -> None:
         self.rng = rng
-        self.coverage_history = []
 
     def done(self, obs: Observation) -> bool:
-        """Whether the episode's goal is reached (flat: 96 % coverage); data collection ignores it."""
-        return perception.coverage(perception.garment_mask(obs.rgb)) >= FLAT_THRESHOLD
+        """Whether the episode's goal is reached (flat: the threshold C); data collection may ignore it."""
+        return obs.flat
 
     @abc.abstractmethod
     def act(self, obs: Observation, privileged=None) -> Action: ...
 
     def config(self) -> dict[str, Any]:
-        return {"name": self.name}
+        """The policy's name and every parameter in force (logged with each episode)."""
+        return {"name": self.name, **_plain(dataclasses.asdict(self.params))}
 
 
-FLAT_THRESHOLD = 0.96  # the paper's C = 45,000 of 47,000 px
+def _plain(d: dict) -> dict:
+    return {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in d.items()}
+
+
 DEFAULT_WORKSPACE = [[-0.35, -0.25], [0.35, 0.25]]  # SimCell's 0.7 m x 0.5 m mat, world metres
 
 
@@ -76,96 +89,146 @@ def workspace_pixels(obs: Observation, bounds: np.ndarray) -> tuple[np.ndarray, 
     return np.clip(corners.min(0), 0, top), np.clip(corners.max(0), 0, top)
 
 
+def sample_rand_actions(obs: Observation, workspace: np.ndarray, max_fraction: float, rng: np.random.Generator, n: int) -> np.ndarray:
+    """RAND's distribution, `n` draws at once: (n, 4) pick u, v (uniform on the garment mask) and
+    place u, v (uniform on the workspace pixels within `max_fraction` of its size of the pick in x
+    and y: the same distribution as the paper's resampling, without a loop that never ends for a
+    pick far off the mat). (0, 4) when no garment is seen."""
+    vs, us = np.nonzero(obs.mask)
+    if len(us) == 0:
+        return np.zeros((0, 4))
+    i = rng.integers(len(us), size=n)
+    p0 = np.stack([us[i], vs[i]], axis=1).astype(np.float64)
+    lo, hi = workspace_pixels(obs, workspace)
+    limit = max_fraction * (hi - lo)
+    centre = np.clip(p0, lo, hi)
+    box_lo, box_hi = np.maximum(lo, centre - limit), np.minimum(hi, centre + limit)
+    p1 = np.floor(rng.uniform(box_lo, box_hi + 1)).clip(box_lo, box_hi)
+    return np.concatenate([p0, p1], axis=1)
+
+
+@dataclass(frozen=True)
+class RandParams:
+    max_fraction: float = param(0.5, 0.0, 1.0, lo_open=True, doc="place within this fraction of the workspace of the pick")
+
+
 class RandomPolicy(Policy):
-    """RAND: pick uniform on the garment mask; place uniform in the workspace, resampled while it is
-    more than `max_fraction` of the workspace away from the pick in x or y (paper appendix)."""
+    """RAND: pick uniform on the garment mask; place uniform in the workspace, within
+    `max_fraction` of the workspace of the pick in x and y (paper appendix)."""
 
     name = "rand"
-
-    def __init__(self, max_fraction: float = 0.5, workspace=None, primitives=None):
-        super().__init__(workspace, primitives)
-        if not 0 < max_fraction <= 1:
-            raise ConfigError(f"rand.max_fraction={max_fraction!r}: expected a value in (0, 1]")
-        self.max_fraction = max_fraction
+    Params = RandParams
 
     def act(self, obs: Observation, privileged=None) -> Action:
-        mask = perception.garment_mask(obs.rgb)
-        p0 = perception.sample_pixel(mask, self.rng)
-        if p0 is None:
+        a = sample_rand_actions(obs, self.workspace, self.params.max_fraction, self.rng, 1)
+        if len(a) == 0:
             return Action("drop", info={"reason": "no garment in view"})
-        lo, hi = workspace_pixels(obs, self.workspace)
-        limit = self.max_fraction * (hi - lo)
-        # Uniform on the workspace points within `limit` of the pick: the same distribution as
-        # resampling until one is, without a loop that never ends for a pick far off the mat.
-        centre = np.clip(p0, lo, hi)
-        box_lo, box_hi = np.maximum(lo, centre - limit), np.minimum(hi, centre + limit)
-        p1 = np.floor(self.rng.uniform(box_lo, box_hi + 1)).clip(box_lo, box_hi)
-        return Action("flatten", p0, p1)
-
-    def config(self) -> dict[str, Any]:
-        return {"name": self.name, "workspace": self.workspace.tolist(), "max_fraction": self.max_fraction}
+        return Action("flatten", a[0, :2], a[0, 2:])
 
 
-class EdgePullPolicy(Policy):
+# ---- flattening: the paper's supervision around a pull proposer -----------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class SupervisionParams:
+    """The paper's recentering and random recovery, shared by every flattening policy."""
+
+    recenter: bool = True
+    recovery: bool = True
+    recovery_below: float = param(0.75, 0.0, 2.0, doc="recovery only below this coverage")
+    recovery_min_actions: int = param(5, 0, 10_000, doc="recovery only after this many actions")
+
+
+class Supervisor:
+    """Recentering (the garment's centre of mass more than the threshold off the workspace centre)
+    and random recovery (coverage stalled: below 75 %, >= 5 actions, the last 2 worse on average
+    than the 2 before) take over from a flattening policy's own pull."""
+
+    def __init__(self, params: SupervisionParams, workspace: np.ndarray, primitives: PrimitiveConfig):
+        self.params, self.workspace, self.primitives = params, workspace, primitives
+        self.coverage_history: list[float] = []
+
+    def reset(self) -> None:
+        self.coverage_history = []
+
+    def stalled(self) -> bool:
+        h, p = self.coverage_history, self.params
+        if len(h) < max(p.recovery_min_actions, 4) + 1 or h[-1] >= p.recovery_below:
+            return False
+        return float(np.mean(h[-2:])) < float(np.mean(h[-4:-2]))
+
+    def intervene(self, obs: Observation) -> Action | None:
+        """The supervisor's action for this observation, or None to let the policy pull."""
+        if not obs.mask.any():
+            return Action("drop", info={"reason": "no garment in view"})
+        self.coverage_history.append(obs.coverage)
+        com = perception.center_of_mass(obs.mask)
+        center_px = obs.camera.project(np.array([*self.workspace.mean(0), 0.0]))
+        if self.params.recenter and np.any(np.abs(com - center_px) > self.primitives.recenter_threshold_px):
+            return Action("recenter", info={"reason": "centre of mass off centre"})
+        if self.params.recovery and self.stalled():
+            return Action("recover", info={"reason": "coverage stalled"})
+        return None
+
+
+class FlatteningPolicy(Policy):
+    """A flattening policy: `pull(obs)` proposes the pick and place, the `Supervisor` may take over."""
+
+    Params = SupervisionParams
+
+    def __init__(self, params=None, **kwargs):
+        super().__init__(params, **kwargs)
+        self.supervisor = Supervisor(self.params, self.workspace, self.primitives)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        super().reset(rng)
+        self.supervisor.reset()
+
+    def act(self, obs: Observation, privileged=None) -> Action:
+        return self.supervisor.intervene(obs) or self.pull(obs)
+
+    @abc.abstractmethod
+    def pull(self, obs: Observation) -> Action: ...
+
+
+@dataclass(frozen=True, kw_only=True)
+class EdgePullParams(SupervisionParams):
+    k_far: float = param(23.0, 0.0, 1000.0, doc="place gain (px) below shrink_at coverage")
+    k_near: float = param(14.0, 0.0, 1000.0, doc="place gain (px) at or above shrink_at")
+    shrink_at: float = param(0.75, 0.0, 2.0)
+    shrink: bool = True
+    edge_band_px: int = param(perception.EDGE_BAND_PX, 1, 200, doc="pick band: this far inside the garment's edge")
+
+
+def edge_pull_gain(params: EdgePullParams, coverage: float) -> float:
+    return params.k_near if (params.shrink and coverage >= params.shrink_at) else params.k_far
+
+
+def edge_pull_place(obs: Observation, pick, params: EdgePullParams) -> tuple[np.ndarray, float]:
+    """AEP's place for `pick` (clipped to the image) and the gain it used."""
+    k = edge_pull_gain(params, obs.coverage)
+    p1 = perception.edge_pull_place(obs.mask, pick, k)
+    return np.clip(p1, [0, 0], [obs.camera.width - 1, obs.camera.height - 1]), k
+
+
+def edge_pull(obs: Observation, params: EdgePullParams, rng: np.random.Generator) -> Action:
+    """AEP's pull: pick uniform in the edge band (the whole mask if the band is empty), the
+    analytic place."""
+    band = perception.edge_band(obs.mask, params.edge_band_px)
+    p0 = perception.sample_pixel(band if band.any() else obs.mask, rng)
+    p1, k = edge_pull_place(obs, p0, params)
+    return Action("flatten", p0, p1, info={"k": k})
+
+
+class EdgePullPolicy(FlatteningPolicy):
     """AEP: pick uniform in the 40 px edge band, place by the analytic edge pull (k = 23, shrunk to
     14 at >= 75 % coverage), with the paper's recentering and random recovery; each switchable."""
 
     name = "aep"
+    Params = EdgePullParams
 
-    def __init__(
-        self,
-        k_far: float = 23.0,
-        k_near: float = 14.0,
-        shrink_at: float = 0.75,
-        edge_band_px: int = perception.EDGE_BAND_PX,
-        shrink: bool = True,
-        recenter: bool = True,
-        recovery: bool = True,
-        recovery_below: float = 0.75,
-        recovery_min_actions: int = 5,
-        workspace=None,
-        primitives=None,
-    ):
-        super().__init__(workspace, primitives)
-        for key, v in (("k_far", k_far), ("k_near", k_near)):
-            if not (np.isfinite(v) and v >= 0):
-                raise ConfigError(f"aep.{key}={v!r}: expected a finite gain >= 0")
-        if not 1 <= int(edge_band_px) <= 200:
-            raise ConfigError(f"aep.edge_band_px={edge_band_px!r}: expected an integer in [1, 200]")
-        self.k_far, self.k_near, self.shrink_at = float(k_far), float(k_near), float(shrink_at)
-        self.edge_band_px = int(edge_band_px)
-        self.shrink, self.recenter, self.recovery = bool(shrink), bool(recenter), bool(recovery)
-        self.recovery_below, self.recovery_min_actions = float(recovery_below), int(recovery_min_actions)
-
-    def stalled(self) -> bool:
-        """Paper: coverage < 75 %, >= 5 actions so far, last 2 worse on average than the 2 before."""
-        h = self.coverage_history
-        if len(h) < max(self.recovery_min_actions, 4) + 1 or h[-1] >= self.recovery_below:
-            return False
-        return float(np.mean(h[-2:])) < float(np.mean(h[-4:-2]))
-
-    def act(self, obs: Observation, privileged=None) -> Action:
-        mask = perception.garment_mask(obs.rgb)
-        if not mask.any():
-            return Action("drop", info={"reason": "no garment in view"})
-        cov = perception.coverage(mask)
-        self.coverage_history.append(cov)
-        com = perception.center_of_mass(mask)
-        center_px = obs.camera.project(np.array([*self.workspace.mean(0), 0.0]))
-        if self.recenter and np.any(np.abs(com - center_px) > self.primitives.recenter_threshold_px):
-            return Action("recenter", info={"reason": "centre of mass off centre"})
-        if self.recovery and self.stalled():
-            return Action("recover", info={"reason": "coverage stalled"})
-        band = perception.edge_band(mask, self.edge_band_px)
-        p0 = perception.sample_pixel(band if band.any() else mask, self.rng)
-        k = self.k_near if (self.shrink and cov >= self.shrink_at) else self.k_far
-        p1 = perception.edge_pull_place(mask, p0, k)
-        p1 = np.clip(p1, [0, 0], [obs.camera.width - 1, obs.camera.height - 1])
-        return Action("flatten", p0, p1, info={"k": k})
-
-    def config(self) -> dict[str, Any]:
-        keys = ("k_far", "k_near", "shrink_at", "edge_band_px", "shrink", "recenter", "recovery", "recovery_below", "recovery_min_actions")
-        return {"name": self.name, **{k: getattr(self, k) for k in keys}}
+    def pull(self, obs: Observation) -> Action:
+        return edge_pull(obs, self.params, self.rng)
 
 
 class DropPolicy(Policy):

@@ -15,7 +15,15 @@ from collect import perception
 from collect.cell import Cell, Observation
 from collect.config import PrimitiveConfig
 
+# The primitive registry. Append-only: a primitive's index is its code in the Gym env's action
+# space and in exported datasets (LeRobot's `action` column), so existing indices never change.
 PRIMITIVES = ("flatten", "fold", "drop", "recenter", "recover")
+
+
+def primitive_index(name: str) -> int:
+    if name not in PRIMITIVES:
+        raise ValueError(f"primitive={name!r}: unknown; expected one of {list(PRIMITIVES)}")
+    return PRIMITIVES.index(name)
 
 
 @dataclass
@@ -91,7 +99,7 @@ def pick_and_place(
 
 def com_drop(cell: Cell, obs: Observation, *, cfg: PrimitiveConfig = PrimitiveConfig()) -> PrimitiveResult:
     """Grasp at the visual centre of mass, raise to drop_height above the workspace centre, let go."""
-    mask = perception.garment_mask(obs.rgb)
+    mask = obs.mask
     com = perception.center_of_mass(mask)
     if com is None:
         return PrimitiveResult("drop", info={"skipped": "no garment in view"})
@@ -131,7 +139,7 @@ def crumple(cell: Cell, rng: np.random.Generator, *, cfg: PrimitiveConfig = Prim
 
 def recenter(cell: Cell, obs: Observation, rng: np.random.Generator, *, cfg: PrimitiveConfig = PrimitiveConfig()) -> PrimitiveResult:
     """Pick the garment pixel nearest the workspace centre (+- noise), place it at the centre."""
-    mask = perception.garment_mask(obs.rgb)
+    mask = obs.mask
     center_px = obs.camera.project((*cell.workspace_center, 0.0))
     if not mask.any():
         return PrimitiveResult("recenter", info={"skipped": "no garment in view"})
@@ -144,7 +152,7 @@ def recenter(cell: Cell, obs: Observation, rng: np.random.Generator, *, cfg: Pri
 
 def random_recovery(cell: Cell, obs: Observation, rng: np.random.Generator, *, k: float = 23.0, cfg: PrimitiveConfig = PrimitiveConfig()) -> PrimitiveResult:
     """A random pick on the garment, placed by the analytic edge pull."""
-    mask = perception.garment_mask(obs.rgb)
+    mask = obs.mask
     p0 = perception.sample_pixel(mask, rng)
     if p0 is None:
         return PrimitiveResult("recover", info={"skipped": "no garment in view"})

@@ -2,7 +2,8 @@
 
 The tool is a mocap body with no collision geometry; closing the gripper attaches the cloth
 vertices under the jaws to it through a pool of `connect` equality constraints declared in the
-model (re-pointed and switched on at grasp time), opening switches them off.
+model (re-pointed and switched on at grasp time), opening switches them off. Each cloth vertex is
+a body on three slide joints, so qpos holds every vertex's displacement from the flat mesh.
 """
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ from __future__ import annotations
 import copy
 import importlib.util
 import os
-from dataclasses import dataclass
 from typing import Any, Mapping
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering on Mesa; must precede `import mujoco`
@@ -20,26 +20,16 @@ import mujoco
 import numpy as np
 
 from collect.camera import CameraInfo, overhead_camera
-from collect.cell import TOP_DOWN, Cell, Observation, SimulationUnstable
+from collect.cell import TOP_DOWN, Observation, PrivilegedCell, SimState, SimulationUnstable
 from collect.config import SimCellConfig
 from collect.garment import KEYPOINT_NAMES, GarmentMesh, build_tshirt
+from collect.perception import GarmentPerception
 
 STOW_POSITION = np.array([0.0, 0.0, 1.5])  # above and behind the camera: out of its view
 GRASP_SLOT = "grasp{}"
 
 
-@dataclass(frozen=True)
-class SimState:
-    """Privileged simulator state: for labels and for checking perception, never for a policy."""
-
-    vertices: np.ndarray  # (n, 3) world m
-    keypoint_ids: dict[str, int]
-    keypoint_pixels: np.ndarray  # (5, 2) in KEYPOINT_NAMES order
-    keypoint_visible: np.ndarray  # (5,) bool: not occluded by cloth above it
-    true_coverage_px: int  # pixels covered by the projected mesh
-
-
-class SimCell(Cell):
+class SimCell(PrivilegedCell):
     def __init__(self, config: SimCellConfig | Mapping[str, Any] | None = None, **overrides):
         if not isinstance(config, SimCellConfig):
             raw = dict(config or {})
@@ -50,6 +40,8 @@ class SimCell(Cell):
         self.mesh: GarmentMesh = build_tshirt(g.chest_width, g.body_length, g.sleeve_length, g.spacing)
         self.model = mujoco.MjModel.from_xml_string(self._mjcf())
         self.data = mujoco.MjData(self.model)
+        if self.model.nq != 3 * self.model.nflexvert:  # lay_flat writes vertex poses through qpos
+            raise RuntimeError(f"model: {self.model.nq} joint coordinates, expected 3 per cloth vertex")
         self._slots = [self.model.equality(GRASP_SLOT.format(i)).id for i in range(config.tool.max_grasp_vertices)]
         self._vert_body = self.model.flex_vertbodyid[: self.model.nflexvert].copy()
         self._edges = self.model.flex_edge[: self.model.nflexedge].copy()
@@ -61,7 +53,8 @@ class SimCell(Cell):
         self._grasped: list[int] = []
         self._skipped_time = 0.0
         self.instabilities = 0  # how often the cell had to be reset after an unstable step
-        self.reset()
+        self._perception: GarmentPerception | None = None
+        self.lay_flat()
 
     # ---- model -------------------------------------------------------------------------------
     def _mjcf(self) -> str:
@@ -121,27 +114,65 @@ class SimCell(Cell):
     def time(self) -> float:
         return float(self.data.time) + self._skipped_time
 
-    def reset(self) -> None:
-        """The flat shirt, centred on the mat, collar towards the top of the image."""
-        mujoco.mj_resetData(self.model, self.data)
-        self.data.eq_active[:] = 0
-        self.data.mocap_pos[0] = STOW_POSITION
+    @property
+    def perception(self) -> GarmentPerception:
+        """Measured once on this cell's own flat shirt: its rendered colours and mask area."""
+        if self._perception is None:
+            obs, _ = self.flat_view(measure=False)
+            self._perception = GarmentPerception.measure(obs.rgb, self.true_coverage_mask(self._flat_data().flexvert_xpos))
+        return self._perception
+
+    def lay_flat(self, pose=None) -> None:
+        """The flat shirt, collar towards the top of the image: centred, or rotated by theta about
+        its centre and shifted by (dx, dy) for pose = (dx, dy, theta)."""
+        self._reset_data(self.data)
+        if pose is not None:
+            dx, dy, theta = (float(x) for x in np.asarray(pose, np.float64).reshape(3))
+            rest = self.mesh.vertices
+            c, s = np.cos(theta), np.sin(theta)
+            centre = rest.mean(0)
+            moved = (rest - centre) @ np.array([[c, s], [-s, c]]) + centre + [dx, dy]
+            q = self.data.qpos.reshape(-1, 3)  # vertex i's (x, y, z) slide joints
+            q[:, :2] = moved - rest
+            mujoco.mj_forward(self.model, self.data)
         self._grasped = []
         self._gripper_closed = False
         self._skipped_time = 0.0
         self._warnings = self._warning_count()
-        mujoco.mj_forward(self.model, self.data)
+
+    def _reset_data(self, data: mujoco.MjData) -> None:
+        mujoco.mj_resetData(self.model, data)
+        data.eq_active[:] = 0
+        data.mocap_pos[0] = STOW_POSITION
+        mujoco.mj_forward(self.model, data)
+
+    def _flat_data(self) -> mujoco.MjData:
+        if getattr(self, "_flat", None) is None:
+            self._flat = mujoco.MjData(self.model)
+            self._reset_data(self._flat)
+        return self._flat
+
+    def flat_view(self, measure: bool = True) -> tuple[Observation, SimState]:
+        """The centred flat shirt as the camera sees it, and its state; the cell is not disturbed."""
+        flat = self._flat_data()
+        rgb, depth = self.render(flat)
+        obs = self._observation(rgb, depth, flat, self.perception if measure else None)
+        return obs, self._state(flat.flexvert_xpos.copy(), depth)
 
     def observe(self) -> Observation:
         rgb, depth = self.render()
+        return self._observation(rgb, depth, self.data, self.perception)
+
+    def _observation(self, rgb, depth, data, perception) -> Observation:
         return Observation(
             rgb=rgb,
             depth=depth,
             camera=self._camera,
-            tool_position=self.data.mocap_pos[0].copy(),
+            perception=perception,
+            tool_position=data.mocap_pos[0].copy(),
             tool_quaternion=TOP_DOWN.copy(),
-            gripper_closed=self._gripper_closed,
-            time=self.time,
+            gripper_closed=self._gripper_closed if data is self.data else False,
+            time=self.time if data is self.data else 0.0,
         )
 
     def move_tool(self, position, speed: float | None = None, acceleration: float | None = None) -> None:
@@ -181,13 +212,8 @@ class SimCell(Cell):
         if self._grasped:
             return len(self._grasped)
         tip = self.data.mocap_pos[0].copy()
-        depth = self.config.garment.radius if layer_depth is None else float(layer_depth)
         pos = self.data.flexvert_xpos
-        horiz = np.linalg.norm(pos[:, :2] - tip[:2], axis=1)
-        ok = (horiz <= self.config.tool.grasp_radius) & (pos[:, 2] >= tip[2] - depth - self.config.garment.radius)
-        ok &= pos[:, 2] <= tip[2] + 2 * self.config.garment.radius + 0.01
-        candidates = np.flatnonzero(ok)
-        candidates = candidates[np.argsort(horiz[candidates], kind="stable")][: len(self._slots)]
+        candidates = self.grasp_ids(tip, pos, layer_depth)
         for slot, v in zip(self._slots, candidates):
             self.model.eq_obj2id[slot] = self._vert_body[v]
             self.model.eq_data[slot, 0:3] = pos[v] - tip  # anchor in the tool frame (no rotation)
@@ -196,6 +222,27 @@ class SimCell(Cell):
         self._grasped = [int(v) for v in candidates]
         self._gripper_closed = True
         return len(self._grasped)
+
+    def grasp_ids(self, tip, vertices, layer_depth: float | None = None) -> np.ndarray:
+        """The jaws at `tip` take the vertices within the grasp radius (horizontally), from 1 cm
+        above the surface they touch down to `layer_depth` below it (default one radius), nearest
+        first, at most the grasp pool's size."""
+        r = self.config.garment.radius
+        depth = r if layer_depth is None else float(layer_depth)
+        tip = np.asarray(tip, np.float64)
+        horiz = np.linalg.norm(vertices[:, :2] - tip[:2], axis=1)
+        z = vertices[:, 2]
+        ok = (horiz <= self.config.tool.grasp_radius) & (z >= tip[2] - depth - r) & (z <= tip[2] + 2 * r + 0.01)
+        ids = np.flatnonzero(ok)
+        return ids[np.argsort(horiz[ids], kind="stable")][: len(self._slots)]
+
+    @property
+    def rest_vertices(self) -> np.ndarray:
+        return self.mesh.vertices.copy()
+
+    @property
+    def cloth_radius(self) -> float:
+        return self.config.garment.radius
 
     def open_gripper(self) -> None:
         self.data.eq_active[self._slots] = 0
@@ -231,7 +278,7 @@ class SimCell(Cell):
         if problem is not None:
             t = self.time
             self.instabilities += 1
-            self.reset()
+            self.lay_flat()
             raise SimulationUnstable(f"simulation unstable at t={t:.3f} s: {problem}; the cell was reset to the flat shirt")
 
     def at_rest(self) -> bool:
@@ -282,13 +329,13 @@ class SimCell(Cell):
         self._grasped = list(grasped)
 
     # ---- rendering and privileged state ------------------------------------------------------
-    def render(self) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, data: mujoco.MjData | None = None) -> tuple[np.ndarray, np.ndarray]:
         """RGB and metric depth from one render pass (colour and depth buffers read together)."""
         if self._gl is None:
             self._open_renderer()
         m, w, h = self.model, self.config.camera.width, self.config.camera.height
         self._gl.make_current()
-        mujoco.mjv_updateScene(m, self.data, self._vopt, None, self._vcam, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        mujoco.mjv_updateScene(m, self.data if data is None else data, self._vopt, None, self._vcam, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
         mujoco.mjr_render(self._viewport, self._scene, self._mjr)
         mujoco.mjr_readPixels(self._rgb_buf, self._depth_buf, self._viewport, self._mjr)
         # OpenGL's rows run bottom-up; its depth buffer holds non-linear [0, 1] values.
@@ -314,6 +361,10 @@ class SimCell(Cell):
         self._rgb_buf = np.zeros((h, w, 3), dtype=np.uint8)
         self._depth_buf = np.zeros((h, w), dtype=np.float32)
 
+    def describe(self) -> dict:
+        g = self.config.garment
+        return {"type": "SimCell", "cloth vertices": int(self.model.nflexvert), "self-collision": "on" if g.selfcollide else "off"}
+
     def close(self) -> None:
         if self._gl is not None:
             self._mjr.free()
@@ -334,9 +385,9 @@ class SimCell(Cell):
     def grasped_vertices(self) -> list[int]:
         return list(self._grasped)
 
-    def true_coverage_mask(self) -> np.ndarray:
+    def true_coverage_mask(self, vertices: np.ndarray | None = None) -> np.ndarray:
         """Pixels covered by the mesh triangles projected through the camera (no occlusion test needed)."""
-        px = self._camera.project(self.vertices)
+        px = self._camera.project(self.vertices if vertices is None else vertices)
         mask = np.zeros((self.config.camera.height, self.config.camera.width), np.uint8)
         tris = np.round(px[self.mesh.triangles] * 8).astype(np.int32)  # 3 bits of sub-pixel precision
         for tri in tris:  # one at a time: fillPoly's even-odd rule would cancel overlapping layers
@@ -344,12 +395,12 @@ class SimCell(Cell):
         return mask.astype(bool)
 
     def privileged(self, depth: np.ndarray | None = None) -> SimState:
-        verts = self.vertices
+        return self._state(self.vertices, self.render()[1] if depth is None else depth)
+
+    def _state(self, verts: np.ndarray, depth: np.ndarray) -> SimState:
         ids = self.mesh.keypoints
         kp = verts[[ids[k] for k in KEYPOINT_NAMES]]
         pixels = self._camera.project(kp)
-        if depth is None:
-            depth = self.render()[1]
         # Visible when the surface seen at its pixel is the vertex's own (one radius above its
         # centre), not a layer lying on it (three radii above): the threshold is halfway.
         visible = self._camera.visible(kp, depth, 2 * self.config.garment.radius)
@@ -358,14 +409,8 @@ class SimCell(Cell):
             keypoint_ids=dict(ids),
             keypoint_pixels=pixels,
             keypoint_visible=visible,
-            true_coverage_px=int(self.true_coverage_mask().sum()),
+            true_coverage_px=int(self.true_coverage_mask(verts).sum()),
         )
-
-    def max_edge_strain(self) -> float:
-        pos = self.data.flexvert_xpos
-        rest = np.linalg.norm(self.mesh.vertices[self._edges[:, 0]] - self.mesh.vertices[self._edges[:, 1]], axis=1)
-        now = np.linalg.norm(pos[self._edges[:, 0]] - pos[self._edges[:, 1]], axis=1)
-        return float((now / rest).max())
 
     def self_intersections(self) -> int:
         """Mesh edges that pass through a triangle they do not belong to: cloth that went through

@@ -1,20 +1,22 @@
 """The template T of the paper: an overhead image of the fully flattened shirt and its keypoints.
 
 KP moves keypoints to their places on T (fitted to the current shirt), IDYN takes T as its goal
-image, and folding metrics compare against a template too. On the simulated cell T is captured
-from a twin cell of the same config at its flat reset (so the cell in use is not disturbed); a
-real cell loads one recorded and labelled once (`FlatTemplate.load`, an `.npz` from `save`).
+image, and folding metrics compare against a template too. A simulated cell gives T from
+its flat view (`PrivilegedCell.flat_view`, which leaves the cell in use undisturbed); a real cell
+loads one recorded and labelled once (`FlatTemplate.load`, an `.npz` from `save`).
 """
 
 from __future__ import annotations
 
 import functools
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from collect import perception
+from collect.cell import PrivilegedCell
 from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
 
 
@@ -26,6 +28,7 @@ class TemplateError(ValueError):
 class FlatTemplate:
     rgb: np.ndarray  # (H, W, 3) uint8: the flat shirt as the overhead camera sees it
     keypoints_px: np.ndarray  # (5, 2) pixel (u, v) in KEYPOINT_NAMES order
+    perception: perception.GarmentPerception  # how that camera sees the garment
 
     def __post_init__(self):
         rgb, kp = np.asarray(self.rgb), np.asarray(self.keypoints_px, dtype=np.float64)
@@ -35,12 +38,12 @@ class FlatTemplate:
             raise TemplateError(f"template keypoints_px: expected {len(KEYPOINT_NAMES)} finite (u, v) rows ({', '.join(KEYPOINT_NAMES)}), got shape {kp.shape}")
         object.__setattr__(self, "keypoints_px", kp)
         if self.com is None:
-            raise TemplateError("template rgb: no garment pixel in the image (perception.garment_mask is empty)")
+            raise TemplateError("template rgb: no garment pixel in the image (its perception's mask is empty)")
 
     # derived once (KP asks for them every action); cached_property writes past the frozen __setattr__
     @functools.cached_property
     def mask(self) -> np.ndarray:
-        return perception.garment_mask(self.rgb)
+        return self.perception.mask(self.rgb)
 
     @functools.cached_property
     def com(self) -> np.ndarray | None:
@@ -51,7 +54,10 @@ class FlatTemplate:
         return np.array([KEYPOINT_CLASSES[k] for k in KEYPOINT_NAMES], dtype=np.int64)
 
     def save(self, path) -> None:
-        np.savez_compressed(Path(path), rgb=self.rgb, keypoints_px=self.keypoints_px, keypoint_names=np.array(KEYPOINT_NAMES))
+        np.savez_compressed(
+            Path(path), rgb=self.rgb, keypoints_px=self.keypoints_px, keypoint_names=np.array(KEYPOINT_NAMES),
+            perception=np.array(json.dumps(self.perception.to_dict())),
+        )
 
     @classmethod
     def load(cls, path) -> "FlatTemplate":
@@ -62,32 +68,27 @@ class FlatTemplate:
             with np.load(path, allow_pickle=False) as f:
                 names = tuple(str(n) for n in f["keypoint_names"])
                 rgb, kp = f["rgb"], f["keypoints_px"]
+                seen = perception.GarmentPerception.from_dict(json.loads(str(f["perception"])))
         except (OSError, ValueError, KeyError) as err:
-            raise TemplateError(f"template={path}: not a template file with rgb, keypoints_px and keypoint_names ({err})") from err
+            raise TemplateError(f"template={path}: not a template file with rgb, keypoints_px, keypoint_names and perception ({err})") from err
         if names != KEYPOINT_NAMES:
             raise TemplateError(f"template={path}: keypoint_names {list(names)}, expected {list(KEYPOINT_NAMES)}")
         try:
-            return cls(rgb, kp)
+            return cls(rgb, kp, seen)
         except TemplateError as err:
             raise TemplateError(f"template={path}: {err}") from err
 
     @classmethod
-    def of_sim(cls, cell) -> "FlatTemplate":
-        """Captured from a fresh SimCell with `cell`'s config, at its flat reset."""
-        from collect.sim import SimCell
-
-        twin = SimCell(cell.config)
-        try:
-            obs = twin.observe()
-            return cls(obs.rgb, twin.privileged(obs.depth).keypoint_pixels)
-        finally:
-            twin.close()
+    def of_cell(cls, cell: PrivilegedCell) -> "FlatTemplate":
+        """The simulated cell's own flat shirt and its true keypoints (the cell is not disturbed)."""
+        obs, state = cell.flat_view()
+        return cls(obs.rgb, state.keypoint_pixels, obs.perception)
 
     @classmethod
     def for_cell(cls, cell, path=None) -> "FlatTemplate":
         """The template at `path` if given, else the simulated cell's own."""
         if path is not None:
             return cls.load(path)
-        if hasattr(cell, "privileged") and hasattr(cell, "config"):
-            return cls.of_sim(cell)
+        if isinstance(cell, PrivilegedCell):
+            return cls.of_cell(cell)
         raise TemplateError(f"{type(cell).__name__}: a real cell needs a recorded template file (policy.template=PATH)")

@@ -157,6 +157,7 @@ def episode_tables(path: Path, digest: str) -> tuple[pa.Table, dict]:
         "height": None if cam is None else cam.height,
         "keypoint_vertex_ids": None if first_sim is None else [int(i) for i in first_sim["keypoints"]["vertex_ids"]],
         "cell": ep.metadata.get("cell", ""),
+        "perception": ep.metadata.get("perception", ""),
     }
     return table, episode
 

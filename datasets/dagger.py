@@ -109,7 +109,9 @@ def load_recipe(name_or_path: str) -> dict:
 
     path = Path(name_or_path)
     if not path.exists():
-        path = Path(__file__).resolve().parents[1] / "conf" / "dagger" / f"{name_or_path}.yaml"
+        from collect.paths import conf_dir
+
+        path = conf_dir() / "dagger" / f"{name_or_path}.yaml"
     if not path.exists():
         raise S.DatasetError(f"recipe {name_or_path!r}: no such file or conf/dagger/{name_or_path}.yaml")
     recipe = OmegaConf.to_container(OmegaConf.load(path), resolve=True)

@@ -56,7 +56,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from collect.primitives import PRIMITIVES
+from collect.primitives import PRIMITIVES, primitive_index
 from datasets import schema as S
 from datasets.build import load_manifest
 
@@ -212,7 +212,7 @@ def _episode_rows(ep: dict, rows: list[dict], ep_index: int, start: int, fps: in
             nbytes += len(tiff)
         if r["primitive"] not in PRIMITIVES:
             raise S.DatasetError(f"{where}: unknown primitive {r['primitive']!r}; expected one of {list(PRIMITIVES)}")
-        action = [_px(r["pick_u"]), _px(r["pick_v"]), _px(r["place_u"]), _px(r["place_v"]), float(PRIMITIVES.index(r["primitive"]))]
+        action = [_px(r["pick_u"]), _px(r["pick_v"]), _px(r["place_u"]), _px(r["place_v"]), float(primitive_index(r["primitive"]))]
         cols["state"].append([float(r["coverage_before"]), *prev])
         cols["action"].append(action)
         cols["reward"].append(float(r["coverage_after"] - r["coverage_before"]))

@@ -110,10 +110,10 @@ def label_with_oracle(out: Path, round_: int = 0, labeler: str = "oracle", episo
     """Label every observation not yet labelled by this labeller: ORACLE's pick point from the
     privileged state, and the visible keypoints. (Fold pairs come from folding demonstrations.)"""
     from collect.camera import CameraInfo
-    from collect.cell import Observation
+    from collect.cell import Observation, SimState
+    from collect.config import make_cell
     from collect.log import decode_depth, decode_png
     from collect.oracle import OraclePolicy
-    from collect.sim import SimCell, SimState
 
     out = Path(out)
     done = labelled(out, "oracle", labeler)
@@ -127,15 +127,14 @@ def label_with_oracle(out: Path, round_: int = 0, labeler: str = "oracle", episo
             continue
         cell_cfg = e["cell"]
         if cell_cfg not in oracles:
-            cfg = json.loads(cell_cfg) if cell_cfg else {}
-            cfg.pop("_target_", None), cfg.pop("_convert_", None)
-            cell = SimCell(cfg)  # rebuilds the logged garment: the template the oracle needs
+            cell = make_cell(json.loads(cell_cfg) if cell_cfg else {})  # rebuilds the logged garment: the template the oracle needs
             oracles[cell_cfg] = OraclePolicy.for_cell(cell)
+            cell.perception  # measured while the renderer is open
             cell.close()
         oracle = oracles[cell_cfg]
         cam = CameraInfo(e["width"], e["height"], np.array(e["camera_K"]).reshape(3, 3), np.array(e["world_from_camera"]).reshape(4, 4))
         obs = Observation(
-            rgb=decode_png(png), depth=decode_depth(depth_raw, e["height"], e["width"]), camera=cam,
+            rgb=decode_png(png), depth=decode_depth(depth_raw, e["height"], e["width"]), camera=cam, perception=oracle.cell.perception,
             tool_position=np.zeros(3), tool_quaternion=np.array([0.0, 1.0, 0.0, 0.0]), gripper_closed=False, time=0.0,
         )
         vertices = np.frombuffer(verts_raw, "<f8").reshape(-1, 3)

@@ -84,6 +84,7 @@ EPISODES = pa.schema(
         ("height", _i32),
         ("keypoint_vertex_ids", pa.list_(_i32)),
         ("cell", _str),  # the cell's config (JSON) as logged: rebuilds the garment for labelling
+        ("perception", _str),  # how that cell's camera saw the garment (JSON GarmentPerception); "" before foldcell logged it
     ]
 )
 

@@ -42,6 +42,8 @@ decoded images per process, for small labelled sets trained for many epochs.
 
 from __future__ import annotations
 
+import json
+
 import collections
 import math
 from pathlib import Path
@@ -114,6 +116,17 @@ class _Index:
             self.meta[eid] = t.to_pydict()
         if not self.files:
             raise S.DatasetError(f"{self.root}: no transitions in {tdir}")
+        self._perception: dict[str, perception.GarmentPerception] | None = None
+
+    def perception(self, eid: str) -> perception.GarmentPerception:
+        """How episode `eid`'s camera saw the garment, as its log recorded it (episodes.parquet)."""
+        if self._perception is None:
+            t = pq.read_table(self.root / S.EPISODES_FILE, columns=["episode_id", "perception"]) if "perception" in pq.read_schema(self.root / S.EPISODES_FILE).names else None
+            rows = t.to_pylist() if t is not None else []
+            self._perception = {r["episode_id"]: perception.GarmentPerception.from_dict(json.loads(r["perception"])) for r in rows if r["perception"]}
+        if eid not in self._perception:
+            raise S.DatasetError(f"{self.root}: episode {eid} has no recorded perception (logged before foldcell recorded it); rebuild from a newer log")
+        return self._perception[eid]
 
     def observations(self, eid: str) -> int:
         return self.rows[eid] + 1
@@ -198,11 +211,11 @@ def unit_to_points(a: np.ndarray, resolution: int) -> np.ndarray:
     return np.asarray(a, np.float64) * resolution - 0.5
 
 
-def com_crop_origin(rgb: np.ndarray, side: int) -> tuple[int, int]:
-    """Top-left of the side x side crop centred on the garment's visual centre of mass, shifted to
-    stay inside the image (LP0LP1's crop); the centre crop when no garment is seen."""
-    h, w = rgb.shape[:2]
-    com = perception.center_of_mass(perception.garment_mask(rgb))
+def com_crop_origin(mask: np.ndarray, side: int) -> tuple[int, int]:
+    """Top-left of the side x side crop centred on the garment mask's visual centre of mass, shifted
+    to stay inside the image (LP0LP1's crop); the centre crop when no garment is seen."""
+    h, w = mask.shape[:2]
+    com = perception.center_of_mass(mask)
     if com is None:
         return A.center_crop_origin(w, h, side)
     half = side // 2
@@ -475,7 +488,7 @@ class FoldHeatmapDataset(_HeatmapDataset):
     def _crop_origin(self, eid: str, bgr: np.ndarray) -> tuple[int, int]:
         if self.crop == "center":
             return A.center_crop_origin(bgr.shape[1], bgr.shape[0], self.crop_side)
-        return com_crop_origin(bgr[..., ::-1], self.crop_side)
+        return com_crop_origin(self.index.perception(eid).mask(np.ascontiguousarray(bgr[..., ::-1])), self.crop_side)
 
 
 # --- transition datasets (IDYN, CRL) ----------------------------------------------------------

@@ -9,7 +9,9 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-CONF = str(Path(__file__).resolve().parents[1] / "conf")
+from collect.paths import conf_dir
+
+CONF = str(conf_dir())
 
 
 @hydra.main(config_path=CONF, config_name="train", version_base="1.3")

@@ -7,6 +7,7 @@ these classes as `_target_`, so `python -m collect lp0ap1 --ckpt PATH` and DAgge
 from __future__ import annotations
 
 import itertools
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -16,7 +17,10 @@ from hydra.utils import instantiate
 
 from collect import perception
 from collect.cell import Observation
-from collect.policies import Action, EdgePullPolicy, Policy, RandomPolicy
+from collect.config import param, parse
+from collect.policies import (
+    Action, EdgePullParams, FlatteningPolicy, Policy, SupervisionParams, edge_pull, edge_pull_place, sample_rand_actions,
+)
 from collect.template import FlatTemplate
 from datasets.augment import center_crop_origin, transform_points, warp_image
 from datasets.torch_data import HEATMAP_SIGMA_PX, KEYPOINT_CAPS, com_crop_origin, points_to_unit, unit_to_points, view_matrix
@@ -94,32 +98,23 @@ def heatmap_points(heat: np.ndarray, threshold: float, k: int, min_distance: flo
     return np.array(kept, np.float64).reshape(-1, 2)
 
 
-class LearnedFlattening(EdgePullPolicy):
-    """A flattening policy whose pull comes from a model: the paper's recentering and random
-    recovery, and AEP's pull as the fallback, come from `EdgePullPolicy`; a subclass's
-    `model_action(obs, mask, fallback)` replaces the pull."""
-
-    def act(self, obs: Observation, privileged=None) -> Action:
-        action = super().act(obs)  # recentering / recovery / the analytic pull
-        if action.primitive != "flatten":
-            return action
-        return self.model_action(obs, perception.garment_mask(obs.rgb), action)
-
-    def model_action(self, obs: Observation, mask: np.ndarray, fallback: Action) -> Action:
-        raise NotImplementedError
+@dataclass(frozen=True, kw_only=True)
+class LP0AP1Params(EdgePullParams):
+    ckpt: str
+    threshold: float = param(0.1, 0.0, 1.0, doc="heatmap values above this are pick candidates")
 
 
-class LP0AP1Policy(LearnedFlattening):
+class LP0AP1Policy(FlatteningPolicy):
     """LP0AP1: sample the pick from the FCN heatmap thresholded at 0.1 with probability proportional
-    to its intensity; place by the AEP rule; the paper's recentering and recovery; stop at 96 %."""
+    to its intensity; place by the AEP rule; the paper's recentering and recovery; stop at 96 %.
+    An empty heatmap falls back to AEP's pull (said in the action's info)."""
 
     name = "lp0ap1"
+    Params = LP0AP1Params
 
-    def __init__(self, ckpt: str, threshold: float = 0.1, **aep):
-        super().__init__(**aep)
-        self.ckpt = str(ckpt)
-        self.threshold = float(threshold)
-        self.net, self.meta = load_network(ckpt, ("pick_fcn",))
+    def __init__(self, params=None, **kwargs):
+        super().__init__(params, **kwargs)
+        self.net, self.meta = load_network(self.params.ckpt, ("pick_fcn",))
 
     @torch.no_grad()
     def heatmap(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -127,48 +122,55 @@ class LP0AP1Policy(LearnedFlattening):
         x, m = model_input(rgb, centre_origin(rgb, self.meta["crop"]), self.meta["crop"], self.meta["resolution"])
         return torch.sigmoid(self.net(x))[0, 0].numpy(), m
 
-    def model_action(self, obs: Observation, mask: np.ndarray, fallback: Action) -> Action:
+    def pull(self, obs: Observation) -> Action:
         heat, m = self.heatmap(obs.rgb)
-        p = np.where(heat > self.threshold, heat, 0.0).ravel()
+        p = np.where(heat > self.params.threshold, heat, 0.0).ravel()
         if p.sum() <= 0:
-            return Action("flatten", fallback.pick_px, fallback.place_px, info={"pick": "aep (empty heatmap)"})
-        i = self.rng.choice(len(p), p=p / p.sum())
-        pick = onto_garment(mask, on_image(obs, to_image(m, [[i % heat.shape[1], i // heat.shape[1]]])[0]))
-        cov = perception.coverage(mask)
-        k = self.k_near if (self.shrink and cov >= self.shrink_at) else self.k_far
-        place = on_image(obs, perception.edge_pull_place(mask, pick, k))
-        return Action("flatten", pick, place, info={"pick": "heatmap", "k": k})
+            a = edge_pull(obs, self.params, self.rng)
+            return Action("flatten", a.pick_px, a.place_px, info={"pick": "aep (empty heatmap)", **a.info})
+        i = int(self.rng.choice(len(p), p=p / p.sum()))
+        hu, hv = i % heat.shape[1], i // heat.shape[1]
+        pick = onto_garment(obs.mask, on_image(obs, to_image(m, [[hu, hv]])[0]))
+        place, k = edge_pull_place(obs, pick, self.params)
+        return Action("flatten", pick, on_image(obs, place), info={"pick": "heatmap", "heatmap_px": [hu, hv], "k": k})
 
-    def config(self) -> dict:
-        return {**super().config(), "name": self.name, "ckpt": self.ckpt, "threshold": self.threshold}
+
+@dataclass(frozen=True, kw_only=True)
+class CRLParams:
+    ckpt: str
+    samples: int = param(10_000, 1, 10_000_000, doc="RAND-style candidate actions scored per decision")
+    batch: int = param(4096, 1, 1_000_000, doc="candidates per head pass")
+    max_fraction: float = param(0.5, 0.0, 1.0, lo_open=True, doc="RAND's place range (fraction of the workspace)")
 
 
 class CRLPolicy(Policy):
-    """CRL: sample RAND-style actions, score them all with one encoder pass, run the best."""
+    """CRL: sample RAND-style actions (vectorised, one mask), score them all with one encoder pass
+    and a batched head, run the best."""
 
     name = "crl"
+    Params = CRLParams
 
-    def __init__(self, ckpt: str, samples: int = 10_000, batch: int = 4096, workspace=None, primitives=None):
-        super().__init__(workspace, primitives)
-        self.ckpt, self.samples, self.batch = str(ckpt), int(samples), int(batch)
-        self.net, self.meta = load_network(ckpt, ("crl",))
-        self.sampler = RandomPolicy(workspace=self.workspace)
+    def __init__(self, params=None, **kwargs):
+        super().__init__(params, **kwargs)
+        self.net, self.meta = load_network(self.params.ckpt, ("crl",))
 
     def candidates(self, obs: Observation) -> np.ndarray:
-        self.sampler.rng = self.rng
-        acts = [self.sampler.act(obs) for _ in range(self.samples)]
-        return np.array([[*a.pick_px, *a.place_px] for a in acts if a.pick_px is not None], dtype=np.float64)
+        """(n, 4) pick u, v, place u, v in image pixels: RAND's distribution."""
+        return sample_rand_actions(obs, self.workspace, self.params.max_fraction, self.rng, self.params.samples)
 
     @torch.no_grad()
-    def act(self, obs: Observation, privileged=None) -> Action:
-        cands = self.candidates(obs)
-        if len(cands) == 0:
-            return Action("drop", info={"reason": "no garment in view"})
+    def scores(self, obs: Observation, cands: np.ndarray) -> np.ndarray:
         crop, res = self.meta["crop"], self.meta["resolution"]
         x, m = model_input(obs.rgb, centre_origin(obs.rgb, crop), crop, res)
         q, _ = transform_points(m, cands.reshape(-1, 2), (res, res))
         norm = points_to_unit(q, res).reshape(-1, 4)  # the datasets' action normalisation
-        scores = self.net.score_actions(x, torch.from_numpy(norm).float(), self.batch).numpy()
+        return self.net.score_actions(x, torch.from_numpy(norm).float(), self.params.batch).numpy()
+
+    def act(self, obs: Observation, privileged=None) -> Action:
+        cands = self.candidates(obs)
+        if len(cands) == 0:
+            return Action("drop", info={"reason": "no garment in view"})
+        scores = self.scores(obs, cands)
         best = int(scores.argmax())
         return Action("flatten", cands[best, :2], cands[best, 2:], info={"predicted_gain": float(scores[best])})
 
@@ -208,7 +210,15 @@ def fit_template_rotation(obs_pts: np.ndarray, obs_cls: np.ndarray, tmpl_pts: np
     return best
 
 
-class KPPolicy(LearnedFlattening):
+@dataclass(frozen=True, kw_only=True)
+class KPParams(EdgePullParams):
+    ckpt: str
+    template: str | None = None  # a recorded FlatTemplate .npz; None: the simulated cell's own
+    threshold: float = param(0.2, 0.0, 1.0, doc="heatmap maxima at or above this are keypoints")
+    min_error_px: float = param(10.0, 0.0, 1000.0, doc="keypoints closer than this to their places count as placed")
+
+
+class KPPolicy(FlatteningPolicy):
     """KP: keypoints from the 3 thresholded heatmaps (>= 0.2; at most 1 collar, 2 sleeves, 2 base
     corners), the flat template rotated about the shirt's centre of mass to fit them, and a pull of
     the keypoint with the largest error to its place on the template. Recentering and recovery as
@@ -216,17 +226,17 @@ class KPPolicy(LearnedFlattening):
     `min_error_px` of their places (the paper's failure mode of keypoints hidden under the cloth)."""
 
     name = "kp"
+    Params = KPParams
 
-    def __init__(self, ckpt: str, template: FlatTemplate, threshold: float = 0.2, min_error_px: float = 10.0, **aep):
-        super().__init__(**aep)
-        self.ckpt, self.threshold, self.min_error_px = str(ckpt), float(threshold), float(min_error_px)
+    def __init__(self, params=None, *, template: FlatTemplate, **kwargs):
+        super().__init__(params, **kwargs)
         self.template = template
-        self.net, self.meta = load_network(ckpt, ("kp_fcn",))
+        self.net, self.meta = load_network(self.params.ckpt, ("kp_fcn",))
 
     @classmethod
-    def for_cell(cls, cell, template: str | None = None, **kwargs) -> "KPPolicy":
-        tmpl = FlatTemplate.for_cell(cell, template)
-        return cls(template=tmpl, workspace=cell.workspace_bounds.tolist(), **kwargs)
+    def for_cell(cls, cell, primitives=None, **params) -> "KPPolicy":
+        p = parse(KPParams, params, "policy")
+        return cls(p, template=FlatTemplate.for_cell(cell, p.template), workspace=cell.workspace_bounds, primitives=primitives)
 
     @torch.no_grad()
     def keypoints(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -237,46 +247,55 @@ class KPPolicy(LearnedFlattening):
         min_distance = 2 * HEATMAP_SIGMA_PX * res / crop  # two labels closer than this are one blob
         pts, cls = [], []
         for c, cap in enumerate(KEYPOINT_CAPS):
-            q = heatmap_points(heat[c], self.threshold, cap, min_distance)
+            q = heatmap_points(heat[c], self.params.threshold, cap, min_distance)
             pts.extend(to_image(m, q) if len(q) else [])
             cls.extend([c] * len(q))
         return np.array(pts, np.float64).reshape(-1, 2), np.array(cls, np.int64)
 
-    def model_action(self, obs: Observation, mask: np.ndarray, fallback: Action) -> Action:
+    def pull(self, obs: Observation) -> Action:
         pts, cls = self.keypoints(obs.rgb)
         if len(pts) == 0:
-            return Action("flatten", fallback.pick_px, fallback.place_px, info={"pick": "aep (no keypoint seen)"})
+            return self._fallback(obs, "aep (no keypoint seen)")
         t = self.template
-        targets, theta, _ = fit_template_rotation(pts, cls, t.keypoints_px, t.keypoint_classes, perception.center_of_mass(mask), t.com)
+        targets, theta, _ = fit_template_rotation(pts, cls, t.keypoints_px, t.keypoint_classes, perception.center_of_mass(obs.mask), t.com)
         err = np.linalg.norm(pts - targets, axis=1)
         j = int(err.argmax())
-        if err[j] < self.min_error_px:
-            return Action("flatten", fallback.pick_px, fallback.place_px, info={"pick": "aep (keypoints in place)"})
-        pick = onto_garment(mask, on_image(obs, pts[j]))
+        if err[j] < self.params.min_error_px:
+            return self._fallback(obs, "aep (keypoints in place)")
+        pick = onto_garment(obs.mask, on_image(obs, pts[j]))
         info = {"pick": "keypoint", "class": int(cls[j]), "error_px": float(err[j]), "theta": theta, "keypoints": pts.tolist()}
         return Action("flatten", pick, on_image(obs, targets[j]), info=info)
 
-    def config(self) -> dict:
-        return {**super().config(), "name": self.name, "ckpt": self.ckpt, "threshold": self.threshold, "min_error_px": self.min_error_px}
+    def _fallback(self, obs: Observation, why: str) -> Action:
+        a = edge_pull(obs, self.params, self.rng)
+        return Action("flatten", a.pick_px, a.place_px, info={"pick": why, **a.info})
 
 
-class IDYNPolicy(LearnedFlattening):
+@dataclass(frozen=True, kw_only=True)
+class IDYNParams(SupervisionParams):
+    ckpt: str
+    template: str | None = None  # a recorded FlatTemplate .npz; None: the simulated cell's own
+
+
+class IDYNPolicy(FlatteningPolicy):
     """IDYN: the inverse dynamics model on (o_t, the flat template image) gives the action; a pick
     that misses the garment is moved to the nearest garment pixel. Recentering and recovery as the
     other flattening policies."""
 
     name = "idyn"
+    Params = IDYNParams
 
-    def __init__(self, ckpt: str, template: FlatTemplate, **aep):
-        super().__init__(**aep)
-        self.ckpt, self.template = str(ckpt), template
-        self.net, self.meta = load_network(ckpt, ("idyn",))
+    def __init__(self, params=None, *, template: FlatTemplate, **kwargs):
+        super().__init__(params, **kwargs)
+        self.template = template
+        self.net, self.meta = load_network(self.params.ckpt, ("idyn",))
         crop, res = self.meta["crop"], self.meta["resolution"]
         self.goal, _ = model_input(template.rgb, centre_origin(template.rgb, crop), crop, res)
 
     @classmethod
-    def for_cell(cls, cell, template: str | None = None, **kwargs) -> "IDYNPolicy":
-        return cls(template=FlatTemplate.for_cell(cell, template), workspace=cell.workspace_bounds.tolist(), **kwargs)
+    def for_cell(cls, cell, primitives=None, **params) -> "IDYNPolicy":
+        p = parse(IDYNParams, params, "policy")
+        return cls(p, template=FlatTemplate.for_cell(cell, p.template), workspace=cell.workspace_bounds, primitives=primitives)
 
     @torch.no_grad()
     def predict(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -288,13 +307,16 @@ class IDYNPolicy(LearnedFlattening):
         p = to_image(m, q)
         return p[0], p[1]
 
-    def model_action(self, obs: Observation, mask: np.ndarray, fallback: Action) -> Action:
+    def pull(self, obs: Observation) -> Action:
         pick, place = self.predict(obs.rgb)
         info = {"pick": "model", "model_pick": pick.tolist()}
-        return Action("flatten", onto_garment(mask, on_image(obs, pick)), on_image(obs, place), info=info)
+        return Action("flatten", onto_garment(obs.mask, on_image(obs, pick)), on_image(obs, place), info=info)
 
-    def config(self) -> dict:
-        return {**super().config(), "name": self.name, "ckpt": self.ckpt}
+
+@dataclass(frozen=True, kw_only=True)
+class LP0LP1Params:
+    ckpt: str
+    actions: int = param(4, 1, 100, doc="folds per episode")
 
 
 class LP0LP1Policy(Policy):
@@ -303,14 +325,12 @@ class LP0LP1Policy(Policy):
     the flat shirt, then done."""
 
     name = "lp0lp1"
+    Params = LP0LP1Params
     start = "flat"
 
-    def __init__(self, ckpt: str, actions: int = 4, workspace=None, primitives=None):
-        super().__init__(workspace, primitives)
-        if int(actions) < 1:
-            raise ValueError(f"lp0lp1.actions={actions!r}: expected an integer >= 1")
-        self.ckpt, self.actions = str(ckpt), int(actions)
-        self.net, self.meta = load_network(ckpt, ("fold_fcn",))
+    def __init__(self, params=None, **kwargs):
+        super().__init__(params, **kwargs)
+        self.net, self.meta = load_network(self.params.ckpt, ("fold_fcn",))
         self.taken = 0
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -318,22 +338,18 @@ class LP0LP1Policy(Policy):
         self.taken = 0
 
     def done(self, obs: Observation) -> bool:
-        return self.taken >= self.actions
+        return self.taken >= self.params.actions
 
     @torch.no_grad()
-    def predict(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def predict(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
         crop, res = self.meta["crop"], self.meta["resolution"]
-        x, m = model_input(rgb, com_crop_origin(rgb, crop), crop, res)
+        x, m = model_input(obs.rgb, com_crop_origin(obs.mask, crop), crop, res)
         heat = torch.sigmoid(self.net(x))[0].numpy()
         q = [np.unravel_index(int(h.argmax()), h.shape)[::-1] for h in heat[:2]]
         p = to_image(m, np.array(q, np.float64))
         return p[0], p[1]
 
     def act(self, obs: Observation, privileged=None) -> Action:
-        pick, place = self.predict(obs.rgb)
+        pick, place = self.predict(obs)
         self.taken += 1
-        mask = perception.garment_mask(obs.rgb)
-        return Action("fold", onto_garment(mask, on_image(obs, pick)), on_image(obs, place), info={"fold_step": self.taken, "model_pick": pick.tolist()})
-
-    def config(self) -> dict:
-        return {"name": self.name, "ckpt": self.ckpt, "actions": self.actions}
+        return Action("fold", onto_garment(obs.mask, on_image(obs, pick)), on_image(obs, place), info={"fold_step": self.taken, "model_pick": pick.tolist()})

@@ -16,6 +16,8 @@ import torch
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import DictConfig, OmegaConf
+
+from collect.paths import conf_dir
 from torch.utils.data import DataLoader, Subset
 
 from datasets.schema import MANIFEST_FILE, DatasetError
@@ -165,7 +167,7 @@ def train_round(dataset: Path, overrides: list[str] | tuple[str, ...] = (), out_
         ckpt = json.loads(done.read_text()).get("best_checkpoint")
         if ckpt and Path(ckpt).is_file():
             return ckpt
-    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose(config_name="train", overrides=[f"data.path={dataset}", *overrides])
     out.mkdir(parents=True, exist_ok=True)
     result = fit(cfg, out)

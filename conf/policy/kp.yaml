@@ -1,7 +1,7 @@
-# KP (learned keypoints + template corner pulling): needs --ckpt of a kp_fcn run (python -m train experiment=kp ...).
-# template: null captures the simulated cell's flat shirt; a real cell needs a recorded FlatTemplate .npz.
+# KP (learned keypoints + template corner pulling): needs --ckpt of a kp_fcn run; a real cell needs policy.template=PATH.npz.
+# Parameters, defaults and accepted ranges: train.policies.KPParams (registered as policy_defaults/kp).
+defaults:
+  - /policy_defaults@_here_: kp
+  - _self_
+
 _target_: train.policies.KPPolicy.for_cell
-ckpt: ???
-template: null
-threshold: 0.2
-min_error_px: 10.0

@@ -1,4 +1,7 @@
 # LP0AP1 (learned pick, analytic place): needs --ckpt of a pick_fcn run (python -m train experiment=lp0ap1 ...).
+# Parameters, defaults and accepted ranges: train.policies.LP0AP1Params (registered as policy_defaults/lp0ap1).
+defaults:
+  - /policy_defaults@_here_: lp0ap1
+  - _self_
+
 _target_: train.policies.LP0AP1Policy.for_cell
-ckpt: ???
-threshold: 0.1

@@ -1,3 +1,7 @@
-# RAND (paper appendix): pick uniform on the garment, place uniform in the workspace within half its size.
+# RAND: pick uniform on the garment, place uniform in the workspace within half its size.
+# Parameters, defaults and accepted ranges: collect.policies.RandParams (registered as policy_defaults/rand).
+defaults:
+  - /policy_defaults@_here_: rand
+  - _self_
+
 _target_: collect.policies.RandomPolicy.for_cell
-max_fraction: 0.5

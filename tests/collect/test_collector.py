@@ -102,7 +102,14 @@ def test_a_bad_config_value_is_refused_by_name_before_the_run_directory_exists(t
     r = run("rand", "--n", "3", "cell.garment.color=purple", out=tmp_path / "bad-cell", check=False)
     assert r.returncode == 1 and "garment.color='purple': expected one of" in r.stderr
     r = run("oracle", "--n", "3", "policy.lookahead=-2", out=tmp_path / "bad-policy", check=False)
-    assert r.returncode == 1 and "oracle.lookahead=-2: expected an integer" in r.stderr
+    assert r.returncode == 1 and "policy.lookahead=-2: expected >= 0" in r.stderr
+    for override, message in (
+        ("policy.recovery=no", "policy.recovery=no: expected true or false"),
+        ("policy.k_far=abc", "policy.k_far=abc: expected a number"),
+        ("policy.edge_band_px=2.5", "policy.edge_band_px=2.5: expected an integer"),
+    ):
+        r = run("aep", "--n", "3", override, out=tmp_path / "bad-aep", check=False)
+        assert r.returncode == 1 and message in r.stderr, r.stderr
     r = run("lp0ap1", "--n", "3", "--ckpt", str(tmp_path / "missing.ckpt"), out=tmp_path / "bad-ckpt", check=False)
     assert r.returncode == 1 and "missing.ckpt: no such checkpoint file" in r.stderr
     assert not any(tmp_path.glob("bad-*"))

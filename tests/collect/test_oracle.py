@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from collect import perception, primitives
+from collect import primitives
 from collect.config import ConfigError
-from collect.oracle import OraclePolicy, evaluate_oracle
+from collect.oracle import OracleParams, OraclePolicy, evaluate_oracle
 
 
 def coverage(obs) -> float:
-    return perception.coverage(perception.garment_mask(obs.rgb))
+    return obs.coverage
 
 
 @pytest.mark.parametrize("seed", [5, 8, 9])
@@ -53,11 +53,13 @@ def test_first_action_picks_the_folded_part_and_unfolds_it(flat_cell, pick, plac
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({"inlier_tol": 0.0}, r"oracle.inlier_tol=0.0: expected a value in \(0.0, 0.2\]"),
-        ({"margin": -0.1}, r"oracle.margin=-0.1: expected a value in \[0.0, 0.2\]"),
-        ({"max_grasp": 0}, r"oracle.max_grasp=0: expected an integer in \[1, 256\]"),
-        ({"patience": 2.5}, r"oracle.patience=2.5: expected an integer in \[1, 100\]"),
-        ({"height_weight": float("nan")}, r"oracle.height_weight=nan"),
+        ({"inlier_tol": 0.0}, r"policy.inlier_tol=0.0: expected > 0.0 and <= 0.2"),
+        ({"margin": -0.1}, r"policy.margin=-0.1: expected >= 0.0 and <= 0.2"),
+        ({"explore": 0}, r"policy.explore=0: expected >= 1"),
+        ({"patience": 2.5}, r"policy.patience=2.5: expected an integer"),
+        ({"height_weight": float("nan")}, r"policy.height_weight=nan: expected a number"),
+        ({"lookahead": True}, r"policy.lookahead=True: expected an integer"),
+        ({"radius": 0.01}, r"policy: unknown key\(s\) \['radius'\]"),
     ],
 )
 def test_bad_hyperparameter_raises_config_error_naming_it(cell, kwargs, message):
@@ -67,7 +69,7 @@ def test_bad_hyperparameter_raises_config_error_naming_it(cell, kwargs, message)
 
 def test_config_lists_the_hyperparameters(cell):
     cfg = OraclePolicy.for_cell(cell, inlier_tol=0.03).config()
-    assert cfg["name"] == "oracle" and cfg["inlier_tol"] == 0.03 and cfg["max_grasp"] == cell.config.tool.max_grasp_vertices
+    assert cfg["name"] == "oracle" and cfg["inlier_tol"] == 0.03 and cfg["lookahead"] == 0 and set(cfg) == {"name", *OracleParams.__dataclass_fields__}
 
 
 def test_look_ahead_tries_pulls_on_the_sim_leaves_it_untouched_and_beats_the_model_alone(cell):
@@ -95,9 +97,11 @@ def test_look_ahead_tries_pulls_on_the_sim_leaves_it_untouched_and_beats_the_mod
     assert achieved == pytest.approx(a.info["predicted_coverage"]) and achieved >= by_model
 
 
-def test_look_ahead_needs_the_sim():
-    with pytest.raises(ConfigError, match="lookahead > 0 needs the simulated cell"):
-        OraclePolicy(np.zeros((4, 2)) + np.arange(4)[:, None], lookahead=2)
+def test_oracle_needs_a_privileged_cell():
+    from fake_cell import FakeCell
+
+    with pytest.raises(ConfigError, match="oracle: needs a simulated cell with privileged state"):
+        OraclePolicy.for_cell(FakeCell())
 
 
 def test_evaluate_oracle_reports_each_episode():

@@ -13,12 +13,48 @@ from collect.sim import SimCell
 
 def test_flat_shirt_mask_matches_the_paper_and_the_true_area(flat_cell):
     obs = flat_cell.observe()
-    mask_px = P.coverage_px(P.garment_mask(obs.rgb))
+    mask_px = obs.coverage_px
     state = flat_cell.privileged(obs.depth)
     assert abs(mask_px - 47_000) <= 0.05 * 47_000
     assert abs(mask_px - state.true_coverage_px) <= 0.02 * state.true_coverage_px
     assert obs.rgb.shape == (360, 640, 3) and obs.rgb.dtype == np.uint8
     assert obs.depth.shape == (360, 640) and obs.depth.dtype == np.float32
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [{"garment": {"color": c}} for c in ("blue", "red", "green", "navy")]
+    + [{"camera": {"distance": 0.95, "fovy": 50.0}}, {"camera": {"width": 320, "height": 180}}],
+)
+def test_every_garment_colour_and_camera_override_keeps_the_flat_shirt_at_100_percent(overrides):
+    """Perception comes from the cell (its rendered colours, its flat area), so the mask follows
+    the true projected mesh and the flat shirt measures 100 % +- 2 % whatever the colour or camera."""
+    with SimCell(overrides) as cell:
+        obs = cell.observe()
+        truth = cell.true_coverage_mask()
+        iou = (obs.mask & truth).sum() / (obs.mask | truth).sum()
+        assert iou > 0.97, overrides
+        assert abs(obs.coverage - 1.0) <= 0.02 and obs.flat
+        cell.reset("crumpled", np.random.default_rng(0), {"crumple_drops": 2})
+        crumpled = cell.observe()
+        truth = cell.true_coverage_mask()
+        assert (crumpled.mask & truth).sum() / (crumpled.mask | truth).sum() > 0.9  # folds and shading too
+        assert crumpled.coverage < 0.9
+
+
+def test_flat_pose_start_is_the_flat_shirt_moved_rigidly(flat_cell):
+    rng = np.random.default_rng(4)
+    flat_cell.reset("flat_pose", rng)
+    v = flat_cell.vertices
+    rest = flat_cell.mesh.vertices
+    d_now = np.linalg.norm(v[:, None, :2] - v[None, :, :2], axis=2)
+    d_rest = np.linalg.norm(rest[:, None] - rest[None], axis=2)
+    np.testing.assert_allclose(d_now, d_rest, atol=1e-5)  # rigid
+    assert np.abs(v[:, :2] - rest).max() > 0.05  # but moved
+    obs = flat_cell.observe()
+    assert abs(obs.coverage - 1.0) <= 0.02
+    flat_cell.reset("flat_pose", np.random.default_rng(4))
+    np.testing.assert_array_equal(flat_cell.vertices, v)  # seeded
 
 
 def test_keypoints_of_the_flat_shirt_are_visible_where_the_template_puts_them(flat_cell):
@@ -52,7 +88,7 @@ def test_same_seed_same_actions_bit_identical(rng):
             r = np.random.default_rng(7)
             primitives.crumple(c, r, cfg=primitives.PrimitiveConfig(crumple_drops=2))
             obs = c.observe()
-            m = P.garment_mask(obs.rgb)
+            m = obs.mask
             p0 = P.sample_pixel(m, r)
             primitives.pick_and_place(c, obs, p0, p0 + [40, 10])
             out = c.observe()
@@ -71,7 +107,7 @@ def test_pick_beside_the_shirt_changes_nothing(flat_cell):
     result = primitives.pick_and_place(flat_cell, obs, (40, 40), (200, 180))
     assert result.grasped == 0
     np.testing.assert_allclose(flat_cell.vertices, before, atol=1e-3)
-    assert P.coverage_px(P.garment_mask(flat_cell.observe().rgb)) == P.coverage_px(P.garment_mask(obs.rgb))
+    assert flat_cell.observe().coverage_px == obs.coverage_px
 
 
 def test_pulling_a_corner_moves_it(flat_cell):
@@ -120,10 +156,10 @@ def test_flattening_pick_takes_the_top_layer_and_folding_pick_every_layer(flat_c
 
 
 def test_edge_pull_from_crumpled_usually_raises_coverage(cell):
-    from collect.policies import EdgePullPolicy
+    from collect.policies import EdgePullParams, EdgePullPolicy
 
     rng = np.random.default_rng(3)
-    policy = EdgePullPolicy(recenter=False, recovery=False)
+    policy = EdgePullPolicy(EdgePullParams(recenter=False, recovery=False))
     policy.reset(rng)
     gains = []
     for _ in range(4):
@@ -131,11 +167,11 @@ def test_edge_pull_from_crumpled_usually_raises_coverage(cell):
         primitives.crumple(cell, rng)
         obs = cell.observe()
         for _ in range(4):
-            cov = P.coverage(P.garment_mask(obs.rgb))
+            cov = obs.coverage
             action = policy.act(obs)
             primitives.pick_and_place(cell, obs, action.pick_px, action.place_px)
             obs = cell.observe()
-            gains.append(P.coverage(P.garment_mask(obs.rgb)) - cov)
+            gains.append(obs.coverage - cov)
     gains = np.array(gains)
     assert (gains > 0).mean() > 0.5 and gains.mean() > 0.01
 
@@ -173,14 +209,14 @@ def test_an_instability_is_reported_and_the_cell_reset(flat_cell):
         flat_cell.settle()
     assert flat_cell.instabilities == count + 1
     np.testing.assert_allclose(flat_cell.vertices[:, 2], flat_cell.config.garment.radius)  # flat again
-    assert P.coverage_px(P.garment_mask(flat_cell.observe().rgb)) > 44_000
+    assert flat_cell.observe().coverage_px > 44_000
 
 
 def test_true_coverage_counts_overlapping_layers_once(cell):
     cell.reset()
     primitives.crumple(cell, np.random.default_rng(0))
     obs = cell.observe()
-    mask_px = P.coverage_px(P.garment_mask(obs.rgb))
+    mask_px = obs.coverage_px
     true_px = cell.privileged(obs.depth).true_coverage_px
     # Perception sees the union of the layers; it draws the cloth 1-3 % larger (its radius).
     assert 0.9 * mask_px < true_px <= 1.02 * mask_px
@@ -190,7 +226,7 @@ def test_snapshot_and_restore_undo_an_action_bit_for_bit(cell, rng):
     cell.reset()
     primitives.crumple(cell, rng, cfg=primitives.PrimitiveConfig(crumple_drops=2))
     obs = cell.observe()
-    p0 = P.sample_pixel(P.garment_mask(obs.rgb), rng)
+    p0 = P.sample_pixel(obs.mask, rng)
     snap = cell.snapshot()
     primitives.pick_and_place(cell, obs, p0, p0 + [60, -20])
     first = cell.observe()

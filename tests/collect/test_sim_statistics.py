@@ -13,7 +13,6 @@ pytestmark = pytest.mark.slow
 
 
 def _crumple_coverages(seeds: list[int]) -> list[float]:
-    from collect import perception as P
     from collect import primitives
     from collect.sim import SimCell
 
@@ -22,7 +21,7 @@ def _crumple_coverages(seeds: list[int]) -> list[float]:
     for seed in seeds:
         cell.reset()
         primitives.crumple(cell, np.random.default_rng(seed))
-        out.append(P.coverage(P.garment_mask(cell.observe().rgb)))
+        out.append(cell.observe().coverage)
     cell.close()
     return out
 

@@ -6,7 +6,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from collect import perception
+from sim_perception import garment_mask
 from collect.log import decode_png
 from datasets import schema as S
 from datasets.build import build
@@ -34,7 +34,7 @@ def test_oracle_labels_every_observation_once_with_visible_keypoints_only(datase
         row = t.get((l["episode_id"], l["obs_index"]))
         if row is None:
             continue  # the final observation of an episode
-        mask = perception.garment_mask(decode_png(row["obs_rgb"]))
+        mask = garment_mask(decode_png(row["obs_rgb"]))
         near = mask[max(0, int(l["v"]) - 6) : int(l["v"]) + 7, max(0, int(l["u"]) - 6) : int(l["u"]) + 7]
         assert near.any()
     kps = [l for l in labels if l["kind"] == "keypoint"]

@@ -11,6 +11,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
+from sim_perception import default_perception, garment_mask
 from collect import perception
 from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
 from datasets import augment as A
@@ -69,7 +70,7 @@ def ds_dir(run_dir, tmp_path_factory):
     build([run_dir], root, ["test"])
     rows = []
     for eid, k, rgb, kp, vis in observations(root):
-        mask = perception.garment_mask(rgb)
+        mask = garment_mask(rgb)
         base = dict(episode_id=eid, obs_index=k, source="oracle", labeler="test", round=0, visible=True)
         u, v, depth = deepest(mask, 160, 20)  # pick: inside the centre crop, off every edge
         if depth >= 6:  # RAND may have thrown the shirt out of the centre crop: no pick label then
@@ -207,7 +208,7 @@ def test_heatmap_peaks_land_on_the_labels(ds_dir, obs):
     for i in range(len(fold)):
         eid, k = fold.key(i)
         u, v, u2, v2, _ = labels[(eid, k, "fold", None)]
-        x0, y0 = com_crop(perception.garment_mask(obs[(eid, k)][0]))
+        x0, y0 = com_crop(garment_mask(obs[(eid, k)][0]))
         h = fold[i]["heatmap"]
         assert peak(h[0]) == (u - x0, v - y0, 1.0)
         if x0 <= u2 < x0 + 320 and y0 <= v2 < y0 + 320:
@@ -244,8 +245,8 @@ def test_a_smaller_resolution_is_the_resized_crop(ds_dir, obs, resolution):
 
 
 def test_several_pick_labels_on_one_observation_all_peak(ds_dir, obs):
-    (eid, k), (rgb, _, _) = max(obs.items(), key=lambda o: perception.garment_mask(o[1][0])[20:340, 160:480].sum())
-    vs, us = np.nonzero(perception.garment_mask(rgb)[20:340, 160:480])
+    (eid, k), (rgb, _, _) = max(obs.items(), key=lambda o: garment_mask(o[1][0])[20:340, 160:480].sum())
+    vs, us = np.nonzero(garment_mask(rgb)[20:340, 160:480])
     pts = [(float(us[j] + 160), float(vs[j] + 20)) for j in np.linspace(0, len(us) - 1, 3).astype(int)]
     base = dict(episode_id=eid, obs_index=k, kind="pick", visible=True, source="human", labeler="t", round=1)
     ds = PickHeatmapDataset(ds_dir, labels=[{**base, "u": u, "v": v} for u, v in pts])
@@ -266,13 +267,13 @@ def test_augmented_labels_stay_on_their_garment_pixel(ds_dir, obs, resolution):
                 x = ds[i]
                 eid, k = ds.key(i)
                 u, v = labels[(eid, k, "pick" if cls is PickHeatmapDataset else "fold", None)][:2]
-                assert perception.garment_mask(obs[(eid, k)][0])[int(v), int(u)]  # on the garment of o_t
+                assert garment_mask(obs[(eid, k)][0])[int(v), int(u)]  # on the garment of o_t
                 h = x["heatmap"][channel]
                 if float(h.max()) < 0.5:  # the label left the image: dropped, not drawn
                     dropped += 1
                     continue
                 pu, pv, _ = peak(h)
-                assert perception.garment_mask(image_u8(x["image"]))[pv, pu], (cls.__name__, seed, i)
+                assert garment_mask(image_u8(x["image"]))[pv, pu], (cls.__name__, seed, i)
                 checked += 1
     assert checked > 300 and dropped < checked / 10
 
@@ -310,7 +311,7 @@ def test_fold_crop_is_centred_on_the_centre_of_mass_inside_the_image(ds_dir, obs
     for i in range(len(ds)):
         eid, k = ds.key(i)
         rgb = obs[(eid, k)][0]
-        x0, y0 = com_crop(perception.garment_mask(rgb))
+        x0, y0 = com_crop(garment_mask(rgb))
         assert np.array_equal(image_u8(ds[i]["image"]), rgb[y0 : y0 + 320, x0 : x0 + 320])
 
 
@@ -348,7 +349,7 @@ def test_coverage_dynamics_target_is_the_normalised_coverage_change(ds_dir):
         assert len(ds) == len(t)  # points outside the crop are clipped, as in the paper's code
         for i in range(len(ds)):
             x = ds[i]
-            want = change[ds.key(i)] / (scale_px or perception.FLAT_COVERAGE_PX)  # the flat shirt's 47,000 px by default
+            want = change[ds.key(i)] / (scale_px or default_perception().flat_px)  # the flat shirt's 47,000 px by default
             assert -1.0 <= float(x["delta"]) <= 1.0 and float(x["delta"]) == pytest.approx(want, abs=1e-6)
             assert float(x["action"].min()) >= 0 and float(x["action"].max()) <= 1
 

@@ -13,6 +13,7 @@ from collect import perception, primitives
 from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
 from collect.template import FlatTemplate, TemplateError
 from datasets.labels import add_labels, iter_observations
+from sim_perception import garment_mask
 from train.policies import (
     CheckpointError,
     IDYNPolicy,
@@ -20,6 +21,7 @@ from train.policies import (
     LP0LP1Policy,
     fit_template_rotation,
     heatmap_points,
+    on_image,
     onto_garment,
 )
 
@@ -35,7 +37,7 @@ def rotate(points, theta, about):
 
 @pytest.fixture(scope="module")
 def template(cell):
-    return FlatTemplate.of_sim(cell)
+    return FlatTemplate.of_cell(cell)
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +48,7 @@ def checkpoints(labelled_dataset, tmp_path_factory):
     shutil.copytree(labelled_dataset, ds)
     rows = []
     for ep, k, png, *_ in iter_observations(ds):
-        mask = perception.garment_mask(perception_rgb(png))
+        mask = garment_mask(perception_rgb(png))
         com = perception.center_of_mass(mask)
         rows.append(dict(episode_id=ep["episode_id"], obs_index=k, kind="fold", u=float(com[0]), v=float(com[1]), u2=float(com[0]) + 40.0,
                          v2=float(com[1]), source="human", labeler="test", round=0, visible=True))
@@ -76,11 +78,12 @@ def test_the_flat_template_is_the_flat_shirt_with_its_keypoints(cell, template, 
     obs = cell.observe()
     assert np.array_equal(template.rgb, obs.rgb)
     np.testing.assert_allclose(template.keypoints_px, cell.privileged(obs.depth).keypoint_pixels)
-    assert perception.coverage(template.mask) > 0.95
+    assert template.perception.coverage(template.mask) > 0.95
     template.save(tmp_path / "t.npz")
     back = FlatTemplate.load(tmp_path / "t.npz")
     assert np.array_equal(back.rgb, template.rgb) and np.array_equal(back.keypoints_px, template.keypoints_px)
-    np.savez(tmp_path / "bad.npz", rgb=template.rgb, keypoints_px=template.keypoints_px[:3], keypoint_names=np.array(KEYPOINT_NAMES))
+    np.savez(tmp_path / "bad.npz", rgb=template.rgb, keypoints_px=template.keypoints_px[:3], keypoint_names=np.array(KEYPOINT_NAMES),
+             perception=np.array(json.dumps(template.perception.to_dict())))
     with pytest.raises(TemplateError, match=r"bad.npz: template keypoints_px: expected 5 finite"):
         FlatTemplate.load(tmp_path / "bad.npz")
     with pytest.raises(TemplateError, match="no such file"):
@@ -135,7 +138,7 @@ def test_kp_planning_pulls_the_displaced_corner_towards_its_place_with_true_keyp
     obs = cell.observe()
     state = cell.privileged(obs.depth)
     vis = state.keypoint_visible
-    mask = perception.garment_mask(obs.rgb)
+    mask = garment_mask(obs.rgb)
     pts, cls = state.keypoint_pixels[vis], CLASSES[vis]
     targets, _, _ = fit_template_rotation(pts, cls, template.keypoints_px, CLASSES, perception.center_of_mass(mask), template.com)
     err = np.linalg.norm(pts - targets, axis=1)
@@ -157,12 +160,23 @@ def crumpled(cell, seed):
 
 
 def test_kp_and_idyn_from_checkpoints_act_on_the_sim_cell(checkpoints, cell):
-    for cls, ckpt in ((KPPolicy, checkpoints["kp_fcn"]), (IDYNPolicy, checkpoints["idyn"])):
-        policy = cls.for_cell(cell, ckpt=ckpt, recenter=False, recovery=False)
+    # KP with every heatmap maximum a keypoint and none "in place": its pull must be a keypoint's.
+    kp_any = {"threshold": 1e-9, "min_error_px": 0.0}
+    for cls, ckpt, extra in ((KPPolicy, checkpoints["kp_fcn"], kp_any), (IDYNPolicy, checkpoints["idyn"], {})):
+        policy = cls.for_cell(cell, ckpt=ckpt, recenter=False, recovery=False, **extra)
         rng, obs = crumpled(cell, 3)
         policy.reset(rng)
         action = policy.act(obs)
-        mask = perception.garment_mask(obs.rgb)
+        mask = garment_mask(obs.rgb)
+        if cls is KPPolicy:
+            pts, _ = policy.keypoints(obs.rgb)
+            assert action.info["pick"] == "keypoint" and len(pts) > 0  # a detected keypoint, moved onto the garment
+            assert any(np.array_equal(action.pick_px, onto_garment(mask, on_image(obs, q))) for q in pts)
+        else:  # IDYN's pick is the model's own, moved onto the garment
+            model_pick, model_place = policy.predict(obs.rgb)
+            np.testing.assert_allclose(action.info["model_pick"], model_pick)
+            np.testing.assert_allclose(action.pick_px, onto_garment(mask, on_image(obs, model_pick)))
+            np.testing.assert_allclose(action.place_px, on_image(obs, model_place))
         assert action.primitive == "flatten" and mask[int(action.pick_px[1]), int(action.pick_px[0])]
         assert 0 <= action.place_px[0] < 640 and 0 <= action.place_px[1] < 360
         result = primitives.run_primitive(cell, obs, action.primitive, action.pick_px, action.place_px, rng)
@@ -189,11 +203,11 @@ def test_lp0lp1_episodes_are_four_folds_from_the_flat_shirt_through_collect(chec
 
 def test_learned_policies_refuse_other_checkpoints(checkpoints, cell, template):
     with pytest.raises(CheckpointError, match=r"a 'idyn' checkpoint; this policy needs one of \['kp_fcn'\]"):
-        KPPolicy(ckpt=checkpoints["idyn"], template=template)
+        KPPolicy({"ckpt": checkpoints["idyn"]}, template=template)
     with pytest.raises(CheckpointError, match=r"a 'kp_fcn' checkpoint; this policy needs one of \['fold_fcn'\]"):
-        LP0LP1Policy(ckpt=checkpoints["kp_fcn"])
+        LP0LP1Policy({"ckpt": checkpoints["kp_fcn"]})
     with pytest.raises(CheckpointError, match=r"a 'fold_fcn' checkpoint; this policy needs one of \['idyn'\]"):
-        IDYNPolicy(ckpt=checkpoints["fold_fcn"], template=template)
+        IDYNPolicy({"ckpt": checkpoints["fold_fcn"]}, template=template)
 
 
 def test_a_dagger_recipe_trains_between_rounds_and_rolls_out_the_new_checkpoint(tmp_path):

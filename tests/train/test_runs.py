@@ -48,14 +48,19 @@ def test_a_run_writes_config_logs_best_checkpoint_and_metrics(pick_run):
 def test_checkpoint_to_policy_to_one_action_on_the_sim_cell(pick_run, cell):
     from train.policies import LP0AP1Policy
 
-    policy = LP0AP1Policy.for_cell(cell, ckpt=str(pick_run / "checkpoints" / "best.ckpt"))
+    ckpt = str(pick_run / "checkpoints" / "best.ckpt")
     rng = np.random.default_rng(0)
-    policy.reset(rng)
     cell.reset()
     primitives.crumple(cell, rng, cfg=primitives.PrimitiveConfig(crumple_drops=2))
     obs = cell.observe()
+    heat, m = LP0AP1Policy.for_cell(cell, ckpt=ckpt).heatmap(obs.rgb)
+    # A threshold the briefly trained net's heatmap exceeds somewhere: the pick must come from it.
+    policy = LP0AP1Policy.for_cell(cell, ckpt=ckpt, threshold=float(np.quantile(heat, 0.99)), recenter=False, recovery=False)
+    policy.reset(rng)
     action = policy.act(obs)
-    assert action.primitive in primitives.PRIMITIVES
+    assert action.primitive == "flatten" and action.info["pick"] == "heatmap"
+    u, v = action.info["heatmap_px"]  # the sampled heatmap pixel, before the move onto the garment
+    assert heat[v, u] > policy.params.threshold
     result = primitives.run_primitive(cell, obs, action.primitive, action.pick_px, action.place_px, rng)
     assert np.isfinite(cell.vertices).all() and result.primitive in primitives.PRIMITIVES
 
@@ -64,7 +69,7 @@ def test_a_checkpoint_of_another_model_is_refused(pick_run):
     from train.policies import CheckpointError, CRLPolicy
 
     with pytest.raises(CheckpointError, match=r"a 'pick_fcn' checkpoint; this policy needs one of \['crl'\]"):
-        CRLPolicy(ckpt=str(pick_run / "checkpoints" / "best.ckpt"))
+        CRLPolicy({"ckpt": str(pick_run / "checkpoints" / "best.ckpt")})
 
 
 def test_bad_inputs_fail_before_training(labelled_dataset, tmp_path):
