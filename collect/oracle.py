@@ -47,6 +47,14 @@ class OracleParams:
     lookahead: int = param(0, 0, 100, doc="best pulls tried on the simulator and undone (0: the rope model alone)")
 
 
+def place_pixel(obs: Observation, xy: np.ndarray) -> np.ndarray:
+    """The pixel whose deprojected surface point lies above world `xy` (one fixed-point step)."""
+    cam, top = obs.camera, [obs.camera.width - 1, obs.camera.height - 1]
+    p = np.clip(cam.project(np.array([*xy, 0.0])), 0, top)
+    z = cam.deproject(p, obs.depth)[2]
+    return np.clip(cam.project(np.array([*xy, z])), 0, top)
+
+
 class Candidate(NamedTuple):
     gain: float  # predicted drop of the summed vertex error (m); 0 for the fallbacks
     pick_px: np.ndarray
@@ -130,11 +138,7 @@ class OraclePolicy(Policy):
         return obs.camera.visible(vertices, obs.depth, self.params.visible_layers * self.radius)
 
     def place_pixel(self, obs: Observation, xy: np.ndarray) -> np.ndarray:
-        """The pixel whose deprojected surface point lies above world `xy` (one fixed-point step)."""
-        cam, top = obs.camera, [obs.camera.width - 1, obs.camera.height - 1]
-        p = np.clip(cam.project(np.array([*xy, 0.0])), 0, top)
-        z = cam.deproject(p, obs.depth)[2]
-        return np.clip(cam.project(np.array([*xy, z])), 0, top)
+        return place_pixel(obs, xy)
 
     def candidates(self, obs: Observation, privileged) -> list[Candidate]:
         """The best pull from each graspable pixel, best first, then the two fallbacks."""

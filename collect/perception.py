@@ -152,3 +152,38 @@ def sample_pixel(mask: np.ndarray, rng: np.random.Generator) -> np.ndarray | Non
         return None
     i = rng.integers(len(us))
     return np.array([us[i], vs[i]], dtype=np.float64)
+
+
+def rigid_matrix(theta_deg: float, about, to) -> np.ndarray:
+    """The 2x3 pixel transform that rotates by `theta_deg` (counter-clockwise on the image) about
+    `about` and then moves `about` to `to`: how a template is laid over an observed garment."""
+    m = cv2.getRotationMatrix2D((float(about[0]), float(about[1])), float(theta_deg), 1.0)
+    m[:, 2] += np.asarray(to, np.float64) - np.asarray(about, np.float64)
+    return m
+
+
+def transform_pixels(m: np.ndarray, points) -> np.ndarray:
+    p = np.asarray(points, np.float64).reshape(-1, 2)
+    return p @ m[:, :2].T + m[:, 2]
+
+
+def warp_mask(mask: np.ndarray, m: np.ndarray, shape=None) -> np.ndarray:
+    h, w = (shape or mask.shape)[:2]
+    return cv2.warpAffine(mask.astype(np.uint8), m, (w, h), flags=cv2.INTER_NEAREST, borderValue=0).astype(bool)
+
+
+def match_rotation(observed: np.ndarray, template: np.ndarray, step_deg: float = 1.0) -> tuple[float, np.ndarray, int]:
+    """ASM's shape match: the rotation theta (a sweep at `step_deg`) of the template mask about its
+    centre of mass, moved onto the observed mask's centre of mass, that maximises their overlap
+    sum(and(observed, R_theta T + (com(o) - com(T)))). Returns theta (degrees), the 2x3 transform
+    (template pixel -> observed pixel) and the overlap in pixels."""
+    co, ct = center_of_mass(observed), center_of_mass(template)
+    if co is None or ct is None:
+        raise ValueError("match_rotation: an empty mask; nothing to match")
+    best = (0.0, rigid_matrix(0.0, ct, co), -1)
+    for theta in np.arange(0.0, 360.0, step_deg):
+        m = rigid_matrix(theta, ct, co)
+        overlap = int(np.count_nonzero(observed & warp_mask(template, m, observed.shape)))
+        if overlap > best[2]:
+            best = (float(theta), m, overlap)
+    return best

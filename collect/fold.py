@@ -1,0 +1,210 @@
+"""Folding: the simulated fold demonstrator, a recorded demonstration, and ASM.
+
+The paper folds the flat T-shirt in 4 folding pick-and-places from a single human demonstration
+(ASM), from two (LP0LP1), or by a person at the GUI (HUMAN). In simulation the demonstrator
+`FoldOraclePolicy` stands in for the person: on privileged state it runs the fold sequence below,
+expressed in the flat garment's own frame and moved with the shirt's rigid pose. A
+`FoldDemonstration` records one run from the centred flat shirt: ASM's template and its pick and
+place pixels, and the folded GOAL image the fold metrics compare against.
+
+The sequence (garment frame: x across the chest, y from hem to collar; w = half the chest):
+1. the left sleeve's end to just left of the centre line; 2. the right sleeve's likewise;
+3. the hem's middle up onto the collar (the body in half, bottom over top);
+4. the left edge of the folded body across to the right edge (in half again).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from collect import perception
+from collect.cell import Observation, PrivilegedCell
+from collect.config import ConfigError, param, parse
+from collect.oracle import fit_rigid_xy, place_pixel
+from collect.perception import GarmentPerception
+from collect.policies import Action, Policy
+
+FOLD_STEPS = ("left sleeve in", "right sleeve in", "hem onto collar", "left edge onto right")
+
+
+def fold_sequence(rest: np.ndarray, keypoints: dict[str, int]) -> list[tuple[int, np.ndarray]]:
+    """The 4 folds as (vertex to pick, rest-frame xy to place it at), sized by the garment."""
+    k = {name: rest[i] for name, i in keypoints.items()}
+    w = float(k["right_base"][0])
+    hem, collar = float(k["left_base"][1]), float(k["collar"][1])
+    quarter = (0.5 * (hem + collar) + collar) / 2  # the middle of the body folded in half
+
+    def nearest(xy) -> int:
+        return int(np.argmin(np.linalg.norm(rest - np.asarray(xy), axis=1)))
+
+    return [
+        (keypoints["left_sleeve"], np.array([-0.15 * w, k["left_sleeve"][1]])),
+        (keypoints["right_sleeve"], np.array([0.15 * w, k["right_sleeve"][1]])),
+        (nearest((0.0, hem)), np.array([0.0, collar - 0.05 * (collar - hem)])),
+        (nearest((-w, quarter)), np.array([0.9 * w, quarter])),
+    ]
+
+
+@dataclass(frozen=True)
+class FoldOracleParams:
+    actions: int = param(4, 1, 4, doc="folds of the sequence to run")
+
+
+class FoldOraclePolicy(Policy):
+    """The fold demonstrator (sim only): the fold sequence on privileged state, picks at the
+    current positions of the sequence's vertices, places moved with the shirt's pose at its start."""
+
+    name = "fold_oracle"
+    Params = FoldOracleParams
+    needs_privileged = True
+    start = "flat_pose"
+
+    def __init__(self, cell: PrivilegedCell, params=None, *, primitives=None):
+        if not isinstance(cell, PrivilegedCell):
+            raise ConfigError(f"fold_oracle: needs a simulated cell with privileged state (a PrivilegedCell); {type(cell).__name__} is not one")
+        super().__init__(params, workspace=cell.workspace_bounds, primitives=primitives)
+        self.rest = np.asarray(cell.rest_vertices, np.float64)
+        self.sequence = fold_sequence(self.rest, cell.privileged().keypoint_ids)
+        self.pose: tuple[np.ndarray, np.ndarray] | None = None
+        self.taken = 0
+
+    @classmethod
+    def for_cell(cls, cell, primitives=None, **params) -> "FoldOraclePolicy":
+        return cls(cell, parse(FoldOracleParams, params, "policy"), primitives=primitives)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        super().reset(rng)
+        self.pose, self.taken = None, 0
+
+    def done(self, obs: Observation) -> bool:
+        return self.taken >= self.params.actions
+
+    def act(self, obs: Observation, privileged) -> Action:
+        verts = privileged.vertices
+        if self.pose is None:  # the flat shirt's rigid pose, fixed for the episode
+            self.pose = fit_rigid_xy(self.rest, verts[:, :2])
+        r, t = self.pose
+        vertex, target = self.sequence[self.taken]
+        cam, top = obs.camera, [obs.camera.width - 1, obs.camera.height - 1]
+        pick = np.clip(cam.project(verts[vertex]), 0, top)
+        place = place_pixel(obs, r @ target + t)
+        self.taken += 1
+        return Action("fold", pick, place, info={"fold_step": self.taken, "fold": FOLD_STEPS[self.taken - 1]})
+
+
+class FoldError(ValueError):
+    """A demonstration file that is missing or malformed, or a cell that cannot record one."""
+
+
+@dataclass(frozen=True)
+class FoldDemonstration:
+    """One fold demonstration from the flat shirt: the template T (its image), the pick and place
+    pixels of each fold on it, and the folded result (GOAL)."""
+
+    template_rgb: np.ndarray  # (H, W, 3) uint8: the flat shirt before the first fold
+    picks: np.ndarray  # (n, 2) pixels on the template
+    places: np.ndarray  # (n, 2)
+    goal_rgb: np.ndarray  # (H, W, 3) uint8: after the last fold
+    perception: GarmentPerception
+
+    @property
+    def template_mask(self) -> np.ndarray:
+        return self.perception.mask(self.template_rgb)
+
+    @property
+    def goal_mask(self) -> np.ndarray:
+        return self.perception.mask(self.goal_rgb)
+
+    def save(self, path) -> None:
+        np.savez_compressed(
+            Path(path), template_rgb=self.template_rgb, picks=self.picks, places=self.places, goal_rgb=self.goal_rgb,
+            perception=np.array(json.dumps(self.perception.to_dict())),
+        )
+
+    @classmethod
+    def load(cls, path) -> "FoldDemonstration":
+        path = Path(path)
+        if not path.is_file():
+            raise FoldError(f"demo={path}: no such file (record one with FoldDemonstration.record or save)")
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                d = cls(f["template_rgb"], f["picks"], f["places"], f["goal_rgb"], GarmentPerception.from_dict(json.loads(str(f["perception"]))))
+        except (OSError, KeyError, ValueError) as err:
+            raise FoldError(f"demo={path}: not a fold demonstration with template_rgb, picks, places, goal_rgb, perception ({err})") from err
+        if d.picks.shape != d.places.shape or d.picks.ndim != 2 or d.picks.shape[1] != 2:
+            raise FoldError(f"demo={path}: picks {d.picks.shape} and places {d.places.shape}: expected two (n, 2) arrays")
+        return d
+
+    @classmethod
+    def record(cls, cell: PrivilegedCell, primitives=None) -> "FoldDemonstration":
+        """The fold demonstrator's run on `cell` from the centred flat shirt; the cell is restored
+        to its state before."""
+        from collect.rollout import rollout
+
+        if not isinstance(cell, PrivilegedCell):
+            raise FoldError(f"{type(cell).__name__}: a real cell needs a recorded demonstration file (policy.demo=PATH)")
+        snap = cell.snapshot()
+        try:
+            actions = []
+            r = rollout(cell, FoldOraclePolicy.for_cell(cell, primitives), np.random.default_rng(0), max_actions=4,
+                        primitive_config=primitives, start="flat", on_step=actions.append)
+            if r.ended != "goal":
+                raise FoldError(f"the fold demonstration ended early: {r.ended}")
+            return cls(r.first.rgb, np.array([t.action.pick_px for t in actions]), np.array([t.action.place_px for t in actions]),
+                       r.last.rgb, r.first.perception)
+        finally:
+            cell.restore(snap)
+
+
+@dataclass(frozen=True)
+class ASMParams:
+    demo: str | None = None  # a recorded FoldDemonstration .npz; None: the simulated cell records its own
+    step_deg: float = param(1.0, 0.01, 90.0, doc="rotation sweep step of the shape match")
+
+
+class ASMPolicy(Policy):
+    """ASM (analytic shape matching): the demonstration's folds, moved onto the observed shirt by
+    the rotation (a 1 degree sweep about the centres of mass) that best overlays the template's
+    mask on the observed one, found once on the flat shirt (the policy is open-loop); picks and
+    places projected onto the garment mask, as the paper's."""
+
+    name = "asm"
+    Params = ASMParams
+    start = "flat_pose"
+
+    def __init__(self, params=None, *, demo: FoldDemonstration, **kwargs):
+        super().__init__(params, **kwargs)
+        self.demo = demo
+        self.match: tuple[float, np.ndarray] | None = None
+        self.taken = 0
+
+    @classmethod
+    def for_cell(cls, cell, primitives=None, **params) -> "ASMPolicy":
+        p = parse(ASMParams, params, "policy")
+        demo = FoldDemonstration.load(p.demo) if p.demo else FoldDemonstration.record(cell, primitives)
+        return cls(p, demo=demo, workspace=cell.workspace_bounds, primitives=primitives)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        super().reset(rng)
+        self.match, self.taken = None, 0
+
+    def done(self, obs: Observation) -> bool:
+        return self.taken >= len(self.demo.picks)
+
+    def act(self, obs: Observation, privileged=None) -> Action:
+        if not obs.mask.any():
+            return Action("drop", info={"reason": "no garment in view"})
+        if self.match is None:
+            theta, m, _ = perception.match_rotation(obs.mask, self.demo.template_mask, self.params.step_deg)
+            self.match = (theta, m)
+        theta, m = self.match
+        top = [obs.camera.width - 1, obs.camera.height - 1]
+        pick, place = (np.clip(perception.transform_pixels(m, p)[0], 0, top) for p in (self.demo.picks[self.taken], self.demo.places[self.taken]))
+        pick = perception.nearest_garment(obs.mask, pick) if not obs.mask[int(round(pick[1])), int(round(pick[0]))] else pick
+        place = perception.nearest_garment(obs.mask, place) if not obs.mask[int(round(place[1])), int(round(place[0]))] else place
+        self.taken += 1
+        return Action("fold", pick, place, info={"fold_step": self.taken, "theta_deg": theta})
