@@ -231,10 +231,11 @@ class EdgePullPolicy(FlatteningPolicy):
         return edge_pull(obs, self.params, self.rng)
 
 
-class DropPolicy(Policy):
-    """DROP's dynamic step on its own: a centre-of-mass drop every action."""
+class ComDropPolicy(Policy):
+    """DROP's dynamic step on its own: a centre-of-mass drop every action (the data DROP's
+    transition model of drops is fitted on; the DROP algorithm itself is `drop`)."""
 
-    name = "drop"
+    name = "com_drop"
 
     def act(self, obs: Observation, privileged=None) -> Action:
         return Action("drop")

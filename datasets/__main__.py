@@ -22,9 +22,10 @@ def main(argv: list[str] | None = None) -> int:
         p = sub.add_parser(name, help=text)
         p.add_argument("dir", type=Path)
         p.add_argument("--json", action="store_true")
-    lab = sub.add_parser("label", help="label every unlabelled observation (oracle: from the privileged sim state)")
+    lab = sub.add_parser("label", help="label every unlabelled observation (oracle: from the privileged sim state; actions: with the demonstration's own actions)")
     lab.add_argument("dir", type=Path)
-    lab.add_argument("--labeler", choices=["oracle"], required=True)
+    lab.add_argument("--labeler", choices=["oracle", "actions"], required=True)
+    lab.add_argument("--kind", choices=["fold", "pick"], default="fold", help="actions: which transitions become labels (fold pairs or picks)")
     lab.add_argument("--round", type=int, default=0)
     dag = sub.add_parser("dagger", help="one DAgger round (--parent/--round/--policy/--n) or a whole recipe (--recipe)")
     dag.add_argument("--out", type=Path, required=True, help="the new dataset version (a recipe writes OUT-r0, OUT-r1, ...)")
@@ -76,6 +77,11 @@ def main(argv: list[str] | None = None) -> int:
 
             r = export_lerobot(args.dir, args.out, fps=args.fps, depth=args.depth)
             print(f"{args.out}: LeRobot v3.0 dataset, {r['episodes']} episodes, {r['frames']} frames, {r['tasks']} task(s), {r['data_files']} data file(s)")
+        elif args.command == "label" and args.labeler == "actions":
+            from datasets.labels import label_with_actions
+
+            r = label_with_actions(args.dir, kind=args.kind, round_=args.round)
+            print(f"{args.dir}: {r['labels']} {args.kind} labels from the logged actions -> {r['file']}")
         elif args.command == "label":
             from datasets.labels import label_with_oracle
 

@@ -106,6 +106,33 @@ def keypoint_rows(episode_id: str, k: int, kp_px, kp_visible, round_: int, label
     return rows
 
 
+def label_with_actions(out: Path, kind: str = "fold", round_: int = 0, labeler: str | None = None, episode_ids=None) -> dict:
+    """Label each observation with the action a demonstration took from it: every `fold`
+    transition gives a fold pick/place pair (`kind="fold"`, LP0LP1's labels from fold
+    demonstrations), every flattening one a pick (`kind="pick"`). The source is the demonstrator:
+    `oracle` for the simulated ones, `human` for a person, else `policy`."""
+    if kind not in ("fold", "pick"):
+        raise S.DatasetError(f"--kind={kind!r}: expected fold or pick for labels from actions")
+    out = Path(out)
+    labeler = labeler or f"actions-{kind}"
+    primitive = "fold" if kind == "fold" else "flatten"
+    rows: list[dict] = []
+    done = {(e, k) for src in S.LABEL_SOURCES for e, k in labelled(out, src, labeler)}
+    wanted = None if episode_ids is None else set(episode_ids)
+    for f in sorted((out / S.TRANSITIONS_DIR).glob("*.parquet")):
+        for r in pq.read_table(f, columns=["episode_id", "step", "primitive", "policy", "pick_u", "pick_v", "place_u", "place_v"]).to_pylist():
+            if r["primitive"] != primitive or (r["episode_id"], r["step"]) in done or (wanted is not None and r["episode_id"] not in wanted):
+                continue
+            source = "oracle" if "oracle" in r["policy"] else "human" if "human" in r["policy"] else "policy"
+            row = {"episode_id": r["episode_id"], "obs_index": r["step"], "kind": kind, "u": r["pick_u"], "v": r["pick_v"],
+                   "source": source, "labeler": labeler, "round": round_, "visible": True}
+            if kind == "fold":
+                row.update(u2=r["place_u"], v2=r["place_v"])
+            rows.append(row)
+    path = add_labels(out, rows, f"{labeler}-r{round_}") if rows else None
+    return {"labels": len(rows), "file": str(path) if path else None}
+
+
 def label_with_oracle(out: Path, round_: int = 0, labeler: str = "oracle", episode_ids=None) -> dict:
     """Label every observation not yet labelled by this labeller: ORACLE's pick point from the
     privileged state, and the visible keypoints. (Fold pairs come from folding demonstrations.)"""

@@ -6,6 +6,7 @@ these classes as `_target_`, so `python -m collect lp0ap1 --ckpt PATH` and DAgge
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +22,7 @@ from collect.config import param, parse
 from collect.policies import (
     Action, EdgePullParams, FlatteningPolicy, Policy, SupervisionParams, edge_pull, edge_pull_place, sample_rand_actions,
 )
+from collect.fold import ASMParams, ASMPolicy, FoldDemonstration
 from collect.template import FlatTemplate
 from datasets.augment import center_crop_origin, transform_points, warp_image
 from datasets.torch_data import HEATMAP_SIGMA_PX, KEYPOINT_CAPS, com_crop_origin, points_to_unit, unit_to_points, view_matrix
@@ -353,3 +355,64 @@ class LP0LP1Policy(Policy):
         pick, place = self.predict(obs)
         self.taken += 1
         return Action("fold", onto_garment(obs.mask, on_image(obs, pick)), on_image(obs, place), info={"fold_step": self.taken, "model_pick": pick.tolist()})
+
+
+@dataclass(frozen=True, kw_only=True)
+class DropParams(LP0AP1Params):
+    drop_below: float = param(0.45, 0.0, 1.0, doc="coverage below which to drop (evaluate drop-fit's threshold; the paper's 45 %)")
+
+
+class DropLP0AP1Policy(LP0AP1Policy):
+    """DROP: the policy Q-iteration returns in the paper's form — a centre-of-mass drop while the
+    coverage is below `drop_below`, LP0AP1 above it."""
+
+    name = "drop"
+    Params = DropParams
+
+    def act(self, obs: Observation, privileged=None) -> Action:
+        if obs.mask.any() and obs.coverage < self.params.drop_below:
+            return Action("drop", info={"reason": f"coverage below {self.params.drop_below:.0%}"})
+        return super().act(obs)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AASMParams(LP0AP1Params):
+    demo: str | None = None  # a recorded FoldDemonstration .npz; None: the simulated cell records its own
+    step_deg: float = param(1.0, 0.01, 90.0, doc="rotation sweep step of ASM's shape match")
+
+
+class AASMPolicy(Policy):
+    """A-ASM: LP0AP1 flattens the crumpled shirt until the coverage reaches the threshold C, then
+    ASM folds it, in one episode (done after ASM's folds)."""
+
+    name = "a_asm"
+    Params = AASMParams
+
+    def __init__(self, params=None, *, demo: FoldDemonstration, **kwargs):
+        super().__init__(params, **kwargs)
+        p = self.params
+        flat_fields = {f.name for f in dataclasses.fields(LP0AP1Params)}
+        self.flattener = LP0AP1Policy(LP0AP1Params(**{k: getattr(p, k) for k in flat_fields}), workspace=self.workspace, primitives=self.primitives)
+        self.folder = ASMPolicy(ASMParams(demo=p.demo, step_deg=p.step_deg), demo=demo, workspace=self.workspace, primitives=self.primitives)
+        self.folding = False
+
+    @classmethod
+    def for_cell(cls, cell, primitives=None, **params) -> "AASMPolicy":
+        p = parse(AASMParams, params, "policy")
+        demo = FoldDemonstration.load(p.demo) if p.demo else FoldDemonstration.record(cell, primitives)
+        return cls(p, demo=demo, workspace=cell.workspace_bounds, primitives=primitives)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        super().reset(rng)
+        self.flattener.reset(rng)
+        self.folder.reset(rng)
+        self.folding = False
+
+    def done(self, obs: Observation) -> bool:
+        return self.folder.done(obs)
+
+    def act(self, obs: Observation, privileged=None) -> Action:
+        self.folding = self.folding or obs.flat
+        a = (self.folder if self.folding else self.flattener).act(obs)
+        a.info["phase"] = "fold" if self.folding else "flatten"
+        return a

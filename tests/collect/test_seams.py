@@ -110,7 +110,7 @@ def test_policy_yaml_names_the_class_and_restates_no_default():
         raw = OmegaConf.to_container(OmegaConf.load(conf_dir() / "policy" / f"{name}.yaml"))
         assert set(raw) == {"defaults", "_target_"}, (name, raw)
         cfg = OmegaConf.to_container(compose([f"policy={name}"]).policy)
-        assert cfg["_target_"] == raw["_target_"] and len(cfg) > 1 or name == "drop"
+        assert cfg["_target_"] == raw["_target_"] and len(cfg) > 1 or name == "com_drop"
 
 
 def test_policy_params_come_from_one_dataclass_and_overrides_are_typed():
