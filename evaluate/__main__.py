@@ -1,0 +1,93 @@
+"""`python -m evaluate flatten|report ...`: the evaluation stage (docs/evaluate.md)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+EPILOG = """examples:
+  python -m evaluate flatten --policies rand,aep,oracle --trials 10
+  python -m evaluate flatten --policies aep,lp0ap1 --trials 10 ckpt.lp0ap1=runs/train/.../best.ckpt
+  python -m evaluate flatten --policies aep --trials 5 --threshold-px 45000 primitives.crumple_drops=2 policy.recovery=false
+  python -m evaluate report runs/evaluate/flatten-...
+
+Overrides are Hydra key=value pairs as for python -m collect (cell.*, primitives.*); policy.<key>=value applies
+to each listed policy that has <key>; ckpt.<policy>=PATH gives a learned policy its checkpoint."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line (`python -m evaluate flatten: error: ...`), exit 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="python -m evaluate",
+        description="foldcell evaluation stage: the paper's flattening protocol (Table 1) on the cell.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    f = sub.add_parser(
+        "flatten",
+        help="run (or resume) a flattening evaluation of some policies into DIR",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    f.add_argument("--policies", required=True, help="comma-separated policies (conf/policy/*.yaml), e.g. rand,aep,oracle")
+    f.add_argument("--trials", type=int, default=10, help="trials per policy (the paper: 10)")
+    f.add_argument("--max-actions", type=int, default=100, help="actions per trial at most (the paper: 100)")
+    f.add_argument("--threshold-px", type=int, default=None, metavar="N",
+                   help="stop at coverage_px >= N mask pixels (the paper's code: 45000) instead of 96%% of the flat shirt")
+    f.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple of default_rng([seed, i])")
+    f.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (default: cores)")
+    f.add_argument("--out", type=Path, default=None, help="evaluation directory (default: runs/evaluate/flatten-<policies>-<hash of the settings>)")
+    r = sub.add_parser("report", help="rebuild DIR's results.csv/.parquet, table.md and coverage.png from its logs")
+    r.add_argument("dir", type=Path)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from evaluate.settings import EvaluationError
+
+    try:
+        if args.command == "report":
+            if extra:
+                parser.error(f"report: unexpected {' '.join(extra)}; expected only the evaluation directory")
+            from evaluate.results import write_outputs
+
+            figures = write_outputs(args.dir)
+            print(figures["table"], end="")
+            print(f"{args.dir}: {figures['rows']} trials -> results.csv, results.parquet, table.md; coverage.png: {figures['plot']}")
+            return 0
+
+        bad = [e for e in extra if e.startswith("-") or "=" not in e]
+        if bad:
+            parser.error(f"flatten: unrecognized {bad[0]!r}; expected options (--help) or Hydra key=value overrides")
+        from evaluate.flatten import flatten
+        from evaluate.settings import parse_settings
+
+        settings = parse_settings(args.policies, args.trials, args.max_actions, args.seed, args.threshold_px, extra)
+        figures = flatten(settings, args.out, args.workers, ["python", "-m", "evaluate", *argv])
+        print(figures["table"], end="")
+        out = figures["out"]
+        print(
+            f"{out}: {figures['rows']} trials ({figures['new']} run now, in {figures['seconds']:.1f} s) -> "
+            f"results.csv, results.parquet, table.md; coverage.png: {figures['plot']}"
+        )
+        return 0
+    except EvaluationError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return err.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,143 @@
+"""`python -m evaluate flatten`: the paper's flattening evaluation, run (or resumed) into DIR.
+
+DIR/run.json is the evaluation's identity: the protocol (trials, seed, max actions, the stop
+rule, the cell and primitives configs) and each algorithm's composed policy config. Re-running a
+command on its DIR resumes it; a DIR of another protocol, or of the same algorithm with another
+config, is refused; an algorithm new to DIR is added to it (same protocol, so its rows pair with
+the others'). Results are always rebuilt from the logs (`evaluate.results.write_outputs`), so a
+resumed run and `python -m evaluate report DIR` write the same results.csv.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+from collect.collector import CollectError, build_cell_and_policy
+from evaluate.results import RUN_FILE, write_outputs
+from evaluate.settings import EVALUATION, LOGS_DIR, EvaluationError, Settings, UsageError, differences
+from evaluate.trials import Job, run_trials
+
+
+def machine() -> dict:
+    return {"platform": platform.platform(), "python": platform.python_version(), "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine()}
+
+
+def _check_existing(out: Path, settings: Settings) -> dict | None:
+    """DIR's run.json if it is this evaluation's (None for a new DIR); UsageError otherwise."""
+    path = out / RUN_FILE
+    if not path.exists():
+        if (out / LOGS_DIR).exists():
+            raise UsageError(f"--out={out}: holds {LOGS_DIR}/ but no {RUN_FILE}; refusing to mix with an unknown run, choose another --out")
+        return None
+    try:
+        on_disk = json.loads(path.read_text())
+    except ValueError as err:
+        raise UsageError(f"--out={out}: its {RUN_FILE} is unreadable ({err}); choose another --out") from None
+    if on_disk.get("evaluation") != EVALUATION or "protocol" not in on_disk:
+        raise UsageError(f"--out={out}: its {RUN_FILE} is not a flattening evaluation's (a collection run?); choose another --out")
+    diff = differences(on_disk["protocol"], settings.protocol())
+    for alg in settings.algorithms:
+        if alg.name in on_disk.get("algorithms", {}):
+            diff += differences(on_disk["algorithms"][alg.name]["policy"], alg.policy, f"{alg.name}.policy.")
+    if diff:
+        raise UsageError(
+            f"--out={out} holds another evaluation (its {RUN_FILE} differs: " + "; ".join(diff[:6])
+            + "); choose another --out, or repeat its own command to resume it"
+        )
+    return on_disk
+
+
+def _validate(settings: Settings, jobs: list[Job]) -> None:
+    """Build each algorithm's cell and policy that still has trials to run: a bad value or
+    checkpoint is refused by name before anything is written."""
+    for job in jobs:
+        if not job.missing(settings.trials):
+            continue
+        try:
+            cell, _ = build_cell_and_policy(job.spec.to_dict())
+        except CollectError as err:
+            raise UsageError(f"{job.name}: {err}") from None
+        flat_px = cell.perception.flat_px
+        cell.close()
+        if settings.rule.rule == "px" and settings.rule.value > flat_px:
+            print(f"note: this cell's flat shirt is {flat_px:,.0f} px: {settings.rule.label} is never met", file=sys.stderr)
+
+
+def _lock(out: Path):
+    f = open(out / ".lock", "w")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        raise EvaluationError(f"{out}: another evaluation is writing this directory right now") from None
+    return f
+
+
+def _write_run(out: Path, settings: Settings, on_disk: dict | None, command: list[str]) -> dict:
+    from collect import __version__
+    from collect.log import git_commit, git_dirty
+
+    now = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    old = on_disk or {}
+    algorithms = dict(old.get("algorithms", {}))
+    policies = list(old.get("policies", []))
+    for alg in settings.algorithms:
+        algorithms[alg.name] = alg.to_dict()
+        if alg.name not in policies:
+            policies.append(alg.name)
+    commands = list(old.get("commands", []))
+    if command not in commands:
+        commands.append(command)
+    run = {
+        "evaluation": EVALUATION,
+        "command": command,
+        "commands": commands,
+        "policies": policies,
+        "trials": settings.trials,
+        "seed": settings.seed,
+        "max_actions": settings.max_actions,
+        "threshold": {**settings.rule.to_dict(), "label": settings.rule.label, "description": settings.rule.describe()},
+        "overrides": settings.overrides,
+        "ckpt": {**old.get("ckpt", {}), **settings.ckpts},
+        "protocol": settings.protocol(),
+        "algorithms": algorithms,
+        "git_commit": git_commit(),
+        "git_dirty": git_dirty(),
+        "foldcell_version": __version__,
+        "machine": machine(),
+        "created": old.get("created", now),
+        "updated": now,
+    }
+    tmp = out / (RUN_FILE + ".tmp")
+    tmp.write_text(json.dumps(run, indent=1, sort_keys=True))
+    os.replace(tmp, out / RUN_FILE)
+    return run
+
+
+def flatten(settings: Settings, out: Path | None, workers: int, command: list[str]) -> dict:
+    """Run (or resume) the evaluation into `out`; write its results; returns figures."""
+    if workers <= 0:
+        raise UsageError(f"--workers={workers}: expected a positive number of processes")
+    out = Path(out) if out is not None else settings.default_out()
+    on_disk = _check_existing(out, settings)
+    jobs = [Job(a.name, settings.run_spec(a), out / LOGS_DIR / a.name) for a in settings.algorithms]
+    _validate(settings, jobs)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--out={out}: cannot create the directory ({err.strerror or err}); choose another --out") from None
+    lock = _lock(out)
+    try:
+        _write_run(out, settings, on_disk, command)
+        figures = run_trials(jobs, settings.trials, settings.rule, workers)
+        figures.update(write_outputs(out))
+    finally:
+        lock.close()
+    figures["out"] = out
+    return figures

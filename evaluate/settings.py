@@ -1,0 +1,199 @@
+"""What an evaluation is: its algorithms' composed configs, the protocol, and its identity on disk.
+
+Every policy's config is composed as `python -m collect` composes it (`compose(["policy=<name>",
+*overrides])`), with three evaluation rules: `ckpt.<name>=PATH` sets that policy's checkpoint; a
+`policy.<key>=value` override applies to each listed policy that has the key (and must fit at
+least one); every other override (cell, primitives) applies to all. Bad input raises `UsageError`
+(exit 2) with one line naming the option and what was expected.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from collect.collector import RunSpec
+from evaluate.protocol import StopRule
+
+EVALUATION = "flatten"
+LOGS_DIR = "logs"
+
+
+class EvaluationError(RuntimeError):
+    """An evaluation that cannot start or continue; the message says why and what to do."""
+
+    exit_code = 1
+
+
+class UsageError(EvaluationError):
+    """Bad input on the command line (or an --out of another evaluation)."""
+
+    exit_code = 2
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    name: str  # the policy's name (conf/policy/<name>.yaml), also the log directory's
+    policy: dict  # its composed Hydra config, resolved (checkpoint included)
+    overrides: tuple[str, ...]  # the Hydra overrides it was composed with
+
+    def to_dict(self) -> dict:
+        return {"policy": self.policy, "overrides": list(self.overrides), "logs": f"{LOGS_DIR}/{self.name}"}
+
+
+@dataclass
+class Settings:
+    algorithms: list[Algorithm]
+    trials: int
+    seed: int
+    max_actions: int
+    rule: StopRule
+    cell: dict
+    primitives: dict
+    overrides: list[str] = field(default_factory=list)  # as given, ckpt.* excluded
+    ckpts: dict[str, str] = field(default_factory=dict)
+
+    def protocol(self) -> dict:
+        """What every algorithm of the evaluation shares; a directory holds one protocol."""
+        return {
+            "trials": self.trials,
+            "seed": self.seed,
+            "max_actions": self.max_actions,
+            "threshold": self.rule.to_dict(),
+            "cell": self.cell,
+            "primitives": self.primitives,
+        }
+
+    def identity(self) -> dict:
+        return {"evaluation": EVALUATION, "protocol": self.protocol(), "algorithms": {a.name: a.to_dict() for a in self.algorithms}}
+
+    def run_spec(self, alg: Algorithm) -> RunSpec:
+        """The collection-stage run of one algorithm's trials: episode i is trial i (seeded from
+        (seed, i)), at most max_actions long, ended early by the stop rule. `n`, the collector's
+        transition count, is the most the trials can hold (trials x max_actions)."""
+        return RunSpec(
+            policy=alg.policy,
+            cell=self.cell,
+            primitives=self.primitives,
+            n=self.trials * self.max_actions,
+            seed=self.seed,
+            episode_length=self.max_actions,
+            stop_at_flat=True,
+        )
+
+    def default_out(self) -> Path:
+        """runs/evaluate/flatten-<policies>-<hash of the settings>: the same command resumes."""
+        digest = hashlib.sha256(json.dumps(self.identity(), sort_keys=True).encode()).hexdigest()[:8]
+        return Path("runs") / "evaluate" / f"{EVALUATION}-{'+'.join(a.name for a in self.algorithms)}-{digest}"
+
+
+def _hydra_message(err: BaseException) -> str:
+    while err.__cause__ is not None and not str(err):
+        err = err.__cause__
+    return str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+
+
+def _override_key(override: str) -> str:
+    return override.split("=", 1)[0].lstrip("+~")
+
+
+def parse_settings(
+    policies: str,
+    trials: int,
+    max_actions: int,
+    seed: int,
+    threshold_px: int | None,
+    overrides: list[str],
+) -> Settings:
+    """Settings from the command line's values; raises UsageError naming the bad one."""
+    from omegaconf import OmegaConf
+
+    from collect.config import compose, policy_class, policy_names, policy_target
+
+    if trials <= 0:
+        raise UsageError(f"--trials={trials}: expected a positive number of trials")
+    if max_actions <= 0:
+        raise UsageError(f"--max-actions={max_actions}: expected a positive number of actions")
+    if threshold_px is not None and threshold_px <= 0:
+        raise UsageError(f"--threshold-px={threshold_px}: expected a positive number of mask pixels (the paper's code: 45000)")
+    names = [p.strip() for p in policies.split(",")]
+    known = policy_names()
+    if not policies.strip() or any(not n for n in names):
+        raise UsageError(f"--policies={policies!r}: expected a comma-separated list of policies, e.g. rand,aep,oracle")
+    for n in names:
+        if n not in known:
+            raise UsageError(f"--policies: {n!r} is not a policy; expected some of {', '.join(known)}")
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise UsageError(f"--policies: {', '.join(dupes)} listed twice; list each policy once")
+    for n in names:
+        if getattr(policy_class(policy_target(n)), "start", "crumpled") != "crumpled":
+            raise UsageError(f"--policies: {n!r} is a folding policy (its episodes start flat); flatten evaluates flattening policies")
+
+    ckpts: dict[str, str] = {}
+    rest: list[str] = []
+    for o in overrides:
+        if "=" not in o or o.startswith("-"):
+            raise UsageError(f"{o!r}: expected a Hydra override key=value (e.g. primitives.crumple_drops=2) or ckpt.<policy>=PATH")
+        key, value = o.split("=", 1)
+        if key.startswith("ckpt."):
+            name = key[len("ckpt.") :]
+            if name not in names:
+                raise UsageError(f"{o}: {name!r} is not among --policies ({', '.join(names)})")
+            if not value:
+                raise UsageError(f"{o}: expected ckpt.{name}=PATH, the checkpoint of a training run of its model")
+            ckpts[name] = value
+        elif _override_key(o) in ("policy", "seed"):
+            raise UsageError(f"{o}: not an override here; choose policies with --policies and the seed with --seed")
+        else:
+            rest.append(o)
+
+    common = [o for o in rest if not _override_key(o).startswith("policy.")]
+    scoped = [o for o in rest if _override_key(o).startswith("policy.")]
+    used: set[str] = set()
+    algorithms: list[Algorithm] = []
+    cell = primitives = None
+    for n in names:
+        try:
+            base = OmegaConf.to_container(compose([f"policy={n}"]).policy, resolve=True)
+        except Exception as err:  # noqa: BLE001 - Hydra's own message names the problem
+            raise UsageError(f"policy {n!r}: its config does not compose ({_hydra_message(err)})") from None
+        mine = [o for o in scoped if o.startswith("+") or _override_key(o).split(".")[1] in base]
+        used.update(mine)
+        try:
+            cfg = compose([f"policy={n}", *common, *mine])
+        except Exception as err:  # noqa: BLE001
+            raise UsageError(f"overrides {' '.join(common + mine)}: {_hydra_message(err)}") from None
+        policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
+        if n in ckpts:
+            if "ckpt" not in policy_cfg:
+                raise UsageError(f"ckpt.{n}={ckpts[n]}: policy {n!r} takes no checkpoint (ckpt.<name> is for learned policies)")
+            if not Path(ckpts[n]).is_file():
+                raise UsageError(f"ckpt.{n}={ckpts[n]}: no such checkpoint file")
+            policy_cfg["ckpt"] = ckpts[n]
+        if policy_cfg.get("ckpt") == "???":
+            raise UsageError(f"{n}: a learned policy needs its checkpoint: add ckpt.{n}=PATH (a training run's checkpoint)")
+        this_cell = OmegaConf.to_container(cfg.cell, resolve=True)
+        this_prim = OmegaConf.to_container(cfg.primitives, resolve=True)
+        if cell is None:
+            cell, primitives = this_cell, this_prim
+        elif (this_cell, this_prim) != (cell, primitives):  # only policy.* differ between algorithms
+            raise UsageError(f"policy {n!r}: its config sets cell or primitives values the others do not; evaluate it on its own")
+        algorithms.append(Algorithm(n, policy_cfg, tuple(common + mine)))
+    unused = [o for o in scoped if o not in used]
+    if unused:
+        raise UsageError(f"{unused[0]}: none of the policies {', '.join(names)} has the parameter {_override_key(unused[0])[len('policy.'):]!r}")
+    rule = StopRule("px", float(threshold_px)) if threshold_px is not None else StopRule()
+    return Settings(algorithms, trials, seed, max_actions, rule, cell, primitives, [o for o in overrides if not o.startswith("ckpt.")], ckpts)
+
+
+def differences(a, b, prefix: str = "") -> list[str]:
+    """`key: X on disk vs Y now` for each leaf where two JSON-like dicts differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += differences(a.get(k), b.get(k), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [f"{prefix.rstrip('.')}: {a!r} on disk vs {b!r} now"]
