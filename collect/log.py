@@ -1,14 +1,20 @@
-"""Episode logs: one MCAP file per episode, crash-safe, readable by standard MCAP tools.
+"""Episode logs: one MCAP file per episode, crash-safe, readable by standard MCAP tools and viewers.
 
 Layout (the contract, in full: docs/log-format.md). Observation k (k = 0 after the crumple,
 k = t + 1 after action t) is a set of messages with MCAP `sequence` = k: `/camera/rgb`
 (foxglove.CompressedImage, PNG), `/camera/depth` (foxglove.RawImage, 16UC1 millimetres), `/tf`
-(foxglove.FrameTransforms, the tool pose), `/tool/gripper`, and in simulation `/sim/vertices`,
-`/sim/keypoints`, `/sim/coverage`.
+(foxglove.FrameTransforms: the tool pose and the camera pose), `/tool/gripper`, and in simulation
+`/sim/vertices`, `/sim/keypoints`, `/sim/coverage`.
 `/camera/calibration` (foxglove.CameraCalibration) is written once. Action t is `/action` and its
 outcome `/step` (both `sequence` = t); the `/step` record is written last, so a step counts as
 complete only once it and observation t + 1 are on disk. Timestamps are sim time, so the same
 seed and config give the same bytes.
+
+Log schema version 2 (this writer): the Foxglove channels are protobuf, with the schemas of the
+official `foxglove-schemas-protobuf` package registered through `mcap-protobuf-support`, so
+Foxglove, Rerun and any protobuf-aware MCAP tool decode images, calibration and transforms;
+foldcell's own channels are JSON with a JSON Schema. Version 1 (foldcell's earlier logs) wrote
+every channel as JSON; `read_episode` and `episode_summary` read both.
 
 The file is written as `<name>.mcap.part`, flushed (one chunk) after every step, and renamed to
 `<name>.mcap` only when complete. `read_episode` reads complete files through the index and
@@ -28,83 +34,45 @@ from typing import Any, Iterator
 
 import cv2
 import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.message import DecodeError
 from mcap.reader import make_reader
-from mcap.records import Message, Metadata
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
 
 from collect.camera import CameraInfo
 
-LOG_SCHEMA_VERSION = 1
+LOG_SCHEMA_VERSION = 2
+READABLE_VERSIONS = ("1", "2")  # every log schema version foldcell has written; read_episode reads them all
 PART_SUFFIX = ".part"
 EPISODE_METADATA = "foldcell.episode"
 COMPLETE_METADATA = "foldcell.complete"
+CAMERA_FRAME = "overhead"  # the camera's optical frame: x right, y down, z forward
+WORLD_FRAME = "world"
+TOOL_FRAME = "tool"
 
 
 class LogError(ValueError):
     """An episode log that cannot be read as what it claims to be."""
 
 
-def _time(sec_ns: int) -> dict:
-    return {"sec": sec_ns // 1_000_000_000, "nsec": sec_ns % 1_000_000_000}
-
-
-_TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
 _BYTES = {"type": "string", "contentEncoding": "base64"}
-_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
-_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
 
 
 def _obj(title: str, props: dict) -> dict:
     return {"title": title, "type": "object", "properties": props}
 
 
-# Foxglove's well-known schemas (JSON encoding, bytes as base64) and foldcell's own.
+# foldcell's own channels: JSON with these JSON Schemas (bytes as base64).
 SCHEMAS: dict[str, dict] = {
-    "foxglove.CompressedImage": _obj(
-        "foxglove.CompressedImage", {"timestamp": _TIME, "frame_id": {"type": "string"}, "data": _BYTES, "format": {"type": "string"}}
-    ),
-    "foxglove.RawImage": _obj(
-        "foxglove.RawImage",
-        {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "width": {"type": "integer"},
-            "height": {"type": "integer"},
-            "encoding": {"type": "string"},
-            "step": {"type": "integer"},
-            "data": _BYTES,
-        },
-    ),
-    "foxglove.CameraCalibration": _obj(
-        "foxglove.CameraCalibration",
-        {
-            "timestamp": _TIME,
-            "frame_id": {"type": "string"},
-            "width": {"type": "integer"},
-            "height": {"type": "integer"},
-            "distortion_model": {"type": "string"},
-            **{k: {"type": "array", "items": {"type": "number"}} for k in ("D", "K", "R", "P")},
-        },
-    ),
-    "foxglove.FrameTransforms": _obj(
-        "foxglove.FrameTransforms",
-        {
-            "transforms": {
-                "type": "array",
-                "items": _obj(
-                    "foxglove.FrameTransform",
-                    {
-                        "timestamp": _TIME,
-                        "parent_frame_id": {"type": "string"},
-                        "child_frame_id": {"type": "string"},
-                        "translation": _VEC3,
-                        "rotation": _QUAT,
-                    },
-                ),
-            }
-        },
-    ),
     "foldcell.Gripper": _obj("foldcell.Gripper", {"closed": {"type": "boolean"}}),
     "foldcell.Action": _obj(
         "foldcell.Action",
@@ -144,6 +112,9 @@ SCHEMAS: dict[str, dict] = {
     "foldcell.SimCoverage": _obj("foldcell.SimCoverage", {"true_coverage_px": {"type": "integer"}}),
 }
 
+# Foxglove's well-known schemas: protobuf, from foxglove-schemas-protobuf.
+PROTOBUF: dict[str, type] = {cls.DESCRIPTOR.full_name: cls for cls in (CameraCalibration, CompressedImage, RawImage, FrameTransforms)}
+
 TOPICS: dict[str, str] = {
     "/camera/calibration": "foxglove.CameraCalibration",
     "/camera/rgb": "foxglove.CompressedImage",
@@ -182,6 +153,54 @@ def _json(obj: Any) -> bytes:
     return json.dumps(obj, separators=(",", ":"), sort_keys=True).encode()
 
 
+def quaternion_from_matrix(r: np.ndarray) -> np.ndarray:
+    """3x3 rotation -> unit quaternion (w, x, y, z), by Shepperd's method (exact for the axis-aligned
+    overhead camera; q and -q are the same rotation)."""
+    r = np.asarray(r, dtype=np.float64)
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    if tr > max(r[0, 0], r[1, 1], r[2, 2]):
+        s = 2.0 * np.sqrt(1.0 + tr)
+        q = [s / 4, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    elif r[0, 0] >= r[1, 1] and r[0, 0] >= r[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        q = [(r[2, 1] - r[1, 2]) / s, s / 4, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
+    elif r[1, 1] >= r[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+        q = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, s / 4, (r[1, 2] + r[2, 1]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+        q = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4]
+    q = np.array(q)
+    return q / np.linalg.norm(q)
+
+
+def matrix_from_pose(translation, q_wxyz) -> np.ndarray:
+    """Translation (3,) and unit quaternion (w, x, y, z) -> 4x4 homogeneous transform."""
+    w, x, y, z = np.asarray(q_wxyz, dtype=np.float64) / np.linalg.norm(q_wxyz)
+    t = np.eye(4)
+    t[:3, :3] = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    t[:3, 3] = translation
+    return t
+
+
+def _stamp(t_ns: int) -> dict:
+    return {"seconds": t_ns // 1_000_000_000, "nanos": t_ns % 1_000_000_000}
+
+
+def _transform(t_ns: int, parent: str, child: str, translation, q_wxyz) -> FrameTransform:
+    return FrameTransform(
+        timestamp=_stamp(t_ns),
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=Vector3(x=float(translation[0]), y=float(translation[1]), z=float(translation[2])),
+        rotation=Quaternion(x=float(q_wxyz[1]), y=float(q_wxyz[2]), z=float(q_wxyz[3]), w=float(q_wxyz[0])),
+    )
+
+
 class EpisodeWriter:
     """Writes one episode to `<path>.part`; `close()` finishes the file and renames it to `path`."""
 
@@ -189,91 +208,77 @@ class EpisodeWriter:
         self.path = Path(path)
         self.part = self.path.with_name(self.path.name + PART_SUFFIX)
         self._file = open(self.part, "wb")
-        # lz4 on everything: it costs little on the PNG payloads and shrinks the rest.
-        self._writer = Writer(self._file, compression=CompressionType.LZ4)
+        # zstd (level 3) on every chunk: the raw depth images shrink to ~2 % (lz4: ~3.4 %), for
+        # under a millisecond per observation; the PNGs pass through.
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="foldcell")
         self._channels = {}
         for topic, schema in TOPICS.items():
-            sid = self._writer.register_schema(schema, "jsonschema", _json(SCHEMAS[schema]))
-            self._channels[topic] = self._writer.register_channel(topic, "json", sid)
+            if schema in PROTOBUF:
+                sid = register_schema(self._writer, PROTOBUF[schema])  # the package's FileDescriptorSet
+                self._channels[topic] = self._writer.register_channel(topic, "protobuf", sid)
+            else:
+                sid = self._writer.register_schema(schema, "jsonschema", _json(SCHEMAS[schema]))
+                self._channels[topic] = self._writer.register_channel(topic, "json", sid)
         meta = {"log_schema_version": str(LOG_SCHEMA_VERSION)}
         meta.update({k: v if isinstance(v, str) else json.dumps(v, sort_keys=True) for k, v in metadata.items()})
         self._writer.add_metadata(EPISODE_METADATA, meta)
         self.steps = 0
         self.write_seconds = 0.0  # wall time spent encoding and writing (for the log-cost figure)
-        self._calibrated = False
+        self._camera_pose = None  # (translation, quaternion wxyz) of the camera in the world
 
-    def _add(self, topic: str, t_ns: int, payload: dict, sequence: int) -> None:
-        self._writer.add_message(self._channels[topic], log_time=t_ns, data=_json(payload), publish_time=t_ns, sequence=sequence)
+    def _add(self, topic: str, t_ns: int, data: bytes, sequence: int) -> None:
+        self._writer.add_message(self._channels[topic], log_time=t_ns, data=data, publish_time=t_ns, sequence=sequence)
+
+    def _add_json(self, topic: str, t_ns: int, payload: dict, sequence: int) -> None:
+        self._add(topic, t_ns, _json(payload), sequence)
 
     def write_observation(self, k: int, obs, sim_state=None) -> None:
         start = time.perf_counter()
         t_ns = int(round(obs.time * 1e9))
-        ts = _time(t_ns)
+        ts = _stamp(t_ns)
         cam = obs.camera
-        if not self._calibrated:
-            k_mat = cam.intrinsics
-            p = np.hstack([k_mat, np.zeros((3, 1))])
-            self._add(
-                "/camera/calibration",
-                t_ns,
-                {
-                    "timestamp": ts,
-                    "frame_id": "overhead",
-                    "width": cam.width,
-                    "height": cam.height,
-                    "distortion_model": "plumb_bob",
-                    "D": [0.0] * 5,
-                    "K": k_mat.flatten().tolist(),
-                    "R": np.eye(3).flatten().tolist(),
-                    "P": p.flatten().tolist(),
-                    "world_from_camera": cam.world_from_camera.flatten().tolist(),
-                },
-                0,
+        if self._camera_pose is None:
+            k_mat = np.asarray(cam.intrinsics, dtype=np.float64)
+            calibration = CameraCalibration(
+                timestamp=ts,
+                frame_id=CAMERA_FRAME,
+                width=cam.width,
+                height=cam.height,
+                distortion_model="plumb_bob",
+                D=[0.0] * 5,
+                K=k_mat.flatten().tolist(),
+                R=np.eye(3).flatten().tolist(),
+                P=np.hstack([k_mat, np.zeros((3, 1))]).flatten().tolist(),
             )
-            self._calibrated = True
+            self._add("/camera/calibration", t_ns, calibration.SerializeToString(), 0)
+            pose = np.asarray(cam.world_from_camera, dtype=np.float64)
+            self._camera_pose = (pose[:3, 3].copy(), quaternion_from_matrix(pose[:3, :3]))
         ok, png = cv2.imencode(".png", np.ascontiguousarray(obs.rgb[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1])
         if not ok:
             raise LogError(f"{self.part}: PNG encoding of observation {k} failed")
-        self._add("/camera/rgb", t_ns, {"timestamp": ts, "frame_id": "overhead", "format": "png", "data": base64.b64encode(png.tobytes()).decode()}, k)
+        rgb = CompressedImage(timestamp=ts, frame_id=CAMERA_FRAME, format="png", data=png.tobytes())
+        self._add("/camera/rgb", t_ns, rgb.SerializeToString(), k)
         depth_mm = np.clip(np.round(obs.depth * 1000.0), 0, 65535).astype("<u2")
-        self._add(
-            "/camera/depth",
-            t_ns,
-            {
-                "timestamp": ts,
-                "frame_id": "overhead",
-                "width": cam.width,
-                "height": cam.height,
-                "encoding": "16UC1",
-                "step": 2 * cam.width,
-                "data": base64.b64encode(depth_mm.tobytes()).decode(),
-            },
-            k,
+        depth = RawImage(
+            timestamp=ts, frame_id=CAMERA_FRAME, width=cam.width, height=cam.height, encoding="16UC1", step=2 * cam.width, data=depth_mm.tobytes()
         )
-        pos, q = obs.tool_position, obs.tool_quaternion  # q is (w, x, y, z)
-        self._add(
-            "/tf",
-            t_ns,
-            {
-                "transforms": [
-                    {
-                        "timestamp": ts,
-                        "parent_frame_id": "world",
-                        "child_frame_id": "tool",
-                        "translation": {"x": float(pos[0]), "y": float(pos[1]), "z": float(pos[2])},
-                        "rotation": {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])},
-                    }
-                ]
-            },
-            k,
+        self._add("/camera/depth", t_ns, depth.SerializeToString(), k)
+        # The tool first (v1 readers took transforms[0]), then the camera, in every message: a viewer
+        # that seeks sees both in the latest /tf.
+        tf = FrameTransforms(
+            transforms=[
+                _transform(t_ns, WORLD_FRAME, TOOL_FRAME, obs.tool_position, obs.tool_quaternion),  # q is (w, x, y, z)
+                _transform(t_ns, WORLD_FRAME, CAMERA_FRAME, *self._camera_pose),
+            ]
         )
-        self._add("/tool/gripper", t_ns, {"closed": bool(obs.gripper_closed)}, k)
+        self._add("/tf", t_ns, tf.SerializeToString(), k)
+        self._add_json("/tool/gripper", t_ns, {"closed": bool(obs.gripper_closed)}, k)
         if sim_state is not None:
             verts = np.ascontiguousarray(sim_state.vertices, dtype="<f8")
-            self._add("/sim/vertices", t_ns, {"count": len(verts), "dtype": "<f8", "data": base64.b64encode(verts.tobytes()).decode()}, k)
+            self._add_json("/sim/vertices", t_ns, {"count": len(verts), "dtype": "<f8", "data": base64.b64encode(verts.tobytes()).decode()}, k)
             names = list(sim_state.keypoint_ids)
-            self._add(
+            self._add_json(
                 "/sim/keypoints",
                 t_ns,
                 {
@@ -284,15 +289,15 @@ class EpisodeWriter:
                 },
                 k,
             )
-            self._add("/sim/coverage", t_ns, {"true_coverage_px": int(sim_state.true_coverage_px)}, k)
+            self._add_json("/sim/coverage", t_ns, {"true_coverage_px": int(sim_state.true_coverage_px)}, k)
         self.write_seconds += time.perf_counter() - start
         self._t_ns = t_ns
 
     def write_step(self, t: int, action: dict, record: dict) -> None:
         """Action t and its outcome; call after write_observation(t + 1). Flushes to disk."""
         start = time.perf_counter()
-        self._add("/action", self._t_ns, {"step": t, **action}, t)
-        self._add("/step", self._t_ns, {"step": t, **record}, t)
+        self._add_json("/action", self._t_ns, {"step": t, **action}, t)
+        self._add_json("/step", self._t_ns, {"step": t, **record}, t)
         self._writer.flush()  # one chunk per step: a crash loses at most the step in progress
         self.steps = t + 1
         self.write_seconds += time.perf_counter() - start
@@ -389,10 +394,52 @@ def _maybe_json(v: str):
         return v
 
 
+# A logged message as (topic, message encoding, schema name, record).
+_Logged = tuple[str, str, str, Message]
+
+
+def _payload(topic: str, encoding: str, schema_name: str, data: bytes):
+    """One message of either log version as plain values, or None for a topic this reader does not use.
+
+    Version 1 wrote the Foxglove channels as JSON (bytes base64, times {sec, nsec}); version 2 as
+    protobuf. Both come out the same: times in ns, bytes as bytes, transforms by child frame."""
+    if topic not in TOPICS:
+        return None
+    if encoding == "json":
+        msg = json.loads(data)
+        if topic == "/camera/rgb":
+            return {"time_ns": msg["timestamp"]["sec"] * 1_000_000_000 + msg["timestamp"]["nsec"], "data": base64.b64decode(msg["data"])}
+        if topic == "/camera/depth":
+            return {"width": int(msg["width"]), "height": int(msg["height"]), "data": base64.b64decode(msg["data"])}
+        if topic == "/tf":
+            return {
+                tr["child_frame_id"]: ([tr["translation"][a] for a in "xyz"], [tr["rotation"][a] for a in "wxyz"]) for tr in msg["transforms"]
+            }
+        if topic == "/camera/calibration":
+            return {"width": msg["width"], "height": msg["height"], "K": msg["K"], "world_from_camera": msg.get("world_from_camera")}
+        return msg
+    if encoding == "protobuf":
+        cls = PROTOBUF.get(schema_name)
+        if cls is None or schema_name != TOPICS[topic]:
+            return None
+        msg = cls.FromString(data)
+        if topic == "/camera/rgb":
+            return {"time_ns": msg.timestamp.seconds * 1_000_000_000 + msg.timestamp.nanos, "data": msg.data}
+        if topic == "/camera/depth":
+            return {"width": msg.width, "height": msg.height, "data": msg.data}
+        if topic == "/tf":
+            return {
+                tr.child_frame_id: ([tr.translation.x, tr.translation.y, tr.translation.z], [tr.rotation.w, tr.rotation.x, tr.rotation.y, tr.rotation.z])
+                for tr in msg.transforms
+            }
+        if topic == "/camera/calibration":
+            return {"width": msg.width, "height": msg.height, "K": list(msg.K), "world_from_camera": None}  # the pose is on /tf
+    return None
+
+
 def _decode_observation(k: int, parts: dict[str, dict], camera: CameraInfo) -> LoggedObservation:
     rgb_msg, depth_msg, tf, grip = (parts[t] for t in OBSERVATION_TOPICS)
-    tr = tf["transforms"][0]
-    q = tr["rotation"]
+    pos, q = tf[TOOL_FRAME]
     sim = None
     if "/sim/vertices" in parts:
         v = parts["/sim/vertices"]
@@ -401,39 +448,43 @@ def _decode_observation(k: int, parts: dict[str, dict], camera: CameraInfo) -> L
             "keypoints": parts["/sim/keypoints"],
             "true_coverage_px": parts["/sim/coverage"]["true_coverage_px"],
         }
-    ts = rgb_msg["timestamp"]
+    t_ns = rgb_msg["time_ns"]
     return LoggedObservation(
         index=k,
-        time=ts["sec"] + ts["nsec"] * 1e-9,
-        rgb_png=base64.b64decode(rgb_msg["data"]),
-        depth_u16=base64.b64decode(depth_msg["data"]),
+        time=t_ns // 1_000_000_000 + (t_ns % 1_000_000_000) * 1e-9,
+        rgb_png=rgb_msg["data"],
+        depth_u16=depth_msg["data"],
         width=int(depth_msg["width"]),
         height=int(depth_msg["height"]),
         camera=camera,
-        tool_position=np.array([tr["translation"][a] for a in "xyz"]),
-        tool_quaternion=np.array([q["w"], q["x"], q["y"], q["z"]]),
+        tool_position=np.array(pos, dtype=np.float64),
+        tool_quaternion=np.array(q, dtype=np.float64),
         gripper_closed=bool(grip["closed"]),
         sim=sim,
     )
 
 
-def _messages_indexed(path: Path, f) -> tuple[Iterator[tuple[str, Message]], dict[str, dict[str, str]]]:
+def _messages_indexed(f) -> tuple[Iterator[_Logged], dict[str, dict[str, str]]]:
     reader = make_reader(f)
     metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    return ((ch.topic, msg) for _, ch, msg in reader.iter_messages(log_time_order=False)), metadata
+    messages = ((ch.topic, ch.message_encoding, sc.name if sc else "", msg) for sc, ch, msg in reader.iter_messages(log_time_order=False))
+    return messages, metadata
 
 
-def _messages_stream(f) -> tuple[list[tuple[str, Message]], dict[str, dict[str, str]]]:
+def _messages_stream(f) -> tuple[list[_Logged], dict[str, dict[str, str]]]:
     """Every record that reached the disk, up to the first truncated one."""
-    channels: dict[int, str] = {}
-    out: list[tuple[str, Message]] = []
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str, str]] = {}
+    out: list[_Logged] = []
     metadata: dict[str, dict[str, str]] = {}
     try:
         for record in StreamReader(f, emit_chunks=False).records:
-            if hasattr(record, "topic") and hasattr(record, "message_encoding"):
-                channels[record.id] = record.topic
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                channels[record.id] = (record.topic, record.message_encoding, schemas.get(record.schema_id, ""))
             elif isinstance(record, Message):
-                out.append((channels.get(record.channel_id, "?"), record))
+                out.append((*channels.get(record.channel_id, ("?", "", "")), record))
             elif isinstance(record, Metadata):
                 metadata[record.name] = dict(record.metadata)
     except Exception:
@@ -441,8 +492,17 @@ def _messages_stream(f) -> tuple[list[tuple[str, Message]], dict[str, dict[str, 
     return out, metadata
 
 
+def _check_version(path: Path, meta: dict[str, str] | None) -> dict[str, str]:
+    if meta is None:
+        raise LogError(f"{path}: no '{EPISODE_METADATA}' metadata; not a foldcell episode log")
+    version = meta.get("log_schema_version")
+    if version not in READABLE_VERSIONS:
+        raise LogError(f"{path}: log schema version {version!r}; this foldcell reads versions {' and '.join(READABLE_VERSIONS)}")
+    return meta
+
+
 def read_episode(path, salvage: bool = True) -> Episode:
-    """Read an episode log into typed steps.
+    """Read an episode log (any version in READABLE_VERSIONS) into typed steps.
 
     A complete `.mcap` is read through its index. A crashed `.mcap.part` is salvaged to its
     complete steps when `salvage` (the default), else refused.
@@ -456,18 +516,13 @@ def read_episode(path, salvage: bool = True) -> Episode:
     with open(path, "rb") as f:
         try:
             if complete:
-                messages, metadata = _messages_indexed(path, f)
+                messages, metadata = _messages_indexed(f)
                 messages = list(messages)
             else:
                 messages, metadata = _messages_stream(f)
         except Exception as err:
             raise LogError(f"{path}: not a readable MCAP episode log ({err})") from err
-    meta = metadata.get(EPISODE_METADATA)
-    if meta is None:
-        raise LogError(f"{path}: no '{EPISODE_METADATA}' metadata; not a foldcell episode log")
-    version = meta.get("log_schema_version")
-    if version != str(LOG_SCHEMA_VERSION):
-        raise LogError(f"{path}: log schema version {version!r}; this foldcell reads version {LOG_SCHEMA_VERSION}")
+    meta = _check_version(path, metadata.get(EPISODE_METADATA))
     if complete and COMPLETE_METADATA not in metadata:
         raise LogError(f"{path}: named complete but has no '{COMPLETE_METADATA}' record")
 
@@ -475,23 +530,34 @@ def read_episode(path, salvage: bool = True) -> Episode:
     actions: dict[int, dict] = {}
     records: dict[int, dict] = {}
     calibration = None
-    for topic, msg in messages:
-        payload = json.loads(msg.data)
+    for topic, encoding, schema_name, msg in messages:
+        try:
+            payload = _payload(topic, encoding, schema_name, msg.data)
+        except (ValueError, KeyError, TypeError, DecodeError) as err:
+            raise LogError(f"{path}: the {topic} message of sequence {msg.sequence} does not decode ({type(err).__name__}: {err})") from err
+        if payload is None:
+            continue
         if topic == "/camera/calibration":
             calibration = payload
         elif topic == "/action":
             actions[msg.sequence] = payload
         elif topic == "/step":
             records[msg.sequence] = payload
-        elif topic in TOPICS:
+        else:
             obs_parts.setdefault(msg.sequence, {})[topic] = payload
     if calibration is None:
         raise LogError(f"{path}: no camera calibration message")
+    world_from_camera = calibration["world_from_camera"]
+    if world_from_camera is None:  # version 2: the camera pose is the world -> overhead transform on /tf
+        pose = obs_parts.get(0, {}).get("/tf", {}).get(CAMERA_FRAME)
+        if pose is None:
+            raise LogError(f"{path}: no {WORLD_FRAME} -> {CAMERA_FRAME} transform on /tf in observation 0 (the camera pose)")
+        world_from_camera = matrix_from_pose(*pose)
     camera = CameraInfo(
         width=calibration["width"],
         height=calibration["height"],
         intrinsics=np.array(calibration["K"], dtype=np.float64).reshape(3, 3),
-        world_from_camera=np.array(calibration["world_from_camera"], dtype=np.float64).reshape(4, 4),
+        world_from_camera=np.array(world_from_camera, dtype=np.float64).reshape(4, 4),
     )
     needed = set(OBSERVATION_TOPICS)
     decoded: dict[int, LoggedObservation] = {}
@@ -499,7 +565,7 @@ def read_episode(path, salvage: bool = True) -> Episode:
     def observation(k: int) -> LoggedObservation | None:
         if k not in decoded:
             parts = obs_parts.get(k, {})
-            if not needed <= set(parts):
+            if not needed <= set(parts) or TOOL_FRAME not in parts["/tf"]:
                 return None
             decoded[k] = _decode_observation(k, parts, camera)
         return decoded[k]
@@ -526,5 +592,22 @@ def episode_summary(path) -> dict:
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         if EPISODE_METADATA not in metadata or COMPLETE_METADATA not in metadata:
             raise LogError(f"{path}: not a complete foldcell episode log")
-        records = [json.loads(msg.data) for _, _, msg in reader.iter_messages(topics=["/step"])]
+        _check_version(path, metadata[EPISODE_METADATA])
+        records = [json.loads(msg.data) for _, _, msg in reader.iter_messages(topics=["/step"])]  # JSON in every version
     return {"metadata": metadata[EPISODE_METADATA], "summary": metadata[COMPLETE_METADATA], "steps": records}
+
+
+def read_rgb_png(path, index: int = 0) -> bytes:
+    """The logged PNG of observation `index` of a complete log (any version), without reading the rest."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        try:
+            reader = make_reader(f)
+            for schema, channel, msg in reader.iter_messages(topics=["/camera/rgb"]):
+                if msg.sequence == index:
+                    return _payload(channel.topic, channel.message_encoding, schema.name if schema else "", msg.data)["data"]
+        except (ValueError, KeyError, TypeError, DecodeError) as err:
+            raise LogError(f"{path}: /camera/rgb does not decode ({err})") from err
+        except Exception as err:
+            raise LogError(f"{path}: not a readable MCAP episode log ({err})") from err
+    raise LogError(f"{path}: no observation {index} on /camera/rgb")
