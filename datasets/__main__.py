@@ -4,10 +4,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
 from datasets.schema import DatasetError
+
+
+class _Terminated(BaseException):
+    """SIGTERM: unwinds like Ctrl-C, so a write in progress removes its staging directory."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     args.overrides = [e for e in extra if "=" in e and not e.startswith("-")]  # Hydra key=value for dagger rollouts
     if len(args.overrides) != len(extra) or (extra and args.command != "dagger"):
         parser.error(f"unrecognized arguments: {' '.join(e for e in extra if e not in args.overrides) or ' '.join(extra)}")
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         if args.command == "build":
             from datasets.build import build
@@ -63,9 +73,11 @@ def main(argv: list[str] | None = None) -> int:
             r = info(args.dir)
             print(json.dumps(r) if args.json else format_info(r))
         elif args.command == "validate":
-            from datasets.validate import validate
+            from datasets.validate import check
 
-            problems = validate(args.dir)
+            problems, notes = check(args.dir)
+            for note in notes:
+                print(f"note: {note}", file=sys.stderr)
             if problems:
                 print(f"{args.dir}: {len(problems)} problem(s)", file=sys.stderr)
                 for p in problems:
@@ -111,14 +123,33 @@ def main(argv: list[str] | None = None) -> int:
     except DatasetError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    except (KeyboardInterrupt, _Terminated) as err:
+        code = 130 if isinstance(err, KeyboardInterrupt) else 143
+        print(f"stopped ({'SIGINT' if code == 130 else 'SIGTERM'}): {args.command} did not finish; what was there before is unchanged, "
+              "and the next run removes what it had staged", file=sys.stderr)
+        return code
+    except OSError as err:  # a read or write outside the dataset writers' own handling
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        print(f"error: {where}{err.strerror or err}", file=sys.stderr)
+        return 1
     except Exception as err:  # a collection error inside a DAgger round, with its own message
         from collect.collector import CollectError
 
         if not isinstance(err, CollectError):
             raise
-        print(f"error: {err}", file=sys.stderr)
-        return 1
+        stopped = getattr(err, "exit_code", 1) != 1
+        print(str(err) if stopped else f"error: {err}", file=sys.stderr)
+        return getattr(err, "exit_code", 1)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return 0
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 if __name__ == "__main__":

@@ -4,15 +4,24 @@ Only logs not yet in the dataset are read; their rows go to new files. The new d
 assembled in a temporary sibling directory (existing files hard-linked, never modified) and
 swapped into place by rename, so a failed or interrupted build never leaves a half-written
 dataset where a good one was.
+
+Writers of one dataset (build, label, a DAgger round, an export into it) take its lock, the
+sibling file `.NAME.lock`, for the whole write: a second writer is refused naming the first. The
+output path must be new, an empty directory or a dataset (`manifest.json`); anything else is
+refused before anything is written, and nothing that is not foldcell's own staging is ever moved
+or deleted. Staging directories left by stopped processes are removed at the next write.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import os
+import re
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,8 +29,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
+from collect.locks import acquire, alive
 from collect.log import PART_SUFFIX, LogError, read_episode
 from datasets import schema as S
+
+RUN_FILE = "run.json"  # collect.collector.RUN_FILE: the marker of a collection run directory
+# `.NAME.building-PID` (a build, label or DAgger round), `.NAME.exporting-PID` (an export), and
+# `.NAME.old-PID` (the previous version, during the swap of a new one into place).
+STAGING = re.compile(r"\.(?P<name>.+)\.(?P<kind>building|exporting|old)-(?P<pid>\d+)")
 
 PARQUET_OPTIONS = dict(
     compression={**{c: "NONE" for c in S.UNCOMPRESSED_COLUMNS}, **{c: "ZSTD" for c in S.TRANSITIONS.names if c not in S.UNCOMPRESSED_COLUMNS}},
@@ -57,19 +72,141 @@ def find_logs(sources: list[Path]) -> tuple[list[Path], list[Path]]:
 
 
 def load_manifest(out: Path) -> dict | None:
-    path = out / S.MANIFEST_FILE
+    path = Path(out) / S.MANIFEST_FILE
     if not path.exists():
         return None
     try:
         manifest = json.loads(path.read_text())
-    except ValueError as err:
+    except (OSError, ValueError) as err:
         raise S.DatasetError(f"{path}: unreadable manifest ({err})") from err
+    if not isinstance(manifest, dict):
+        raise S.DatasetError(f"{path}: unreadable manifest (a JSON {type(manifest).__name__}, expected an object)")
     if manifest.get("schema_version") != S.SCHEMA_VERSION:
         raise S.DatasetError(
-            f"{out}: built with dataset schema version {manifest.get('schema_version')!r}; this foldcell reads version "
+            f"{path}: built with dataset schema version {manifest.get('schema_version')!r}; this foldcell reads version "
             f"{S.SCHEMA_VERSION}. Rebuild it from its logs into a new directory."
         )
+    missing = [k for k in ("sources", "counts", "commands") if not isinstance(manifest.get(k), (list, dict))]
+    if missing or not all(isinstance(manifest["counts"].get(k), int) for k in ("episodes", "transitions", "labels")):
+        raise S.DatasetError(f"{path}: unreadable manifest (missing or malformed {', '.join(missing) or 'counts'})")
     return manifest
+
+
+def manifest_text(manifest: dict) -> str:
+    return json.dumps(manifest, indent=1, sort_keys=True)
+
+
+def manifest_digest(manifest: dict) -> str:
+    """The sha256 of the manifest's text without its own `manifest_sha256`."""
+    return hashlib.sha256(manifest_text({k: v for k, v in manifest.items() if k != S.MANIFEST_SHA256}).encode()).hexdigest()
+
+
+# ---- output paths, locks, stale staging --------------------------------------------------------
+
+
+def lock_path(out: Path) -> Path:
+    """The lock file of dataset directory `out`: its sibling `.NAME.lock` (the directory itself is swapped)."""
+    return out.parent / f".{out.name}.lock"
+
+
+def lock_dataset(out: Path, shared: bool = False):
+    """Hold `out` for writing (or, `shared`, for reading); refused naming the holder."""
+    try:
+        if not shared:
+            out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise S.DatasetError(f"{out}: cannot create its directory {out.parent} ({err.strerror or err})") from None
+    subject = f"{out}: another process is writing this dataset" if shared else f"{out}: another process is writing or reading this dataset"
+    return acquire(lock_path(out), subject, shared=shared, error=S.DatasetError)
+
+
+def own_staging(path: Path) -> bool:
+    """Whether `path` is this process's own staging directory (a DAgger round builds and labels in it)."""
+    m = STAGING.fullmatch(Path(path).name)
+    return bool(m) and m["kind"] == "building" and int(m["pid"]) == os.getpid()
+
+
+def output_path(out: Path, flag: str = "--out") -> Path:
+    """`out` as an absolute path, a symbolic link resolved to its target (which is what gets
+    written); refused if it is the current directory or holds it (it is replaced as a whole)."""
+    given = out
+    out = Path(os.path.abspath(out))
+    if out.is_symlink():
+        out = out.resolve()
+    cwd = Path.cwd().resolve()
+    real = out.resolve()
+    if real == cwd or real in cwd.parents:
+        raise S.DatasetError(
+            f"{flag} {given}: is the current directory (or holds it); it is written as a whole, so give it from outside, "
+            f"e.g. cd .. and {flag} {real.name or real}"
+        )
+    return out
+
+
+def check_dataset_out(out: Path, flag: str = "--out") -> None:
+    """`out` is new, an empty directory or a dataset; anything else is refused (and left as it is)."""
+    if not out.exists() and not out.is_symlink():
+        parent = next((p for p in out.parents if p.exists()), None)
+        if parent is not None and not parent.is_dir():
+            raise S.DatasetError(f"{flag} {out}: cannot be created: {parent} is not a directory")
+        return
+    expected = f"expected a new path, an empty directory or a dataset (with {S.MANIFEST_FILE}); it was left as it is"
+    if not out.is_dir():
+        raise S.DatasetError(f"{flag} {out}: exists and is not a directory; {expected}")
+    if (out / S.MANIFEST_FILE).is_file():
+        return
+    if (out / RUN_FILE).exists():
+        raise S.DatasetError(
+            f"{flag} {out}: is a collection run directory ({RUN_FILE}), not a dataset; give it as a source and a new {flag} for the dataset"
+        )
+    if any(out.iterdir()):
+        raise S.DatasetError(f"{flag} {out}: holds files but is not a dataset (no {S.MANIFEST_FILE}); {expected}")
+
+
+def clean_stale(out: Path) -> list[str]:
+    """Remove what stopped writers of `out` left beside it (the caller holds its lock): staging
+    directories of dead processes, and an old version left by a swap; an old version with no
+    dataset at `out` (a swap stopped half way) is put back. Returns what was done, in words."""
+    done = []
+    found = []
+    for p in out.parent.iterdir() if out.parent.is_dir() else []:
+        m = STAGING.fullmatch(p.name)
+        if m and m["name"] == out.name and p.is_dir() and not p.is_symlink():
+            pid = int(m["pid"])
+            if pid != os.getpid() and alive(pid):
+                continue  # not ours to touch (the lock says it is no writer of `out`, but be safe)
+            found.append((m["kind"] != "old", p.name, p, m["kind"], pid))
+    for _, _, p, kind, pid in sorted(found):  # an old version first: it may have to be put back
+        if kind == "old" and not out.exists():
+            os.replace(p, out)
+            done.append(f"restored {out} from {p.name}: a write (pid {pid}) was stopped while swapping in a new version")
+        elif kind == "old":
+            shutil.rmtree(p)
+            done.append(f"removed {p}: the previous version of {out.name}, left by a write (pid {pid}) stopped after its swap")
+        else:
+            shutil.rmtree(p)
+            what = "an export" if kind == "exporting" else "a build, label or DAgger round"
+            done.append(f"removed {p}: the staging directory of {what} (pid {pid}) that was stopped before it finished")
+    for line in done:
+        tqdm.write(line, file=sys.stderr)
+    return done
+
+
+def write_error(err: OSError, out: Path) -> str:
+    """One line for a failed write of dataset `out` (the disk full, permissions, ...)."""
+    code = err.errno if isinstance(err.errno, int) else None
+    text = str(err)
+    if code is None:
+        m = re.search(r"\[errno (\d+)\]", text, re.IGNORECASE)
+        code = int(m.group(1)) if m else None
+    if code in (errno.ENOSPC, errno.EDQUOT) or "No space left" in text:
+        what = "the disk is full (no space left on device)"
+    elif code is not None:
+        what = os.strerror(code)
+    else:
+        what = text.strip().splitlines()[0] if text.strip() else type(err).__name__
+    where = f"writing {err.filename}" if getattr(err, "filename", None) else f"writing into {out.parent}"
+    return f"{out}: {where}: {what}; the dataset there (if any) is unchanged and the partial new version was removed"
 
 
 def _vertices(sim: dict | None) -> bytes | None:
@@ -163,11 +300,25 @@ def episode_tables(path: Path, digest: str) -> tuple[pa.Table, dict]:
 
 
 def build(sources: list[Path], out: Path, command: list[str], strict: bool = False) -> dict:
-    """Add the logs under `sources` to the dataset at `out` (created if missing)."""
+    """Add the logs under `sources` to the dataset at `out` (created if missing).
+
+    `out` must be new, an empty directory or a dataset; the build holds its lock throughout."""
     out = Path(out)
     complete, partial = find_logs(sources)
     if partial and strict:
         raise S.DatasetError("crashed (partial) logs: " + ", ".join(map(str, partial)) + "; complete their runs first (re-run collect)")
+    if own_staging(out):  # a DAgger round's build into its own staging directory: already held, never swapped
+        return _build(complete, partial, out, command)
+    out = output_path(out)
+    check_dataset_out(out)  # before anything is written
+    with lock_dataset(out):
+        check_dataset_out(out)
+        clean_stale(out)
+        check_dataset_out(out)  # a restored version is a dataset
+        return _build(complete, partial, out, command)
+
+
+def _build(complete: list[Path], partial: list[Path], out: Path, command: list[str]) -> dict:
     for p in partial:
         tqdm.write(f"skipping crashed episode log {p}: a partial .part file (collect resumes and re-collects it)")
     manifest = load_manifest(out) or {
@@ -178,33 +329,36 @@ def build(sources: list[Path], out: Path, command: list[str], strict: bool = Fal
         "rounds": [],
     }
     known = {s["sha256"] for s in manifest["sources"]}
-    with staged(out) as tmp:
-        episodes = pq.read_table(out / S.EPISODES_FILE).to_pylist() if (out / S.EPISODES_FILE).exists() else []
-        added, skipped_dupes = 0, 0
-        digests = {path: sha256(path) for path in tqdm(complete, desc="hash", unit="log", leave=False)}
-        new = []
-        for path in complete:
-            if digests[path] in known or digests[path] in {d for _, d in new}:
-                skipped_dupes += 1
-                continue
-            new.append((path, digests[path]))
-        for path, digest in tqdm(new, desc="build", unit="episode"):
-            try:
-                table, episode = episode_tables(path, digest)
-            except LogError as err:
-                raise S.DatasetError(str(err)) from err
-            pq.write_table(table, tmp / S.TRANSITIONS_DIR / f"{episode['episode_id']}.parquet", **PARQUET_OPTIONS)
-            episodes.append(episode)
-            manifest["sources"].append({"path": str(path), "sha256": digest, "episode_id": episode["episode_id"], "transitions": episode["transitions"]})
-            added += 1
-        episodes.sort(key=lambda e: e["episode_id"])
-        manifest["sources"].sort(key=lambda s: s["episode_id"])
-        (tmp / S.EPISODES_FILE).unlink(missing_ok=True)  # a link to the old version: replace, never modify
-        pq.write_table(pa.Table.from_pylist(episodes, schema=S.EPISODES), tmp / S.EPISODES_FILE)
-        manifest["counts"]["episodes"] = len(episodes)
-        manifest["counts"]["transitions"] = int(sum(e["transitions"] for e in episodes))
-        manifest["commands"].append(command)
-        write_manifest(tmp, manifest)
+    try:
+        with staged(out) as tmp:
+            episodes = S.read_table(out / S.EPISODES_FILE).to_pylist() if (out / S.EPISODES_FILE).exists() else []
+            added, skipped_dupes = 0, 0
+            digests = {path: sha256(path) for path in tqdm(complete, desc="hash", unit="log", leave=False)}
+            new = []
+            for path in complete:
+                if digests[path] in known or digests[path] in {d for _, d in new}:
+                    skipped_dupes += 1
+                    continue
+                new.append((path, digests[path]))
+            for path, digest in tqdm(new, desc="build", unit="episode"):
+                try:
+                    table, episode = episode_tables(path, digest)
+                except LogError as err:
+                    raise S.DatasetError(str(err)) from err
+                pq.write_table(table, tmp / S.TRANSITIONS_DIR / f"{episode['episode_id']}.parquet", **PARQUET_OPTIONS)
+                episodes.append(episode)
+                manifest["sources"].append({"path": str(path), "sha256": digest, "episode_id": episode["episode_id"], "transitions": episode["transitions"]})
+                added += 1
+            episodes.sort(key=lambda e: e["episode_id"])
+            manifest["sources"].sort(key=lambda s: s["episode_id"])
+            (tmp / S.EPISODES_FILE).unlink(missing_ok=True)  # a link to the old version: replace, never modify
+            pq.write_table(pa.Table.from_pylist(episodes, schema=S.EPISODES), tmp / S.EPISODES_FILE)
+            manifest["counts"]["episodes"] = len(episodes)
+            manifest["counts"]["transitions"] = int(sum(e["transitions"] for e in episodes))
+            manifest["commands"].append(command)
+            write_manifest(tmp, manifest, changed=[S.EPISODES_FILE])
+    except OSError as err:
+        raise S.DatasetError(write_error(err, out)) from err
     return {"added": added, "already_present": skipped_dupes, "skipped_partial": len(partial), **manifest["counts"]}
 
 
@@ -212,14 +366,19 @@ def build(sources: list[Path], out: Path, command: list[str], strict: bool = Fal
 def staged(out: Path, source: Path | None = None):
     """A temporary sibling of `out` holding hard links to the files of `source` (default `out`);
     swapped into place as `out` when the block succeeds, deleted when it fails. Files are only
-    ever added or replaced in it, never modified, so the links never alter the original."""
+    ever added or replaced in it, never modified, so the links never alter the original.
+    The caller holds the lock of `out`. Where `out` is this process's own staging directory
+    already (a DAgger round's), the block writes into it directly."""
     source = out if source is None else source
+    if source == out and own_staging(out):
+        yield out
+        return
     tmp = out.with_name(f".{out.name}.building-{os.getpid()}")
     if tmp.exists():
-        shutil.rmtree(tmp)
-    (tmp / S.TRANSITIONS_DIR).mkdir(parents=True)
-    (tmp / S.LABELS_DIR).mkdir()
+        shutil.rmtree(tmp)  # this process's own, from an earlier failed write
     try:
+        (tmp / S.TRANSITIONS_DIR).mkdir(parents=True)
+        (tmp / S.LABELS_DIR).mkdir()
         if source.exists():
             for f in source.rglob("*"):
                 if f.is_file():
@@ -233,21 +392,50 @@ def staged(out: Path, source: Path | None = None):
         raise
 
 
-def write_manifest(root: Path, manifest: dict) -> None:
-    """Recount the labels and (re)write the manifest as a new file (the old one may be a link)."""
+def write_manifest(root: Path, manifest: dict, changed=()) -> None:
+    """Recount the labels, record the sha256 of every Parquet file and the manifest's own, and
+    (re)write the manifest as a new file (the old one may be a link).
+
+    A file the manifest already lists keeps its recorded hash (files are only ever added, never
+    modified), unless it is named in `changed` (replaced by this write); every other is hashed."""
     manifest["counts"]["labels"] = count_labels(root)
+    manifest[S.MANIFEST_FILES] = parquet_hashes(root, manifest.get(S.MANIFEST_FILES) or {}, set(changed))
+    manifest.pop(S.MANIFEST_SHA256, None)
+    manifest[S.MANIFEST_SHA256] = manifest_digest(manifest)
     path = root / S.MANIFEST_FILE
     path.unlink(missing_ok=True)
-    path.write_text(json.dumps(manifest, indent=1, sort_keys=True))
+    path.write_text(manifest_text(manifest))
+
+
+def parquet_files(root: Path) -> list[Path]:
+    return sorted(root.glob(f"{S.TRANSITIONS_DIR}/*.parquet")) + sorted(root.glob("*.parquet")) + sorted(root.glob(f"{S.LABELS_DIR}/*.parquet"))
+
+
+def parquet_hashes(root: Path, recorded: dict, changed: set[str]) -> dict[str, str]:
+    out = {}
+    for f in parquet_files(root):
+        rel = f.relative_to(root).as_posix()
+        out[rel] = recorded[rel] if rel in recorded and rel not in changed else sha256(f)
+    return out
 
 
 def count_labels(root: Path) -> int:
-    return sum(pq.ParquetFile(f).metadata.num_rows for f in sorted((root / S.LABELS_DIR).glob("*.parquet")))
+    total = 0
+    for f in sorted((root / S.LABELS_DIR).glob("*.parquet")):
+        try:
+            total += pq.ParquetFile(f).metadata.num_rows
+        except (OSError, ValueError, pa.ArrowException) as err:
+            raise S.DatasetError(f"{f}: unreadable as Parquet ({str(err).strip().splitlines()[0] if str(err).strip() else err!r})") from None
+    return total
 
 
 def swap_into_place(tmp: Path, out: Path) -> None:
-    """Replace `out` by the finished `tmp`: at every moment a complete dataset is at `out` or `out.old`."""
-    if out.exists():
+    """Replace `out` by the finished `tmp`: at every moment a complete dataset is at `out` or at
+    `.NAME.old-PID` (which the next writer puts back if a stop left no dataset at `out`). An
+    empty directory at `out` is replaced in one rename."""
+    if out.is_dir() and not any(out.iterdir()):
+        os.replace(tmp, out)  # rename(2) replaces an empty directory atomically
+    elif out.exists():
         old = out.with_name(f".{out.name}.old-{os.getpid()}")
         os.replace(out, old)
         os.replace(tmp, out)

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from datasets import schema as S
-from datasets.build import build, load_manifest, staged, write_manifest
+from datasets.build import build, clean_stale, load_manifest, lock_dataset, output_path, staged, write_error, write_manifest
 from datasets.labels import label_with_oracle
 
 LABELERS = ("oracle",)
@@ -27,7 +27,14 @@ def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None
     from collect.collector import RunSpec
     from collect.config import compose
 
-    cfg = compose([f"policy={policy}", *overrides])
+    try:
+        cfg = compose([f"policy={policy}", *overrides])
+    except Exception as err:  # Hydra's refusal of an override (an unknown key or config), as one line
+        lines = [ln.strip() for ln in str(err).splitlines() if ln.strip() and not ln.strip().startswith(("full_key:", "object_type=", "To append"))]
+        raise S.DatasetError(f"policy={policy} {' '.join(overrides)}: {'; '.join(lines[:2]) or type(err).__name__}") from None
+    unknown = sorted(set(cfg) - {"cell", "primitives", "policy", "seed"})
+    if unknown:
+        raise S.DatasetError(f"+{unknown[0]}: unknown key(s) {unknown}; overrides set keys under cell., primitives. and policy. only")
     policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
     if ckpt is not None:
         if "ckpt" not in policy_cfg:
@@ -58,14 +65,30 @@ def dagger_round(
     workers: int = 1,
     episode_length: int = 100,
 ) -> dict:
-    """One round end to end: collect `n` on-policy transitions, build, label, write version `out`."""
-    from collect.collector import collect
+    """One round end to end: collect `n` on-policy transitions, build, label, write version `out`.
 
+    The round holds the lock of `out` throughout (a second round into it is refused naming this
+    one), and its parent's for reading (no writer changes the parent under it)."""
     out, runs = Path(out), Path(runs)
     if labeler not in LABELERS:
         raise S.DatasetError(f"--labeler={labeler!r}: expected one of {LABELERS} (human labels arrive through datasets.labels.add_labels)")
-    if out.exists():
-        raise S.DatasetError(f"{out}: exists; a DAgger round writes a new dataset version, never over another")
+    given = out
+    out = output_path(out)
+    if out.exists() or out.is_symlink():
+        raise S.DatasetError(f"{given}: exists; a DAgger round writes a new dataset version, never over another")
+    with lock_dataset(out):
+        if out.exists():
+            raise S.DatasetError(f"{given}: exists; a DAgger round writes a new dataset version, never over another")
+        clean_stale(out)
+        if out.exists():  # a stopped round's version, put back by clean_stale
+            raise S.DatasetError(f"{given}: exists; a DAgger round writes a new dataset version, never over another")
+        with _reading(parent):
+            return _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length)
+
+
+def _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length) -> dict:
+    from collect.collector import collect
+
     parent_manifest = None
     if parent is not None:
         parent_manifest = load_manifest(Path(parent))
@@ -77,31 +100,46 @@ def dagger_round(
     run_dir = runs / f"{out.name}-round{round_}"
     spec = _spec(policy, n, seed, list(overrides or []), ckpt, episode_length)
     figures = collect(spec, run_dir, workers=workers, label=f"dagger round {round_}")
-    with staged(out, source=Path(parent) if parent is not None else out) as tmp:
-        before = {s["episode_id"] for s in (parent_manifest or {}).get("sources", [])}
-        build([run_dir], tmp, ["dagger", str(round_)])
-        manifest = load_manifest(tmp)
-        new_ids = sorted({s["episode_id"] for s in manifest["sources"]} - before)
-        labels = label_with_oracle(tmp, round_=round_, labeler=labeler, episode_ids=new_ids)
-        manifest = load_manifest(tmp)
-        manifest.setdefault("rounds", []).append(
-            {
-                "round": round_,
-                "policy": spec.policy,
-                "labeler": labeler,
-                "run": str(run_dir),
-                "episodes": new_ids,
-                "transitions": figures["transitions"],
-                "labels": labels["labels"],
-                "parent": None if parent is None else str(parent),
-                "parent_manifest_sha256": None
-                if parent is None
-                else hashlib.sha256((Path(parent) / S.MANIFEST_FILE).read_bytes()).hexdigest(),
-            }
-        )
-        manifest["aggregates_rounds"] = sorted(r["round"] for r in manifest["rounds"])
-        write_manifest(tmp, manifest)
-    return {"out": str(out), "round": round_, "episodes": len(new_ids), "transitions": figures["transitions"], "labels": labels["labels"]}
+    try:
+        with staged(out, source=Path(parent) if parent is not None else out) as tmp:
+            result = _aggregate(tmp, parent, round_, labeler, spec, run_dir, figures)
+    except OSError as err:
+        raise S.DatasetError(write_error(err, out)) from err
+    return {"out": str(out), **result}
+
+
+def _reading(parent):
+    import contextlib
+
+    return lock_dataset(Path(parent).resolve(), shared=True) if parent is not None else contextlib.nullcontext()
+
+
+def _aggregate(tmp: Path, parent, round_: int, labeler: str, spec, run_dir: Path, figures: dict) -> dict:
+    parent_manifest = load_manifest(Path(parent)) if parent is not None else None
+    before = {s["episode_id"] for s in (parent_manifest or {}).get("sources", [])}
+    build([run_dir], tmp, ["dagger", str(round_)])
+    manifest = load_manifest(tmp)
+    new_ids = sorted({s["episode_id"] for s in manifest["sources"]} - before)
+    labels = label_with_oracle(tmp, round_=round_, labeler=labeler, episode_ids=new_ids)
+    manifest = load_manifest(tmp)
+    manifest.setdefault("rounds", []).append(
+        {
+            "round": round_,
+            "policy": spec.policy,
+            "labeler": labeler,
+            "run": str(run_dir),
+            "episodes": new_ids,
+            "transitions": figures["transitions"],
+            "labels": labels["labels"],
+            "parent": None if parent is None else str(parent),
+            "parent_manifest_sha256": None
+            if parent is None
+            else hashlib.sha256((Path(parent) / S.MANIFEST_FILE).read_bytes()).hexdigest(),
+        }
+    )
+    manifest["aggregates_rounds"] = sorted(r["round"] for r in manifest["rounds"])
+    write_manifest(tmp, manifest)
+    return {"round": round_, "episodes": len(new_ids), "transitions": figures["transitions"], "labels": labels["labels"]}
 
 
 def load_recipe(name_or_path: str) -> dict:

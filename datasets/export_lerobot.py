@@ -58,7 +58,7 @@ import pyarrow.parquet as pq
 
 from collect.primitives import PRIMITIVES, primitive_index
 from datasets import schema as S
-from datasets.build import load_manifest
+from datasets.build import clean_stale, load_manifest, lock_dataset, output_path, sha256, write_error
 
 CODEBASE_VERSION = "v3.0"
 ROBOT_TYPE = "foldcell_sim"
@@ -264,6 +264,26 @@ def _columns(depth: bool) -> list[str]:
 def _check_out(out: Path) -> None:
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise S.DatasetError(f"{out}: already exists and is not empty; refusing to overwrite it (remove it, or choose another --out)")
+    parent = next((p for p in out.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise S.DatasetError(f"--out {out}: cannot be created: {parent} is not a directory")
+
+
+def verify_files(dataset_dir: Path, manifest: dict, files: list[str]) -> None:
+    """Refuse files whose content differs from the sha256 the manifest records (a dataset
+    written before foldcell recorded them is read as it is)."""
+    recorded = manifest.get(S.MANIFEST_FILES)
+    if recorded is None:
+        return
+    for rel in files:
+        path = dataset_dir / rel
+        if rel not in recorded:
+            raise S.DatasetError(f"{path}: not listed in {dataset_dir / S.MANIFEST_FILE}; check the dataset with `python -m datasets validate {dataset_dir}`")
+        if not path.is_file():
+            raise S.DatasetError(f"{path}: missing; check the dataset with `python -m datasets validate {dataset_dir}`")
+        if sha256(path) != recorded[rel]:
+            raise S.DatasetError(f"{path}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified); "
+                                 f"check the dataset with `python -m datasets validate {dataset_dir}`")
 
 
 def export_lerobot(
@@ -283,11 +303,26 @@ def export_lerobot(
     dataset_dir, out = Path(dataset_dir), Path(out)
     if not (dataset_dir / S.MANIFEST_FILE).exists():
         raise S.DatasetError(f"{dataset_dir}: not a dataset (no {S.MANIFEST_FILE})")
-    manifest = load_manifest(dataset_dir)
+    load_manifest(dataset_dir)
     if not isinstance(fps, int) or isinstance(fps, bool) or fps <= 0:
         raise S.DatasetError(f"fps={fps!r}: expected a positive integer")
-    _check_out(out)
-    episodes = sorted(pq.read_table(dataset_dir / S.EPISODES_FILE).to_pylist(), key=lambda e: e["episode_id"])
+    out = output_path(out)
+    _check_out(out)  # before anything is written
+    # The export's own output for writing, and the dataset for reading: no writer changes it meanwhile.
+    with lock_dataset(out), lock_dataset(dataset_dir.resolve(), shared=True):
+        _check_out(out)
+        clean_stale(out)
+        _check_out(out)
+        try:
+            return _export(dataset_dir, out, fps, depth, repo_id, data_files_size_in_mb)
+        except OSError as err:
+            raise S.DatasetError(write_error(err, out)) from err
+
+
+def _export(dataset_dir: Path, out: Path, fps: int, depth: bool, repo_id: str, data_files_size_in_mb: float) -> dict:
+    manifest = load_manifest(dataset_dir)
+    verify_files(dataset_dir, manifest, [S.EPISODES_FILE])
+    episodes = sorted(S.read_table(dataset_dir / S.EPISODES_FILE).to_pylist(), key=lambda e: e["episode_id"])
     skipped = [e["episode_id"] for e in episodes if not e["transitions"]]
     episodes = [e for e in episodes if e["transitions"]]
     if not episodes:
@@ -300,18 +335,19 @@ def export_lerobot(
     feats = features(height, width, depth)
     schema = arrow_schema(feats)
     compression = {f.name: ("NONE" if feats[f.name]["dtype"] == "image" else "SNAPPY") for f in schema}
+    verify_files(dataset_dir, manifest, [f"{S.TRANSITIONS_DIR}/{e['episode_id']}.parquet" for e in episodes])
     tmp = out.with_name(f".{out.name}.exporting-{os.getpid()}")
     if tmp.exists():
         shutil.rmtree(tmp)
-    (tmp / "meta").mkdir(parents=True)
     try:
+        (tmp / "meta").mkdir(parents=True)
         task_index: dict[str, int] = {}
         ep_rows, hists, vectors = [], {}, {}
         chunk, file, file_bytes, writer = 0, 0, 0, None
         frames = 0
         limit = data_files_size_in_mb * 1024 * 1024
         for i, ep in enumerate(episodes):
-            rows = pq.read_table(dataset_dir / S.TRANSITIONS_DIR / f"{ep['episode_id']}.parquet", columns=_columns(depth)).to_pylist()
+            rows = S.read_table(dataset_dir / S.TRANSITIONS_DIR / f"{ep['episode_id']}.parquet", columns=_columns(depth)).to_pylist()
             if len(rows) != ep["transitions"]:
                 raise S.DatasetError(f"{dataset_dir}: episode {ep['episode_id']} has {len(rows)} rows, episodes.parquet says {ep['transitions']}")
             data, stats, h, tasks, nbytes = _episode_rows(ep, rows, i, frames, fps, task_index, depth)
@@ -385,10 +421,8 @@ def export_lerobot(
         (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4))
         (tmp / "README.md").write_text(dataset_card(dataset_dir, manifest, episodes, info, task_index, skipped, repo_id))
         _check_out(out)
-        if out.exists():
-            out.rmdir()
         out.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(tmp, out)
+        os.replace(tmp, out)  # rename(2) replaces an empty directory at `out` atomically
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -20,12 +20,12 @@ from tqdm import tqdm
 
 from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
 from datasets import schema as S
-from datasets.build import load_manifest, staged, write_manifest
+from datasets.build import clean_stale, load_manifest, lock_dataset, output_path, own_staging, staged, write_manifest
 
 
 def _observation_index(out: Path) -> dict[str, tuple[int, int, int]]:
     """episode_id -> (observations in it, width, height)."""
-    eps = pq.read_table(out / S.EPISODES_FILE, columns=["episode_id", "transitions", "width", "height"]).to_pylist()
+    eps = S.read_table(out / S.EPISODES_FILE, columns=["episode_id", "transitions", "width", "height"]).to_pylist()
     return {e["episode_id"]: (e["transitions"] + 1, e["width"], e["height"]) for e in eps}
 
 
@@ -51,20 +51,47 @@ def check_rows(out: Path, rows: list[dict]) -> pa.Table:
     return pa.Table.from_pylist(rows, schema=S.LABELS)
 
 
+def writing(out: Path):
+    """Hold dataset `out` for writing (refused naming another writer), with what stopped writers
+    left beside it cleaned up; a DAgger round's own staging directory is already held."""
+    import contextlib
+
+    out = Path(out)
+    if own_staging(out):
+        return contextlib.nullcontext(out)
+    out = output_path(out, flag="dataset")
+    if not (out / S.MANIFEST_FILE).is_file():
+        raise S.DatasetError(f"{out}: not a dataset (no {S.MANIFEST_FILE})")
+
+    @contextlib.contextmanager
+    def held():
+        with lock_dataset(out):
+            clean_stale(out)
+            yield out
+
+    return held()
+
+
 def add_labels(out: Path, rows: list[dict], name: str) -> Path:
     """Validate and add label rows as `labels/<name>-<content hash>.parquet`; returns that path."""
-    out = Path(out)
-    manifest = load_manifest(out)
-    if manifest is None:
-        raise S.DatasetError(f"{out}: not a dataset (no {S.MANIFEST_FILE})")
-    table = check_rows(out, rows)
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink)
-    data = sink.getvalue().to_pybytes()
-    fname = f"{name}-{hashlib.sha256(data).hexdigest()[:12]}.parquet"
-    with staged(out) as tmp:
-        (tmp / S.LABELS_DIR / fname).write_bytes(data)
-        write_manifest(tmp, manifest)
+    with writing(out) as out:
+        manifest = load_manifest(out)
+        if manifest is None:
+            raise S.DatasetError(f"{out}: not a dataset (no {S.MANIFEST_FILE})")
+        table = check_rows(out, rows)
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink)
+        data = sink.getvalue().to_pybytes()
+        fname = f"{name}-{hashlib.sha256(data).hexdigest()[:12]}.parquet"
+        from datasets.build import write_error
+
+        try:
+            with staged(out) as tmp:
+                if not (tmp / S.LABELS_DIR / fname).exists():  # the same labels again: the file is already there
+                    (tmp / S.LABELS_DIR / fname).write_bytes(data)
+                write_manifest(tmp, manifest)
+        except OSError as err:
+            raise S.DatasetError(write_error(err, out)) from err
     return out / S.LABELS_DIR / fname
 
 
@@ -72,7 +99,7 @@ def labelled(out: Path, source: str, labeler: str) -> set[tuple[str, int]]:
     """Observations that already carry labels of this source and labeller."""
     done = set()
     for f in sorted((Path(out) / S.LABELS_DIR).glob("*.parquet")):
-        for r in pq.read_table(f, columns=["episode_id", "obs_index", "source", "labeler"]).to_pylist():
+        for r in S.read_table(f, columns=["episode_id", "obs_index", "source", "labeler"]).to_pylist():
             if r["source"] == source and r["labeler"] == labeler:
                 done.add((r["episode_id"], r["obs_index"]))
     return done
@@ -82,10 +109,10 @@ def iter_observations(out: Path, episode_ids: Iterable[str] | None = None):
     """(episode row, obs_index, rgb PNG, depth bytes, vertices bytes, keypoint px, keypoint visible)."""
     out = Path(out)
     wanted = None if episode_ids is None else set(episode_ids)
-    for e in pq.read_table(out / S.EPISODES_FILE).to_pylist():
+    for e in S.read_table(out / S.EPISODES_FILE).to_pylist():
         if wanted is not None and e["episode_id"] not in wanted:
             continue
-        t = pq.read_table(out / S.TRANSITIONS_DIR / f"{e['episode_id']}.parquet").to_pylist()
+        t = S.read_table(out / S.TRANSITIONS_DIR / f"{e['episode_id']}.parquet").to_pylist()
         for row in t:
             yield e, row["step"], row["obs_rgb"], row["obs_depth"], row["obs_vertices"], row["obs_keypoints_px"], row["obs_keypoints_visible"]
         if t:
@@ -135,7 +162,14 @@ def label_with_actions(out: Path, kind: str = "fold", round_: int = 0, labeler: 
 
 def label_with_oracle(out: Path, round_: int = 0, labeler: str = "oracle", episode_ids=None) -> dict:
     """Label every observation not yet labelled by this labeller: ORACLE's pick point from the
-    privileged state, and the visible keypoints. (Fold pairs come from folding demonstrations.)"""
+    privileged state, and the visible keypoints. (Fold pairs come from folding demonstrations.)
+
+    Holds the dataset's lock from reading what is labelled to writing the new labels."""
+    with writing(out) as out:
+        return _label_with_oracle(out, round_, labeler, episode_ids)
+
+
+def _label_with_oracle(out: Path, round_: int, labeler: str, episode_ids) -> dict:
     from collect.camera import CameraInfo
     from collect.cell import Observation, SimState
     from collect.config import make_cell

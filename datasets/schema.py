@@ -14,12 +14,19 @@ from __future__ import annotations
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 SCHEMA_VERSION = 1
 TRANSITIONS_DIR = "transitions"
 LABELS_DIR = "labels"
 EPISODES_FILE = "episodes.parquet"
 MANIFEST_FILE = "manifest.json"
+MANIFEST_FILES = "files"  # manifest key: {path of every Parquet file, relative to the dataset: its sha256}
+MANIFEST_SHA256 = "manifest_sha256"  # manifest key: sha256 of the manifest's own text without this key
+
+# Value ranges `validate` checks (besides the schema, and every point on its image).
+COVERAGE_RANGE = (0.0, 1.2)  # coverage as a fraction of the flat shirt's pixels (a crumpled or tilted shirt stays well below 1.2)
+DEPTH_RANGE_MM = (50, 10_000)  # the depth sensor's range in millimetres (RealSense D415: up to 10 m); 0 means "no reading"
 
 _f64, _i32, _str, _bin, _bool = pa.float64(), pa.int32(), pa.string(), pa.binary(), pa.bool_()
 
@@ -121,3 +128,14 @@ def image_range(width: int, height: int) -> str:
 
 class DatasetError(ValueError):
     """A dataset or source that is not what it must be; the message names the file and the problem."""
+
+
+def read_table(path, **kwargs) -> pa.Table:
+    """`pq.read_table`, with a file that is missing or does not read as Parquet a DatasetError naming it."""
+    try:
+        return pq.read_table(path, **kwargs)
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: missing") from None
+    except (OSError, ValueError, pa.ArrowException) as err:
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise DatasetError(f"{path}: unreadable as Parquet ({reason}); check the dataset with `python -m datasets validate`") from None

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import collections
+import json
+import math
 from pathlib import Path
 
 import cv2
@@ -10,7 +12,12 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from datasets import schema as S
-from datasets.build import count_labels, load_manifest, sha256
+from datasets.build import count_labels, load_manifest, manifest_digest, manifest_text, parquet_files, sha256
+
+NO_HASHES_NOTE = (
+    "records no file hashes (written before foldcell recorded them), so the files' contents were not checked "
+    "against it; the next build or label into it records them"
+)
 
 
 def _require(out: Path) -> dict:
@@ -22,13 +29,13 @@ def _require(out: Path) -> dict:
 def info(out: Path) -> dict:
     out = Path(out)
     manifest = _require(out)
-    episodes = pq.read_table(out / S.EPISODES_FILE).to_pylist()
+    episodes = S.read_table(out / S.EPISODES_FILE, columns=["policy", "transitions"]).to_pylist()
     per_policy = collections.Counter()
     for e in episodes:
-        per_policy[e["policy"]] += e["transitions"]
+        per_policy[e["policy"]] += e["transitions"] or 0
     labels = collections.Counter()
     for f in sorted((out / S.LABELS_DIR).glob("*.parquet")):
-        t = pq.read_table(f, columns=["kind", "source", "round"]).to_pylist()
+        t = S.read_table(f, columns=["kind", "source", "round"]).to_pylist()
         labels.update(f"{r['kind']}/{r['source']}/round {r['round']}" for r in t)
     return {
         "dir": str(out),
@@ -55,24 +62,163 @@ def format_info(r: dict) -> str:
 
 def validate(out: Path, check_sources: bool = True) -> list[str]:
     """Every problem found, as 'file: what is wrong' lines; empty when the dataset is sound."""
+    return check(out, check_sources)[0]
+
+
+def content_problems(out: Path, manifest: dict) -> tuple[list[str], list[str], set[Path]]:
+    """The manifest's own hash and every Parquet file's sha256 against it: (problems, notes, the
+    files whose content differs)."""
+    path = out / S.MANIFEST_FILE
+    files = manifest.get(S.MANIFEST_FILES)
+    if files is None:
+        return [], [f"{path}: {NO_HASHES_NOTE}"], set()
+    problems, corrupted = [], set()
+    if not isinstance(files, dict):
+        return [f"{path}: '{S.MANIFEST_FILES}' is not a mapping of file to sha256"], [], set()
+    if manifest.get(S.MANIFEST_SHA256) != manifest_digest(manifest):
+        problems.append(f"{path}: its content differs from its own {S.MANIFEST_SHA256} (edited or corrupted)")
+    elif path.read_text() != manifest_text(manifest):
+        problems.append(f"{path}: not byte for byte as foldcell writes it (edited or corrupted)")
+    on_disk = {f.relative_to(out).as_posix(): f for f in parquet_files(out)}
+    for rel, digest in sorted(files.items()):
+        f = out / rel
+        if rel not in on_disk:
+            problems.append(f"{f}: listed in {S.MANIFEST_FILE} but missing")
+        elif sha256(f) != digest:
+            problems.append(f"{f}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified after it was written)")
+            corrupted.add(f)
+    for rel, f in on_disk.items():
+        if rel not in files:
+            problems.append(f"{f}: not listed in {S.MANIFEST_FILE} (added by something other than foldcell?)")
+    return problems, [], corrupted
+
+
+def _out_of_range(f: Path, what: str, values, ok, expected: str) -> list[str]:
+    """One line for a column whose values fail `ok`: how many, and the first (row, value)."""
+    bad = [(i, v) for i, v in enumerate(values) if v is not None and not ok(v)]
+    if not bad:
+        return []
+    i, v = bad[0]
+    return [f"{f}: {what}: {len(bad)} value(s) {expected}, first row {i}: {v!r}"]
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def _in(lo, hi):
+    return lambda v: _finite(v) and lo <= v <= hi
+
+
+FLOAT_COLUMNS = ("pick_u", "pick_v", "place_u", "place_v", "pick_x", "pick_y", "pick_z", "place_x", "place_y", "place_z", "sim_seconds")
+
+
+def range_problems(f: Path, t, w: int, h: int) -> list[str]:
+    """Values out of their range: coverage in COVERAGE_RANGE, pixel counts within the image,
+    finite floats, depth in the sensor's range (or 0, no reading), finite privileged state."""
+    problems = []
+    lo, hi = S.COVERAGE_RANGE
+    col = lambda name: t.column(name).to_pylist()  # noqa: E731
+    for name in ("coverage_before", "coverage_after"):
+        problems += _out_of_range(f, name, col(name), _in(lo, hi), f"outside [{lo}, {hi}]")
+    for name in ("coverage_before_px", "coverage_after_px", "true_coverage_before_px", "true_coverage_after_px"):
+        problems += _out_of_range(f, name, col(name), _in(0, w * h), f"outside [0, {w * h}] (the image's pixels)")
+    problems += _out_of_range(f, "grasped", col("grasped"), lambda v: v >= 0, "negative")
+    for name in FLOAT_COLUMNS:
+        problems += _out_of_range(f, name, col(name), _finite, "not finite")
+    problems += _out_of_range(f, "sim_seconds", col("sim_seconds"), lambda v: not _finite(v) or v >= 0, "negative")
+    for name in ("height", "width"):
+        problems += _out_of_range(f, name, col(name), lambda v, want={"height": h, "width": w}[name]: v == want, f"not the image's {w}x{h}")
+    dlo, dhi = S.DEPTH_RANGE_MM
+    for name in ("obs_depth", "next_depth"):
+        worst = []
+        for i, raw in enumerate(col(name)):
+            if raw is None or len(raw) != 2 * h * w:
+                continue  # reported with the image checks
+            d = np.frombuffer(raw, "<u2")
+            bad = (d != 0) & ((d < dlo) | (d > dhi))
+            if bad.any():
+                worst.append((i, int(d[bad][0]), int(bad.sum())))
+        if worst:
+            i, v, n = worst[0]
+            problems.append(f"{f}: {name}: {len(worst)} row(s) with depths outside the sensor's {dlo}..{dhi} mm (or 0, no reading), first row {i}: {n} pixel(s), e.g. {v} mm")
+    for name in ("obs_vertices", "next_vertices"):
+        def ok(raw):
+            return len(raw) % 24 == 0 and bool(np.isfinite(np.frombuffer(raw, "<f8")).all())
+        problems += _out_of_range(f, name, col(name), ok, "not finite float64 (n, 3) vertices")
+    for name in ("obs_keypoints_px", "next_keypoints_px"):
+        problems += _out_of_range(f, name, col(name), lambda v: len(v) == 10 and all(_finite(x) for x in v), "not 5 finite (u, v) pairs")
+    for name in ("obs_keypoints_visible", "next_keypoints_visible"):
+        problems += _out_of_range(f, name, col(name), lambda v: len(v) == 5 and None not in v, "not 5 flags")
+    return problems
+
+
+def episode_range_problems(f: Path, rows: list[dict]) -> list[str]:
+    problems = []
+    lo, hi = S.COVERAGE_RANGE
+    for name in ("coverage_start", "coverage_final", "coverage_max"):
+        problems += _out_of_range(f, name, [r[name] for r in rows], _in(lo, hi), f"outside [{lo}, {hi}]")
+    problems += _out_of_range(f, "transitions", [r["transitions"] for r in rows], lambda v: v >= 0, "negative")
+    for name, n in (("camera_K", 9), ("world_from_camera", 16)):
+        problems += _out_of_range(f, name, [r[name] for r in rows], lambda v, n=n: len(v) == n and all(_finite(x) for x in v), f"not {n} finite numbers")
+    for name in ("width", "height"):
+        problems += _out_of_range(f, name, [r[name] for r in rows], lambda v: 0 < v <= 1 << 16, "not a positive image size")
+    for name in ("cell", "perception"):
+        problems += _out_of_range(f, name, [r[name] for r in rows], _json_or_empty, "not JSON")
+    return problems
+
+
+def _json_or_empty(v: str) -> bool:
+    if not v:
+        return True
+    try:
+        json.loads(v)
+    except ValueError:
+        return False
+    return True
+
+
+def check(out: Path, check_sources: bool = True) -> tuple[list[str], list[str]]:
+    """(problems, notes): every problem as a 'file: what is wrong' line, and what could not be
+    checked (a dataset written before foldcell recorded its files' hashes)."""
     out = Path(out)
     problems: list[str] = []
     try:
         manifest = _require(out)
     except S.DatasetError as err:
-        return [str(err)]
+        return [str(err)], []
+    problems, notes, corrupted = content_problems(out, manifest)
+    if out / S.EPISODES_FILE in corrupted:
+        return problems, notes  # the index of the episodes is not to be trusted: nothing to check the rest against
     try:
         episodes = pq.read_table(out / S.EPISODES_FILE)
     except Exception as err:  # noqa: BLE001 - any read failure is a finding
-        return [f"{out / S.EPISODES_FILE}: unreadable ({err})"]
+        return problems + [f"{out / S.EPISODES_FILE}: unreadable ({_first_line(err)})"], notes
     if episodes.schema != S.EPISODES:
-        problems.append(f"{out / S.EPISODES_FILE}: schema differs from dataset schema v{S.SCHEMA_VERSION}")
-    ep_rows = {e["episode_id"]: e for e in episodes.to_pylist()}
-    if len(ep_rows) != episodes.num_rows:
+        return problems + [f"{out / S.EPISODES_FILE}: schema differs from dataset schema v{S.SCHEMA_VERSION}"], notes
+    try:
+        rows = episodes.to_pylist()
+    except Exception as err:  # noqa: BLE001 - values that do not decode (a corrupted string column)
+        return problems + [f"{out / S.EPISODES_FILE}: unreadable ({_first_line(err)})"], notes
+    problems += episode_range_problems(out / S.EPISODES_FILE, rows)
+    return problems + _check_tables(out, manifest, rows, check_sources, corrupted), notes
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+def _check_tables(out: Path, manifest: dict, episodes: list[dict], check_sources: bool, corrupted: set[Path]) -> list[str]:
+    """The tables against each other and their own contents; a file reported as corrupted (its
+    content hash) is not read again (its one line says what is wrong with it)."""
+    problems: list[str] = []
+    ep_rows = {e["episode_id"]: e for e in episodes}
+    if len(ep_rows) != len(episodes):
         problems.append(f"{out / S.EPISODES_FILE}: duplicate episode_id")
     for src in manifest["sources"]:
-        f = Path(src["path"])
-        if check_sources and f.exists() and sha256(f) != src["sha256"]:
+        f = Path(str(src.get("path")))
+        if check_sources and f.is_file() and sha256(f) != src.get("sha256"):
             problems.append(f"{f}: content hash differs from the manifest (the log changed after the build)")
     observations: dict[str, int] = {}
     total = 0
@@ -80,52 +226,75 @@ def validate(out: Path, check_sources: bool = True) -> list[str]:
     if {f.stem for f in files} != set(ep_rows):
         problems.append(f"{out / S.TRANSITIONS_DIR}: files {sorted({f.stem for f in files} ^ set(ep_rows))} do not match {S.EPISODES_FILE}")
     for f in files:
+        if f in corrupted:
+            n = (ep_rows.get(f.stem) or {}).get("transitions") or 0
+            observations[f.stem], total = n + 1, total + n
+            continue
         try:
-            t = pq.read_table(f)
-        except Exception as err:  # noqa: BLE001
-            problems.append(f"{f}: unreadable ({err})")
+            found, n = _check_transitions(f, ep_rows.get(f.stem))
+        except Exception as err:  # noqa: BLE001 - a file that does not read (or decode) is a finding
+            problems.append(f"{f}: unreadable ({_first_line(err)})")
             continue
-        if t.schema != S.TRANSITIONS:
-            problems.append(f"{f}: schema differs from dataset schema v{S.SCHEMA_VERSION}")
-            continue
-        keys = list(zip(t.column("episode_id").to_pylist(), t.column("step").to_pylist()))
-        if len(set(keys)) != len(keys):
-            problems.append(f"{f}: duplicate (episode_id, step) keys")
-        if any(k[0] != f.stem for k in keys):
-            problems.append(f"{f}: rows of another episode")
-        e = ep_rows.get(f.stem)
-        if e is not None and e["transitions"] != t.num_rows:
-            problems.append(f"{f}: {t.num_rows} rows, {S.EPISODES_FILE} says {e['transitions']}")
-        h, w = (t.column("height").to_pylist() or [0])[0], (t.column("width").to_pylist() or [0])[0]
-        for i, row in enumerate(t.select(["obs_rgb", "next_rgb", "obs_depth", "next_depth"]).to_pylist()):
-            for col in ("obs_rgb", "next_rgb"):
-                img = cv2.imdecode(np.frombuffer(row[col], np.uint8), cv2.IMREAD_COLOR)
-                if img is None or img.shape[:2] != (h, w):
-                    problems.append(f"{f}: row {i} {col} does not decode to a {w}x{h} image")
-            for col in ("obs_depth", "next_depth"):
-                if len(row[col]) != 2 * h * w:
-                    problems.append(f"{f}: row {i} {col} has {len(row[col])} bytes, expected {2 * h * w}")
-        observations[f.stem] = t.num_rows + 1  # o_0 .. o_T
-        for a, b in (("pick_u", "pick_v"), ("place_u", "place_v")):
-            for i, (u, v) in enumerate(zip(t.column(a).to_pylist(), t.column(b).to_pylist())):
-                if (u is not None or v is not None) and not S.point_in_image(u, v, w, h):
-                    problems.append(f"{f}: row {i} {a},{b}=({u}, {v}) outside the {w}x{h} image ({S.image_range(w, h)})")
-        total += t.num_rows
+        problems += found
+        if n is not None:
+            observations[f.stem] = n + 1  # o_0 .. o_T
+            total += n
     if total != manifest["counts"]["transitions"]:
         problems.append(f"{out / S.MANIFEST_FILE}: counts {manifest['counts']['transitions']} transitions, the tables hold {total}")
     for f in sorted((out / S.LABELS_DIR).glob("*.parquet")):
-        problems += validate_labels(f, observations, ep_rows)
-    if count_labels(out) != manifest["counts"]["labels"]:
-        problems.append(f"{out / S.MANIFEST_FILE}: counts {manifest['counts']['labels']} labels, the tables hold {count_labels(out)}")
+        if f not in corrupted:
+            problems += validate_labels(f, observations, ep_rows)
+    try:
+        labels = None if any(f.parent.name == S.LABELS_DIR for f in corrupted) else count_labels(out)
+    except S.DatasetError:
+        labels = None  # an unreadable label file, reported above
+    if labels is not None and labels != manifest["counts"]["labels"]:
+        problems.append(f"{out / S.MANIFEST_FILE}: counts {manifest['counts']['labels']} labels, the tables hold {labels}")
     return problems
 
 
+def _check_transitions(f: Path, e: dict | None) -> tuple[list[str], int | None]:
+    """The problems of one transitions file (and its row count, None where its schema is wrong)."""
+    problems: list[str] = []
+    t = pq.read_table(f)
+    if t.schema != S.TRANSITIONS:
+        return [f"{f}: schema differs from dataset schema v{S.SCHEMA_VERSION}"], None
+    keys = list(zip(t.column("episode_id").to_pylist(), t.column("step").to_pylist()))
+    if len(set(keys)) != len(keys):
+        problems.append(f"{f}: duplicate (episode_id, step) keys")
+    if any(k[0] != f.stem for k in keys):
+        problems.append(f"{f}: rows of another episode")
+    if e is not None and e["transitions"] != t.num_rows:
+        problems.append(f"{f}: {t.num_rows} rows, {S.EPISODES_FILE} says {e['transitions']}")
+    h, w = (t.column("height").to_pylist() or [0])[0], (t.column("width").to_pylist() or [0])[0]
+    if e is not None and t.num_rows and (e["width"], e["height"]) != (w, h):
+        problems.append(f"{f}: images {w}x{h}, {S.EPISODES_FILE} says {e['width']}x{e['height']}")
+    problems += range_problems(f, t, w, h)
+    for i, row in enumerate(t.select(["obs_rgb", "next_rgb", "obs_depth", "next_depth"]).to_pylist()):
+        for col in ("obs_rgb", "next_rgb"):
+            img = cv2.imdecode(np.frombuffer(row[col], np.uint8), cv2.IMREAD_COLOR)
+            if img is None or img.shape[:2] != (h, w):
+                problems.append(f"{f}: row {i} {col} does not decode to a {w}x{h} image")
+        for col in ("obs_depth", "next_depth"):
+            if len(row[col]) != 2 * h * w:
+                problems.append(f"{f}: row {i} {col} has {len(row[col])} bytes, expected {2 * h * w}")
+    for a, b in (("pick_u", "pick_v"), ("place_u", "place_v")):
+        for i, (u, v) in enumerate(zip(t.column(a).to_pylist(), t.column(b).to_pylist())):
+            if (u is not None or v is not None) and not S.point_in_image(u, v, w, h):
+                problems.append(f"{f}: row {i} {a},{b}=({u}, {v}) outside the {w}x{h} image ({S.image_range(w, h)})")
+    return problems, t.num_rows
+
+
 def validate_labels(f: Path, observations: dict[str, int], episodes: dict[str, dict]) -> list[str]:
-    problems = []
     try:
-        t = pq.read_table(f)
-    except Exception as err:  # noqa: BLE001
-        return [f"{f}: unreadable ({err})"]
+        return _validate_labels(f, observations, episodes)
+    except Exception as err:  # noqa: BLE001 - a file that does not read (or decode) is a finding
+        return [f"{f}: unreadable ({_first_line(err)})"]
+
+
+def _validate_labels(f: Path, observations: dict[str, int], episodes: dict[str, dict]) -> list[str]:
+    problems = []
+    t = pq.read_table(f)
     if t.schema != S.LABELS:
         return [f"{f}: schema differs from the label schema v{S.SCHEMA_VERSION}"]
     seen = set()

@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from datasets import schema as S
-from datasets.build import build
+from datasets.build import build, write_manifest
 from datasets.validate import info, validate
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -121,6 +121,8 @@ def test_validate_checks_v_as_well_as_u_of_every_point(run_dir, tmp_path):
     t = t.set_column(t.schema.get_field_index("pick_v"), "pick_v", pa.array(pick_v, pa.float64()))
     f.unlink()
     pq.write_table(t, f)
+    # As a writer would: the changed file's content hash recorded (validate reports any other change).
+    write_manifest(ds, json.loads((ds / S.MANIFEST_FILE).read_text()), changed=[f"{S.TRANSITIONS_DIR}/{f.name}"])
     problems = validate(ds)
     assert any("bad.parquet: row 0 label point (10.0, 400.0) lies outside the 640x360 image" in p for p in problems)
     assert any("bad.parquet: row 1 label point (20.0, 359.5) lies outside" in p for p in problems)

@@ -11,7 +11,7 @@ import pytest
 
 from collect.primitives import PRIMITIVES
 from datasets import schema as S
-from datasets.build import build
+from datasets.build import build, write_manifest
 from datasets.export_lerobot import export_lerobot
 
 REQUIRED = {"timestamp": pa.float32(), "frame_index": pa.int64(), "episode_index": pa.int64(), "index": pa.int64(), "task_index": pa.int64()}
@@ -213,6 +213,8 @@ def test_split_files_primitives_and_tasks(ds, tmp_path):
     rows[1]["primitive"] = "fold"
     rows[2].update(primitive="drop", place_u=None, place_v=None)
     pq.write_table(pa.Table.from_pylist(rows, schema=S.TRANSITIONS), f)
+    # As a writer would: the changed file's content hash recorded (an export refuses a changed file).
+    write_manifest(src, json.loads((src / S.MANIFEST_FILE).read_text()), changed=[f"{S.TRANSITIONS_DIR}/{f.name}"])
     out = tmp_path / "lr"
     r = export_lerobot(src, out, data_files_size_in_mb=0.01)
     assert r["data_files"] == 3 and r["tasks"] == 2
