@@ -14,3 +14,7 @@ except PackageNotFoundError:  # running from a source tree that was not installe
 ENV_ID = "foldcell/FoldCell-v0"
 if ENV_ID not in gymnasium.registry:
     gymnasium.register(id=ENV_ID, entry_point="collect.env:FoldCellEnv", max_episode_steps=100)
+# The env truncates at its own `max_actions` (default 100), so no TimeLimit is registered for it.
+PICK_PLACE_ENV_ID = "foldcell/FoldCellPickPlace-v0"
+if PICK_PLACE_ENV_ID not in gymnasium.registry:
+    gymnasium.register(id=PICK_PLACE_ENV_ID, entry_point="collect.env:FoldCellPickPlaceEnv")
