@@ -60,6 +60,7 @@ class FoldOraclePolicy(Policy):
 
     name = "fold_oracle"
     Params = FoldOracleParams
+    task = "fold"
     needs_privileged = True
     start = "flat_pose"
 
@@ -174,6 +175,7 @@ class ASMPolicy(Policy):
 
     name = "asm"
     Params = ASMParams
+    task = "fold"
     start = "flat_pose"
 
     def __init__(self, params=None, *, demo: FoldDemonstration, **kwargs):

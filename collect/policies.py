@@ -44,6 +44,7 @@ class Policy(abc.ABC):
     Params: type = NoParams
     needs_privileged = False
     start = "crumpled"  # the episode's start state (collect.cell.START_STATES); "flat" for folding
+    task = "flatten"  # what the policy does: flatten or fold (the evaluation it belongs to)
 
     def __init__(self, params=None, *, workspace=None, primitives: PrimitiveConfig | dict | None = None):
         self.params = params if isinstance(params, self.Params) else parse(self.Params, params, "policy")

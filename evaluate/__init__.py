@@ -1,6 +1,6 @@
 """foldcell evaluate stage: the paper's experiments on the cell.
 
-`python -m evaluate flatten --policies rand,aep,oracle --trials 10` (evaluate/flatten.py) runs
+`python -m evaluate flatten --policies rand,aep,oracle --trials 10` (evaluate/run.py) runs
 trial i of every policy from the same seeded crumple, as collection-stage episode logs under
 DIR/logs/<policy>/, and writes results.csv/.parquet, table.md (the paper's Table 1 beside ours)
 and coverage.png; `python -m evaluate report DIR` rebuilds them from the logs (docs/evaluate.md).

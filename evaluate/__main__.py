@@ -1,4 +1,4 @@
-"""`python -m evaluate flatten|report ...`: the evaluation stage (docs/evaluate.md)."""
+"""`python -m evaluate flatten|fold|report ...`: the evaluation stage (docs/evaluate.md)."""
 
 from __future__ import annotations
 
@@ -15,6 +15,14 @@ EPILOG = """examples:
 
 Overrides are Hydra key=value pairs as for python -m collect (cell.*, primitives.*); policy.<key>=value applies
 to each listed policy that has <key>; ckpt.<policy>=PATH gives a learned policy its checkpoint."""
+
+
+FOLD_EPILOG = """examples:
+  python -m evaluate fold --policies fold_oracle,asm --trials 5
+  python -m evaluate fold --policies asm,lp0lp1,a_asm --trials 5 ckpt.lp0lp1=runs/train/fold/.../best.ckpt ckpt.a_asm=runs/train/lp0ap1/.../best.ckpt
+
+Folding trials start from the flat shirt at a seeded random rigid pose (A-ASM from the crumple) and end with the
+policy's last fold; the GOAL is the cell's fold demonstration (DIR/goal.npz)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -46,7 +54,25 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple of default_rng([seed, i])")
     f.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (default: cores)")
     f.add_argument("--out", type=Path, default=None, help="evaluation directory (default: runs/evaluate/flatten-<policies>-<hash of the settings>)")
-    r = sub.add_parser("report", help="rebuild DIR's results.csv/.parquet, table.md and coverage.png from its logs")
+    fo = sub.add_parser(
+        "fold",
+        help="run (or resume) a folding evaluation (Table 2) of some policies into DIR",
+        epilog=FOLD_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    fo.add_argument("--policies", required=True, help="comma-separated folding policies, e.g. fold_oracle,asm,lp0lp1,a_asm")
+    fo.add_argument("--trials", type=int, default=5, help="trials per policy (the paper: 5)")
+    fo.add_argument("--max-actions", type=int, default=100, help="actions per trial at most (folding policies stop after their folds)")
+    fo.add_argument("--seed", type=int, default=0, help="trial i starts from the pose (or crumple) of default_rng([seed, i])")
+    fo.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (default: cores)")
+    fo.add_argument("--demo", type=Path, default=None, help="a recorded fold demonstration (.npz) as the GOAL (default: the sim cell records one)")
+    fo.add_argument("--out", type=Path, default=None, help="evaluation directory (default: runs/evaluate/fold-<policies>-<hash of the settings>)")
+    d = sub.add_parser("drop-fit", help="fit DROP's drop threshold by Q-iteration from logged pick-and-places and drops")
+    d.add_argument("logs", nargs="+", type=Path, help="episode logs or directories of them (e.g. an evaluation's logs/lp0ap1 and logs/com_drop)")
+    d.add_argument("--pnp-policy", default="lp0ap1", help="whose pick-and-places model the pick-and-place action (default: lp0ap1)")
+    d.add_argument("--goal", type=float, default=0.96, help="the coverage threshold C (default: 0.96)")
+    d.add_argument("--out", type=Path, default=Path("runs/evaluate/drop-fit"), help="where drop_fit.json and drop_fit.png go")
+    r = sub.add_parser("report", help="rebuild DIR's results.csv/.parquet, table.md and plots from its logs")
     r.add_argument("dir", type=Path)
     return parser
 
@@ -59,6 +85,20 @@ def main(argv: list[str] | None = None) -> int:
     from evaluate.settings import EvaluationError
 
     try:
+        if args.command == "drop-fit":
+            if extra:
+                parser.error(f"drop-fit: unexpected {' '.join(extra)}")
+            from evaluate.drop import write_fit
+
+            try:
+                r = write_fit(args.out, args.logs, args.pnp_policy, args.goal)
+            except ValueError as err:
+                print(f"error: {err}", file=sys.stderr)
+                return 1
+            print(f"DROP: drop below {r['threshold']:.1%}, {r['pnp_policy']} above ({r['pnp_transitions']} pick-and-places, "
+                  f"{r['drops']} drops from {len(r['logs'])} logs; the paper: 45 %) -> {args.out / 'drop_fit.json'}, drop_fit.png")
+            print(f"run it: python -m evaluate flatten --policies drop {r['override']} ckpt.drop=PATH")
+            return 0
         if args.command == "report":
             if extra:
                 parser.error(f"report: unexpected {' '.join(extra)}; expected only the evaluation directory")
@@ -71,17 +111,18 @@ def main(argv: list[str] | None = None) -> int:
 
         bad = [e for e in extra if e.startswith("-") or "=" not in e]
         if bad:
-            parser.error(f"flatten: unrecognized {bad[0]!r}; expected options (--help) or Hydra key=value overrides")
-        from evaluate.flatten import flatten
+            parser.error(f"{args.command}: unrecognized {bad[0]!r}; expected options (--help) or Hydra key=value overrides")
+        from evaluate.run import run_evaluation
         from evaluate.settings import parse_settings
 
-        settings = parse_settings(args.policies, args.trials, args.max_actions, args.seed, args.threshold_px, extra)
-        figures = flatten(settings, args.out, args.workers, ["python", "-m", "evaluate", *argv])
+        threshold = getattr(args, "threshold_px", None)
+        settings = parse_settings(args.policies, args.trials, args.max_actions, args.seed, threshold, extra, task=args.command)
+        figures = run_evaluation(settings, args.out, args.workers, ["python", "-m", "evaluate", *argv], getattr(args, "demo", None))
         print(figures["table"], end="")
         out = figures["out"]
         print(
             f"{out}: {figures['rows']} trials ({figures['new']} run now, in {figures['seconds']:.1f} s) -> "
-            f"results.csv, results.parquet, table.md; coverage.png: {figures['plot']}"
+            f"results.csv, results.parquet, table.md; plots: {figures['plot']}"
         )
         return 0
     except EvaluationError as err:

@@ -12,6 +12,7 @@ policy that drops below T = 45 % and runs LP0AP1 above.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -76,3 +77,109 @@ def fit(pnp: list[tuple[float, float]], drop_after: list[float], goal_coverage: 
     # The appendix's form: drop below T, pick-and-place above; T is where the last drop bin ends.
     threshold = float((drops.max() + 1) / bins) if len(drops) else 0.0
     return DropFit(threshold, policy, v, p)
+
+
+# ---- `python -m evaluate drop-fit LOGS...` ---------------------------------------------------
+
+FIT_FILE = "drop_fit.json"
+PLOT_FILE = "drop_fit.png"
+
+
+def transitions_from_logs(sources: list[Path], pnp_policy: str = "lp0ap1") -> tuple[list[tuple[float, float]], list[float], list[str]]:
+    """(before, after) coverage of every flattening pick-and-place that `pnp_policy` chose and the
+    coverage after every drop, from complete episode logs (files, or directories searched for
+    `*.mcap`), and the logs read."""
+    from collect.log import LogError, read_episode
+
+    files: list[Path] = []
+    for s in sources:
+        s = Path(s)
+        if s.is_dir():
+            files += sorted(p for p in s.rglob("*.mcap") if "crashed" not in p.parts)
+        elif s.is_file():
+            files.append(s)
+        else:
+            raise ValueError(f"{s}: no such log file or directory")
+    pnp, drops = [], []
+    for f in files:
+        try:
+            ep = read_episode(f, salvage=False)
+        except (LogError, OSError, ValueError) as err:
+            raise ValueError(f"{f}: not a readable complete episode log ({err})") from None
+        for st in ep.steps:
+            a, r = st.action, st.record
+            if a.get("primitive") == "drop":
+                drops.append(float(r["coverage_after"]))
+            elif a.get("primitive") == "flatten" and a.get("policy") == pnp_policy:
+                pnp.append((float(r["coverage_before"]), float(r["coverage_after"])))
+    return pnp, drops, [str(f) for f in files]
+
+
+def write_fit(out: Path, sources: list[Path], pnp_policy: str = "lp0ap1", goal_coverage: float = 0.96, bins: int = BINS) -> dict:
+    """Fit DROP from the logs under `sources` into `out`: drop_fit.json (the threshold, the policy
+    and expected actions per bin, the counts and the logs used) and drop_fit.png (expected actions
+    to C of each action by coverage, and the two measured distributions)."""
+    import json
+    import os
+
+    pnp, drops, files = transitions_from_logs(sources, pnp_policy)
+    f = fit(pnp, drops, goal_coverage, bins)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    q, _ = q_iteration(f.p, np.arange(bins) >= to_bin(goal_coverage, bins))
+    result = {
+        **f.to_dict(),
+        "override": f"policy.drop_below={f.threshold:g}",
+        "pnp_policy": pnp_policy,
+        "pnp_transitions": len(pnp),
+        "drops": len(drops),
+        "goal_coverage": goal_coverage,
+        "expected_actions_pnp": (-q[0]).tolist(),
+        "expected_actions_drop": (-q[1]).tolist(),
+        "logs": files,
+    }
+    tmp = out / (FIT_FILE + ".tmp")
+    tmp.write_text(json.dumps(result, indent=1))
+    os.replace(tmp, out / FIT_FILE)
+    _plot(out / PLOT_FILE, q, pnp, drops, f.threshold, goal_coverage, bins)
+    return result
+
+
+def _plot(path: Path, q: np.ndarray, pnp, drops, threshold: float, goal: float, bins: int) -> None:
+    """Three panels drawn with OpenCV: expected actions to C by coverage for each action (the
+    policy takes the lower), the coverage change of a pick-and-place, the coverage after a drop."""
+    import cv2
+
+    W, H, pad = 1200, 360, 50
+    img = np.full((H, W, 3), 255, np.uint8)
+    font, black = cv2.FONT_HERSHEY_SIMPLEX, (0, 0, 0)
+    panels = [(pad, "expected actions to C vs coverage"), (pad + 400, "pick-and-place: coverage change"), (pad + 800, "coverage after a drop")]
+    pw, ph, top = 320, 250, 50
+
+    def frame(x0, title):
+        cv2.rectangle(img, (x0, top), (x0 + pw, top + ph), black, 1)
+        cv2.putText(img, title, (x0, top - 15), font, 0.5, black, 1, cv2.LINE_AA)
+
+    for x0, title in panels:
+        frame(x0, title)
+    cov = (np.arange(bins) + 0.5) / bins
+    vmax = float(np.nanmax(np.where(np.isfinite(-q), -q, np.nan))) or 1.0
+    for a, colour in ((0, (180, 119, 31)), (1, (14, 127, 255))):
+        pts = np.stack([pad + cov * pw, top + ph - (-q[a]) / vmax * ph], 1).astype(np.int32)
+        cv2.polylines(img, [pts], False, colour, 2, cv2.LINE_AA)
+    for x, label, colour in ((threshold, f"T={threshold:.0%}", (0, 0, 200)), (goal, "C", black)):
+        xx = int(pad + x * pw)
+        cv2.line(img, (xx, top), (xx, top + ph), colour, 1)
+        cv2.putText(img, label, (xx + 3, top + 15), font, 0.45, colour, 1, cv2.LINE_AA)
+    cv2.putText(img, "blue: pick-and-place, orange: drop", (pad, top + ph + 25), font, 0.45, black, 1, cv2.LINE_AA)
+    cv2.putText(img, f"{vmax:.0f}", (pad - 40, top + 10), font, 0.45, black, 1, cv2.LINE_AA)
+    cv2.putText(img, "0", (pad - 20, top + ph), font, 0.45, black, 1, cv2.LINE_AA)
+    for x0, values, lo, hi in ((pad + 400, [b - a for a, b in pnp], -0.5, 0.5), (pad + 800, list(drops), 0.0, 1.2)):
+        h, _ = np.histogram(values, bins=40, range=(lo, hi))
+        h = h / max(1, h.max())
+        for k, v in enumerate(h):
+            x = x0 + int(k * pw / 40)
+            cv2.rectangle(img, (x, top + ph - int(v * ph)), (x + int(pw / 40) - 1, top + ph), (120, 120, 120), -1)
+        cv2.putText(img, f"{lo:g}", (x0, top + ph + 18), font, 0.4, black, 1, cv2.LINE_AA)
+        cv2.putText(img, f"{hi:g}", (x0 + pw - 25, top + ph + 18), font, 0.4, black, 1, cv2.LINE_AA)
+    cv2.imwrite(str(path), img)

@@ -1,7 +1,6 @@
 """The paper's own flattening numbers, printed beside ours in `table.md`.
 
-Hoque et al., "Learning to Fold Real Garments with One Arm" (/work/shared/paper/cloudfolding.tex),
-measured on the real Google Reach cell: 10 trials per algorithm from a crumpled shirt, at most 100
+Hoque et al., "Learning to Fold Real Garments with One Arm", measured on the real Google Reach cell: 10 trials per algorithm from a crumpled shirt, at most 100
 actions, stopping at the coverage threshold C (45,000 of the flat shirt's 47,000 mask pixels, 96 %).
 Values are copied from the LaTeX source as printed (mean, standard deviation).
 """
@@ -66,6 +65,27 @@ PAPER_ROW = {
 NOTES = {
     "oracle": "stands in for HUMAN (teleoperation): a sim-only supervisor on the privileged cloth state",
 }
+
+
+@dataclass(frozen=True)
+class FoldRow:
+    iou: tuple[float, float] | None  # "IoU": of the final mask and the goal after the best rigid transform
+    wrinkle: tuple[float, float] | None  # "Wrinkle": Canny edge pixels / interior pixels
+    actions: tuple[float, float] | None
+    time_per_action: tuple[float, float] | None  # "Time/Act (s)" on the real robot
+
+
+# Table 2 (tab:fold), "Folding results ... averages and standard deviations are computed over 5 trials".
+FOLD_TRIALS = 5
+TABLE2: dict[str, FoldRow] = {
+    "GOAL": FoldRow((0.98, 0.0), (0.093, 0.0), None, None),
+    "HUMAN": FoldRow((0.74, 0.06), (0.088, 0.023), (4.4, 0.5), (63.8, 14.9)),
+    "ASM": FoldRow((0.69, 0.08), (0.087, 0.038), (4.0, 0.0), (35.1, 1.9)),
+    "LP0LP1": FoldRow((0.68, 0.08), (0.112, 0.032), (4.0, 0.0), (35.7, 1.3)),
+    "A-ASM": FoldRow((0.62, 0.12), (0.112, 0.038), (4.0, 0.0), (35.5, 1.7)),
+}
+FOLD_ROW = {"fold_oracle": "HUMAN", "asm": "ASM", "lp0lp1": "LP0LP1", "a_asm": "A-ASM"}
+FOLD_NOTES = {"fold_oracle": "stands in for HUMAN (teleoperation): the sim's fold demonstrator on the privileged cloth state"}
 
 
 def row_for(policy: str) -> tuple[str | None, PaperRow | None]:

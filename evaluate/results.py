@@ -22,7 +22,7 @@ from collect.log import LogError, decode_png, episode_summary
 from collect.perception import GarmentPerception
 from evaluate import paper
 from evaluate.protocol import StopRule
-from evaluate.settings import EvaluationError, UsageError
+from evaluate.settings import TASKS, EvaluationError, UsageError
 from evaluate.trials import read_timings
 
 RUN_FILE = "run.json"
@@ -61,8 +61,8 @@ def load_run(out: Path) -> dict:
         run = json.loads(path.read_text())
     except ValueError as err:
         raise UsageError(f"{path}: unreadable ({err})") from None
-    if run.get("evaluation") != "flatten" or "protocol" not in run:
-        raise UsageError(f"{path}: not the run.json of a flattening evaluation")
+    if run.get("evaluation") not in TASKS or "protocol" not in run:
+        raise UsageError(f"{path}: not the run.json of an evaluation (flatten or fold)")
     return run
 
 
@@ -156,21 +156,21 @@ def _cell(v) -> str:
     return str(v)
 
 
-def write_csv(path: Path, rows: list[dict]) -> None:
+def write_csv(path: Path, rows: list[dict], columns=COLUMNS) -> None:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow([c for c, _, _ in COLUMNS])
+    w.writerow([c for c, _, _ in columns])
     for r in rows:
-        w.writerow([_cell(r[c]) for c, _, _ in COLUMNS])
+        w.writerow([_cell(r[c]) for c, _, _ in columns])
     _replace(path, buf.getvalue().encode())
 
 
-def write_parquet(path: Path, rows: list[dict]) -> None:
+def write_parquet(path: Path, rows: list[dict], columns=COLUMNS) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     types = {"string": pa.string(), "int64": pa.int64(), "float64": pa.float64(), "bool": pa.bool_()}
-    schema = pa.schema([(c, types[t]) for c, t, _ in COLUMNS])
+    schema = pa.schema([(c, types[t]) for c, t, _ in columns])
     table = pa.Table.from_pylist(rows, schema=schema)
     tmp = path.with_name(path.name + ".tmp")
     pq.write_table(table, tmp)
@@ -270,11 +270,16 @@ def format_table(run: dict, rows: list[dict]) -> str:
 
 
 def write_outputs(out: Path) -> dict:
-    """results.csv, results.parquet, table.md and coverage.png of DIR, from its logs."""
+    """results.csv, results.parquet, table.md and coverage.png of DIR (a folding evaluation's:
+    evaluate.fold's outputs), from its logs."""
     from evaluate.plot import plot_coverage
 
     out = Path(out)
     run = load_run(out)
+    if run["evaluation"] == "fold":
+        from evaluate.fold import write_fold_outputs
+
+        return write_fold_outputs(out)
     rows, curves = collect_rows(out, run)
     write_csv(out / RESULTS_CSV, rows)
     write_parquet(out / RESULTS_PARQUET, rows)

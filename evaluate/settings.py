@@ -17,7 +17,8 @@ from pathlib import Path
 from collect.collector import RunSpec
 from evaluate.protocol import StopRule
 
-EVALUATION = "flatten"
+TASKS = ("flatten", "fold")  # the evaluations: the paper's Table 1 (and 3) and Table 2
+FOLD_START = "flat_pose"  # folding trials start flat at a seeded random rigid pose (A-ASM: crumpled)
 LOGS_DIR = "logs"
 
 
@@ -38,9 +39,10 @@ class Algorithm:
     name: str  # the policy's name (conf/policy/<name>.yaml), also the log directory's
     policy: dict  # its composed Hydra config, resolved (checkpoint included)
     overrides: tuple[str, ...]  # the Hydra overrides it was composed with
+    start: str = "crumpled"  # its trials' start state (collect.cell.START_STATES)
 
     def to_dict(self) -> dict:
-        return {"policy": self.policy, "overrides": list(self.overrides), "logs": f"{LOGS_DIR}/{self.name}"}
+        return {"policy": self.policy, "overrides": list(self.overrides), "logs": f"{LOGS_DIR}/{self.name}", "start": self.start}
 
 
 @dataclass
@@ -54,10 +56,12 @@ class Settings:
     primitives: dict
     overrides: list[str] = field(default_factory=list)  # as given, ckpt.* excluded
     ckpts: dict[str, str] = field(default_factory=dict)
+    task: str = "flatten"  # TASKS
 
     def protocol(self) -> dict:
         """What every algorithm of the evaluation shares; a directory holds one protocol."""
         return {
+            "task": self.task,
             "trials": self.trials,
             "seed": self.seed,
             "max_actions": self.max_actions,
@@ -67,7 +71,7 @@ class Settings:
         }
 
     def identity(self) -> dict:
-        return {"evaluation": EVALUATION, "protocol": self.protocol(), "algorithms": {a.name: a.to_dict() for a in self.algorithms}}
+        return {"evaluation": self.task, "protocol": self.protocol(), "algorithms": {a.name: a.to_dict() for a in self.algorithms}}
 
     def run_spec(self, alg: Algorithm) -> RunSpec:
         """The collection-stage run of one algorithm's trials: episode i is trial i (seeded from
@@ -84,9 +88,9 @@ class Settings:
         )
 
     def default_out(self) -> Path:
-        """runs/evaluate/flatten-<policies>-<hash of the settings>: the same command resumes."""
+        """runs/evaluate/<task>-<policies>-<hash of the settings>: the same command resumes."""
         digest = hashlib.sha256(json.dumps(self.identity(), sort_keys=True).encode()).hexdigest()[:8]
-        return Path("runs") / "evaluate" / f"{EVALUATION}-{'+'.join(a.name for a in self.algorithms)}-{digest}"
+        return Path("runs") / "evaluate" / f"{self.task}-{'+'.join(a.name for a in self.algorithms)}-{digest}"
 
 
 def _hydra_message(err: BaseException) -> str:
@@ -106,6 +110,7 @@ def parse_settings(
     seed: int,
     threshold_px: int | None,
     overrides: list[str],
+    task: str = "flatten",
 ) -> Settings:
     """Settings from the command line's values; raises UsageError naming the bad one."""
     from omegaconf import OmegaConf
@@ -129,8 +134,10 @@ def parse_settings(
     if dupes:
         raise UsageError(f"--policies: {', '.join(dupes)} listed twice; list each policy once")
     for n in names:
-        if getattr(policy_class(policy_target(n)), "start", "crumpled") != "crumpled":
-            raise UsageError(f"--policies: {n!r} is a folding policy (its episodes start flat); flatten evaluates flattening policies")
+        kind = getattr(policy_class(policy_target(n)), "task", "flatten")
+        if kind != task:
+            what = {"fold": "a folding policy (evaluate fold)", "flatten": "a flattening policy (evaluate flatten)"}[kind]
+            raise UsageError(f"--policies: {n!r} is {what}; {task} evaluates {task}ing policies")
 
     ckpts: dict[str, str] = {}
     rest: list[str] = []
@@ -181,12 +188,19 @@ def parse_settings(
             cell, primitives = this_cell, this_prim
         elif (this_cell, this_prim) != (cell, primitives):  # only policy.* differ between algorithms
             raise UsageError(f"policy {n!r}: its config sets cell or primitives values the others do not; evaluate it on its own")
-        algorithms.append(Algorithm(n, policy_cfg, tuple(common + mine)))
+        own_start = getattr(policy_class(policy_target(n)), "start", "crumpled")
+        start = FOLD_START if task == "fold" and own_start != "crumpled" else "crumpled"
+        algorithms.append(Algorithm(n, policy_cfg, tuple(common + mine), start))
     unused = [o for o in scoped if o not in used]
     if unused:
         raise UsageError(f"{unused[0]}: none of the policies {', '.join(names)} has the parameter {_override_key(unused[0])[len('policy.'):]!r}")
-    rule = StopRule("px", float(threshold_px)) if threshold_px is not None else StopRule()
-    return Settings(algorithms, trials, seed, max_actions, rule, cell, primitives, [o for o in overrides if not o.startswith("ckpt.")], ckpts)
+    if task == "fold":
+        if threshold_px is not None:
+            raise UsageError("--threshold-px: folding trials end with the policy's last fold, not at a coverage threshold")
+        rule = StopRule("policy", 1.0)
+    else:
+        rule = StopRule("px", float(threshold_px)) if threshold_px is not None else StopRule()
+    return Settings(algorithms, trials, seed, max_actions, rule, cell, primitives, [o for o in overrides if not o.startswith("ckpt.")], ckpts, task)
 
 
 def differences(a, b, prefix: str = "") -> list[str]:

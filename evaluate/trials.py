@@ -29,7 +29,7 @@ from typing import Any
 from tqdm import tqdm
 
 from collect.collector import EPISODES_DIR, CollectError, Run, RunSpec, build_cell_and_policy, collect_episode, episode_name
-from evaluate.protocol import StopAtThreshold, StopRule
+from evaluate.protocol import StopRule, TrialPolicy
 from evaluate.settings import EvaluationError
 
 TIMINGS_FILE = "trials.jsonl"
@@ -42,6 +42,7 @@ class Job:
     name: str
     spec: RunSpec
     run_dir: Path
+    start: str = "crumpled"  # the trials' start state
 
     def trial_path(self, i: int) -> Path:
         return self.run_dir / EPISODES_DIR / episode_name(i)
@@ -85,16 +86,16 @@ def _init_worker(parent_pid: int) -> None:
     _worker["parent"] = parent_pid
 
 
-def _run_trial(spec_dict: dict, rule: dict, index: int, max_actions: int, path: str) -> dict:
+def _run_trial(spec_dict: dict, rule: dict, start: str, index: int, max_actions: int, path: str) -> dict:
     """Trial `index` in a worker; the worker keeps the last algorithm's cell and policy."""
-    key = json.dumps([spec_dict, rule], sort_keys=True)
+    key = json.dumps([spec_dict, rule, start], sort_keys=True)
     if _worker.get("key") != key:
         old = _worker.pop("cell", None)
         _worker.pop("key", None)
         if old is not None:
             old.close()
         cell, policy = build_cell_and_policy(spec_dict)
-        _worker.update(key=key, cell=cell, policy=StopAtThreshold(policy, StopRule.from_dict(rule)))
+        _worker.update(key=key, cell=cell, policy=TrialPolicy(policy, StopRule.from_dict(rule), start))
     return collect_episode(_worker["cell"], _worker["policy"], spec_dict, index, max_actions, Path(path), progress=None, parent_pid=_worker["parent"])
 
 
@@ -145,7 +146,7 @@ def _schedule(pending, runs, bars, rule: StopRule, workers: int) -> None:
         while queue or running:
             while queue and len(running) < workers:
                 job, i = queue.pop(0)
-                fut = pool.submit(_run_trial, job.spec.to_dict(), rule_dict, i, job.spec.episode_length, str(job.trial_path(i)))
+                fut = pool.submit(_run_trial, job.spec.to_dict(), rule_dict, job.start, i, job.spec.episode_length, str(job.trial_path(i)))
                 running[fut] = (job, i)
             finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
             for fut in finished:

@@ -328,6 +328,7 @@ class LP0LP1Policy(Policy):
 
     name = "lp0lp1"
     Params = LP0LP1Params
+    task = "fold"
     start = "flat"
 
     def __init__(self, params=None, **kwargs):
@@ -387,6 +388,7 @@ class AASMPolicy(Policy):
 
     name = "a_asm"
     Params = AASMParams
+    task = "fold"  # from the crumple: flattening is its first phase
 
     def __init__(self, params=None, *, demo: FoldDemonstration, **kwargs):
         super().__init__(params, **kwargs)

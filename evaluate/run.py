@@ -1,4 +1,4 @@
-"""`python -m evaluate flatten`: the paper's flattening evaluation, run (or resumed) into DIR.
+"""`python -m evaluate flatten|fold`: an evaluation of policies on the cell, run (or resumed) into DIR.
 
 DIR/run.json is the evaluation's identity: the protocol (trials, seed, max actions, the stop
 rule, the cell and primitives configs) and each algorithm's composed policy config. Re-running a
@@ -20,7 +20,7 @@ from pathlib import Path
 
 from collect.collector import CollectError, build_cell_and_policy
 from evaluate.results import RUN_FILE, write_outputs
-from evaluate.settings import EVALUATION, LOGS_DIR, EvaluationError, Settings, UsageError, differences
+from evaluate.settings import LOGS_DIR, EvaluationError, Settings, UsageError, differences
 from evaluate.trials import Job, run_trials
 
 
@@ -39,8 +39,8 @@ def _check_existing(out: Path, settings: Settings) -> dict | None:
         on_disk = json.loads(path.read_text())
     except ValueError as err:
         raise UsageError(f"--out={out}: its {RUN_FILE} is unreadable ({err}); choose another --out") from None
-    if on_disk.get("evaluation") != EVALUATION or "protocol" not in on_disk:
-        raise UsageError(f"--out={out}: its {RUN_FILE} is not a flattening evaluation's (a collection run?); choose another --out")
+    if on_disk.get("evaluation") != settings.task or "protocol" not in on_disk:
+        raise UsageError(f"--out={out}: its {RUN_FILE} is not a {settings.task} evaluation's; choose another --out")
     diff = differences(on_disk["protocol"], settings.protocol())
     for alg in settings.algorithms:
         if alg.name in on_disk.get("algorithms", {}):
@@ -95,7 +95,7 @@ def _write_run(out: Path, settings: Settings, on_disk: dict | None, command: lis
     if command not in commands:
         commands.append(command)
     run = {
-        "evaluation": EVALUATION,
+        "evaluation": settings.task,
         "command": command,
         "commands": commands,
         "policies": policies,
@@ -120,13 +120,14 @@ def _write_run(out: Path, settings: Settings, on_disk: dict | None, command: lis
     return run
 
 
-def flatten(settings: Settings, out: Path | None, workers: int, command: list[str]) -> dict:
-    """Run (or resume) the evaluation into `out`; write its results; returns figures."""
+def run_evaluation(settings: Settings, out: Path | None, workers: int, command: list[str], demo: Path | None = None) -> dict:
+    """Run (or resume) the evaluation into `out`; write its results; returns figures. A folding
+    evaluation first records (or takes from `demo`) its GOAL."""
     if workers <= 0:
         raise UsageError(f"--workers={workers}: expected a positive number of processes")
     out = Path(out) if out is not None else settings.default_out()
     on_disk = _check_existing(out, settings)
-    jobs = [Job(a.name, settings.run_spec(a), out / LOGS_DIR / a.name) for a in settings.algorithms]
+    jobs = [Job(a.name, settings.run_spec(a), out / LOGS_DIR / a.name, a.start) for a in settings.algorithms]
     _validate(settings, jobs)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -135,6 +136,10 @@ def flatten(settings: Settings, out: Path | None, workers: int, command: list[st
     lock = _lock(out)
     try:
         _write_run(out, settings, on_disk, command)
+        if settings.task == "fold":
+            from evaluate.fold import ensure_goal
+
+            ensure_goal(out, settings.cell, settings.primitives, demo)
         figures = run_trials(jobs, settings.trials, settings.rule, workers)
         figures.update(write_outputs(out))
     finally:

@@ -1,0 +1,200 @@
+"""`python -m evaluate fold`: the paper's folding evaluation (Table 2), from DIR's logs.
+
+Trials run as the flattening ones do (`evaluate.run`: paired seeds, crash-safe logs, resume); a
+folding trial starts from the flat shirt at a seeded random rigid pose (the same poses for every
+algorithm; A-ASM from the crumple) and ends with the policy's last fold. Before the trials, the
+cell's fold demonstration is recorded once into `DIR/goal.npz` (the GOAL the metrics compare
+against; a real cell gives a recorded one with `--demo`). Results:
+
+- `results.csv` / `.parquet`: one row per trial (`FOLD_COLUMNS`): the fold IoU against GOAL after
+  the best rigid transform, the wrinkle penalty, actions, times.
+- `table.md`: Table 2's columns (IoU, Wrinkle, Actions, Time/Act) beside the paper's, with a GOAL
+  row: the GOAL against itself after a seeded random rigid move, and its own wrinkle penalty.
+- `filmstrip-<algorithm>.png`: o_0 .. o_T of the algorithm's median trial by IoU.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from collect.collector import EPISODES_DIR, episode_name
+from collect.fold import FoldDemonstration, FoldError
+from collect.log import LogError, read_episode
+from collect.perception import GarmentPerception, rigid_matrix, warp_mask, center_of_mass
+from evaluate import paper
+from evaluate.fold_metrics import fold_iou, wrinkle_penalty
+from evaluate.results import RESULTS_CSV, RESULTS_PARQUET, TABLE_MD, _ms, _replace, load_run, write_csv, write_parquet
+from evaluate.settings import EvaluationError, UsageError
+from evaluate.trials import read_timings
+
+GOAL_FILE = "goal.npz"
+
+FOLD_COLUMNS = [
+    ("algorithm", "string", "the policy (conf/policy/<name>.yaml)"),
+    ("trial", "int64", "trial index i; the episode is seeded default_rng([seed, i])"),
+    ("seed", "int64", "the evaluation's --seed"),
+    ("start", "string", "the start state: flat_pose (A-ASM: crumpled)"),
+    ("start_coverage", "float64", "coverage of o_0, fraction of the flat shirt"),
+    ("final_coverage", "float64", "coverage of o_T"),
+    ("iou", "float64", "IoU of o_T's mask and the GOAL mask after the best rigid transform of the GOAL"),
+    ("iou_theta_deg", "float64", "that transform's rotation"),
+    ("wrinkle", "float64", "o_T's wrinkle penalty (Canny edges / eroded interior)"),
+    ("actions", "int64", "actions executed (T)"),
+    ("ended", "string", "why the episode ended: goal (the last fold), max_actions, unstable: ..."),
+    ("sim_seconds", "float64", "the cell's clock summed over the actions"),
+    ("wall_seconds", "float64", "wall-clock seconds of the trial (null if not recorded)"),
+    ("log", "string", "the trial's episode log, relative to DIR"),
+]
+
+
+def ensure_goal(out: Path, cell_cfg: dict, primitives: dict, demo: Path | None = None) -> FoldDemonstration:
+    """DIR's GOAL: kept once written; else the given demonstration file, else recorded on the cell."""
+    from collect.config import make_cell
+
+    path = Path(out) / GOAL_FILE
+    if path.is_file():
+        return FoldDemonstration.load(path)
+    try:
+        if demo is not None:
+            d = FoldDemonstration.load(demo)
+        else:
+            with make_cell(cell_cfg) as cell:
+                d = FoldDemonstration.record(cell, primitives)
+    except FoldError as err:
+        raise UsageError(str(err)) from None
+    tmp = path.with_name("goal.tmp.npz")
+    d.save(tmp)
+    tmp.replace(path)
+    return d
+
+
+def goal_scores(goal: FoldDemonstration, seed: int) -> dict:
+    """The GOAL row: GOAL against itself after a seeded random rigid move, and its wrinkle."""
+    rng = np.random.default_rng([seed, 999])
+    g = goal.goal_mask
+    c = center_of_mass(g)
+    moved = warp_mask(g, rigid_matrix(float(rng.uniform(0, 360)), c, c + rng.uniform(-30, 30, 2)))
+    return {"iou": fold_iou(moved, g)[0], "wrinkle": wrinkle_penalty(goal.goal_rgb, g)}
+
+
+def _trial(out: Path, algorithm: str, start: str, path: Path, goal: np.ndarray, timings: dict) -> tuple[dict, list[np.ndarray]]:
+    try:
+        ep = read_episode(path, salvage=False)
+    except (LogError, OSError, ValueError) as err:
+        raise EvaluationError(f"{path}: a complete-looking trial log that does not read ({err}); move it away and re-run") from err
+    meta = ep.config
+    perception = GarmentPerception.from_dict(meta["perception"])
+    frames = ([ep.steps[0].observation.rgb] + [s.next_observation.rgb for s in ep.steps]) if ep.steps else []
+    if not frames:
+        raise EvaluationError(f"{path}: a trial with no action; its log holds nothing to score")
+    final = frames[-1]
+    mask = perception.mask(final)
+    score, t = fold_iou(mask, goal)
+    trial = int(meta["episode_index"])
+    wall = timings.get(trial, {}).get("wall_seconds")
+    row = {
+        "algorithm": algorithm,
+        "trial": trial,
+        "seed": int(meta["seed"]),
+        "start": start,
+        "start_coverage": float(ep.steps[0].record["coverage_before"]),
+        "final_coverage": float(ep.steps[-1].record["coverage_after"]),
+        "iou": score,
+        "iou_theta_deg": float(t["theta_deg"]),
+        "wrinkle": wrinkle_penalty(final, mask),
+        "actions": len(ep.steps),
+        "ended": ep.summary.get("ended", ""),
+        "sim_seconds": float(sum(float(s.record["sim_seconds"]) for s in ep.steps)),
+        "wall_seconds": None if wall is None else float(wall),
+        "log": path.relative_to(out).as_posix(),
+    }
+    return row, frames
+
+
+def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
+    proto = run["protocol"]
+    trials = int(proto["trials"])
+    p_goal = paper.TABLE2["GOAL"]
+    L = [
+        "# Folding (the paper's Table 2)",
+        "",
+        f"Ours: MuJoCo simulated cell, {trials} trials per algorithm from the flat shirt at the same seeded random rigid "
+        f"poses (trial i: default_rng([{proto['seed']}, i]); A-ASM from the seeded crumple), ending with the policy's last fold. "
+        f"Paper: the real Google Reach cell, {paper.FOLD_TRIALS} trials from a flat shirt (flattened by a person; A-ASM by LP0AP1).",
+        "",
+        "| Algorithm | Paper row | Trials | IoU (↑) | paper | Wrinkle (↓) | paper | Actions | paper | Time/Act (s, sim) | paper (s, real) | Wall/Act (s) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        f"| GOAL | GOAL | — | {goal['iou']:.2f} | {p_goal.iou[0]:.2f} | {goal['wrinkle']:.3f} | {p_goal.wrinkle[0]:.3f} | N/A | N/A | N/A | N/A | N/A |",
+    ]
+    notes = []
+    for name in run["policies"]:
+        mine = [r for r in rows if r["algorithm"] == name]
+        row_name = paper.FOLD_ROW.get(name)
+        p = paper.TABLE2.get(row_name) if row_name else None
+        shown = row_name or "—"
+        if name in paper.FOLD_NOTES:
+            notes.append(f"- `{name}` → {row_name}: {paper.FOLD_NOTES[name]}.")
+            shown += "*"
+        acted = [r for r in mine if r["actions"] > 0]
+        walls = [r for r in acted if r["wall_seconds"] is not None]
+
+        def pm(pair, d=2):
+            return f"{pair[0]:.{d}f} ± {pair[1]:.{d}f}" if pair else "—"
+
+        L.append("| " + " | ".join([
+            f"`{name}`", shown, f"{len(mine)}/{trials}",
+            _ms([r["iou"] for r in mine], digits=2), pm(p.iou) if p else "—",
+            _ms([r["wrinkle"] for r in mine], digits=3), pm(p.wrinkle, 3) if p else "—",
+            _ms([r["actions"] for r in mine]), pm(p.actions, 1) if p else "—",
+            _ms([r["sim_seconds"] / r["actions"] for r in acted]), pm(p.time_per_action, 1) if p else "—",
+            _ms([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
+        ]) + " |")
+    L += [
+        "",
+        "Mean ± standard deviation (population) over the trials. IoU: of the final garment mask and the GOAL mask after "
+        "the GOAL's best rigid transform (1° sweep, then local refinement); GOAL's own row is the GOAL against itself "
+        "after a seeded random rigid move. Wrinkle: the fraction of the mask's interior (eroded 10 px) that Canny marks "
+        "as edges (evaluate/fold_metrics.py). Time/Act is the simulated cell's clock per action.",
+    ]
+    if notes:
+        L += ["", "\\* where ours is not the paper's algorithm:", *notes]
+    return "\n".join(L) + "\n"
+
+
+def write_fold_outputs(out: Path) -> dict:
+    out = Path(out)
+    run = load_run(out)
+    goal_demo = FoldDemonstration.load(out / GOAL_FILE) if (out / GOAL_FILE).is_file() else None
+    if goal_demo is None:
+        raise UsageError(f"{out}: no {GOAL_FILE}; it is written before a folding evaluation's first trial")
+    goal_mask = goal_demo.goal_mask
+    rows, strips = [], {}
+    for name in run["policies"]:
+        alg = run["algorithms"][name]
+        run_dir = out / alg["logs"]
+        timings = read_timings(run_dir)
+        trials = []
+        for i in range(int(run["protocol"]["trials"])):
+            path = run_dir / EPISODES_DIR / episode_name(i)
+            if path.is_file():
+                row, frames = _trial(out, name, alg.get("start", "flat_pose"), path, goal_mask, timings)
+                rows.append(row)
+                trials.append((row["iou"], i, frames))
+        if trials:
+            trials.sort(key=lambda t: (t[0], t[1]))
+            strips[name] = _filmstrip(out / f"filmstrip-{name}.png", trials[len(trials) // 2][2])
+    write_csv(out / RESULTS_CSV, rows, FOLD_COLUMNS)
+    write_parquet(out / RESULTS_PARQUET, rows, FOLD_COLUMNS)
+    table = format_fold_table(run, rows, goal_scores(goal_demo, int(run["protocol"]["seed"])))
+    _replace(out / TABLE_MD, table.encode())
+    return {"rows": len(rows), "table": table, "plot": ", ".join(strips.values()) or "none"}
+
+
+def _filmstrip(path: Path, frames: list[np.ndarray]) -> str:
+    small = [cv2.resize(f, (f.shape[1] // 2, f.shape[0] // 2), interpolation=cv2.INTER_AREA) for f in frames]
+    ok, png = cv2.imencode(".png", np.concatenate(small, axis=1)[..., ::-1])
+    _replace(path, png.tobytes())
+    return path.name
