@@ -42,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--crumples", type=int, default=5, help="bench: crumple resets to time")
     parser.add_argument("--collect", type=int, default=0, metavar="N", help="bench: also time a RAND collection of N transitions with 1 and 2 workers")
     parser.add_argument("--json", action="store_true", help="bench/inspect: print the figures as JSON too")
+    parser.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT", help="serve the running collection to the Foxglove app on ws://127.0.0.1:PORT (default 8765; 0: a free port): each worker's observation, action and coverage. Give it after the overrides, or as --live=PORT")
     return parser
 
 
@@ -143,6 +144,10 @@ def _collect(parser, args, cfg) -> int:
     spec = _spec(args, cfg, args.n, policy_cfg)
     out = args.out or find_resumable(Path("runs"), args.command, spec) or Path("runs") / f"{args.command}-{time.strftime('%Y%m%d-%H%M%S')}"
     print(f"run directory: {out}")
+    if args.live is not None:
+        from collect.live import serve
+
+        serve(args.live, args.workers)  # the Foxglove WebSocket server, until this process ends
     try:
         figures = collect(spec, out, workers=args.workers, label=args.command)
     except CollectError as err:

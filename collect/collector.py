@@ -131,6 +131,7 @@ def _init_worker(spec_dict: dict, progress, parent_pid: int) -> None:
 def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, path: Path, progress=None, parent_pid=None) -> dict:
     """Collect episode `index` into `path` (via `path.part`); returns its summary."""
     from collect import __version__
+    from collect.live import publisher
 
     started = time.perf_counter()
     writer = EpisodeWriter(
@@ -151,10 +152,19 @@ def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, 
         },
     )
 
+    live = publisher()  # None unless the run has --live (collect/live.py)
+
+    def log_start(obs, state) -> None:
+        writer.write_observation(0, obs, state)
+        if live is not None:
+            live.start(index, obs)
+
     def log_step(tr) -> None:
         writer.write_observation(tr.index + 1, tr.next_observation, tr.next_state)
         action = {**tr.result.to_dict(), "primitive": tr.result.primitive, "policy": policy.name, "policy_info": _jsonable(tr.action.info)}
         writer.write_step(tr.index, action, tr.record())
+        if live is not None:
+            live.step(index, tr, action)
         if progress is not None:
             progress.put(1)
 
@@ -171,7 +181,7 @@ def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, 
             max_actions=max_transitions,
             primitive_config=spec["primitives"],
             stop_at_goal=spec["stop_at_flat"],
-            on_start=lambda obs, state: writer.write_observation(0, obs, state),
+            on_start=log_start,
             on_step=log_step,
             should_stop=parent_gone,
         )
