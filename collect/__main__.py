@@ -76,13 +76,24 @@ def main(argv: list[str] | None = None) -> int:
     overrides = list(args.args)
     if args.command in policy_names():
         overrides.insert(0, f"policy={args.command}")
-    cfg = compose(overrides)
+    try:
+        cfg = compose(overrides)
+    except Exception as err:  # Hydra's: an unknown key, an unknown config (policy=...), a malformed override
+        parser.exit(2, f"error: {_override_error(err)}\n")
+    unknown = sorted(set(cfg) - {"cell", "primitives", "policy", "seed"})
+    if unknown:
+        parser.exit(2, f"error: +{unknown[0]}: unknown key(s) {unknown}; overrides set keys under cell., primitives. and policy. only\n")
 
     if args.command in policy_names():
         return _collect(parser, args, cfg)
 
-    cell = instantiate(cfg.cell)
-    prim_cfg = PrimitiveConfig(**cfg.primitives)
+    try:
+        cell = instantiate(cfg.cell)
+        prim_cfg = PrimitiveConfig(**cfg.primitives)
+    except Exception as err:  # a bad cell or primitives value: the root cause names it
+        from collect.collector import _root_cause
+
+        parser.exit(1, f"error: {_root_cause(err)}\n")
     try:
         if args.command == "demo":
             from collect.demo import run_demo
@@ -151,14 +162,35 @@ def _collect(parser, args, cfg) -> int:
     try:
         figures = collect(spec, out, workers=args.workers, label=args.command)
     except CollectError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
+        code = getattr(err, "exit_code", 1)  # a Stopped run: 130 (SIGINT) or 143 (SIGTERM), its line says so
+        print(str(err) if code != 1 else f"error: {err}", file=sys.stderr)
+        return code
     print(
         f"{figures['transitions']} transitions in {figures['episodes']} episodes in {out}; "
         f"this session: {figures['new_transitions']} new at {figures['transitions_per_second']:.2f} transitions/s "
         f"with {figures['workers']} worker(s), log writing {figures['log_fraction']:.1%} of collection time"
     )
     return 0
+
+
+def _override_error(err: BaseException) -> str:
+    """Hydra's composition error as one line: the override and what is wrong with it."""
+    import re
+
+    text = str(err)
+    m = re.search(r"Could not override '([^']+)'", text)
+    if m:
+        return f"{m.group(1)}: no such key in the config; check its spelling (the keys are those of conf/: cell.*, primitives.*, policy.*)"
+    lines = []
+    for raw in text.splitlines():
+        line = raw.strip()
+        if line.startswith("Config search path"):
+            break
+        if raw.startswith("\t") and lines:  # a list of options under its heading
+            lines[-1] += (": " if lines[-1].endswith("'") else ", ") + line
+        elif line and not line.startswith(("full_key:", "object_type=", "reference_type=")):
+            lines.append(line.rstrip(":."))
+    return "; ".join(lines) or type(err).__name__
 
 
 if __name__ == "__main__":

@@ -16,13 +16,17 @@ content as the lost one would have had).
 
 from __future__ import annotations
 
+import dataclasses
 import errno
-import fcntl
 import json
+import math
 import multiprocessing as mp
 import os
 import queue as queue_mod
 import shutil
+import signal
+import sys
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -44,6 +48,14 @@ CRASHED_DIR = "crashed"
 
 class CollectError(RuntimeError):
     """A collection run that cannot start or continue; the message says why and what to do."""
+
+
+class Stopped(CollectError):
+    """A run stopped by SIGINT (exit 130) or SIGTERM (143): complete episodes kept, a re-run resumes."""
+
+    def __init__(self, message: str, exit_code: int):
+        super().__init__(message)
+        self.exit_code = exit_code
 
 
 @dataclass(frozen=True)
@@ -119,6 +131,20 @@ def _root_cause(err: BaseException) -> str:
 
 
 def _init_worker(spec_dict: dict, progress, parent_pid: int) -> None:
+    if mp.parent_process() is not None and parent_pid != os.getpid():  # a pool worker (not a direct call)
+        # Die with the main process however it ends (kill -9 included): the kernel's parent-death
+        # signal (Linux), then the parent check, for a parent that died before it was set.
+        if sys.platform.startswith("linux"):
+            try:
+                import ctypes
+
+                ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # prctl(PR_SET_PDEATHSIG, SIGKILL)
+            except (OSError, AttributeError):
+                pass
+        if os.getppid() != parent_pid:
+            os._exit(1)
+        # Ctrl-C reaches the whole process group: the main process stops the run and its workers.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         cell, policy = build_cell_and_policy(spec_dict)
@@ -279,34 +305,156 @@ def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect") 
         raise CollectError(f"episode length {spec.episode_length}: expected a positive number of actions")
     if workers <= 0:
         raise CollectError(f"--workers={workers}: expected a positive number of processes")
-    # Build the cell and policy once here: a bad config value or checkpoint is refused with its own
-    # message before the run directory is touched.
-    cell, _ = build_cell_and_policy(spec.to_dict())
-    cell.close()
-    run = Run(out, spec)
-    try:
-        run.out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise CollectError(f"{run.out}: cannot create the run directory ({err.strerror or err}); choose another --out") from err
-    lock = _lock(run.out)
-    try:
-        done = run.prepare()
-        return _schedule(run, spec, done, workers, label)
-    finally:
-        lock.close()
+    if isinstance(spec.seed, bool) or not isinstance(spec.seed, int) or spec.seed < 0:
+        raise CollectError(f"--seed={spec.seed}: expected a non-negative integer (episode i is seeded from (seed, i))")
+    _check_primitives(spec.primitives)
+    _check_ckpt(spec.policy)
+    # SIGINT and SIGTERM from here on stop the run cleanly (at the scheduler's next look).
+    with _StopSignals() as stop:
+        # Build the cell and policy once here: a bad config value or checkpoint is refused with its own
+        # message before the run directory is touched.
+        cell, _ = build_cell_and_policy(spec.to_dict())
+        cell.close()
+        if stop.signum:
+            raise stop.stopped(0, spec.n, None)
+        run = Run(out, spec)
+        _check_run_out(run.out)  # before anything is written
+        try:
+            run.out.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise CollectError(f"{run.out}: cannot create the run directory ({err.strerror or err}); choose another --out") from err
+        lock = _lock(run.out)
+        try:
+            done = run.prepare()
+            workers = _worker_count(run, spec, done, workers)
+            return _schedule(run, spec, done, workers, label, stop)
+        finally:
+            lock.close()
 
 
 def _lock(out: Path):
-    f = open(out / ".lock", "w")
+    """The run directory's lock (`.lock`, holding the holder's pid, command and start time)."""
+    from collect.locks import acquire
+
+    return acquire(out / ".lock", f"{out}: another collection is writing this run directory", error=CollectError)
+
+
+class _StopSignals:
+    """While active (main thread only), SIGINT and SIGTERM only note the request; the scheduler
+    then stops the workers and the run, with one line."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._previous: dict = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._previous[s] = signal.signal(s, self._note)
+        return self
+
+    def _note(self, signum, frame) -> None:
+        self.signum = self.signum or signum
+
+    def __exit__(self, *exc) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+
+    def stopped(self, complete: int, n: int, run: "Run | None") -> Stopped:
+        message = f"stopped: {complete} of {n} transitions complete; re-run the same command to resume"
+        if run is not None:
+            run.log(f"{signal.Signals(self.signum).name}: {message}")
+        return Stopped(message, 128 + int(self.signum))
+
+
+def _check_run_out(out: Path) -> None:
+    """`--out` is new, empty or a run directory (its run.json); anything else is refused as it is."""
+    if not out.exists():
+        return
+    expected = f"expected a new path, an empty directory or a run directory (with {RUN_FILE}); it was left as it is"
+    if not out.is_dir():
+        raise CollectError(f"--out {out}: exists and is not a directory; {expected}")
+    if (out / RUN_FILE).exists():
+        return
+    if (out / "manifest.json").exists():
+        raise CollectError(f"--out {out}: is a dataset (manifest.json), not a run directory; collect writes episode logs: choose another --out")
+    ours = {".lock", ".write-probe", f"{RUN_FILE}.tmp", EPISODES_DIR}  # what a run stopped before its run.json leaves
+    foreign = sorted(p.name for p in out.iterdir() if p.name not in ours)
+    if foreign:
+        raise CollectError(f"--out {out}: holds files that are not a foldcell run (no {RUN_FILE}; e.g. {foreign[0]}); {expected}")
+
+
+def _check_primitives(primitives: dict) -> None:
+    known = sorted(f.name for f in dataclasses.fields(PrimitiveConfig))
+    unknown = sorted(set(primitives) - set(known))
+    if unknown:
+        raise CollectError(f"primitives: unknown key(s) {unknown}; expected some of {known}")
+
+
+def _check_ckpt(policy: dict) -> None:
+    """A checkpoint that is plainly not one (a text file, an episode log) is refused by name."""
+    ckpt = policy.get("ckpt")
+    if not isinstance(ckpt, str) or ckpt in ("", "???"):
+        return
+    path = Path(ckpt)
+    expected = "expected a training run's checkpoints/best.ckpt (python -m train)"
+    if path.is_dir():
+        raise CollectError(f"--ckpt {path}: a directory, not a PyTorch checkpoint; {expected}")
+    if not path.is_file():
+        return  # the policy says that it is missing
     try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        f.close()
-        raise CollectError(f"{out}: another collection is writing this directory right now") from None
-    return f
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError as err:
+        raise CollectError(f"--ckpt {path}: unreadable ({err.strerror or err})") from None
+    if head.startswith(b"PK\x03\x04") or head.startswith(b"\x80"):
+        return  # torch.save's zip archive, or an older pickle
+    if head.startswith(b"\x89MCAP"):
+        what = "an MCAP episode log"
+    elif not head:
+        what = "an empty file"
+    else:
+        try:
+            head.decode("utf-8")
+            what = "a text file"
+        except UnicodeDecodeError:
+            what = "not a PyTorch checkpoint"
+    raise CollectError(f"--ckpt {path}: {what}, not a PyTorch checkpoint; {expected}")
 
 
-def _schedule(run: Run, spec: RunSpec, done: dict[int, int], workers: int, label: str) -> dict:
+def _worker_count(run: "Run", spec: RunSpec, done: dict[int, int], workers: int) -> int:
+    """At most one worker per episode that can run at once; a warning above the core count."""
+    cores = os.cpu_count() or 1
+    if workers > cores:
+        note = f"--workers={workers}: more than the {cores} cores here; the workers share them (no faster)"
+        print(f"warning: {note}", file=sys.stderr)
+        run.log(f"warning: {note}")
+    episodes = max(1, math.ceil((spec.n - sum(done.values())) / spec.episode_length))
+    if workers > episodes:
+        note = f"--workers={workers}: capped at {episodes}, the episodes that can run at once"
+        print(f"note: {note}", file=sys.stderr)
+        run.log(note)
+        workers = episodes
+    return workers
+
+
+def _terminate_workers(pool) -> None:
+    """SIGTERM to each worker of the pool (SIGKILL after 10 s) and wait for them: their partial
+    episodes stay `.part` files, which a re-run moves to crashed/ and collects again."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    deadline = time.monotonic() + 10
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+    for p in procs:
+        if p.is_alive():
+            p.kill()
+            p.join(1)
+
+
+def _schedule(run: Run, spec: RunSpec, done: dict[int, int], workers: int, label: str, stop: "_StopSignals | None" = None) -> dict:
     n, length = spec.n, spec.episode_length
     have = sum(done.values())
     if have > n:
@@ -338,6 +486,9 @@ def _schedule(run: Run, spec: RunSpec, done: dict[int, int], workers: int, label
     try:
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(spec_dict, progress, os.getpid())) as pool:
             while True:
+                if stop is not None and stop.signum:
+                    _terminate_workers(pool)
+                    raise stop.stopped(sum(known.values()), n, run)
                 while len(running) < workers:
                     while next_index in known:
                         next_index += 1
