@@ -95,6 +95,10 @@ class PhysicsConfig:
     timestep: float = 0.008  # s; 16 ms lets layers pass through each other
     iterations: int = 30
     mat_friction: float = 0.8
+    # MuJoCo mixes a contact's friction as the max of the pair's unless one geom has priority: with
+    # the mat's priority above the cloth's, cloth-mat contacts take the mat's friction while
+    # cloth-cloth ones keep the cloth's (layers that stick on a mat that lets the stack slide).
+    mat_priority: int = 0
     mat_color: Any = (1.0, 0.55, 0.72)  # the pink silicone mat
     rest_speed: float = 0.03  # m/s: the cloth is at rest when no vertex moves faster (averaged over rest_window)
     rest_window: float = 0.1  # s: contact chatter makes instantaneous speeds of a resting cloth reach 0.4 m/s
@@ -107,6 +111,8 @@ class PhysicsConfig:
         if not isinstance(self.iterations, int) or not 1 <= self.iterations <= 1000:
             raise ConfigError(f"physics.iterations={self.iterations!r}: expected an integer in [1, 1000]")
         _check("physics.mat_friction", self.mat_friction, 0.0, 5.0)
+        if not isinstance(self.mat_priority, int) or isinstance(self.mat_priority, bool) or not 0 <= self.mat_priority <= 10:
+            raise ConfigError(f"physics.mat_priority={self.mat_priority!r}: expected an integer in [0, 10]")
         _check("physics.rest_speed", self.rest_speed, 0.0, 1.0, lo_open=True)
         _check("physics.settle_timeout", self.settle_timeout, 0.0, 60.0)
         _check("physics.rest_window", self.rest_window, 0.0, 1.0)

@@ -1,0 +1,219 @@
+"""`python -m evaluate calibrate`: the simulated cloth measured against the paper's baseline rows.
+
+For each candidate cell configuration (a named list of `cell.*` / `primitives.*` overrides,
+`conf/calibration/*.yaml`), the calibration rows — and only those (crumple, RAND, AEP, and the
+ORACLE standing in for HUMAN; the learned rows and the ablations are held out) — are measured:
+
+- crumple statistics over `--crumples` seeded crumples: coverage mean and sd, how many show cloth
+  through cloth (`SimCell.self_intersections`), wall seconds per crumple;
+- `evaluate flatten --policies rand,aep,oracle` with the paper's protocol (paired trials, at most
+  `--max-actions`, stop at C), into `DIR/<config>/`.
+
+Each figure is scored against its target band (TARGETS: the paper's real-cell numbers and the
+issue's bands); `DIR/calibration.md` holds the table (configurations x figures, ours beside the
+paper's, each marked in or out of its band), the configuration with the most figures in band, and
+`DIR/crumples.png` the first crumples of each configuration side by side. Resumable: finished
+crumple statistics (`DIR/<config>/crumples.json`) and finished trials are kept.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+from omegaconf import OmegaConf
+
+from collect.paths import conf_dir
+from evaluate.settings import UsageError
+
+CRUMPLES_FILE = "crumples.json"
+
+# (figure, low, high, the paper's value as printed): the calibrated default must fall in each band.
+TARGETS = [
+    ("crumple_mean", 0.33, 0.42, "37.5"),
+    ("crumple_sd", 0.10, None, "14.9"),
+    ("rand_max", 0.48, 0.62, "55.0 ± 6.0"),
+    ("aep_max", 0.48, 0.65, "55.3 ± 5.5"),
+    ("aep_reached", None, 1, "0 of 10"),
+    ("oracle_reached", 9, None, "HUMAN: 10 of 10"),
+    ("oracle_actions", None, 15.0, "HUMAN: 11.9 ± 5.3"),
+    ("clean_crumples", None, None, ">= 29 of 30 without cloth through cloth"),
+]
+
+
+def load_configs(names: list[str] | None) -> dict[str, list[str]]:
+    """Named candidate configurations from conf/calibration/*.yaml (`configs: {name: [overrides]}`)."""
+    configs: dict[str, list[str]] = {}
+    for f in sorted((conf_dir() / "calibration").glob("*.yaml")):
+        for name, overrides in (OmegaConf.to_container(OmegaConf.load(f)).get("configs") or {}).items():
+            configs[str(name)] = [str(o) for o in (overrides or [])]
+    if names:
+        unknown = [n for n in names if n not in configs]
+        if unknown:
+            raise UsageError(f"--configs: {', '.join(unknown)} not in conf/calibration/*.yaml; expected some of {', '.join(configs)}")
+        configs = {n: configs[n] for n in names}
+    return configs
+
+
+def _cell_config(overrides: list[str]) -> tuple[dict, dict]:
+    from collect.config import compose
+
+    try:
+        cfg = compose(list(overrides))
+    except Exception as err:  # noqa: BLE001 - Hydra names the bad override
+        raise UsageError(f"overrides {' '.join(overrides)}: {str(err).splitlines()[0]}") from None
+    return OmegaConf.to_container(cfg.cell, resolve=True), OmegaConf.to_container(cfg.primitives, resolve=True)
+
+
+def _crumple(cell_cfg: dict, primitives: dict, seed: int, i: int) -> dict:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from collect.config import make_cell
+
+    global _cached
+    key = json.dumps([cell_cfg, primitives], sort_keys=True)
+    if _cached.get("key") != key:
+        if _cached.get("cell") is not None:
+            _cached["cell"].close()
+        _cached = {"key": key, "cell": make_cell(cell_cfg)}
+    cell = _cached["cell"]
+    t = time.perf_counter()
+    cell.reset("crumpled", np.random.default_rng([seed, i]), primitives)
+    seconds = time.perf_counter() - t
+    obs = cell.observe()
+    small = cv2.resize(obs.rgb, (obs.rgb.shape[1] // 4, obs.rgb.shape[0] // 4), interpolation=cv2.INTER_AREA)
+    return {"i": i, "coverage": obs.coverage, "self_intersections": cell.self_intersections(), "seconds": seconds,
+            "image": cv2.imencode(".png", small[..., ::-1])[1].tobytes().hex() if i < 4 else None}
+
+
+_cached: dict = {}
+
+
+def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int, workers: int) -> dict:
+    path = out / CRUMPLES_FILE
+    if path.is_file():
+        done = json.loads(path.read_text())
+        if done.get("n") == n and done.get("seed") == seed:
+            return done
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max(1, min(workers, n)), mp_context=ctx) as pool:
+        rows = list(pool.map(_crumple, [cell_cfg] * n, [primitives] * n, [seed] * n, range(n)))
+    cov = np.array([r["coverage"] for r in rows])
+    result = {
+        "n": n, "seed": seed, "crumple_mean": float(cov.mean()), "crumple_sd": float(cov.std()),
+        "clean_crumples": int(sum(r["self_intersections"] == 0 for r in rows)), "seconds_per_crumple": float(np.median([r["seconds"] for r in rows])),
+        "coverage": cov.tolist(), "images": [r["image"] for r in rows if r["image"]],
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result))
+    os.replace(tmp, path)
+    return result
+
+
+def flatten_rows(out: Path, overrides: list[str], trials: int, max_actions: int, seed: int, workers: int) -> dict:
+    from evaluate.results import read_csv
+    from evaluate.run import run_evaluation
+    from evaluate.settings import parse_settings
+
+    settings = parse_settings("rand,aep,oracle", trials, max_actions, seed, None, list(overrides))
+    run_evaluation(settings, out, workers, ["python", "-m", "evaluate", "calibrate"])
+    rows = read_csv(out / "results.csv")
+    fig = {}
+    for alg in ("rand", "aep", "oracle"):
+        mine = [r for r in rows if r["algorithm"] == alg]
+        fig[f"{alg}_max"] = float(np.mean([float(r["max_coverage"]) for r in mine]))
+        fig[f"{alg}_max_sd"] = float(np.std([float(r["max_coverage"]) for r in mine]))
+        fig[f"{alg}_reached"] = int(sum(r["reached"] == "true" for r in mine))
+        reached = [int(r["actions_to_threshold"]) for r in mine if r["reached"] == "true"]
+        fig[f"{alg}_actions"] = float(np.mean(reached)) if reached else None
+        walls = [float(r["wall_seconds"]) / int(r["actions"]) for r in mine if r["wall_seconds"] and int(r["actions"])]
+        fig[f"{alg}_wall_per_action"] = float(np.median(walls)) if walls else None
+    fig["trials"] = trials
+    return fig
+
+
+def in_band(figure: str, value, low, high, crumples: int) -> bool | None:
+    if value is None:
+        return None
+    if figure == "clean_crumples":
+        return value >= crumples - max(1, crumples // 30)
+    return (low is None or value >= low) and (high is None or value <= high)
+
+
+def score(fig: dict, crumples: int) -> tuple[int, int]:
+    marks = [in_band(f, fig.get(f), lo, hi, crumples) for f, lo, hi, _ in TARGETS]
+    return sum(m is True for m in marks), sum(m is not None for m in marks)
+
+
+def _fmt(figure: str, v) -> str:
+    if v is None:
+        return "—"
+    if figure.endswith(("_mean", "_sd", "_max")):
+        return f"{100 * v:.1f} %"
+    return f"{v:.1f}" if isinstance(v, float) else str(v)
+
+
+def report(out: Path, results: dict[str, dict], configs: dict[str, list[str]], crumples: int) -> str:
+    names = list(results)
+    best = max(names, key=lambda n: score(results[n], crumples)[0]) if names else None
+    L = ["# Calibration of the simulated cell against the paper's baseline rows", "",
+         "Only the baseline rows are used (crumple, RAND, AEP, ORACLE for HUMAN); the learned rows and ablations are held out.", "",
+         "| figure | target | paper | " + " | ".join(f"`{n}`" for n in names) + " |",
+         "| --- | --- | --- | " + " | ".join("---" for _ in names) + " |"]
+    for f, lo, hi, paper in TARGETS:
+        band = ("≥ " + _fmt(f, lo)) if hi is None and lo is not None else ("≤ " + _fmt(f, hi)) if lo is None and hi is not None else f"{_fmt(f, lo)}–{_fmt(f, hi)}" if lo is not None else f"≥ {crumples - max(1, crumples // 30)} of {crumples}"
+        cells = []
+        for n in names:
+            v = results[n].get(f)
+            ok = in_band(f, v, lo, hi, crumples)
+            cells.append(_fmt(f, v) + ("" if ok is None else " ✓" if ok else " ✗"))
+        L.append(f"| {f} | {band} | {paper} | " + " | ".join(cells) + " |")
+    for f in ("seconds_per_crumple", "rand_wall_per_action", "aep_wall_per_action", "oracle_wall_per_action"):
+        L.append(f"| {f} (s) | | | " + " | ".join(_fmt(f, results[n].get(f)) for n in names) + " |")
+    L += ["", "Configurations:", *[f"- `{n}`: {' '.join(configs[n]) or '(the default cell)'}" for n in names], ""]
+    if best:
+        hit, of = score(results[best], crumples)
+        L.append(f"Most figures in band: `{best}` ({hit} of {of}).")
+    _montage(out / "crumples.png", results)
+    return "\n".join(L) + "\n"
+
+
+def _montage(path: Path, results: dict[str, dict]) -> None:
+    rows = []
+    for name, r in results.items():
+        imgs = [cv2.imdecode(np.frombuffer(bytes.fromhex(h), np.uint8), cv2.IMREAD_COLOR) for h in r.get("images", [])]
+        if not imgs:
+            continue
+        row = np.concatenate(imgs, axis=1)
+        label = np.full((22, row.shape[1], 3), 255, np.uint8)
+        cv2.putText(label, name, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        rows.append(np.concatenate([label, row], axis=0))
+    if rows:
+        width = max(r.shape[1] for r in rows)
+        rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
+        cv2.imwrite(str(path), np.concatenate(rows, axis=0))
+
+
+def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, max_actions: int, seed: int, workers: int) -> dict:
+    if crumples <= 0 or trials <= 0 or max_actions <= 0:
+        raise UsageError(f"--crumples={crumples}, --trials={trials}, --max-actions={max_actions}: expected positive numbers")
+    configs = load_configs(names)
+    if not configs:
+        raise UsageError("no calibration configurations (conf/calibration/*.yaml)")
+    out = Path(out)
+    results = {}
+    for name, overrides in configs.items():
+        cell_cfg, primitives = _cell_config(overrides)
+        print(f"{name}: {' '.join(overrides) or '(default)'}", flush=True)
+        fig = dict(crumple_stats(out / name, cell_cfg, primitives, crumples, seed, workers))
+        fig.update(flatten_rows(out / name / "flatten", overrides, trials, max_actions, seed, workers))
+        results[name] = fig
+        (out / "calibration.md").write_text(report(out, results, configs, crumples))
+    (out / "calibration.json").write_text(json.dumps({n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()}, indent=1))
+    return {"out": out, "table": (out / "calibration.md").read_text(), "results": results}
