@@ -72,6 +72,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--pnp-policy", default="lp0ap1", help="whose pick-and-places model the pick-and-place action (default: lp0ap1)")
     d.add_argument("--goal", type=float, default=0.96, help="the coverage threshold C (default: 0.96)")
     d.add_argument("--out", type=Path, default=Path("runs/evaluate/drop-fit"), help="where drop_fit.json and drop_fit.png go")
+    c = sub.add_parser("calibrate", help="measure candidate cell configurations on the paper's baseline rows (crumple, RAND, AEP, ORACLE)")
+    c.add_argument("--configs", default=None, help="comma-separated names from conf/calibration/*.yaml (default: all)")
+    c.add_argument("--crumples", type=int, default=30, help="seeded crumples for the crumple statistics (default 30)")
+    c.add_argument("--trials", type=int, default=10, help="flattening trials per baseline (default 10)")
+    c.add_argument("--max-actions", type=int, default=100)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    c.add_argument("--out", type=Path, default=Path("runs/evaluate/calibration"))
     r = sub.add_parser("report", help="rebuild DIR's results.csv/.parquet, table.md and plots from its logs")
     r.add_argument("dir", type=Path)
     return parser
@@ -98,6 +106,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"DROP: drop below {r['threshold']:.1%}, {r['pnp_policy']} above ({r['pnp_transitions']} pick-and-places, "
                   f"{r['drops']} drops from {len(r['logs'])} logs; the paper: 45 %) -> {args.out / 'drop_fit.json'}, drop_fit.png")
             print(f"run it: python -m evaluate flatten --policies drop {r['override']} ckpt.drop=PATH")
+            return 0
+        if args.command == "calibrate":
+            if extra:
+                parser.error(f"calibrate: unexpected {' '.join(extra)}; candidate configurations live in conf/calibration/*.yaml")
+            from evaluate.calibrate import calibrate
+
+            names = [n.strip() for n in args.configs.split(",")] if args.configs else None
+            r = calibrate(args.out, names, args.crumples, args.trials, args.max_actions, args.seed, args.workers)
+            print(r["table"], end="")
+            print(f"{args.out}: calibration.md, calibration.json, crumples.png")
             return 0
         if args.command == "report":
             if extra:
