@@ -8,7 +8,6 @@ observation, so `reached` and `actions_to_threshold` are what the live run decid
 
 from __future__ import annotations
 
-import base64
 import csv
 import io
 import json
@@ -18,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from collect.collector import EPISODES_DIR, episode_name
-from collect.log import LogError, decode_png, episode_summary
+from collect.log import LogError, decode_png, episode_summary, read_rgb_png
 from collect.perception import GarmentPerception
 from evaluate import paper
 from evaluate.protocol import StopRule
@@ -68,16 +67,10 @@ def load_run(out: Path) -> dict:
 
 def _first_coverage(path: Path, perception: dict) -> tuple[float, int]:
     """Coverage of o_0 from its logged image (for a trial that executed no action)."""
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as f:
-        for _, _, msg in make_reader(f).iter_messages(topics=["/camera/rgb"]):
-            if msg.sequence == 0:
-                rgb = decode_png(base64.b64decode(json.loads(msg.data)["data"]), f"{path} observation 0")
-                p = GarmentPerception.from_dict(perception)
-                px = int(np.count_nonzero(p.mask(rgb)))
-                return px / p.flat_px, px
-    raise LogError(f"{path}: no observation 0")
+    rgb = decode_png(read_rgb_png(path, 0), f"{path} observation 0")
+    p = GarmentPerception.from_dict(perception)
+    px = int(np.count_nonzero(p.mask(rgb)))
+    return px / p.flat_px, px
 
 
 def trial_row(out: Path, algorithm: str, path: Path, rule: StopRule, timings: dict[int, dict]) -> tuple[dict, list[float]]:
