@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, _Terminated) as err:
         code = 130 if isinstance(err, KeyboardInterrupt) else 143
         print(f"stopped ({'SIGINT' if code == 130 else 'SIGTERM'}): {args.command} did not finish; what was there before is unchanged, "
-              "and the next run removes what it had staged", file=sys.stderr)
+              "and what it had staged is removed (now, or by the next run)", file=sys.stderr)
         return code
     except OSError as err:  # a read or write outside the dataset writers' own handling
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
