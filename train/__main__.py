@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -12,6 +13,10 @@ from omegaconf import DictConfig
 from collect.paths import conf_dir
 
 CONF = str(conf_dir())
+# Hydra's own flags that take a value (the value is not an override).
+_VALUE_FLAGS = {"--cfg", "-c", "--package", "-p", "--info", "-i", "--experimental-rerun"}
+_OWN_CONFIG_FLAGS = ("--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd", "--help", "-h", "--hydra-help", "--version",
+                     "--shell-completion", "-sc", "--experimental-rerun")
 
 
 @hydra.main(config_path=CONF, config_name="train", version_base="1.3")
@@ -23,9 +28,83 @@ def main(cfg: DictConfig) -> float | None:
     except TrainError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
+    if result.get("validation") == "none":
+        print(f"{result['model']}: trained without validation (no validation episode) -> {result['best_checkpoint']}")
+        return None
     print(f"{result['model']}: best val_loss {result['best_val_loss']} -> {result['best_checkpoint']}")
     return result["best_val_loss"]
 
 
+def overrides_of(argv: list[str]) -> list[str] | None:
+    """The key=value overrides of a command line; None when it names its own config or asks for help."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+            continue
+        if a.split("=", 1)[0] in _OWN_CONFIG_FLAGS:
+            return None
+        if a in _VALUE_FLAGS:
+            skip = True
+        elif not a.startswith("-"):
+            out.append(a)
+    return out
+
+
+def override_error(argv: list[str]) -> str | None:
+    """Compose the train config with the command line's overrides (a sweep's first value of each)
+    and return Hydra's refusal as one line: an unknown key, an unknown config, a malformed override."""
+    overrides = overrides_of(argv)
+    if overrides is None:
+        return None
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(overrides)
+    except Exception as err:  # noqa: BLE001 - Hydra's parse error names the override
+        return one_line(err)
+    plain = []
+    for o in parsed:
+        if o.is_hydra_override():
+            continue  # Hydra's own settings (launcher, run dir): Hydra checks them
+        if o.is_sweep_override():
+            first = next(iter(o.sweep_string_iterator()), None)
+            plain.append(f"{o.get_key_element()}={first}" if first is not None else o.input_line)
+        else:
+            plain.append(o.input_line)
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+            compose(config_name="train", overrides=plain)
+    except Exception as err:  # noqa: BLE001
+        return one_line(err)
+    finally:
+        GlobalHydra.instance().clear()
+    return None
+
+
+def one_line(err: BaseException) -> str:
+    text = str(err)
+    m = re.search(r"Could not override '([^']+)'", text)
+    if m:
+        return f"{m.group(1)}: no such key in the train config; check its spelling (`python -m train --cfg job` shows the keys)"
+    lines = []
+    for raw in text.splitlines():
+        line = raw.strip()
+        if line.startswith("Config search path"):
+            break
+        if raw.startswith("\t") and lines:  # a list of options under its heading
+            lines[-1] += (": " if lines[-1].endswith("'") else ", ") + line
+        elif line and not line.startswith(("full_key:", "object_type=", "reference_type=")):
+            lines.append(line.rstrip(":."))
+    return "; ".join(lines) or type(err).__name__
+
+
 if __name__ == "__main__":
+    problem = override_error(sys.argv[1:])
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        sys.exit(2)
     main()

@@ -3,6 +3,10 @@
 Outputs in the run directory: `config.yaml` (resolved), `logs/` (CSV metrics), `checkpoints/best.ckpt`
 (lowest validation loss; carries the model name and network config for `train.policies`), and
 `metrics.json`.
+
+A split with no validation episode (one episode, or `data.val_fraction=0`) trains without
+validation: `metrics.json` records `"validation": "none"`, the checkpoint is the last epoch's and
+no `*val*` figure is reported (none would measure held-out data).
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ def split(train_full, val_full, fraction: float, max_samples: int | None):
         train_idx = train_idx[:max_samples]
     if not train_idx:
         raise TrainError("the training split is empty: add data, or lower data.val_fraction")
-    return Subset(train_full, train_idx), Subset(val_full, val_idx or [0])
+    return Subset(train_full, train_idx), Subset(val_full, val_idx)  # val may be empty: no validation
 
 
 class EpochAugmentation(L.Callback):
@@ -108,8 +112,63 @@ def mean_target_baseline(module, train_loader, val_loader) -> dict[str, float]:
     return _distribution(f"baseline_val_{module.metric}", errors)
 
 
+ROOT_KEYS = {"model", "optimizer", "trainer", "logger", "seed", "data"}
+DATA_KEYS = {"path", "val_fraction", "batch_size", "num_workers", "augment", "resolution", "max_samples"}
+
+
+def _number(key: str, value, kind=float, lo=None, lo_open=False, hi=None, optional=False):
+    """A config value checked for its type and range; a TrainError naming `key` otherwise."""
+    if value is None and optional:
+        return None
+    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and value == value and abs(value) != float("inf")
+    if ok and kind is int:
+        ok = float(value).is_integer()
+    if ok and lo is not None:
+        ok = value > lo if lo_open else value >= lo
+    if ok and hi is not None:
+        ok = value <= hi
+    if not ok:
+        what = "an integer" if kind is int else "a number"
+        bounds = ([f"{'>' if lo_open else '>='} {lo}"] if lo is not None else []) + ([f"<= {hi}"] if hi is not None else [])
+        raise TrainError(f"{key}={value!r}: expected {what}{' ' + ' and '.join(bounds) if bounds else ''}{' or null' if optional else ''}")
+    return kind(value)
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Refuse what would fail (or silently mislead) later, one line naming the key."""
+    unknown = sorted(set(cfg) - ROOT_KEYS)
+    if unknown:
+        raise TrainError(f"unknown key(s) {unknown} (from +key=value?); expected some of {sorted(ROOT_KEYS)}")
+    unknown = sorted(set(cfg.data) - DATA_KEYS)
+    if unknown:
+        raise TrainError(f"data: unknown key(s) {unknown}; expected some of {sorted(DATA_KEYS)}")
+    if OmegaConf.is_missing(cfg.data, "path"):
+        raise TrainError("data.path: missing; give the dataset directory, e.g. data.path=data/rand (python -m datasets build makes one)")
+    data = cfg.data
+    _number("data.val_fraction", data.val_fraction, lo=0, hi=1)
+    _number("data.batch_size", data.batch_size, int, lo=1)
+    _number("data.num_workers", data.num_workers, int, lo=0)
+    _number("data.resolution", data.resolution, int, lo=0, lo_open=True, optional=True)
+    _number("data.max_samples", data.max_samples, int, lo=1, optional=True)
+    _number("seed", cfg.seed, int, lo=0)
+    for key in ("lr", "weight_decay"):
+        if key in cfg.optimizer:
+            _number(f"optimizer.{key}", cfg.optimizer[key], lo=0, lo_open=key == "lr")
+    try:  # the optimiser as the module will build it: any other bad value fails here, by name
+        instantiate(cfg.optimizer)([torch.nn.Parameter(torch.zeros(1))])
+    except Exception as err:  # noqa: BLE001 - the optimiser's own message names the value
+        raise TrainError(f"optimizer ({cfg.optimizer.get('_target_')}): {_root_cause(err)}") from None
+
+
+def _root_cause(err: BaseException) -> str:
+    while err.__cause__ is not None:
+        err = err.__cause__
+    return str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+
+
 def fit(cfg: DictConfig, out: Path) -> dict:
     out = Path(out)
+    check_config(cfg)
     data = cfg.data
     root = Path(str(data.path))
     if not (root / MANIFEST_FILE).exists():
@@ -122,30 +181,40 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     except DatasetError as err:
         raise TrainError(f"model {cfg.model.name}: {err}") from err
     train_ds, val_ds = split(train_full, val_full, float(data.val_fraction), data.max_samples)
+    validation = len(val_ds) > 0
     net = instantiate(cfg.model.net)  # a wrong weights file fails here, before any training
     module = instantiate(cfg.model.module)(model=net, optimizer=instantiate(cfg.optimizer))
     loader = dict(batch_size=int(data.batch_size), num_workers=int(data.num_workers), worker_init_fn=worker_init_fn,
                   persistent_workers=int(data.num_workers) > 0, collate_fn=collate)
     gen = torch.Generator().manual_seed(int(cfg.seed))
     train_loader = DataLoader(train_ds, shuffle=True, generator=gen, **loader)
-    val_loader = DataLoader(val_ds, shuffle=False, **loader)
-    best = ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor="val_loss", mode="min", save_top_k=1)
+    val_loader = DataLoader(val_ds, shuffle=False, **loader) if validation else None
+    # Without validation episodes the checkpoint is the last epoch's (nothing held out to pick a best by).
+    best = ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor="val_loss" if validation else None, mode="min", save_top_k=1)
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
-    trainer = L.Trainer(**OmegaConf.to_container(cfg.trainer, resolve=True), logger=instantiate(cfg.logger, save_dir=str(out)),
-                        callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side), EpochAugmentation(train_full)], default_root_dir=str(out), enable_model_summary=False)
+    try:
+        trainer = L.Trainer(**OmegaConf.to_container(cfg.trainer, resolve=True), logger=instantiate(cfg.logger, save_dir=str(out)),
+                            callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side), EpochAugmentation(train_full)],
+                            default_root_dir=str(out), enable_model_summary=False)
+    except (TypeError, ValueError) as err:  # a trainer key or value Lightning does not take
+        raise TrainError(f"trainer: {_root_cause(err)}") from None
     (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     trainer.fit(module, train_loader, val_loader)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
-    if best.best_model_path:
-        metrics.update(error_distribution(module, best.best_model_path, val_loader))
-    metrics.update(mean_target_baseline(module, train_loader, val_loader))
+    if validation:
+        if best.best_model_path:
+            metrics.update(error_distribution(module, best.best_model_path, val_loader))
+        metrics.update(mean_target_baseline(module, train_loader, val_loader))
+    else:
+        metrics = {k: v for k, v in metrics.items() if "val" not in k}
     result = {
         "model": cfg.model.name,
+        "validation": "held-out episodes" if validation else "none",
         "train_samples": len(train_ds),
         "val_samples": len(val_ds),
         "epochs": trainer.current_epoch,
         "best_checkpoint": best.best_model_path,
-        "best_val_loss": float(best.best_model_score) if best.best_model_score is not None else None,
+        **({"best_val_loss": float(best.best_model_score) if best.best_model_score is not None else None} if validation else {}),
         **metrics,
     }
     if trainer.is_global_zero:  # under DDP every rank gets here; one writes
@@ -172,5 +241,5 @@ def train_round(dataset: Path, overrides: list[str] | tuple[str, ...] = (), out_
     out.mkdir(parents=True, exist_ok=True)
     result = fit(cfg, out)
     if not result["best_checkpoint"]:
-        raise TrainError(f"training on {dataset} saved no checkpoint (no validation loss?)")
+        raise TrainError(f"training on {dataset} saved no checkpoint")
     return result["best_checkpoint"]

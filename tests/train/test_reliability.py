@@ -1,0 +1,53 @@
+"""One-line refusals of `python -m train`, and runs without validation episodes said as such (issue 11)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+QUICK = ["model.net.backbone=resnet18", "data.resolution=64", "data.num_workers=0", "trainer.log_every_n_steps=1"]
+ENV = {**os.environ, "TQDM_DISABLE": "1"}
+
+
+def train(*overrides):
+    return subprocess.run([sys.executable, "-m", "train", *QUICK, *map(str, overrides)], cwd=ROOT, capture_output=True, text=True, timeout=900,
+                          env=ENV)
+
+
+def error_line(stderr: str) -> str:
+    """The run's one error line (Lightning's seed notice may precede it), and no traceback."""
+    assert "Traceback" not in stderr and "HYDRA_FULL_ERROR" not in stderr, stderr
+    errors = [line for line in stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1, stderr
+    return errors[0]
+
+
+def test_bad_train_configs_are_refused_in_one_line_before_training(labelled_dataset, tmp_path):
+    cases = [
+        ((), 1, "error: data.path: missing; give the dataset directory"),
+        ((f"data.path={labelled_dataset}", "optimizer.lr=-1"), 1, "error: optimizer.lr=-1: expected a number > 0"),
+        ((f"data.path={labelled_dataset}", "data.resolution=0"), 1, "error: data.resolution=0: expected an integer > 0 or null"),
+        ((f"data.path={labelled_dataset}", "data.resolution=-64"), 1, "error: data.resolution=-64: expected an integer > 0 or null"),
+        ((f"data.path={labelled_dataset}", "optimzer.lr=1e-3"), 2, "error: optimzer.lr: no such key in the train config"),
+        ((f"data.path={labelled_dataset}", "+foo=1"), 1, "error: unknown key(s) ['foo'] (from +key=value?)"),
+        ((f"data.path={labelled_dataset}", "+data.shuffle=1"), 1, "error: data: unknown key(s) ['shuffle']"),
+        ((f"data.path={labelled_dataset}", "model=nope"), 2, "error: In 'train': Could not find 'model/nope'; Available options in 'model': crl, "),
+    ]
+    for i, (overrides, code, message) in enumerate(cases):
+        out = tmp_path / f"run-{i}"
+        r = train(*overrides, f"hydra.run.dir={out}")
+        assert r.returncode == code, (overrides, r.stderr[-2000:])
+        assert error_line(r.stderr).startswith(message), (overrides, r.stderr)
+        assert not (out / "checkpoints").exists()
+
+
+def test_a_split_without_validation_episodes_says_so_and_reports_no_validation_figures(labelled_dataset, tmp_path):
+    r = train(f"data.path={labelled_dataset}", "data.val_fraction=0", "trainer.max_epochs=1", f"hydra.run.dir={tmp_path}")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "trained without validation" in r.stdout
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["validation"] == "none" and metrics["val_samples"] == 0 and metrics["train_samples"] > 0
+    assert not [k for k in metrics if "val" in k and k not in ("validation", "val_samples")], metrics
+    assert Path(metrics["best_checkpoint"]).is_file()  # the last epoch's: a policy still loads it
