@@ -113,7 +113,7 @@ def test_kill_minus_nine_of_the_main_process_takes_its_workers_and_the_rerun_is_
     assert json.loads((out / ".lock").read_text())["pid"] != main.pid
 
 
-@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), pytest.param(signal.SIGINT, 130, marks=pytest.mark.slow)])
 def test_sigterm_and_sigint_stop_the_run_with_one_line_and_the_rerun_is_byte_identical(reference, tmp_path, signum, code):
     out = tmp_path / "stopped"
     main = start(*BASE, "--workers", "2", out=out)
@@ -206,7 +206,7 @@ def test_bad_values_and_overrides_are_one_line_before_the_run_directory_exists(t
         assert not out.exists(), args
 
 
-def test_an_out_of_another_kind_is_refused_and_left_byte_identical(tmp_path):
+def test_an_out_of_another_kind_is_refused_and_left_byte_identical(reference, tmp_path):
     from datasets.build import build
 
     regular = tmp_path / "a-file"
@@ -217,8 +217,7 @@ def test_an_out_of_another_kind_is_refused_and_left_byte_identical(tmp_path):
     (foreign / "link").symlink_to(tmp_path, target_is_directory=True)
     os.mkfifo(foreign / "fifo")
     dataset = tmp_path / "ds"
-    run("rand", "--n", "1", "--workers", "1", "primitives.crumple_drops=1", out=tmp_path / "src")
-    build([tmp_path / "src"], dataset, ["test"])
+    build([reference], dataset, ["test"])
     for out, message in (
         (regular, "exists and is not a directory; expected a new path, an empty directory or a run directory (with run.json)"),
         (foreign, "holds files that are not a foldcell run (no run.json; e.g. 2024)"),
