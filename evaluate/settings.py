@@ -5,6 +5,12 @@ Every policy's config is composed as `python -m collect` composes it (`compose([
 `policy.<key>=value` override applies to each listed policy that has the key (and must fit at
 least one); every other override (cell, primitives) applies to all. Bad input raises `UsageError`
 (exit 2) with one line naming the option and what was expected.
+
+An algorithm (a row of the tables, a log directory) is a *variant*: a policy under a name, with its
+own overrides after the common ones and optionally its own checkpoint. `flatten`/`fold` make one
+plain variant per listed policy (named as the policy); `ablations` (evaluate/ablations.py) makes
+the policy and its ablated versions (`lp0ap1-no_recovery`: `policy.recovery=false`), `sweep`
+(evaluate/sweep.py) one per checkpoint of a training sweep (`lp0ap1-<job>`).
 """
 
 from __future__ import annotations
@@ -17,7 +23,9 @@ from pathlib import Path
 from collect.collector import RunSpec
 from evaluate.protocol import StopRule
 
-TASKS = ("flatten", "fold")  # the evaluations: the paper's Table 1 (and 3) and Table 2
+TASKS = ("flatten", "fold")  # the trials' task: the paper's Table 1 (and 3) and Table 2
+# run.json's "evaluation": the command that made DIR (ablations and sweep run flattening trials).
+EVALUATIONS = {"flatten": "flatten", "fold": "fold", "ablations": "flatten", "sweep": "flatten"}
 FOLD_START = "flat_pose"  # folding trials start flat at a seeded random rigid pose (A-ASM: crumpled)
 LOGS_DIR = "logs"
 
@@ -35,14 +43,38 @@ class UsageError(EvaluationError):
 
 
 @dataclass(frozen=True)
+class Variant:
+    """What the command line asks for one algorithm: a policy under a name, with its own overrides."""
+
+    name: str  # the algorithm's (and its log directory's) name
+    policy: str  # conf/policy/<policy>.yaml
+    overrides: tuple[str, ...] = ()  # its own Hydra overrides (policy.<key>=value), applied after the common ones
+    ckpt: str | None = None  # its own checkpoint (a sweep's job), instead of ckpt.<policy>=PATH
+    info: dict = field(default_factory=dict, compare=False)  # recorded in run.json (an ablation's name, a job's overrides)
+
+
+@dataclass(frozen=True)
 class Algorithm:
-    name: str  # the policy's name (conf/policy/<name>.yaml), also the log directory's
+    name: str  # the variant's name (the policy's for flatten/fold), also the log directory's
     policy: dict  # its composed Hydra config, resolved (checkpoint included)
     overrides: tuple[str, ...]  # the Hydra overrides it was composed with
     start: str = "crumpled"  # its trials' start state (collect.cell.START_STATES)
+    variant: dict | None = None  # a variant's {"of": policy, "overrides": its own, ...info}; None: the policy itself
+
+    @property
+    def policy_name(self) -> str:
+        """conf/policy/<policy_name>.yaml"""
+        return self.variant["of"] if self.variant else self.name
 
     def to_dict(self) -> dict:
-        return {"policy": self.policy, "overrides": list(self.overrides), "logs": f"{LOGS_DIR}/{self.name}", "start": self.start}
+        d = {"policy": self.policy, "overrides": list(self.overrides), "logs": f"{LOGS_DIR}/{self.name}", "start": self.start}
+        if self.variant is not None:
+            d["variant"] = self.variant
+        return d
+
+    @classmethod
+    def from_dict(cls, name: str, d: dict) -> "Algorithm":
+        return cls(name, d["policy"], tuple(d.get("overrides", [])), d.get("start", "crumpled"), d.get("variant"))
 
 
 @dataclass
@@ -57,6 +89,13 @@ class Settings:
     overrides: list[str] = field(default_factory=list)  # as given, ckpt.* excluded
     ckpts: dict[str, str] = field(default_factory=dict)
     task: str = "flatten"  # TASKS
+    evaluation: str = ""  # EVALUATIONS ("": the task); run.json's "evaluation"
+    label: str = ""  # the default directory's name part ("": the algorithms' names)
+    extra: dict = field(default_factory=dict)  # more of run.json (e.g. "sweep": the training sweep)
+
+    @property
+    def kind(self) -> str:
+        return self.evaluation or self.task
 
     def protocol(self) -> dict:
         """What every algorithm of the evaluation shares; a directory holds one protocol."""
@@ -71,7 +110,16 @@ class Settings:
         }
 
     def identity(self) -> dict:
-        return {"evaluation": self.task, "protocol": self.protocol(), "algorithms": {a.name: a.to_dict() for a in self.algorithms}}
+        return {"evaluation": self.kind, "protocol": self.protocol(), "algorithms": {a.name: a.to_dict() for a in self.algorithms}}
+
+    @classmethod
+    def from_run(cls, run: dict) -> "Settings":
+        """The settings a DIR's run.json records (what a shard job runs from)."""
+        proto = run["protocol"]
+        algorithms = [Algorithm.from_dict(n, run["algorithms"][n]) for n in run["policies"]]
+        return cls(algorithms, int(proto["trials"]), int(proto["seed"]), int(proto["max_actions"]), StopRule.from_dict(proto["threshold"]),
+                   proto["cell"], proto["primitives"], list(run.get("overrides", [])), dict(run.get("ckpt", {})), proto["task"],
+                   run["evaluation"] if run["evaluation"] != proto["task"] else "")
 
     def run_spec(self, alg: Algorithm) -> RunSpec:
         """The collection-stage run of one algorithm's trials: episode i is trial i (seeded from
@@ -88,9 +136,9 @@ class Settings:
         )
 
     def default_out(self) -> Path:
-        """runs/evaluate/<task>-<policies>-<hash of the settings>: the same command resumes."""
+        """runs/evaluate/<evaluation>-<policies>-<hash of the settings>: the same command resumes."""
         digest = hashlib.sha256(json.dumps(self.identity(), sort_keys=True).encode()).hexdigest()[:8]
-        return Path("runs") / "evaluate" / f"{self.task}-{'+'.join(a.name for a in self.algorithms)}-{digest}"
+        return Path("runs") / "evaluate" / f"{self.kind}-{self.label or '+'.join(a.name for a in self.algorithms)}-{digest}"
 
 
 def _hydra_message(err: BaseException) -> str:
@@ -104,15 +152,17 @@ def _override_key(override: str) -> str:
 
 
 def parse_settings(
-    policies: str,
+    policies: "str | list[Variant]",
     trials: int,
     max_actions: int,
     seed: int,
     threshold_px: int | None,
     overrides: list[str],
     task: str = "flatten",
+    evaluation: str = "",
 ) -> Settings:
-    """Settings from the command line's values; raises UsageError naming the bad one."""
+    """Settings from the command line's values; raises UsageError naming the bad one. `policies`:
+    `--policies a,b` (one plain algorithm per policy), or the variants an evaluation makes."""
     from omegaconf import OmegaConf
 
     from collect.config import compose, policy_class, policy_names, policy_target
@@ -123,10 +173,19 @@ def parse_settings(
         raise UsageError(f"--max-actions={max_actions}: expected a positive number of actions")
     if threshold_px is not None and threshold_px <= 0:
         raise UsageError(f"--threshold-px={threshold_px}: expected a positive number of mask pixels (the paper's code: 45000)")
-    names = [p.strip() for p in policies.split(",")]
+    plain = isinstance(policies, str)
+    if plain:
+        names = [p.strip() for p in policies.split(",")]
+        if not policies.strip() or any(not n for n in names):
+            raise UsageError(f"--policies={policies!r}: expected a comma-separated list of policies, e.g. rand,aep,oracle")
+        variants = [Variant(n, n) for n in names]
+    else:
+        variants = list(policies)
+        names = list(dict.fromkeys(v.policy for v in variants))
+        twice = sorted({v.name for v in variants if [w.name for w in variants].count(v.name) > 1})
+        if twice:
+            raise UsageError(f"{', '.join(twice)}: two algorithms of one name")
     known = policy_names()
-    if not policies.strip() or any(not n for n in names):
-        raise UsageError(f"--policies={policies!r}: expected a comma-separated list of policies, e.g. rand,aep,oracle")
     for n in names:
         if n not in known:
             raise UsageError(f"--policies: {n!r} is not a policy; expected some of {', '.join(known)}")
@@ -147,7 +206,7 @@ def parse_settings(
         key, value = o.split("=", 1)
         if key.startswith("ckpt."):
             name = key[len("ckpt.") :]
-            if name not in names:
+            if name not in names and name not in {v.name for v in variants}:
                 raise UsageError(f"{o}: {name!r} is not among --policies ({', '.join(names)})")
             if not value:
                 raise UsageError(f"{o}: expected ckpt.{name}=PATH, the checkpoint of a training run of its model")
@@ -162,24 +221,32 @@ def parse_settings(
     used: set[str] = set()
     algorithms: list[Algorithm] = []
     cell = primitives = None
-    for n in names:
+    for v in variants:
+        n = v.policy
         try:
             base = OmegaConf.to_container(compose([f"policy={n}"]).policy, resolve=True)
         except Exception as err:  # noqa: BLE001 - Hydra's own message names the problem
             raise UsageError(f"policy {n!r}: its config does not compose ({_hydra_message(err)})") from None
         mine = [o for o in scoped if o.startswith("+") or _override_key(o).split(".")[1] in base]
         used.update(mine)
+        own = list(v.overrides)
+        for o in own:
+            key = _override_key(o)
+            if not key.startswith("policy.") or key.split(".")[1] not in base:
+                raise UsageError(f"{v.name}: {o}: policy {n!r} has no parameter {key[len('policy.'):]!r}")
         try:
-            cfg = compose([f"policy={n}", *common, *mine])
+            cfg = compose([f"policy={n}", *common, *mine, *own])
         except Exception as err:  # noqa: BLE001
-            raise UsageError(f"overrides {' '.join(common + mine)}: {_hydra_message(err)}") from None
+            raise UsageError(f"overrides {' '.join(common + mine + own)}: {_hydra_message(err)}") from None
         policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
-        if n in ckpts:
+        given = [(f"ckpt.{k}", ckpts[k]) for k in (v.name, n) if k in ckpts]
+        ckpt_arg, ckpt = (f"{v.name}: checkpoint", v.ckpt) if v.ckpt is not None else (given[0] if given else (None, None))
+        if ckpt is not None:
             if "ckpt" not in policy_cfg:
-                raise UsageError(f"ckpt.{n}={ckpts[n]}: policy {n!r} takes no checkpoint (ckpt.<name> is for learned policies)")
-            if not Path(ckpts[n]).is_file():
-                raise UsageError(f"ckpt.{n}={ckpts[n]}: no such checkpoint file")
-            policy_cfg["ckpt"] = ckpts[n]
+                raise UsageError(f"{ckpt_arg}={ckpt}: policy {n!r} takes no checkpoint (ckpt.<name> is for learned policies)")
+            if not Path(ckpt).is_file():
+                raise UsageError(f"{ckpt_arg}={ckpt}: no such checkpoint file")
+            policy_cfg["ckpt"] = ckpt
         if policy_cfg.get("ckpt") == "???":
             raise UsageError(f"{n}: a learned policy needs its checkpoint: add ckpt.{n}=PATH (a training run's checkpoint)")
         this_cell = OmegaConf.to_container(cfg.cell, resolve=True)
@@ -190,7 +257,8 @@ def parse_settings(
             raise UsageError(f"policy {n!r}: its config sets cell or primitives values the others do not; evaluate it on its own")
         own_start = getattr(policy_class(policy_target(n)), "start", "crumpled")
         start = FOLD_START if task == "fold" and own_start != "crumpled" else "crumpled"
-        algorithms.append(Algorithm(n, policy_cfg, tuple(common + mine), start))
+        variant = None if plain else {"of": n, "overrides": own, **v.info}
+        algorithms.append(Algorithm(v.name, policy_cfg, tuple(common + mine + own), start, variant))
     unused = [o for o in scoped if o not in used]
     if unused:
         raise UsageError(f"{unused[0]}: none of the policies {', '.join(names)} has the parameter {_override_key(unused[0])[len('policy.'):]!r}")
@@ -200,7 +268,8 @@ def parse_settings(
         rule = StopRule("policy", 1.0)
     else:
         rule = StopRule("px", float(threshold_px)) if threshold_px is not None else StopRule()
-    return Settings(algorithms, trials, seed, max_actions, rule, cell, primitives, [o for o in overrides if not o.startswith("ckpt.")], ckpts, task)
+    return Settings(algorithms, trials, seed, max_actions, rule, cell, primitives, [o for o in overrides if not o.startswith("ckpt.")], ckpts, task,
+                    evaluation if evaluation != task else "")
 
 
 def differences(a, b, prefix: str = "") -> list[str]:
