@@ -11,6 +11,11 @@ Resume: a trial whose complete `episode-<i>.mcap` exists is not run again; a lef
 moved to `crashed/` (by `collect.collector.Run.prepare`, as the collector does) and its trial run
 from scratch. Each finished trial's wall-clock time (not in the log itself) is appended to
 `DIR/logs/<algorithm>/trials.jsonl`.
+
+Shards (`evaluate.shard`): shard k of K runs the trials i with i % K == k of every algorithm into
+the same directories, after the coordinator has prepared them (`prepare`, once, before any shard
+starts: no shard moves another's `.part`). Each shard appends its timings to its own
+`trials.shard-<k>-of-<K>.jsonl`, so no two processes append to one file; `read_timings` reads them all.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import errno
 import json
 import multiprocessing as mp
 import os
+import shutil
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -28,11 +34,13 @@ from typing import Any
 
 from tqdm import tqdm
 
-from collect.collector import EPISODES_DIR, CollectError, Run, RunSpec, build_cell_and_policy, collect_episode, episode_name
+from collect.collector import CRASHED_DIR, EPISODES_DIR, RUN_FILE, CollectError, Run, RunSpec, build_cell_and_policy, collect_episode, episode_name
+from collect.log import PART_SUFFIX
 from evaluate.protocol import StopRule, TrialPolicy
 from evaluate.settings import EvaluationError
 
 TIMINGS_FILE = "trials.jsonl"
+SHARD_TIMINGS = "trials.shard-{shard}-of-{shards}.jsonl"
 
 
 @dataclass
@@ -52,21 +60,24 @@ class Job:
         return [i for i in range(trials) if not self.trial_path(i).is_file()]
 
 
-def record_timing(run_dir: Path, trial: int, result: dict) -> None:
+def record_timing(run_dir: Path, trial: int, result: dict, name: str = TIMINGS_FILE) -> None:
     line = {"trial": trial, "wall_seconds": result["wall_seconds"], "log_seconds": result["log_seconds"], "transitions": result["transitions"]}
-    with open(run_dir / TIMINGS_FILE, "a") as f:
+    with open(run_dir / name, "a") as f:
         f.write(json.dumps(line, sort_keys=True) + "\n")
         f.flush()
         os.fsync(f.fileno())
 
 
 def read_timings(run_dir: Path) -> dict[int, dict]:
-    """trial -> its last timing record (a torn last line, from a kill mid-write, is ignored)."""
+    """trial -> its last timing record, from trials.jsonl and the shards' files (a torn last line,
+    from a kill mid-write, is ignored)."""
     out: dict[int, dict] = {}
-    try:
-        lines = (Path(run_dir) / TIMINGS_FILE).read_text().splitlines()
-    except OSError:
-        return out
+    lines: list[str] = []
+    for path in [Path(run_dir) / TIMINGS_FILE, *sorted(Path(run_dir).glob("trials.shard-*.jsonl"))]:
+        try:
+            lines += path.read_text().splitlines()
+        except OSError:
+            continue
     for line in lines:
         try:
             rec = json.loads(line)
@@ -117,26 +128,53 @@ def _root_cause(err: BaseException) -> str:
     return str(err) or type(err).__name__
 
 
-def run_trials(jobs: list[Job], trials: int, rule: StopRule, workers: int) -> dict:
-    """Run every missing trial of `jobs`; returns {"new": trials run now, "seconds": wall}."""
-    done = {job.name: prepare(job) for job in jobs}
-    pending = [(job, i) for job in jobs for i in range(trials) if i not in done[job.name]]
+def prepared(job: Job, trials: list[int]) -> set[int]:
+    """A shard's look at a directory the coordinator prepared: its collection run.json must be
+    this algorithm's; a `.part` of one of `trials` (this shard's own, left by a killed shard) is
+    moved to crashed/. The trials of `trials` already complete."""
+    run_file = job.run_dir / RUN_FILE
+    try:
+        on_disk = json.loads(run_file.read_text())
+    except (OSError, ValueError):
+        raise EvaluationError(f"{run_file}: missing or unreadable; shards run in a directory the evaluation command prepared") from None
+    if on_disk != job.spec.to_dict():
+        raise EvaluationError(f"{run_file}: another run's; shard jobs run the evaluation whose run.json is in the directory")
+    run = Run(job.run_dir, job.spec)
+    for i in trials:
+        part = job.trial_path(i).with_name(job.trial_path(i).name + PART_SUFFIX)
+        if part.exists():
+            crashed = job.run_dir / CRASHED_DIR
+            crashed.mkdir(exist_ok=True)
+            dest = crashed / f"{part.name[: -len(PART_SUFFIX)]}-{time.strftime('%Y%m%d-%H%M%S')}{PART_SUFFIX}"
+            shutil.move(str(part), dest)
+            run.log(f"crashed trial {part.name}: moved to {dest.relative_to(job.run_dir)}; it will be run again from its start")
+    return {i for i in trials if job.trial_path(i).is_file()}
+
+
+def run_trials(jobs: list[Job], trials: int, rule: StopRule, workers: int, shard: tuple[int, int] | None = None) -> dict:
+    """Run every missing trial of `jobs` (with `shard` (k, K): those i with i % K == k, in
+    directories already prepared); returns {"new": trials run now, "seconds": wall}."""
+    mine = [i for i in range(trials) if shard is None or i % shard[1] == shard[0]]
+    done = {job.name: prepare(job) if shard is None else prepared(job, mine) for job in jobs}
+    pending = [(job, i) for job in jobs for i in mine if i not in done[job.name]]
     bars = {
-        job.name: tqdm(total=trials, initial=len([i for i in done[job.name] if i < trials]), desc=job.name, unit="trial", position=k, leave=True)
+        job.name: tqdm(total=len(mine), initial=len([i for i in done[job.name] if i in mine]), unit="trial", position=k, leave=True,
+                       desc=job.name if shard is None else f"{job.name} [shard {shard[0]}/{shard[1]}]")
         for k, job in enumerate(jobs)
     }
     started = time.perf_counter()
     runs = {job.name: Run(job.run_dir, job.spec) for job in jobs}
+    timings = TIMINGS_FILE if shard is None else SHARD_TIMINGS.format(shard=shard[0], shards=shard[1])
     try:
         if pending:
-            _schedule(pending, runs, bars, rule, max(1, min(workers, len(pending))))
+            _schedule(pending, runs, bars, rule, max(1, min(workers, len(pending))), timings)
     finally:
         for bar in bars.values():
             bar.close()
     return {"new": len(pending), "seconds": time.perf_counter() - started}
 
 
-def _schedule(pending, runs, bars, rule: StopRule, workers: int) -> None:
+def _schedule(pending, runs, bars, rule: StopRule, workers: int, timings: str = TIMINGS_FILE) -> None:
     ctx = mp.get_context("spawn")  # no fork after MuJoCo/EGL have started
     queue = list(pending)
     running: dict[Any, tuple[Job, int]] = {}
@@ -163,7 +201,7 @@ def _schedule(pending, runs, bars, rule: StopRule, workers: int) -> None:
                     ) from err
                 except Exception as err:  # noqa: BLE001 - the trial's own error, named
                     raise EvaluationError(f"{job.name} trial {i}: {_root_cause(err)}") from err
-                record_timing(job.run_dir, i, result)
+                record_timing(job.run_dir, i, result, timings)
                 runs[job.name].log(f"trial {i}: {result['transitions']} actions, ended: {result['ended']}")
                 bars[job.name].update(1)
     except BrokenProcessPool as err:
