@@ -1,4 +1,4 @@
-"""`python -m evaluate flatten|fold|report ...`: the evaluation stage (docs/evaluate.md)."""
+"""`python -m evaluate flatten|fold|ablations|sweep|report ...`: the evaluation stage (docs/evaluate.md)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,25 @@ EPILOG = """examples:
   python -m evaluate report runs/evaluate/flatten-...
 
 Overrides are Hydra key=value pairs as for python -m collect (cell.*, primitives.*); policy.<key>=value applies
-to each listed policy that has <key>; ckpt.<policy>=PATH gives a learned policy its checkpoint."""
+to each listed policy that has <key>; ckpt.<policy>=PATH gives a learned policy its checkpoint.
+--video writes DIR/videos/<algorithm>/trial-<i>.mp4; --shards K runs the trials as K Hydra launcher jobs
+(add hydra/launcher=submitit_slurm hydra.launcher.partition=... for SLURM)."""
+
+ABLATIONS_EPILOG = """examples:
+  python -m evaluate ablations ckpt.lp0ap1=runs/train/lp0ap1/checkpoints/best.ckpt --trials 10
+  python -m evaluate ablations --policy aep --trials 10          # AEP's ablations: no checkpoint needed
+  python -m evaluate ablations ckpt.lp0ap1=PATH --trials 10 --shards 4 hydra/launcher=submitit_slurm
+
+Variants (one log directory each, paired trials): <policy> (full), <policy>-no_recovery (policy.recovery=false),
+<policy>-no_recentering (policy.recenter=false), <policy>-no_shrinking (policy.shrink=false). table.md: the
+paper's Table 3 layout, its LP0AP1 numbers beside ours, each ablation's paired differences from the full policy."""
+
+SWEEP_EPILOG = """examples:
+  python -m train -m optimizer.lr=1e-3,1e-4 data.path=data/lp0ap1     # writes multirun/train/<time>/<job>/
+  python -m evaluate sweep multirun/train/<time> --policy lp0ap1 --trials 10
+
+Every job of MULTIRUN_DIR with checkpoints/best.ckpt is evaluated (as <policy>-<job>) from the same seeded
+crumples; table.md has one row per job with its overrides (.hydra/overrides.yaml) and names the best."""
 
 
 FOLD_EPILOG = """examples:
@@ -52,8 +70,27 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--threshold-px", type=int, default=None, metavar="N",
                    help="stop at coverage_px >= N mask pixels (the paper's code: 45000) instead of 96%% of the flat shirt")
     f.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple of default_rng([seed, i])")
-    f.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (default: cores)")
+    f.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores; with --shards, per shard)")
     f.add_argument("--out", type=Path, default=None, help="evaluation directory (default: runs/evaluate/flatten-<policies>-<hash of the settings>)")
+    _scale_out(f)
+    a = sub.add_parser(
+        "ablations",
+        help="the paper's ablations (Table 3): a policy in full, without recovery, recentering and shrinking",
+        epilog=ABLATIONS_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    a.add_argument("--policy", default="lp0ap1",
+                   help="the policy to ablate (default: lp0ap1, which needs ckpt.lp0ap1=PATH; --policy aep needs no checkpoint)")
+    _trial_options(a, "ablations-<policy>")
+    s = sub.add_parser(
+        "sweep",
+        help="evaluate every checkpoint of a Hydra training sweep (python -m train -m ...), one row per job",
+        epilog=SWEEP_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    s.add_argument("multirun", type=Path, metavar="MULTIRUN_DIR", help="the sweep's directory (MULTIRUN_DIR/<job>/checkpoints/best.ckpt)")
+    s.add_argument("--policy", required=True, help="the learned policy the sweep trained a model for, e.g. lp0ap1")
+    _trial_options(s, "sweep-<policy>-<sweep>")
     fo = sub.add_parser(
         "fold",
         help="run (or resume) a folding evaluation (Table 2) of some policies into DIR",
@@ -64,9 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     fo.add_argument("--trials", type=int, default=5, help="trials per policy (the paper: 5)")
     fo.add_argument("--max-actions", type=int, default=100, help="actions per trial at most (folding policies stop after their folds)")
     fo.add_argument("--seed", type=int, default=0, help="trial i starts from the pose (or crumple) of default_rng([seed, i])")
-    fo.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (default: cores)")
+    fo.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores; with --shards, per shard)")
     fo.add_argument("--demo", type=Path, default=None, help="a recorded fold demonstration (.npz) as the GOAL (default: the sim cell records one)")
     fo.add_argument("--out", type=Path, default=None, help="evaluation directory (default: runs/evaluate/fold-<policies>-<hash of the settings>)")
+    _scale_out(fo)
     d = sub.add_parser("drop-fit", help="fit DROP's drop threshold by Q-iteration from logged pick-and-places and drops")
     d.add_argument("logs", nargs="+", type=Path, help="episode logs or directories of them (e.g. an evaluation's logs/lp0ap1 and logs/com_drop)")
     d.add_argument("--pnp-policy", default="lp0ap1", help="whose pick-and-places model the pick-and-place action (default: lp0ap1)")
@@ -82,7 +120,25 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", type=Path, default=Path("runs/evaluate/calibration"))
     r = sub.add_parser("report", help="rebuild DIR's results.csv/.parquet, table.md and plots from its logs")
     r.add_argument("dir", type=Path)
+    r.add_argument("--video", action="store_true", help="also write DIR/videos/<algorithm>/trial-<i>.mp4 of each trial missing one")
     return parser
+
+
+def _scale_out(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--video", action="store_true", help="write DIR/videos/<algorithm>/trial-<i>.mp4 of each trial (2 fps, action and coverage drawn)")
+    p.add_argument("--shards", type=int, default=None, metavar="K",
+                   help="run the trials as K Hydra launcher jobs (trial i in shard i %% K) into DIR; with hydra/launcher=submitit_slurm on SLURM")
+
+
+def _trial_options(p: argparse.ArgumentParser, out: str) -> None:
+    p.add_argument("--trials", type=int, default=10, help="trials per variant (the paper: 10)")
+    p.add_argument("--max-actions", type=int, default=100, help="actions per trial at most (the paper: 100)")
+    p.add_argument("--threshold-px", type=int, default=None, metavar="N",
+                   help="stop at coverage_px >= N mask pixels (the paper's code: 45000) instead of 96%% of the flat shirt")
+    p.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple of default_rng([seed, i])")
+    p.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores; with --shards, per shard)")
+    p.add_argument("--out", type=Path, default=None, help=f"evaluation directory (default: runs/evaluate/{out}-<hash of the settings>)")
+    _scale_out(p)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -122,9 +178,10 @@ def main(argv: list[str] | None = None) -> int:
                 parser.error(f"report: unexpected {' '.join(extra)}; expected only the evaluation directory")
             from evaluate.results import write_outputs
 
-            figures = write_outputs(args.dir)
+            figures = write_outputs(args.dir, video=args.video)
             print(figures["table"], end="")
-            print(f"{args.dir}: {figures['rows']} trials -> results.csv, results.parquet, table.md; coverage.png: {figures['plot']}")
+            print(f"{args.dir}: {figures['rows']} trials -> results.csv, results.parquet, table.md; coverage.png: {figures['plot']}"
+                  + (f"; videos: {figures['videos']}" if "videos" in figures else ""))
             return 0
 
         bad = [e for e in extra if e.startswith("-") or "=" not in e]
@@ -132,15 +189,28 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"{args.command}: unrecognized {bad[0]!r}; expected options (--help) or Hydra key=value overrides")
         from evaluate.run import run_evaluation
         from evaluate.settings import parse_settings
+        from evaluate.shard import launcher_overrides
 
         threshold = getattr(args, "threshold_px", None)
-        settings = parse_settings(args.policies, args.trials, args.max_actions, args.seed, threshold, extra, task=args.command)
-        figures = run_evaluation(settings, args.out, args.workers, ["python", "-m", "evaluate", *argv], getattr(args, "demo", None))
+        launcher, extra = launcher_overrides(extra)
+        if args.command == "ablations":
+            from evaluate.ablations import ablation_settings
+
+            settings = ablation_settings(args.policy, args.trials, args.max_actions, args.seed, threshold, extra)
+        elif args.command == "sweep":
+            from evaluate.sweep import sweep_settings
+
+            settings = sweep_settings(args.multirun, args.policy, args.trials, args.max_actions, args.seed, threshold, extra)
+        else:
+            settings = parse_settings(args.policies, args.trials, args.max_actions, args.seed, threshold, extra, task=args.command)
+        figures = run_evaluation(settings, args.out, args.workers, ["python", "-m", "evaluate", *argv], getattr(args, "demo", None),
+                                 video=args.video, shards=args.shards, launcher=launcher)
         print(figures["table"], end="")
         out = figures["out"]
         print(
             f"{out}: {figures['rows']} trials ({figures['new']} run now, in {figures['seconds']:.1f} s) -> "
             f"results.csv, results.parquet, table.md; plots: {figures['plot']}"
+            + (f"; videos: {figures['videos']}" if "videos" in figures else "")
         )
         return 0
     except EvaluationError as err:

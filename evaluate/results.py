@@ -21,7 +21,7 @@ from collect.log import LogError, decode_png, episode_summary, read_rgb_png
 from collect.perception import GarmentPerception
 from evaluate import paper
 from evaluate.protocol import StopRule
-from evaluate.settings import TASKS, EvaluationError, UsageError
+from evaluate.settings import EVALUATIONS, EvaluationError, UsageError
 from evaluate.trials import read_timings
 
 RUN_FILE = "run.json"
@@ -60,8 +60,8 @@ def load_run(out: Path) -> dict:
         run = json.loads(path.read_text())
     except ValueError as err:
         raise UsageError(f"{path}: unreadable ({err})") from None
-    if run.get("evaluation") not in TASKS or "protocol" not in run:
-        raise UsageError(f"{path}: not the run.json of an evaluation (flatten or fold)")
+    if run.get("evaluation") not in EVALUATIONS or "protocol" not in run:
+        raise UsageError(f"{path}: not the run.json of an evaluation ({', '.join(EVALUATIONS)})")
     return run
 
 
@@ -262,9 +262,10 @@ def format_table(run: dict, rows: list[dict]) -> str:
     return "\n".join(L) + "\n"
 
 
-def write_outputs(out: Path) -> dict:
+def write_outputs(out: Path, video: bool = False) -> dict:
     """results.csv, results.parquet, table.md and coverage.png of DIR (a folding evaluation's:
-    evaluate.fold's outputs), from its logs."""
+    evaluate.fold's outputs), from its logs; with `video`, each trial's MP4 (evaluate.video).
+    table.md: Table 1's layout, an ablation evaluation's Table 3's, a sweep's one row per job."""
     from evaluate.plot import plot_coverage
 
     out = Path(out)
@@ -272,17 +273,38 @@ def write_outputs(out: Path) -> dict:
     if run["evaluation"] == "fold":
         from evaluate.fold import write_fold_outputs
 
-        return write_fold_outputs(out)
+        figures = write_fold_outputs(out)
+        if video:
+            figures["videos"] = _videos(out, run)
+        return figures
     rows, curves = collect_rows(out, run)
     write_csv(out / RESULTS_CSV, rows)
     write_parquet(out / RESULTS_PARQUET, rows)
-    table = format_table(run, rows)
+    if run["evaluation"] == "ablations":
+        from evaluate.ablations import format_ablation_table
+
+        table = format_ablation_table(run, rows)
+    elif run["evaluation"] == "sweep":
+        from evaluate.sweep import format_sweep_table
+
+        table = format_sweep_table(run, rows)
+    else:
+        table = format_table(run, rows)
     _replace(out / TABLE_MD, table.encode())
     rule = StopRule.from_dict(run["protocol"]["threshold"])
     flat_px = _flat_px(out, run)
     level = rule.value if rule.rule == "fraction" else (rule.value / flat_px if flat_px else None)
     plot = plot_coverage(out / PLOT_PNG, curves, level, int(run["protocol"]["max_actions"]))
-    return {"rows": len(rows), "table": table, "plot": plot}
+    figures = {"rows": len(rows), "table": table, "plot": plot}
+    if video:
+        figures["videos"] = _videos(out, run)
+    return figures
+
+
+def _videos(out: Path, run: dict) -> str:
+    from evaluate.video import write_videos
+
+    return write_videos(out, run)
 
 
 def _flat_px(out: Path, run: dict) -> float | None:

@@ -1,4 +1,4 @@
-"""`python -m evaluate flatten|fold`: an evaluation of policies on the cell, run (or resumed) into DIR.
+"""`python -m evaluate flatten|fold|ablations|sweep`: an evaluation of policies on the cell, run (or resumed) into DIR.
 
 DIR/run.json is the evaluation's identity: the protocol (trials, seed, max actions, the stop
 rule, the cell and primitives configs) and each algorithm's composed policy config. Re-running a
@@ -6,6 +6,10 @@ command on its DIR resumes it; a DIR of another protocol, or of the same algorit
 config, is refused; an algorithm new to DIR is added to it (same protocol, so its rows pair with
 the others'). Results are always rebuilt from the logs (`evaluate.results.write_outputs`), so a
 resumed run and `python -m evaluate report DIR` write the same results.csv.
+
+With `shards=K` the trials run as K jobs of Hydra's launcher (`evaluate.shard`; SLURM through
+`hydra/launcher=submitit_slurm`): this process checks the settings, writes run.json and prepares
+every log directory once, launches the shards and waits for them, then writes the results.
 """
 
 from __future__ import annotations
@@ -39,8 +43,8 @@ def _check_existing(out: Path, settings: Settings) -> dict | None:
         on_disk = json.loads(path.read_text())
     except ValueError as err:
         raise UsageError(f"--out={out}: its {RUN_FILE} is unreadable ({err}); choose another --out") from None
-    if on_disk.get("evaluation") != settings.task or "protocol" not in on_disk:
-        raise UsageError(f"--out={out}: its {RUN_FILE} is not a {settings.task} evaluation's; choose another --out")
+    if on_disk.get("evaluation") != settings.kind or "protocol" not in on_disk:
+        raise UsageError(f"--out={out}: its {RUN_FILE} is not a {settings.kind} evaluation's; choose another --out")
     diff = differences(on_disk["protocol"], settings.protocol())
     for alg in settings.algorithms:
         if alg.name in on_disk.get("algorithms", {}):
@@ -95,7 +99,8 @@ def _write_run(out: Path, settings: Settings, on_disk: dict | None, command: lis
     if command not in commands:
         commands.append(command)
     run = {
-        "evaluation": settings.task,
+        **settings.extra,
+        "evaluation": settings.kind,
         "command": command,
         "commands": commands,
         "policies": policies,
@@ -120,11 +125,26 @@ def _write_run(out: Path, settings: Settings, on_disk: dict | None, command: lis
     return run
 
 
-def run_evaluation(settings: Settings, out: Path | None, workers: int, command: list[str], demo: Path | None = None) -> dict:
-    """Run (or resume) the evaluation into `out`; write its results; returns figures. A folding
-    evaluation first records (or takes from `demo`) its GOAL."""
-    if workers <= 0:
+def run_evaluation(
+    settings: Settings,
+    out: Path | None,
+    workers: int | None,
+    command: list[str],
+    demo: Path | None = None,
+    video: bool = False,
+    shards: int | None = None,
+    launcher: list[str] | tuple[str, ...] = (),
+) -> dict:
+    """Run (or resume) the evaluation into `out`; write its results (and with `video` each trial's
+    MP4); returns figures. A folding evaluation first records (or takes from `demo`) its GOAL.
+    `shards`: run the trials as that many Hydra launcher jobs (`launcher`: Hydra overrides such as
+    hydra/launcher=submitit_slurm); `workers` is then each shard's (None: its machine's cores)."""
+    if workers is not None and workers <= 0:
         raise UsageError(f"--workers={workers}: expected a positive number of processes")
+    if shards is not None and shards <= 0:
+        raise UsageError(f"--shards={shards}: expected a positive number of shard jobs")
+    if launcher and shards is None:
+        raise UsageError(f"{launcher[0]}: Hydra launcher settings go with --shards K (the trials as K launcher jobs)")
     out = Path(out) if out is not None else settings.default_out()
     on_disk = _check_existing(out, settings)
     jobs = [Job(a.name, settings.run_spec(a), out / LOGS_DIR / a.name, a.start) for a in settings.algorithms]
@@ -140,8 +160,13 @@ def run_evaluation(settings: Settings, out: Path | None, workers: int, command: 
             from evaluate.fold import ensure_goal
 
             ensure_goal(out, settings.cell, settings.primitives, demo)
-        figures = run_trials(jobs, settings.trials, settings.rule, workers)
-        figures.update(write_outputs(out))
+        if shards is None:
+            figures = run_trials(jobs, settings.trials, settings.rule, workers or os.cpu_count() or 1)
+        else:
+            from evaluate.shard import launch
+
+            figures = launch(out, jobs, settings.trials, shards, workers, list(launcher))
+        figures.update(write_outputs(out, video=video))
     finally:
         lock.close()
     figures["out"] = out
