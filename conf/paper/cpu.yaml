@@ -1,0 +1,17 @@
+# The paper's protocol with models sized for a laptop CPU (ResNet-18 at 128 px, few epochs); target <= 4 h on 2 cores.
+description: the paper's data and trial counts, CPU-sized models (ResNet-18, 128 px)
+seed: 0
+overrides: []
+rand: {n: 4402, reset_every: 100}
+train_overrides: [model.net.backbone=resnet18, data.resolution=128, data.num_workers=2, trainer.max_epochs=4]
+dagger:
+  demonstrations: {policy: oracle, labeler: oracle, n: 108}
+  rounds:
+    - {policy: lp0ap1, labeler: oracle, n: 139}
+    - {policy: lp0ap1, labeler: oracle, n: 139}
+    - {policy: lp0ap1, labeler: oracle, n: 138}
+fold_demos: {episodes: 2}
+drops: {n: 200, reset_every: 10}
+flatten: {trials: 10, max_actions: 100, policies: [rand, aep, oracle, idyn, kp, crl, lp0ap1, drop]}
+ablations: {trials: 10, max_actions: 100}
+fold: {trials: 5, max_actions: 104, policies: [fold_oracle, asm, lp0lp1, a_asm]}

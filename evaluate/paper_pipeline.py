@@ -1,0 +1,231 @@
+"""`python -m evaluate paper --profile smoke|cpu|paper`: the paper's experiments from nothing.
+
+Stage by stage (each resumable: a finished stage's record in `DIR/stages/<name>.json` is reused,
+and every stage is itself built from resumable parts — collection runs, dataset builds, training
+runs, evaluations):
+
+1. `rand`: the random dataset (RAND, episodes reset every `reset_every` actions);
+2. `rand_data`: built into a dataset and labelled by the ORACLE (picks, visible keypoints);
+3. `idyn`, `kp`, `crl`: each model trained on it;
+4. `lp0ap1`: the LP0AP1 DAgger recipe (demonstrations, then rounds, training before each), and
+   the pick FCN trained on its last version;
+5. `lp0lp1`: fold demonstrations by the fold demonstrator, labelled with their own folds, the
+   fold FCN trained on them;
+6. `drop`: centre-of-mass drops collected, LP0AP1's pick-and-places from the recipe's rounds,
+   DROP's threshold fitted by Q-iteration;
+7. `flatten`, `ablations`, `fold`: the three evaluations (Tables 1, 3, 2);
+8. `tables`: `DIR/paper.md`, the three tables with the wall time of every stage.
+
+Profiles (conf/paper/<profile>.yaml) size every stage: `smoke` runs the whole chain in minutes
+(the test of the pipeline), `cpu` is sized for a laptop CPU, `paper` has the paper's sizes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from collect.paths import conf_dir
+from evaluate.settings import UsageError
+
+STAGES = ("rand", "rand_data", "idyn", "kp", "crl", "lp0ap1", "lp0lp1", "drop", "flatten", "ablations", "fold", "tables")
+PROFILES_DIR = "paper"
+
+
+def load_profile(name: str) -> dict:
+    path = conf_dir() / PROFILES_DIR / f"{name}.yaml"
+    if not path.is_file():
+        known = sorted(p.stem for p in (conf_dir() / PROFILES_DIR).glob("*.yaml"))
+        raise UsageError(f"--profile={name}: unknown; expected one of {', '.join(known)}")
+    return OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+
+
+class Pipeline:
+    def __init__(self, out: Path, profile: dict, workers: int):
+        self.out, self.p, self.workers = Path(out), profile, workers
+        self.stages_dir = self.out / "stages"
+        self.common = list(profile.get("overrides", []))  # cell / primitives overrides of every run
+
+    # ---- bookkeeping --------------------------------------------------------------------------
+    def done(self, name: str) -> dict | None:
+        f = self.stages_dir / f"{name}.json"
+        return json.loads(f.read_text()) if f.is_file() else None
+
+    def run(self, name: str, fn) -> dict:
+        old = self.done(name)
+        if old is not None:
+            print(f"[{name}] kept ({old['seconds']:.0f} s when it ran)", flush=True)
+            return old
+        print(f"[{name}] ...", flush=True)
+        t = time.perf_counter()
+        result = dict(fn())
+        result["seconds"] = time.perf_counter() - t
+        self.stages_dir.mkdir(parents=True, exist_ok=True)
+        tmp = self.stages_dir / f"{name}.json.tmp"
+        tmp.write_text(json.dumps(result, indent=1, default=str))
+        os.replace(tmp, self.stages_dir / f"{name}.json")
+        print(f"[{name}] done in {result['seconds']:.0f} s", flush=True)
+        return result
+
+    def _collect(self, policy: str, n: int, reset_every: int, out: Path, extra: list[str] = (), stop_at_flat: bool = True, ckpt: str | None = None) -> None:
+        from omegaconf import OmegaConf as OC
+
+        from collect.collector import RunSpec, collect
+        from collect.config import compose
+
+        cfg = compose([f"policy={policy}", *self.common, *extra])
+        policy_cfg = OC.to_container(cfg.policy, resolve=True)
+        if ckpt:
+            policy_cfg["ckpt"] = ckpt
+        spec = RunSpec(policy_cfg, OC.to_container(cfg.cell, resolve=True), OC.to_container(cfg.primitives, resolve=True),
+                       n, int(self.p.get("seed", 0)), reset_every, stop_at_flat)
+        collect(spec, out, workers=self.workers, label=policy)
+
+    def _train(self, dataset: Path, experiment: str) -> str:
+        from train.run import train_round
+
+        return train_round(dataset, [f"experiment={experiment}", *self.p["train_overrides"]], out_root=self.out / "train" / experiment)
+
+    # ---- stages -------------------------------------------------------------------------------
+    def rand(self) -> dict:
+        r = self.p["rand"]
+        self._collect("rand", int(r["n"]), int(r["reset_every"]), self.out / "runs" / "rand", stop_at_flat=False)
+        return {"run": str(self.out / "runs" / "rand"), "transitions": int(r["n"])}
+
+    def rand_data(self) -> dict:
+        from datasets.build import build
+        from datasets.labels import label_with_oracle
+
+        data = self.out / "data" / "rand"
+        b = build([self.out / "runs" / "rand"], data, ["python", "-m", "evaluate", "paper"])
+        lab = label_with_oracle(data)
+        return {"dataset": str(data), "transitions": b.get("transitions"), "labels": lab["labels"]}
+
+    def model(self, experiment: str) -> dict:
+        return {"ckpt": self._train(Path(self.done("rand_data")["dataset"]), experiment)}
+
+    def lp0ap1(self) -> dict:
+        from datasets.dagger import run_recipe
+
+        recipe = dict(self.p["dagger"])
+        for part in [recipe["demonstrations"], *recipe["rounds"]]:
+            part["overrides"] = [*self.common, *part.get("overrides", [])]
+        out = self.out / "data" / "lp0ap1"
+        rounds = run_recipe(recipe, out, runs=self.out / "runs" / "dagger", workers=self.workers,
+                            train_fn=lambda version: self._train(Path(version), "lp0ap1"))
+        last = Path(rounds[-1]["out"])
+        return {"dataset": str(last), "ckpt": self._train(last, "lp0ap1"), "transitions": sum(int(r["transitions"]) for r in rounds)}
+
+    def lp0lp1(self) -> dict:
+        from datasets.build import build
+        from datasets.labels import label_with_actions
+
+        episodes = int(self.p["fold_demos"]["episodes"])
+        run, data = self.out / "runs" / "fold_demos", self.out / "data" / "fold_demos"
+        self._collect("fold_oracle", 4 * episodes, 4, run)
+        build([run], data, ["python", "-m", "evaluate", "paper"])
+        labels = label_with_actions(data, kind="fold")
+        return {"dataset": str(data), "labels": labels["labels"], "ckpt": self._train(data, "lp0lp1")}
+
+    def drop(self) -> dict:
+        from evaluate.drop import write_fit
+
+        d = self.p["drops"]
+        run = self.out / "runs" / "com_drop"
+        self._collect("com_drop", int(d["n"]), int(d["reset_every"]), run, stop_at_flat=False)
+        fit = write_fit(self.out / "drop", [run, self.out / "runs" / "dagger"], "lp0ap1")
+        return {"threshold": fit["threshold"], "pnp_transitions": fit["pnp_transitions"], "drops": fit["drops"], "fit": str(self.out / "drop")}
+
+    def _ckpts(self) -> dict[str, str]:
+        lp = self.done("lp0ap1")["ckpt"]
+        return {"idyn": self.done("idyn")["ckpt"], "kp": self.done("kp")["ckpt"], "crl": self.done("crl")["ckpt"],
+                "lp0ap1": lp, "drop": lp, "a_asm": lp, "lp0lp1": self.done("lp0lp1")["ckpt"]}
+
+    def _evaluate(self, task: str, policies: list[str], part: dict, out: Path, extra: list[str] = ()) -> dict:
+        from evaluate.run import run_evaluation
+        from evaluate.settings import parse_settings
+
+        ckpts = self._ckpts()
+        overrides = [*self.common, *extra, *[f"ckpt.{n}={ckpts[n]}" for n in policies if n in ckpts]]
+        settings = parse_settings(",".join(policies), int(part["trials"]), int(part["max_actions"]), int(self.p.get("seed", 0)), None, overrides, task=task)
+        fig = run_evaluation(settings, out, self.workers, ["python", "-m", "evaluate", "paper"])
+        return {"dir": str(out), "table": str(out / "table.md"), "trials": fig["rows"]}
+
+    def flatten(self) -> dict:
+        f = self.p["flatten"]
+        drop_below = f"policy.drop_below={self.done('drop')['threshold']:g}"
+        return self._evaluate("flatten", list(f["policies"]), f, self.out / "eval" / "flatten", [drop_below])
+
+    def ablations(self) -> dict:
+        """LP0AP1 without each of its additions (Table 3), one evaluation per variant on the same
+        paired trials, and their table."""
+        from evaluate import paper
+        from evaluate.results import read_csv
+
+        a = self.p["ablations"]
+        variants = {"LP0AP1": [], **{name: [o] for name, o in paper.TABLE3_OVERRIDES.items()}}
+        rows = []
+        for name, extra in variants.items():
+            out = self.out / "eval" / "ablations" / name.lower().replace(" ", "_")
+            self._evaluate("flatten", ["lp0ap1"], a, out, extra)
+            mine = read_csv(out / "results.csv")
+            rows.append((name, extra, mine))
+        table = self.out / "eval" / "ablations" / "table.md"
+        table.write_text(ablation_table(rows, int(a["trials"])))
+        return {"table": str(table)}
+
+    def fold(self) -> dict:
+        f = self.p["fold"]
+        return self._evaluate("fold", list(f["policies"]), f, self.out / "eval" / "fold")
+
+    def tables(self) -> dict:
+        parts = ["# The paper's experiments on the simulated cell", "",
+                 f"Profile `{self.p.get('name')}` ({self.p.get('description', '')}); seed {self.p.get('seed', 0)}; overrides: {' '.join(self.common) or 'none'}.", ""]
+        for stage in ("flatten", "ablations", "fold"):
+            parts += [Path(self.done(stage)["table"]).read_text(), ""]
+        parts += ["## Wall time per stage", "", "| stage | seconds |", "| --- | --- |"]
+        parts += [f"| {s} | {self.done(s)['seconds']:.0f} |" for s in STAGES[:-1]]
+        (self.out / "paper.md").write_text("\n".join(parts) + "\n")
+        return {"paper": str(self.out / "paper.md")}
+
+    def all(self) -> dict:
+        steps = {"rand": self.rand, "rand_data": self.rand_data, "idyn": lambda: self.model("idyn"), "kp": lambda: self.model("kp"),
+                 "crl": lambda: self.model("crl"), "lp0ap1": self.lp0ap1, "lp0lp1": self.lp0lp1, "drop": self.drop,
+                 "flatten": self.flatten, "ablations": self.ablations, "fold": self.fold, "tables": self.tables}
+        for name in STAGES:
+            self.run(name, steps[name])
+        return {"paper": self.out / "paper.md", "stages": {s: self.done(s)["seconds"] for s in STAGES}}
+
+
+def ablation_table(rows: list[tuple[str, list[str], list[dict]]], trials: int) -> str:
+    import numpy as np
+
+    from evaluate import paper
+
+    L = ["# Ablations of LP0AP1 (the paper's Table 3)", "",
+         f"Ours: {trials} paired trials per variant (the same seeded crumples). Paper: 10 trials on the real cell.", "",
+         "| Variant | override | % Coverage (max) | paper | Actions | paper | Reached C |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for name, extra, mine in rows:
+        p = paper.TABLE3[name]
+        cov = np.array([float(r["max_coverage"]) for r in mine]) * 100
+        acts = np.array([int(r["actions"]) for r in mine])
+        reached = sum(r["reached"] == "true" for r in mine)
+        L.append(f"| {name} | {' '.join(extra) or '—'} | {cov.mean():.1f} ± {cov.std():.1f} | {p.coverage[0]:.1f} ± {p.coverage[1]:.1f} | "
+                 f"{acts.mean():.1f} ± {acts.std():.1f} | {p.actions[0]:.1f} ± {p.actions[1]:.1f} | {reached}/{len(mine)} |")
+    return "\n".join(L) + "\n"
+
+
+def run_paper(out: Path, profile_name: str, workers: int) -> dict:
+    profile = load_profile(profile_name)
+    profile.setdefault("name", profile_name)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    marker = out / "profile.json"
+    if marker.is_file() and json.loads(marker.read_text()) != profile:
+        raise UsageError(f"--out={out}: holds a run of another profile (its profile.json differs); choose another --out")
+    marker.write_text(json.dumps(profile, indent=1))
+    return Pipeline(out, profile, workers).all()
