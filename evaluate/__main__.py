@@ -118,6 +118,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     c.add_argument("--out", type=Path, default=Path("runs/evaluate/calibration"))
+    pp = sub.add_parser("paper", help="the paper's experiments from nothing: data, labels, DAgger, every model, DROP, Tables 1-3 (resumable by stage)")
+    pp.add_argument("--profile", default="smoke", help="conf/paper/<profile>.yaml: smoke (minutes, tests the chain), cpu, paper (GPU)")
+    pp.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    pp.add_argument("--out", type=Path, default=None, help="default: runs/paper-<profile>")
     r = sub.add_parser("report", help="rebuild DIR's results.csv/.parquet, table.md and plots from its logs")
     r.add_argument("dir", type=Path)
     r.add_argument("--video", action="store_true", help="also write DIR/videos/<algorithm>/trial-<i>.mp4 of each trial missing one")
@@ -162,6 +166,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"DROP: drop below {r['threshold']:.1%}, {r['pnp_policy']} above ({r['pnp_transitions']} pick-and-places, "
                   f"{r['drops']} drops from {len(r['logs'])} logs; the paper: 45 %) -> {args.out / 'drop_fit.json'}, drop_fit.png")
             print(f"run it: python -m evaluate flatten --policies drop {r['override']} ckpt.drop=PATH")
+            return 0
+        if args.command == "paper":
+            if extra:
+                parser.error(f"paper: unexpected {' '.join(extra)}; a profile (conf/paper/*.yaml) sets every size")
+            from evaluate.paper_pipeline import run_paper
+
+            r = run_paper(args.out or Path("runs") / f"paper-{args.profile}", args.profile, args.workers)
+            print(Path(r["paper"]).read_text(), end="")
+            print(f"-> {r['paper']} ({sum(r['stages'].values()):.0f} s in all)")
             return 0
         if args.command == "calibrate":
             if extra:

@@ -40,8 +40,8 @@ TARGETS = [
     ("crumple_sd", 0.10, None, "14.9"),
     ("rand_max", 0.48, 0.62, "55.0 ± 6.0"),
     ("aep_max", 0.48, 0.65, "55.3 ± 5.5"),
-    ("aep_reached", None, 1, "0 of 10"),
-    ("oracle_reached", 9, None, "HUMAN: 10 of 10"),
+    ("aep_reached_rate", None, 0.1, "0 of 10"),
+    ("oracle_reached_rate", 0.9, None, "HUMAN: 10 of 10"),
     ("oracle_actions", None, 15.0, "HUMAN: 11.9 ± 5.3"),
     ("clean_crumples", None, None, ">= 29 of 30 without cloth through cloth"),
 ]
@@ -130,6 +130,7 @@ def flatten_rows(out: Path, overrides: list[str], trials: int, max_actions: int,
         fig[f"{alg}_max"] = float(np.mean([float(r["max_coverage"]) for r in mine]))
         fig[f"{alg}_max_sd"] = float(np.std([float(r["max_coverage"]) for r in mine]))
         fig[f"{alg}_reached"] = int(sum(r["reached"] == "true" for r in mine))
+        fig[f"{alg}_reached_rate"] = fig[f"{alg}_reached"] / max(1, len(mine))
         reached = [int(r["actions_to_threshold"]) for r in mine if r["reached"] == "true"]
         fig[f"{alg}_actions"] = float(np.mean(reached)) if reached else None
         walls = [float(r["wall_seconds"]) / int(r["actions"]) for r in mine if r["wall_seconds"] and int(r["actions"])]
@@ -154,7 +155,7 @@ def score(fig: dict, crumples: int) -> tuple[int, int]:
 def _fmt(figure: str, v) -> str:
     if v is None:
         return "—"
-    if figure.endswith(("_mean", "_sd", "_max")):
+    if figure.endswith(("_mean", "_sd", "_max", "_rate")):
         return f"{100 * v:.1f} %"
     return f"{v:.1f}" if isinstance(v, float) else str(v)
 
