@@ -293,7 +293,14 @@ class Run:
                 info = episode_summary(f)
                 done[int(info["metadata"]["episode_index"])] = int(info["summary"]["transitions"])
             except (LogError, KeyError, ValueError) as err:
-                raise CollectError(f"{f}: a complete-looking episode that does not read ({err}); move it away and re-run") from err
+                # Damaged after it was completed (truncated, zeroed): kept aside, never deleted, and
+                # its episode re-collected like a crashed one.
+                crashed = self.out / CRASHED_DIR
+                crashed.mkdir(exist_ok=True)
+                dest = crashed / f"{f.stem}-unreadable-{time.strftime('%Y%m%d-%H%M%S')}.mcap.bad"
+                shutil.move(str(f), dest)
+                self.log(f"unreadable episode {f.name} ({err}): moved to {dest.relative_to(self.out)}; it will be re-collected")
+                tqdm.write(f"unreadable episode {f.name}: kept as {dest.relative_to(self.out)}, re-collecting it")
         return done
 
 

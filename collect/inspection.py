@@ -17,7 +17,7 @@ def inspect_run(out: Path) -> dict:
     if not out.is_dir():
         raise SystemExit(f"error: {out}: no such run directory")
     episodes_dir = out / EPISODES_DIR if (out / EPISODES_DIR).is_dir() else out
-    report: dict = {"dir": str(out), "episodes": 0, "transitions": 0, "policies": {}, "crashed": [], "unreadable": []}
+    report: dict = {"dir": str(out), "episodes": 0, "transitions": 0, "policies": {}, "crashed": [], "unreadable": [], "set_aside": []}
     run_file = out / RUN_FILE
     if run_file.exists():
         spec = json.loads(run_file.read_text())
@@ -50,6 +50,8 @@ def inspect_run(out: Path) -> dict:
             "missed_picks": p["missed"],
             **{f"coverage_{k}": _stats(p[k]) for k in ("start", "final", "max")},
         }
+    for f in sorted((out / CRASHED_DIR).glob("*.mcap.bad")):
+        report["set_aside"].append(str(f.relative_to(out)))
     crashed = sorted(episodes_dir.glob(f"*{PART_SUFFIX}")) + sorted((out / CRASHED_DIR).glob(f"*{PART_SUFFIX}"))
     for f in crashed:
         try:
@@ -83,5 +85,7 @@ def format_inspection(r: dict) -> str:
     else:
         lines.append("  crashed files: none")
     for u in r["unreadable"]:
-        lines.append(f"  UNREADABLE {u}")
+        lines.append(f"  UNREADABLE {u} (the next run sets it aside in crashed/ and re-collects its episode)")
+    for f in r.get("set_aside", []):
+        lines.append(f"  set aside: {f} (it did not read; its episode was re-collected)")
     return "\n".join(lines)

@@ -588,12 +588,17 @@ def episode_summary(path) -> dict:
     """Cheap facts of a complete log from its metadata and step records (no image decoding)."""
     path = Path(path)
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        if EPISODE_METADATA not in metadata or COMPLETE_METADATA not in metadata:
-            raise LogError(f"{path}: not a complete foldcell episode log")
-        _check_version(path, metadata[EPISODE_METADATA])
-        records = [json.loads(msg.data) for _, _, msg in reader.iter_messages(topics=["/step"])]  # JSON in every version
+        try:
+            reader = make_reader(f)
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            if EPISODE_METADATA not in metadata or COMPLETE_METADATA not in metadata:
+                raise LogError(f"{path}: not a complete foldcell episode log")
+            _check_version(path, metadata[EPISODE_METADATA])
+            records = [json.loads(msg.data) for _, _, msg in reader.iter_messages(topics=["/step"])]  # JSON in every version
+        except LogError:
+            raise
+        except Exception as err:  # truncated, zeroed or otherwise damaged: mcap's own exceptions
+            raise LogError(f"{path}: not a readable MCAP episode log ({type(err).__name__}: {err})") from err
     return {"metadata": metadata[EPISODE_METADATA], "summary": metadata[COMPLETE_METADATA], "steps": records}
 
 

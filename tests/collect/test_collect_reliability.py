@@ -242,3 +242,25 @@ def test_an_immutable_out_is_one_line(tmp_path):
         assert not any(out.iterdir())
     finally:
         subprocess.run(["chattr", "-i", str(out)])
+
+
+def test_a_truncated_or_zeroed_complete_episode_is_named_set_aside_and_re_collected(reference, tmp_path):
+    import shutil
+
+    out = tmp_path / "damaged"
+    shutil.copytree(reference, out)
+    ep = out / "episodes"
+    first, second = ep / "episode-000000.mcap", ep / "episode-000001.mcap"
+    second.write_bytes(second.read_bytes()[: second.stat().st_size // 2])  # truncated
+    first.write_bytes(b"\0" * first.stat().st_size)  # zeroed
+    r = subprocess.run([sys.executable, "-m", "collect", "inspect", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "Traceback" not in r.stderr
+    assert "UNREADABLE episode-000000.mcap" in r.stdout and "UNREADABLE episode-000001.mcap" in r.stdout
+    r = run(*BASE, "--workers", "1", out=out)
+    assert "Traceback" not in r.stderr and "unreadable episode episode-000001.mcap" in r.stdout + r.stderr
+    assert "unreadable episode episode-000000.mcap" in (out / "collect.log").read_text()
+    assert hashes(out) == hashes(reference)  # re-collected byte-identically
+    kept = sorted((out / "crashed").glob("*.mcap.bad"))
+    assert len(kept) == 2  # never deleted
+    assert "set aside: crashed/episode-000000-unreadable-" in subprocess.run(
+        [sys.executable, "-m", "collect", "inspect", str(out)], capture_output=True, text=True, timeout=120).stdout
