@@ -221,6 +221,7 @@ def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, 
         "ended": result.ended,
         "wall_seconds": time.perf_counter() - started,
         "log_seconds": writer.write_seconds,
+        "policy_seconds": result.policy_seconds,
     }
 
 

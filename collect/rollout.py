@@ -103,6 +103,7 @@ class EpisodeResult:
     coverage: list[float] = field(default_factory=list)  # o_0 .. o_T as fractions of the flat shirt
     first: Observation | None = None
     last: Observation | None = None
+    policy_seconds: float = 0.0  # wall time spent in policy.act (never logged: logs are deterministic)
 
 
 def rollout(
@@ -129,6 +130,7 @@ def rollout(
         on_start(obs, ep.state)
     coverage = [obs.coverage]
     ended = "max_actions"
+    thinking = 0.0
     for t in range(max_actions):
         if stop_at_goal and policy.done(ep.observation):
             ended = "goal"
@@ -138,7 +140,9 @@ def rollout(
             if why:
                 ended = f"stopped: {why}"
                 break
+        t0 = time.perf_counter()
         action = policy.act(ep.observation, ep.state if policy.needs_privileged else None)
+        thinking += time.perf_counter() - t0
         tr = ep.step(action)
         if tr is None:
             ended = ep.ended
@@ -149,4 +153,4 @@ def rollout(
     else:
         if stop_at_goal and policy.done(ep.observation):
             ended = "goal"
-    return EpisodeResult(ep.steps, ended, coverage, obs, ep.observation)
+    return EpisodeResult(ep.steps, ended, coverage, obs, ep.observation, thinking)
