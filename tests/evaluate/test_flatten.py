@@ -1,4 +1,4 @@
-"""`python -m evaluate flatten|report` on the real simulated cell, small: 2 trials of 3 actions."""
+"""`python -m evaluate flatten|report` on the real simulated cell, small: 2 trials of 3 actions (with --video)."""
 
 import csv
 import json
@@ -26,7 +26,7 @@ def rows(path: Path) -> list[dict]:
 @pytest.fixture(scope="module")
 def evaluation(tmp_path_factory):
     out = tmp_path_factory.mktemp("evaluate") / "eval"
-    cmd = ["flatten", "--policies", "rand,aep", *SMALL, "--workers", "2", "--out", out]
+    cmd = ["flatten", "--policies", "rand,aep", *SMALL, "--workers", "2", "--out", out, "--video"]
     r = evaluate(*cmd)
     assert r.returncode == 0, r.stderr[-3000:]
     return out, cmd, r
@@ -57,6 +57,24 @@ def test_flatten_pairs_trials_across_algorithms_and_writes_results_table_and_log
     assert "| `rand` | RAND |" in md and "| `aep` | AEP |" in md
     assert "55.0 ± 6.0" in md and "55.3 ± 5.5" in md  # the paper's Table 1 maximum coverage of RAND and AEP
     assert (out / "coverage.png").stat().st_size > 1000
+
+    # --video: o_0..o_T of each trial at 2 fps, the frames as wide as the camera image
+    import cv2
+
+    from collect.log import decode_png, read_rgb_png
+
+    for x in got:
+        video = cv2.VideoCapture(str(out / "videos" / x["algorithm"] / f"trial-{x['trial']}.mp4"))
+        frames = []
+        while True:
+            ok, frame = video.read()
+            if not ok:
+                break
+            frames.append(frame)
+        assert len(frames) == int(x["actions"]) + 1 and video.get(cv2.CAP_PROP_FPS) == 2.0
+        o_0 = decode_png(read_rgb_png(out / x["log"], 0))
+        assert frames[0].shape[1] == o_0.shape[1] and frames[0].shape[0] > o_0.shape[0] and frames[0].std() > 10  # a text banner above o_t
+    assert "videos: 4 in videos/ (4 made now)" in r.stdout
 
     run = json.loads((out / "run.json").read_text())
     assert run["policies"] == ["rand", "aep"] and run["trials"] == 2 and run["max_actions"] == 3 and run["seed"] == 0
