@@ -145,6 +145,10 @@ def run_evaluation(
         raise UsageError(f"--shards={shards}: expected a positive number of shard jobs")
     if launcher and shards is None:
         raise UsageError(f"{launcher[0]}: Hydra launcher settings go with --shards K (the trials as K launcher jobs)")
+    if shards is not None:
+        from evaluate.shard import check_launcher
+
+        check_launcher(list(launcher))
     out = Path(out) if out is not None else settings.default_out()
     on_disk = _check_existing(out, settings)
     jobs = [Job(a.name, settings.run_spec(a), out / LOGS_DIR / a.name, a.start) for a in settings.algorithms]

@@ -22,6 +22,7 @@ Killed, the command resumes as any evaluation: complete trials are kept, the res
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -49,13 +50,35 @@ def launcher_overrides(extra: list[str]) -> tuple[list[str], list[str]]:
     return hydra_own, [o for o in extra if o not in hydra_own]
 
 
-def _last_line(log: Path) -> str:
+def check_launcher(overrides: list[str]) -> None:
+    """Compose the shard config with the Hydra overrides (a launcher and its settings) as shard 0
+    would: an unknown launcher or setting is refused by name before anything is written."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from evaluate.settings import _hydra_message
+
+    if not overrides:
+        return
+    GlobalHydra.instance().clear()
     try:
-        lines = [line.strip() for line in log.read_text(errors="replace").splitlines() if line.strip()]
+        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+            compose("evaluate_shard", overrides=["dir=.", "shards=1", "shard=0", *overrides], return_hydra_config=True)
+    except Exception as err:  # noqa: BLE001 - Hydra's own message names the override
+        raise UsageError(f"{' '.join(overrides)}: {_hydra_message(err).rstrip('.')} (the shard jobs' Hydra launcher settings)") from None
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def _reason(log: Path) -> str:
+    """Why the launcher failed, from its output: the last `...Error: message` line, else the first line."""
+    try:
+        lines = [line.strip() for line in log.read_text(errors="replace").splitlines()[1:] if line.strip()]
     except OSError:
         return "no output"
-    lines = [line for line in lines if "HYDRA_FULL_ERROR" not in line]
-    return lines[-1] if lines else "no output"
+    lines = [line for line in lines if "HYDRA_FULL_ERROR" not in line and not line.startswith("[")]
+    errors = [line for line in lines if re.match(r"^[\w.]*(Error|Exception)\b.*: ", line)]
+    return (errors[-1] if errors else lines[0] if lines else "no output")[:500]
 
 
 def launch(out: Path, jobs: list[Job], trials: int, shards: int, workers: int | None, overrides: list[str]) -> dict:
@@ -96,7 +119,7 @@ def launch(out: Path, jobs: list[Job], trials: int, shards: int, workers: int | 
             bar.close()
     if proc.returncode != 0:
         raise EvaluationError(
-            f"the shard jobs failed (exit {proc.returncode}): {_last_line(log)} (all output: {log}). "
+            f"the shard jobs failed (exit {proc.returncode}): {_reason(log)} (all output: {log}). "
             "Complete trials are kept; re-run the same command to resume."
         )
     missing = [f"{job.name} trial {i}" for job, i in pending if not job.trial_path(i).is_file()]
