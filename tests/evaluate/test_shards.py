@@ -64,9 +64,11 @@ def test_two_submitit_shards_write_one_directory_that_reports_as_a_single_machin
     assert len(list((sharded / "shards").glob("launch-*.log"))) == 1
 
 
-def test_launcher_settings_without_shards_and_a_bad_shard_count_are_refused(tmp_path):
+def test_launcher_settings_without_shards_a_bad_shard_count_and_an_unknown_launcher_are_refused(tmp_path):
     r = evaluate(*SMALL, "hydra/launcher=submitit_local", "--out", tmp_path / "a")
     assert r.returncode == 2 and "hydra/launcher=submitit_local: Hydra launcher settings go with --shards K" in r.stderr
     r = evaluate(*SMALL, "--shards", "0", "--out", tmp_path / "b")
     assert r.returncode == 2 and "--shards=0" in r.stderr
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    r = evaluate(*SMALL, "--shards", "2", "hydra/launcher=nolauncher", "--out", tmp_path / "c")
+    assert r.returncode == 2 and "Could not find 'hydra/launcher/nolauncher'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists() and not (tmp_path / "c").exists()
