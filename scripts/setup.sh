@@ -4,8 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# Headless EGL rendering for MuJoCo on Mesa (no display, no GPU).
-egl_pkgs="libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libosmesa6"
+# Headless EGL rendering for MuJoCo on Mesa (no display, no GPU); chromium for the browser tests of the
+# people-in-the-loop pages (Playwright drives Debian's package: its own browser download is not used).
+egl_pkgs="libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libosmesa6 chromium"
 if ! dpkg -s $egl_pkgs >/dev/null 2>&1; then
   if [ "$(id -u)" = 0 ]; then sudo=""; else sudo="sudo"; fi
   $sudo apt-get update -qq
