@@ -105,6 +105,24 @@ def labelled(out: Path, source: str, labeler: str) -> set[tuple[str, int]]:
     return done
 
 
+def label_queue(out: Path, kind: str, source: str = "human", episode_ids: Iterable[str] | None = None) -> list[tuple[str, int]]:
+    """(episode_id, obs_index) of every observation, in `iter_observations`' order, that has no
+    label of `kind` from `source` (by any labeller): what a labelling session serves, and where a
+    re-run resumes. Reads no images; an episode with no transition has no observation to label."""
+    out = Path(out)
+    done = set()
+    for f in sorted((out / S.LABELS_DIR).glob("*.parquet")):
+        for r in S.read_table(f, columns=["episode_id", "obs_index", "kind", "source"]).to_pylist():
+            if r["kind"] == kind and r["source"] == source:
+                done.add((r["episode_id"], r["obs_index"]))
+    wanted = None if episode_ids is None else set(episode_ids)
+    queue = []
+    for e in S.read_table(out / S.EPISODES_FILE, columns=["episode_id", "transitions"]).to_pylist():
+        if (wanted is None or e["episode_id"] in wanted) and e["transitions"] > 0:
+            queue += [(e["episode_id"], k) for k in range(e["transitions"] + 1) if (e["episode_id"], k) not in done]
+    return queue
+
+
 def iter_observations(out: Path, episode_ids: Iterable[str] | None = None):
     """(episode row, obs_index, rgb PNG, depth bytes, vertices bytes, keypoint px, keypoint visible)."""
     out = Path(out)
