@@ -152,6 +152,11 @@ def _collect(parser, args, cfg) -> int:
         policy_cfg["ckpt"] = str(args.ckpt)
     if policy_cfg.get("ckpt") == "???":
         parser.error(f"{args.command}: --ckpt PATH is required (the checkpoint of a training run of this policy's model)")
+    from collect.config import policy_class
+
+    if getattr(policy_class(policy_cfg["_target_"]), "interactive", False) and args.workers != 1:  # a person at a page
+        print(f"note: {args.command}: one person at one page: collecting with --workers 1 (not {args.workers})", file=sys.stderr)
+        args.workers = 1
     spec = _spec(args, cfg, args.n, policy_cfg)
     out = args.out or find_resumable(Path("runs"), args.command, spec) or Path("runs") / f"{args.command}-{time.strftime('%Y%m%d-%H%M%S')}"
     print(f"run directory: {out}")
