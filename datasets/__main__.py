@@ -33,9 +33,10 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--json", action="store_true")
     lab = sub.add_parser("label", help="label every unlabelled observation (oracle: from the privileged sim state; actions: with the demonstration's own actions)")
     lab.add_argument("dir", type=Path)
-    lab.add_argument("--labeler", choices=["oracle", "actions"], required=True)
-    lab.add_argument("--kind", choices=["fold", "pick"], default="fold", help="actions: which transitions become labels (fold pairs or picks)")
+    lab.add_argument("--labeler", choices=["oracle", "actions", "human"], required=True, help="human: a person labels in the browser (collect/web.py)")
+    lab.add_argument("--kind", choices=["fold", "pick", "keypoint"], default=None, help="actions: which transitions become labels (fold pairs or picks; default fold); human: what the person labels (required)")
     lab.add_argument("--round", type=int, default=0)
+    _human_args(lab)
     dag = sub.add_parser("dagger", help="one DAgger round (--parent/--round/--policy/--n) or a whole recipe (--recipe)")
     dag.add_argument("--out", type=Path, required=True, help="the new dataset version (a recipe writes OUT-r0, OUT-r1, ...)")
     dag.add_argument("--recipe", default=None, help="conf/dagger/<name>.yaml or a path, e.g. lp0ap1")
@@ -44,7 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     dag.add_argument("--policy", default=None, help="policy to roll out (conf/policy/*.yaml)")
     dag.add_argument("--ckpt", default=None, help="its checkpoint, for a learned policy")
     dag.add_argument("--n", type=int, default=None, help="on-policy transitions to collect")
-    dag.add_argument("--labeler", default="oracle")
+    dag.add_argument("--labeler", default="oracle", help="oracle, or human: the round pauses at its labelling step and serves the labelling page")
+    dag.add_argument("--kind", choices=["pick", "keypoint", "fold"], default="pick", help="human: what the person labels (default pick)")
+    _human_args(dag)
     dag.add_argument("--seed", type=int, default=None)
     dag.add_argument("--workers", type=int, default=1)
     dag.add_argument("--runs", type=Path, default=Path("runs/dagger"), help="where the rollouts' episode logs go")
@@ -89,11 +92,23 @@ def main(argv: list[str] | None = None) -> int:
 
             r = export_lerobot(args.dir, args.out, fps=args.fps, depth=args.depth)
             print(f"{args.out}: LeRobot v3.0 dataset, {r['episodes']} episodes, {r['frames']} frames, {r['tasks']} task(s), {r['data_files']} data file(s)")
+        elif args.command == "label" and args.labeler == "human":
+            from collect.web import serve_labelling
+
+            if args.kind is None:
+                parser.error("label --labeler human: --kind is required (pick, keypoint or fold)")
+            try:
+                r = serve_labelling(args.dir, args.kind, args.name, args.round, args.host, args.port)
+            except KeyboardInterrupt:
+                print("stopped (SIGINT): the labels of every observation you moved on from are written; re-run the same command to resume", file=sys.stderr)
+                return 130
+            print(f"{args.dir}: {r['labels']} human {args.kind} labels on {r['labelled']} observations ({r['skipped']} skipped, {r['remaining']} not reached) by {r['annotator']!r}")
         elif args.command == "label" and args.labeler == "actions":
             from datasets.labels import label_with_actions
 
-            r = label_with_actions(args.dir, kind=args.kind, round_=args.round)
-            print(f"{args.dir}: {r['labels']} {args.kind} labels from the logged actions -> {r['file']}")
+            kind = args.kind or "fold"
+            r = label_with_actions(args.dir, kind=kind, round_=args.round)
+            print(f"{args.dir}: {r['labels']} {kind} labels from the logged actions -> {r['file']}")
         elif args.command == "label":
             from datasets.labels import label_with_oracle
 
@@ -118,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
                     parser.error(f"dagger: {', '.join(missing)} required for one round (or give --recipe)")
                 if args.n <= 0:
                     parser.error(f"--n={args.n}: expected a positive number of transitions")
-                r = dagger.dagger_round(args.parent, args.out, args.round, args.policy, args.n, args.labeler, args.seed, args.runs, args.ckpt, args.overrides, args.workers)
+                human = {"kind": args.kind, "name": args.name, "host": args.host, "port": args.port}
+                r = dagger.dagger_round(args.parent, args.out, args.round, args.policy, args.n, args.labeler, args.seed, args.runs, args.ckpt, args.overrides, args.workers, human=human)
                 print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions in {r['episodes']} episodes, +{r['labels']} labels")
     except DatasetError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -144,6 +160,12 @@ def main(argv: list[str] | None = None) -> int:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     return 0
+
+
+def _human_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--name", default=None, help="human: the annotator's name, each label's labeler (default: the login name)")
+    p.add_argument("--host", default="127.0.0.1", help="human: the page's address (default 127.0.0.1); any other needs the token the URL carries")
+    p.add_argument("--port", type=int, default=8000, help="human: the page's port (default 8000; 0: a free one)")
 
 
 def _main_thread() -> bool:

@@ -18,7 +18,7 @@ from datasets import schema as S
 from datasets.build import build, clean_stale, load_manifest, lock_dataset, output_path, staged, write_error, write_manifest
 from datasets.labels import label_with_oracle
 
-LABELERS = ("oracle",)
+LABELERS = ("oracle", "human")  # human: a person at the labelling page (collect.web.serve_labelling)
 
 
 def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None, episode_length: int):
@@ -64,6 +64,7 @@ def dagger_round(
     overrides: list[str] | None = None,
     workers: int = 1,
     episode_length: int = 100,
+    human: dict | None = None,
 ) -> dict:
     """One round end to end: collect `n` on-policy transitions, build, label, write version `out`.
 
@@ -71,7 +72,7 @@ def dagger_round(
     one), and its parent's for reading (no writer changes the parent under it)."""
     out, runs = Path(out), Path(runs)
     if labeler not in LABELERS:
-        raise S.DatasetError(f"--labeler={labeler!r}: expected one of {LABELERS} (human labels arrive through datasets.labels.add_labels)")
+        raise S.DatasetError(f"--labeler={labeler!r}: expected one of {LABELERS} (other labels arrive through datasets.labels.add_labels)")
     given = out
     out = output_path(out)
     if out.exists() or out.is_symlink():
@@ -83,10 +84,10 @@ def dagger_round(
         if out.exists():  # a stopped round's version, put back by clean_stale
             raise S.DatasetError(f"{given}: exists; a DAgger round writes a new dataset version, never over another")
         with _reading(parent):
-            return _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length)
+            return _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length, human)
 
 
-def _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length) -> dict:
+def _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length, human=None) -> dict:
     from collect.collector import collect
 
     parent_manifest = None
@@ -102,7 +103,7 @@ def _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides,
     figures = collect(spec, run_dir, workers=workers, label=f"dagger round {round_}")
     try:
         with staged(out, source=Path(parent) if parent is not None else out) as tmp:
-            result = _aggregate(tmp, parent, round_, labeler, spec, run_dir, figures)
+            result = _aggregate(tmp, parent, round_, labeler, spec, run_dir, figures, human)
     except OSError as err:
         raise S.DatasetError(write_error(err, out)) from err
     return {"out": str(out), **result}
@@ -114,13 +115,18 @@ def _reading(parent):
     return lock_dataset(Path(parent).resolve(), shared=True) if parent is not None else contextlib.nullcontext()
 
 
-def _aggregate(tmp: Path, parent, round_: int, labeler: str, spec, run_dir: Path, figures: dict) -> dict:
+def _aggregate(tmp: Path, parent, round_: int, labeler: str, spec, run_dir: Path, figures: dict, human: dict | None = None) -> dict:
     parent_manifest = load_manifest(Path(parent)) if parent is not None else None
     before = {s["episode_id"] for s in (parent_manifest or {}).get("sources", [])}
     build([run_dir], tmp, ["dagger", str(round_)])
     manifest = load_manifest(tmp)
     new_ids = sorted({s["episode_id"] for s in manifest["sources"]} - before)
-    labels = label_with_oracle(tmp, round_=round_, labeler=labeler, episode_ids=new_ids)
+    if labeler == "human":  # the round pauses here: a person labels the new observations; each is kept in run_dir too, for a re-run
+        from collect.web import serve_labelling
+
+        labels = serve_labelling(tmp, round_=round_, episode_ids=new_ids, journal=run_dir / "human-labels", **(human or {}))
+    else:
+        labels = label_with_oracle(tmp, round_=round_, labeler=labeler, episode_ids=new_ids)
     manifest = load_manifest(tmp)
     manifest.setdefault("rounds", []).append(
         {
