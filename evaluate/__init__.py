@@ -4,5 +4,9 @@
 trial i of every policy from the same seeded crumple, as collection-stage episode logs under
 DIR/logs/<policy>/, and writes results.csv/.parquet, table.md (the paper's Table 1 beside ours)
 and coverage.png; `python -m evaluate report DIR` rebuilds them from the logs (docs/evaluate.md).
-Folding metrics: evaluate/fold_metrics.py; DROP's Q-iteration: evaluate/drop.py.
+Folding metrics: evaluate/fold_metrics.py; DROP's Q-iteration: evaluate/drop.py. `ablations`
+(evaluate/ablations.py: Table 3) and `sweep` (evaluate/sweep.py: every checkpoint of a training
+sweep) run variants of a policy (evaluate/settings.py) the same way; `--video` films each trial
+from its log (evaluate/video.py); `--shards K` runs the trials as Hydra launcher jobs, e.g. on
+SLURM (evaluate/shard.py).
 """
