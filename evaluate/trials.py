@@ -9,8 +9,9 @@ pool pattern: spawn processes, the main process's pid passed so an orphaned work
 
 Resume: a trial whose complete `episode-<i>.mcap` exists is not run again; a leftover `.part` is
 moved to `crashed/` (by `collect.collector.Run.prepare`, as the collector does) and its trial run
-from scratch. Each finished trial's wall-clock time (not in the log itself) is appended to
-`DIR/logs/<algorithm>/trials.jsonl`.
+from scratch. Each finished trial's wall-clock time and the time its policy spent deciding
+(`policy_seconds`, the wall time in policy.act; neither is in the deterministic log) are appended
+to `DIR/logs/<algorithm>/trials.jsonl`.
 
 Shards (`evaluate.shard`): shard k of K runs the trials i with i % K == k of every algorithm into
 the same directories, after the coordinator has prepared them (`prepare`, once, before any shard
@@ -61,7 +62,8 @@ class Job:
 
 
 def record_timing(run_dir: Path, trial: int, result: dict, name: str = TIMINGS_FILE) -> None:
-    line = {"trial": trial, "wall_seconds": result["wall_seconds"], "log_seconds": result["log_seconds"], "transitions": result["transitions"]}
+    line = {"trial": trial, "wall_seconds": result["wall_seconds"], "log_seconds": result["log_seconds"], "transitions": result["transitions"],
+            "policy_seconds": result.get("policy_seconds")}
     with open(run_dir / name, "a") as f:
         f.write(json.dumps(line, sort_keys=True) + "\n")
         f.flush()
