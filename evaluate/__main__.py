@@ -72,6 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple of default_rng([seed, i])")
     f.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores; with --shards, per shard)")
     f.add_argument("--out", type=Path, default=None, help="evaluation directory (default: runs/evaluate/flatten-<policies>-<hash of the settings>)")
+    f.add_argument("--reference", default=None, metavar="NAME",
+                   help="the algorithm every other is compared with, trial by trial, in table.md (default: the first listed; kept on re-runs)")
     _scale_out(f)
     a = sub.add_parser(
         "ablations",
@@ -122,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--profile", default="smoke", help="conf/paper/<profile>.yaml: smoke (minutes, tests the chain), cpu, paper (GPU)")
     pp.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     pp.add_argument("--out", type=Path, default=None, help="default: runs/paper-<profile>")
-    r = sub.add_parser("report", help="rebuild DIR's results.csv/.parquet, table.md and plots from its logs")
+    r = sub.add_parser("report", help="rebuild DIR's results.csv/.parquet, table.md/.csv, summary.json and plots from its logs")
     r.add_argument("dir", type=Path)
     r.add_argument("--video", action="store_true", help="also write DIR/videos/<algorithm>/trial-<i>.mp4 of each trial missing one")
     return parser
@@ -143,6 +145,21 @@ def _trial_options(p: argparse.ArgumentParser, out: str) -> None:
     p.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores; with --shards, per shard)")
     p.add_argument("--out", type=Path, default=None, help=f"evaluation directory (default: runs/evaluate/{out}-<hash of the settings>)")
     _scale_out(p)
+
+
+OUTPUTS = "results.csv, results.parquet, table.md, table.csv, summary.json"
+
+
+def _print_end(figures: dict) -> None:
+    """The end of every run and report: a line per algorithm, its performance, the unreadable trials (stderr)."""
+    print("\nsummary:")
+    for line in figures["summary"]:
+        print(f"  {line}")
+    print("performance (per action, mean over the trials; policy: its deciding time, policy.act):")
+    for line in figures["performance"]:
+        print(f"  {line}")
+    for line in figures["unreadable"]:
+        print(line, file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -193,7 +210,8 @@ def main(argv: list[str] | None = None) -> int:
 
             figures = write_outputs(args.dir, video=args.video)
             print(figures["table"], end="")
-            print(f"{args.dir}: {figures['rows']} trials -> results.csv, results.parquet, table.md; coverage.png: {figures['plot']}"
+            _print_end(figures)
+            print(f"{args.dir}: {figures['rows']} trials -> {OUTPUTS}; plots: {figures['plot']}"
                   + (f"; videos: {figures['videos']}" if "videos" in figures else ""))
             return 0
 
@@ -216,13 +234,15 @@ def main(argv: list[str] | None = None) -> int:
             settings = sweep_settings(args.multirun, args.policy, args.trials, args.max_actions, args.seed, threshold, extra)
         else:
             settings = parse_settings(args.policies, args.trials, args.max_actions, args.seed, threshold, extra, task=args.command)
+            settings.reference = getattr(args, "reference", None)
         figures = run_evaluation(settings, args.out, args.workers, ["python", "-m", "evaluate", *argv], getattr(args, "demo", None),
                                  video=args.video, shards=args.shards, launcher=launcher)
         print(figures["table"], end="")
+        _print_end(figures)
         out = figures["out"]
         print(
             f"{out}: {figures['rows']} trials ({figures['new']} run now, in {figures['seconds']:.1f} s) -> "
-            f"results.csv, results.parquet, table.md; plots: {figures['plot']}"
+            f"{OUTPUTS}; plots: {figures['plot']}"
             + (f"; videos: {figures['videos']}" if "videos" in figures else "")
         )
         return 0

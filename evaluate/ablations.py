@@ -16,11 +16,10 @@ per-trial differences from the full policy.
 
 from __future__ import annotations
 
-import numpy as np
-
 from evaluate import paper
 from evaluate.protocol import StopRule
-from evaluate.results import _ms, _pm
+from evaluate.results import OUTPUTS_NOTE, _ms, _pm
+from evaluate.summary import paired as summary_paired, pm
 from evaluate.settings import Settings, UsageError, Variant, _override_key, parse_settings
 
 FULL = "full"
@@ -73,13 +72,8 @@ def ablation_settings(policy: str, trials: int, max_actions: int, seed: int, thr
 
 
 def paired(rows: list[dict], name: str, reference: str, key: str, scale: float = 1.0) -> str:
-    """Mean ± sd of the per-trial differences `name - reference` over the trials both have."""
-    a = {r["trial"]: r[key] for r in rows if r["algorithm"] == name}
-    b = {r["trial"]: r[key] for r in rows if r["algorithm"] == reference}
-    d = np.array([a[t] - b[t] for t in sorted(set(a) & set(b))], dtype=np.float64) * scale
-    if not len(d):
-        return "—"
-    return f"{d.mean():+.1f} ± {d.std():.1f} (n={len(d)})"
+    """Mean ± sd of the per-trial differences `name - reference` over the trials both have, '(n=...)' pairs."""
+    return pm(summary_paired(rows, name, reference, key, scale), sign=True, pairs=True)
 
 
 def format_ablation_table(run: dict, rows: list[dict]) -> str:
@@ -140,5 +134,5 @@ def format_ablation_table(run: dict, rows: list[dict]) -> str:
     if policy != "lp0ap1":
         L += ["", f"The paper ablates LP0AP1; its figures are shown beside our `{policy}` rows for reference only."]
     common = [o for o in run.get("overrides", []) if not o.lstrip("+~").startswith("policy.")]
-    L += ["", f"Overrides (cell, primitives): {' '.join(common) if common else 'none'}. Per-trial rows: results.csv; curves: coverage.png."]
+    L += ["", f"Overrides (cell, primitives): {' '.join(common) if common else 'none'}. {OUTPUTS_NOTE}"]
     return "\n".join(L) + "\n"

@@ -10,14 +10,16 @@ against; a real cell gives a recorded one with `--demo`). Results:
   the best rigid transform, the wrinkle penalty, actions, times.
 - `table.md`: Table 2's columns (IoU, Wrinkle, Actions, Time/Act) beside the paper's, with a GOAL
   row: the GOAL against itself after a seeded random rigid move, and its own wrinkle penalty.
-- `filmstrip-<algorithm>.png`: o_0 .. o_T of the algorithm's median trial by IoU.
+- `table.csv`, `summary.json`: the table as data, and everything machine-readable (evaluate.summary).
+- `filmstrip-<algorithm>.png`: o_0 .. o_T of the algorithm's median trial by IoU (evaluate.filmstrip).
+
+A complete-looking log that does not read is left out and reported as unreadable; the rest is built.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from collect.collector import EPISODES_DIR, episode_name
@@ -25,8 +27,11 @@ from collect.fold import FoldDemonstration, FoldError
 from collect.log import LogError, read_episode
 from collect.perception import GarmentPerception, rigid_matrix, warp_mask, center_of_mass
 from evaluate import paper
+from evaluate import summary as S
+from evaluate.filmstrip import filmstrip_name, median_trial, write_filmstrip
 from evaluate.fold_metrics import fold_iou, wrinkle_penalty
-from evaluate.results import RESULTS_CSV, RESULTS_PARQUET, TABLE_MD, _ms, _replace, load_run, write_csv, write_parquet
+from evaluate.results import (RESULTS_CSV, RESULTS_PARQUET, TABLE_MD, UnreadableLog, _ms, _replace, load_run, per_action, timing,
+                              unreadable_entry, write_csv, write_parquet)
 from evaluate.settings import EvaluationError, UsageError
 from evaluate.trials import read_timings
 
@@ -46,6 +51,10 @@ FOLD_COLUMNS = [
     ("ended", "string", "why the episode ended: goal (the last fold), max_actions, unstable: ..."),
     ("sim_seconds", "float64", "the cell's clock summed over the actions"),
     ("wall_seconds", "float64", "wall-clock seconds of the trial (null if not recorded)"),
+    ("policy_seconds", "float64", "wall-clock seconds the policy spent deciding (policy.act; null if not recorded)"),
+    ("sim_s_per_action", "float64", "sim_seconds / actions"),
+    ("wall_s_per_action", "float64", "wall_seconds / actions (null if not recorded)"),
+    ("policy_s_per_action", "float64", "policy_seconds / actions (null if not recorded)"),
     ("log", "string", "the trial's episode log, relative to DIR"),
 ]
 
@@ -80,11 +89,12 @@ def goal_scores(goal: FoldDemonstration, seed: int) -> dict:
     return {"iou": fold_iou(moved, g)[0], "wrinkle": wrinkle_penalty(goal.goal_rgb, g)}
 
 
-def _trial(out: Path, algorithm: str, start: str, path: Path, goal: np.ndarray, timings: dict) -> tuple[dict, list[np.ndarray]]:
+def _trial(out: Path, algorithm: str, start: str, path: Path, goal: np.ndarray, timings: dict) -> tuple[dict, str]:
+    """One trial's row and its log's git commit."""
     try:
         ep = read_episode(path, salvage=False)
     except (LogError, OSError, ValueError) as err:
-        raise EvaluationError(f"{path}: a complete-looking trial log that does not read ({err}); move it away and re-run") from err
+        raise UnreadableLog(f"{path}: a complete-looking trial log that does not read ({err}); move it away and re-run") from err
     meta = ep.config
     perception = GarmentPerception.from_dict(meta["perception"])
     frames = ([ep.steps[0].observation.rgb] + [s.next_observation.rgb for s in ep.steps]) if ep.steps else []
@@ -94,7 +104,8 @@ def _trial(out: Path, algorithm: str, start: str, path: Path, goal: np.ndarray, 
     mask = perception.mask(final)
     score, t = fold_iou(mask, goal)
     trial = int(meta["episode_index"])
-    wall = timings.get(trial, {}).get("wall_seconds")
+    wall, policy = timing(timings, trial, "wall_seconds"), timing(timings, trial, "policy_seconds")
+    sim = float(sum(float(s.record["sim_seconds"]) for s in ep.steps))
     row = {
         "algorithm": algorithm,
         "trial": trial,
@@ -107,11 +118,15 @@ def _trial(out: Path, algorithm: str, start: str, path: Path, goal: np.ndarray, 
         "wrinkle": wrinkle_penalty(final, mask),
         "actions": len(ep.steps),
         "ended": ep.summary.get("ended", ""),
-        "sim_seconds": float(sum(float(s.record["sim_seconds"]) for s in ep.steps)),
-        "wall_seconds": None if wall is None else float(wall),
+        "sim_seconds": sim,
+        "wall_seconds": wall,
+        "policy_seconds": policy,
+        "sim_s_per_action": per_action(sim, len(ep.steps)),
+        "wall_s_per_action": per_action(wall, len(ep.steps)),
+        "policy_s_per_action": per_action(policy, len(ep.steps)),
         "log": path.relative_to(out).as_posix(),
     }
-    return row, frames
+    return row, str(meta.get("git_commit", ""))
 
 
 def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
@@ -165,36 +180,45 @@ def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
 
 
 def write_fold_outputs(out: Path) -> dict:
+    """DIR's folding outputs; figures as evaluate.results.write_outputs returns them (`stats`: table.csv's rows)."""
     out = Path(out)
     run = load_run(out)
     goal_demo = FoldDemonstration.load(out / GOAL_FILE) if (out / GOAL_FILE).is_file() else None
     if goal_demo is None:
         raise UsageError(f"{out}: no {GOAL_FILE}; it is written before a folding evaluation's first trial")
     goal_mask = goal_demo.goal_mask
-    rows, strips = [], {}
+    rows, strips, unreadable, commits, notes = [], {}, [], [], []
     for name in run["policies"]:
         alg = run["algorithms"][name]
         run_dir = out / alg["logs"]
         timings = read_timings(run_dir)
-        trials = []
+        mine = []
         for i in range(int(run["protocol"]["trials"])):
             path = run_dir / EPISODES_DIR / episode_name(i)
-            if path.is_file():
-                row, frames = _trial(out, name, alg.get("start", "flat_pose"), path, goal_mask, timings)
-                rows.append(row)
-                trials.append((row["iou"], i, frames))
-        if trials:
-            trials.sort(key=lambda t: (t[0], t[1]))
-            strips[name] = _filmstrip(out / f"filmstrip-{name}.png", trials[len(trials) // 2][2])
+            if not path.is_file():
+                continue
+            try:
+                row, commit = _trial(out, name, alg.get("start", "flat_pose"), path, goal_mask, timings)
+            except UnreadableLog as err:
+                unreadable.append(unreadable_entry(out, name, i, path, err.__cause__ or err))
+                continue
+            rows.append(row)
+            mine.append(row)
+            commits.append(commit)
+        if mine:
+            r = median_trial([(x["iou"], x["trial"], x) for x in mine])
+            try:
+                strips[name] = write_filmstrip(out / filmstrip_name(name), out / r["log"])
+            except EvaluationError as err:
+                notes.append(f"warning: {filmstrip_name(name)}: not made ({str(err).splitlines()[0]})")
     write_csv(out / RESULTS_CSV, rows, FOLD_COLUMNS)
     write_parquet(out / RESULTS_PARQUET, rows, FOLD_COLUMNS)
-    table = format_fold_table(run, rows, goal_scores(goal_demo, int(run["protocol"]["seed"])))
+    goal = goal_scores(goal_demo, int(run["protocol"]["seed"]))
+    table = format_fold_table(run, rows, goal) + S.unreadable_note(unreadable)
     _replace(out / TABLE_MD, table.encode())
-    return {"rows": len(rows), "table": table, "plot": ", ".join(strips.values()) or "none"}
-
-
-def _filmstrip(path: Path, frames: list[np.ndarray]) -> str:
-    small = [cv2.resize(f, (f.shape[1] // 2, f.shape[0] // 2), interpolation=cv2.INTER_AREA) for f in frames]
-    ok, png = cv2.imencode(".png", np.concatenate(small, axis=1)[..., ::-1])
-    _replace(path, png.tobytes())
-    return path.name
+    stats = S.fold_stats(run, rows, unreadable, goal)
+    files = {"results": [RESULTS_CSV, RESULTS_PARQUET], "table": [TABLE_MD, S.TABLE_CSV], "goal": GOAL_FILE, "filmstrips": strips}
+    S.write_table_csv(out, stats, S.FOLD_TABLE)
+    S.write_summary(out, run, stats, rows, unreadable, files, commits, {"goal": {k: float(v) for k, v in goal.items()}})
+    return {"rows": len(rows), "table": table, "plot": ", ".join(strips.values()) or "none", "stats": stats, "unreadable": unreadable,
+            "notes": notes}

@@ -1,18 +1,25 @@
-"""coverage.png: coverage vs action index per algorithm, mean ± one standard deviation band.
+"""coverage_vs_time.png / .svg: the paper's coverage figure, drawn with matplotlib.
 
-As the paper's coverage-vs-time figure: a trial that stopped early (it reached C, or the
-simulation went unstable) keeps its last coverage to the end of the axis; the dashed line is the
-threshold. Drawn with matplotlib when it is installed, else with OpenCV (a dependency already).
+Two panels sharing the coverage axis (% of the flat shirt): coverage against the action index, and
+coverage against the simulated cell's clock (seconds, the sum of the actions' `sim_seconds`, as the
+paper plots its real robot's time). Per algorithm, one colour: the mean over its trials, shaded
+± one standard deviation; the threshold C dashed. A trial that stopped early (it reached C, or the
+simulation went unstable) keeps its last coverage to the end of either axis; against time, a
+trial's coverage is that of its last completed action.
+
+The files are a function of the curves alone (no date in the SVG, fixed SVG ids, PNG metadata of
+the matplotlib version only), so a run and `report` of it write the same bytes.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 
-# Colour per curve, RGB (matplotlib's tab10).
-PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+FIGURE = "coverage_vs_time"  # DIR/coverage_vs_time.png and DIR/coverage_vs_time.svg
+TIME_POINTS = 201  # the time axis's sample points
 
 
 def band(curves: list[list[float]], length: int) -> tuple[np.ndarray, np.ndarray]:
@@ -21,80 +28,61 @@ def band(curves: list[list[float]], length: int) -> tuple[np.ndarray, np.ndarray
     return a.mean(0), a.std(0)
 
 
-def plot_coverage(path: Path, curves: dict[str, list[list[float]]], threshold: float | None, max_actions: int) -> str:
-    """Write the figure; returns how (or why not) it was drawn."""
-    curves = {k: v for k, v in curves.items() if v}
-    if not curves:
-        return "no complete trial to plot"
-    length = max(1, min(max_actions, max(len(c) - 1 for v in curves.values() for c in v)))
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        _draw_cv2(Path(path), curves, threshold, length)
-        return "drawn with OpenCV (matplotlib is not installed)"
-    fig, ax = plt.subplots(figsize=(8, 5), dpi=100)
-    x = np.arange(length + 1)
-    for k, (name, cs) in enumerate(curves.items()):
-        m, s = band(cs, length)
-        c = np.array(PALETTE[k % len(PALETTE)]) / 255
-        ax.plot(x, 100 * m, color=c, label=f"{name} ({len(cs)})")
-        ax.fill_between(x, 100 * (m - s), 100 * (m + s), color=c, alpha=0.2)
-    if threshold is not None:
-        ax.axhline(100 * threshold, ls="--", color="k", lw=1)
-        ax.text(length, 100 * threshold + 1, "C", ha="right", va="bottom")
-    ax.set(xlabel="action", ylabel="coverage (% of the flat shirt)", xlim=(0, length), ylim=(0, 110))
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return "drawn with matplotlib"
+def time_band(curves: list[list[float]], times: list[list[float]], grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std over trials at the times of `grid`: each trial's coverage after its last
+    action completed by then (times[k]: the clock when o_k was observed, times[0] = 0)."""
+    a = np.array([np.asarray(c, np.float64)[np.searchsorted(np.asarray(t, np.float64), grid, side="right") - 1] for c, t in zip(curves, times)])
+    return a.mean(0), a.std(0)
 
 
-def _draw_cv2(path: Path, curves: dict[str, list[list[float]]], threshold: float | None, length: int) -> None:
-    import cv2
+def colours(n: int) -> list:
+    import matplotlib
 
-    W, H, left, right, top, bottom = 900, 560, 70, 20, 20, 60
-    img = np.full((H, W, 3), 255, np.uint8)
-    pw, ph = W - left - right, H - top - bottom
-    y_max = 110.0
+    cmap = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
+    return [cmap(k % cmap.N) for k in range(n)]
 
-    def px(x, y):
-        return np.stack([left + np.asarray(x) / length * pw, top + ph - np.clip(np.asarray(y), 0, y_max) / y_max * ph], -1).round().astype(np.int32)
 
-    font, grey, black = cv2.FONT_HERSHEY_SIMPLEX, (200, 200, 200), (0, 0, 0)
-    for y in range(0, 101, 20):
-        (x0, y0), (x1, _) = px([0, length], [y, y])
-        cv2.line(img, (x0, y0), (x1, y0), grey, 1)
-        cv2.putText(img, f"{y}", (left - 38, y0 + 5), font, 0.45, black, 1, cv2.LINE_AA)
-    step = max(1, int(np.ceil(length / 10)))
-    for x in range(0, length + 1, step):
-        (xx, yy) = px([x], [0])[0]
-        cv2.line(img, (xx, yy), (xx, yy + 5), black, 1)
-        cv2.putText(img, f"{x}", (xx - 8, yy + 22), font, 0.45, black, 1, cv2.LINE_AA)
-    cv2.rectangle(img, (left, top), (left + pw, top + ph), black, 1)
-    cv2.putText(img, "action", (left + pw // 2 - 25, H - 12), font, 0.55, black, 1, cv2.LINE_AA)
-    cv2.putText(img, "coverage %", (5, top + 12), font, 0.45, black, 1, cv2.LINE_AA)
-    x = np.arange(length + 1)
-    for k, (name, cs) in enumerate(curves.items()):
-        colour = PALETTE[k % len(PALETTE)][::-1]  # BGR
-        m, s = band(cs, length)
-        poly = np.concatenate([px(x, 100 * (m + s)), px(x, 100 * (m - s))[::-1]])
-        layer = img.copy()
-        cv2.fillPoly(layer, [poly], colour)
-        img = cv2.addWeighted(layer, 0.2, img, 0.8, 0)
-    for k, (name, cs) in enumerate(curves.items()):
-        colour = PALETTE[k % len(PALETTE)][::-1]
-        m, _ = band(cs, length)
-        cv2.polylines(img, [px(x, 100 * m)], False, colour, 2, cv2.LINE_AA)
-        ly = top + ph - 20 - 22 * (len(curves) - 1 - k)
-        cv2.line(img, (left + pw - 170, ly), (left + pw - 140, ly), colour, 2, cv2.LINE_AA)
-        cv2.putText(img, f"{name} ({len(cs)})", (left + pw - 132, ly + 5), font, 0.5, black, 1, cv2.LINE_AA)
-    if threshold is not None:
-        (x0, y0), (x1, _) = px([0, length], [100 * threshold] * 2)
-        for xs in range(x0, x1, 12):
-            cv2.line(img, (xs, y0), (min(xs + 6, x1), y0), black, 1)
-        cv2.putText(img, "C", (x1 - 16, y0 - 6), font, 0.5, black, 1, cv2.LINE_AA)
-    cv2.imwrite(str(path), img)
+def plot_coverage(out: Path, curves: dict[str, list[list[float]]], times: dict[str, list[list[float]]], threshold: float | None,
+                  max_actions: int) -> list[str]:
+    """Write DIR/coverage_vs_time.png and .svg; returns their names (none without a complete trial)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    names = [k for k, v in curves.items() if v]
+    if not names:
+        return []
+    length = max(1, min(max_actions, max(len(c) - 1 for k in names for c in curves[k])))
+    t_end = max([t[-1] for k in names for t in times[k]] + [0.0]) or 1.0
+    grid = np.linspace(0.0, t_end, TIME_POINTS)
+    with plt.rc_context({"svg.hashsalt": "foldcell", "svg.fonttype": "path", "font.size": 10}):
+        fig, (ax_a, ax_t) = plt.subplots(1, 2, figsize=(12, 4.6), dpi=100, sharey=True)
+        x = np.arange(length + 1)
+        for name, c in zip(names, colours(len(names))):
+            m, s = band(curves[name], length)
+            ax_a.plot(x, 100 * m, color=c, lw=1.8, label=f"{name} ({len(curves[name])} trials)")
+            ax_a.fill_between(x, 100 * (m - s), 100 * (m + s), color=c, alpha=0.2, lw=0)
+            m, s = time_band(curves[name], times[name], grid)
+            ax_t.plot(grid, 100 * m, color=c, lw=1.8)
+            ax_t.fill_between(grid, 100 * (m - s), 100 * (m + s), color=c, alpha=0.2, lw=0)
+        for ax, right in ((ax_a, length), (ax_t, t_end)):
+            if threshold is not None:
+                ax.axhline(100 * threshold, ls="--", color="k", lw=1)
+                ax.text(right, 100 * threshold + 1, "C", ha="right", va="bottom")
+            ax.grid(alpha=0.3)
+        ax_a.set(xlabel="actions", ylabel="coverage (% of the flat shirt)", xlim=(0, length), ylim=(0, 110), title="coverage vs actions")
+        ax_t.set(xlabel="time (s, the simulated cell's clock)", xlim=(0, t_end), title="coverage vs time")
+        ax_a.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax_a.legend(loc="lower right", fontsize=9)
+        fig.tight_layout()
+        written = []
+        for ext, meta in (("png", {"Software": f"matplotlib {matplotlib.__version__}"}), ("svg", {"Date": None})):
+            path = Path(out) / f"{FIGURE}.{ext}"
+            tmp = path.with_name(f".{path.stem}.tmp.{ext}")
+            fig.savefig(tmp, format=ext, metadata=meta)
+            os.replace(tmp, path)
+            written.append(path.name)
+        plt.close(fig)
+    return written

@@ -1,9 +1,12 @@
-"""Results of a flattening evaluation, from its directory's logs alone: rows, table, curves.
+"""Results of a flattening evaluation, from its directory's logs alone: rows, tables, figure, filmstrips.
 
 One row per complete trial log (`DIR/logs/<algorithm>/episodes/episode-<trial>.mcap`), read
 with `collect.log.episode_summary` (no image is decoded, except the first one of a trial that
 executed no action). The stop rule of `DIR/run.json` is applied to the logged coverage of every
-observation, so `reached` and `actions_to_threshold` are what the live run decided.
+observation, so `reached` and `actions_to_threshold` are what the live run decided. A
+complete-looking log that does not read (truncated, zeroed) is left out and reported as unreadable;
+the rest is built. The timing files (`trials.jsonl`) give each trial's wall clock and its policy's
+deciding time, which the deterministic logs do not hold.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ import csv
 import io
 import json
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +32,6 @@ RUN_FILE = "run.json"
 RESULTS_CSV = "results.csv"
 RESULTS_PARQUET = "results.parquet"
 TABLE_MD = "table.md"
-PLOT_PNG = "coverage.png"
 
 # (column, pyarrow type name, what it is) — docs/evaluate.md lists the same.
 COLUMNS = [
@@ -43,13 +46,26 @@ COLUMNS = [
     ("final_coverage_px", "int64", "o_T's mask pixels"),
     ("actions", "int64", "actions executed (T)"),
     ("reached", "bool", "whether an observation met the threshold"),
-    ("actions_to_threshold", "int64", "actions before the first observation at the threshold (null: never)"),
+    ("actions_to_threshold", "int64", "actions before the first observation at the threshold; the maximum actions when never (the paper's convention)"),
     ("ended", "string", "why the episode ended: goal, max_actions, unstable: ..."),
     ("threshold", "string", "the stop rule: coverage>=0.96 or coverage_px>=45000"),
     ("sim_seconds", "float64", "the cell's clock summed over the actions (not the crumple)"),
     ("wall_seconds", "float64", "wall-clock seconds of the trial (crumple included; null if not recorded)"),
+    ("policy_seconds", "float64", "wall-clock seconds the policy spent deciding (policy.act; null if not recorded)"),
+    ("sim_s_per_action", "float64", "sim_seconds / actions (null without an action)"),
+    ("wall_s_per_action", "float64", "wall_seconds / actions (null without an action or a recorded time)"),
+    ("policy_s_per_action", "float64", "policy_seconds / actions (null without an action or a recorded time)"),
     ("log", "string", "the trial's episode log, relative to DIR"),
 ]
+
+
+def per_action(seconds, actions: int) -> float | None:
+    return None if seconds is None or not actions else float(seconds) / actions
+
+
+def timing(timings: dict[int, dict], trial: int, key: str) -> float | None:
+    v = timings.get(trial, {}).get(key)
+    return None if v is None else float(v)
 
 
 def load_run(out: Path) -> dict:
@@ -73,12 +89,30 @@ def _first_coverage(path: Path, perception: dict) -> tuple[float, int]:
     return px / p.flat_px, px
 
 
-def trial_row(out: Path, algorithm: str, path: Path, rule: StopRule, timings: dict[int, dict]) -> tuple[dict, list[float]]:
-    """One trial's row and its coverage curve o_0..o_T."""
+class UnreadableLog(EvaluationError):
+    """A complete-looking trial log that does not read; the message is one line."""
+
+
+def unreadable_entry(out: Path, algorithm: str, trial: int, path: Path, err: BaseException) -> dict:
+    """What summary.json and the warning say of an unreadable trial log (its path relative to DIR)."""
+    rel = Path(path).relative_to(out).as_posix()
+    reason = (str(err).strip().splitlines() or [type(err).__name__])[0].replace(f"{path}: ", "")
+    return {"algorithm": algorithm, "trial": trial, "log": rel, "reason": reason}
+
+
+def unreadable_warning(u: dict) -> str:
+    return (f"warning: {u['algorithm']} trial {u['trial']}: {u['log']} is unreadable ({u['reason']}); left out of the results "
+            "(re-run the evaluation's command to run it again)")
+
+
+def trial_row(out: Path, algorithm: str, path: Path, rule: StopRule, timings: dict[int, dict], max_actions: int | None = None) -> tuple[dict, dict]:
+    """One trial's row and its trace: coverage o_0..o_T (`coverage`), the simulated clock at each
+    (`times`, 0 at o_0) and the log's git commit. `max_actions`: actions_to_threshold of a trial
+    that never reached C (default: its own actions)."""
     try:
         info = episode_summary(path)
     except (LogError, OSError, ValueError) as err:
-        raise EvaluationError(f"{path}: a complete-looking trial log that does not read ({err}); move it away and re-run") from err
+        raise UnreadableLog(f"{path}: a complete-looking trial log that does not read ({err}); move it away and re-run") from err
     meta, steps = info["metadata"], info["steps"]
     if steps:
         cov = [float(steps[0]["coverage_before"])] + [float(s["coverage_after"]) for s in steps]
@@ -88,7 +122,8 @@ def trial_row(out: Path, algorithm: str, path: Path, rule: StopRule, timings: di
         cov, px = [c0], [p0]
     hits = [k for k in range(len(cov)) if rule.reached(cov[k], px[k])]
     trial = int(meta["episode_index"])
-    wall = timings.get(trial, {}).get("wall_seconds")
+    wall, policy = timing(timings, trial, "wall_seconds"), timing(timings, trial, "policy_seconds")
+    sim = [float(s["sim_seconds"]) for s in steps]
     row = {
         "algorithm": algorithm,
         "trial": trial,
@@ -101,33 +136,54 @@ def trial_row(out: Path, algorithm: str, path: Path, rule: StopRule, timings: di
         "final_coverage_px": px[-1],
         "actions": len(steps),
         "reached": bool(hits),
-        "actions_to_threshold": hits[0] if hits else None,
+        "actions_to_threshold": hits[0] if hits else (len(steps) if max_actions is None else int(max_actions)),
         "ended": info["summary"].get("ended", ""),
         "threshold": rule.label,
-        "sim_seconds": float(sum(float(s["sim_seconds"]) for s in steps)),
-        "wall_seconds": None if wall is None else float(wall),
+        "sim_seconds": float(sum(sim)),
+        "wall_seconds": wall,
+        "policy_seconds": policy,
+        "sim_s_per_action": per_action(sum(sim), len(steps)),
+        "wall_s_per_action": per_action(wall, len(steps)),
+        "policy_s_per_action": per_action(policy, len(steps)),
         "log": path.relative_to(out).as_posix(),
     }
-    return row, cov
+    return row, {"coverage": cov, "times": [0.0, *np.cumsum(sim).tolist()], "git_commit": meta.get("git_commit", "")}
 
 
-def collect_rows(out: Path, run: dict) -> tuple[list[dict], dict[str, list[list[float]]]]:
-    """Rows of every complete trial (algorithm order of run.json, trial order), and the curves."""
+@dataclass
+class Collected:
+    rows: list[dict] = field(default_factory=list)  # one per readable trial, run.json's algorithm order, trial order
+    curves: dict[str, list[list[float]]] = field(default_factory=dict)  # algorithm -> each trial's coverage o_0..o_T
+    times: dict[str, list[list[float]]] = field(default_factory=dict)  # algorithm -> each trial's simulated clock at o_0..o_T
+    unreadable: list[dict] = field(default_factory=list)  # unreadable_entry() of each trial left out
+    log_commits: list[str] = field(default_factory=list)  # the trial logs' git commits
+
+
+def collect_rows(out: Path, run: dict) -> Collected:
+    """Rows of every complete, readable trial, their curves, and the unreadable trials."""
     out = Path(out)
     rule = StopRule.from_dict(run["protocol"]["threshold"])
     trials = int(run["protocol"]["trials"])
-    rows, curves = [], {}
+    max_actions = int(run["protocol"]["max_actions"])
+    got = Collected()
     for name in run["policies"]:
         run_dir = out / run["algorithms"][name]["logs"]
         timings = read_timings(run_dir)
-        curves[name] = []
+        got.curves[name], got.times[name] = [], []
         for i in range(trials):
             path = run_dir / EPISODES_DIR / episode_name(i)
-            if path.is_file():
-                row, curve = trial_row(out, name, path, rule, timings)
-                rows.append(row)
-                curves[name].append(curve)
-    return rows, curves
+            if not path.is_file():
+                continue
+            try:
+                row, trace = trial_row(out, name, path, rule, timings, max_actions)
+            except UnreadableLog as err:
+                got.unreadable.append(unreadable_entry(out, name, i, path, err.__cause__ or err))
+                continue
+            got.rows.append(row)
+            got.curves[name].append(trace["coverage"])
+            got.times[name].append(trace["times"])
+            got.log_commits.append(trace["git_commit"])
+    return got
 
 
 # ---- files -----------------------------------------------------------------------------------
@@ -256,16 +312,47 @@ def format_table(run: dict, rows: list[dict]) -> str:
     ]
     if notes:
         L += ["", "\\* where ours is not the paper's algorithm:", *notes]
+    L += paired_section(run, rows)
     first = run["algorithms"][run["policies"][0]] if run["policies"] else {}
     common = [o for o in first.get("overrides", []) if not o.lstrip("+~").startswith("policy.")]
-    L += ["", f"Overrides (cell, primitives): {' '.join(common) if common else 'none'}. Per-trial rows: results.csv; curves: coverage.png."]
+    L += ["", f"Overrides (cell, primitives): {' '.join(common) if common else 'none'}. {OUTPUTS_NOTE}"]
     return "\n".join(L) + "\n"
 
 
+OUTPUTS_NOTE = ("Per-trial rows: results.csv; this table as data: table.csv, summary.json; curves: coverage_vs_time.png (.svg); "
+                "the median trial of each algorithm: filmstrip-<algorithm>.png.")
+
+
+def paired_section(run: dict, rows: list[dict]) -> list[str]:
+    """table.md's paired comparison of every algorithm with the reference: per-trial differences."""
+    from evaluate.summary import paired, pm, reference_of
+
+    ref = reference_of(run)
+    if ref is None or len(run["policies"]) < 2:
+        return []
+    L = ["", f"## Paired comparison with `{ref}`", "",
+         f"Per-trial differences (algorithm − `{ref}`) over the trials both have, mean ± sd: trial i of every algorithm starts "
+         "from the same crumple, so each difference compares the two on one start. The reference is the first algorithm "
+         "listed, or `--reference NAME`.", "",
+         "| Algorithm | Pairs | Δ % Coverage (max) | Δ Actions |", "| --- | --- | --- | --- |"]
+    for name in run["policies"]:
+        if name == ref:
+            L.append(f"| `{name}` | reference | — | — |")
+            continue
+        cov, act = paired(rows, name, ref, "max_coverage", 100), paired(rows, name, ref, "actions")
+        L.append(f"| `{name}` | {cov[2]} | {pm(cov, sign=True)} | {pm(act, sign=True)} |")
+    return L
+
+
 def write_outputs(out: Path, video: bool = False) -> dict:
-    """results.csv, results.parquet, table.md and coverage.png of DIR (a folding evaluation's:
-    evaluate.fold's outputs), from its logs; with `video`, each trial's MP4 (evaluate.video).
-    table.md: Table 1's layout, an ablation evaluation's Table 3's, a sweep's one row per job."""
+    """Every output of DIR from its run.json, logs and timing files: results.csv, results.parquet,
+    table.md, table.csv, summary.json, coverage_vs_time.png/.svg and filmstrip-<algorithm>.png (a
+    folding evaluation's: evaluate.fold's, without the figure); with `video`, each trial's MP4
+    (evaluate.video). table.md: Table 1's layout, an ablation evaluation's Table 3's, a sweep's one
+    row per job. Returns figures: `table`, `rows`, `plot`, `summary` and `performance` (lines to
+    print), `unreadable` (one warning line per trial left out)."""
+    from evaluate import summary as S
+    from evaluate.filmstrip import filmstrip_name, median_trial, write_filmstrip
     from evaluate.plot import plot_coverage
 
     out = Path(out)
@@ -274,37 +361,55 @@ def write_outputs(out: Path, video: bool = False) -> dict:
         from evaluate.fold import write_fold_outputs
 
         figures = write_fold_outputs(out)
-        if video:
-            figures["videos"] = _videos(out, run)
-        return figures
-    rows, curves = collect_rows(out, run)
-    write_csv(out / RESULTS_CSV, rows)
-    write_parquet(out / RESULTS_PARQUET, rows)
-    if run["evaluation"] == "ablations":
-        from evaluate.ablations import format_ablation_table
-
-        table = format_ablation_table(run, rows)
-    elif run["evaluation"] == "sweep":
-        from evaluate.sweep import format_sweep_table
-
-        table = format_sweep_table(run, rows)
     else:
-        table = format_table(run, rows)
-    _replace(out / TABLE_MD, table.encode())
-    rule = StopRule.from_dict(run["protocol"]["threshold"])
-    flat_px = _flat_px(out, run)
-    level = rule.value if rule.rule == "fraction" else (rule.value / flat_px if flat_px else None)
-    plot = plot_coverage(out / PLOT_PNG, curves, level, int(run["protocol"]["max_actions"]))
-    figures = {"rows": len(rows), "table": table, "plot": plot}
+        got = collect_rows(out, run)
+        rows = got.rows
+        write_csv(out / RESULTS_CSV, rows)
+        write_parquet(out / RESULTS_PARQUET, rows)
+        if run["evaluation"] == "ablations":
+            from evaluate.ablations import format_ablation_table
+
+            table = format_ablation_table(run, rows)
+        elif run["evaluation"] == "sweep":
+            from evaluate.sweep import format_sweep_table
+
+            table = format_sweep_table(run, rows)
+        else:
+            table = format_table(run, rows)
+        table += S.unreadable_note(got.unreadable)
+        _replace(out / TABLE_MD, table.encode())
+        rule = StopRule.from_dict(run["protocol"]["threshold"])
+        flat_px = _flat_px(out, run)
+        level = rule.value if rule.rule == "fraction" else (rule.value / flat_px if flat_px else None)
+        plot = plot_coverage(out, got.curves, got.times, level, int(run["protocol"]["max_actions"]))
+        strips, notes = {}, []
+        for name in run["policies"]:
+            mine = [r for r in rows if r["algorithm"] == name]
+            if mine:  # the median by actions to C (the maximum when never reached), then the highest coverage
+                r = median_trial([(x["actions_to_threshold"], -x["max_coverage"], x["trial"], x) for x in mine])
+                try:
+                    strips[name] = write_filmstrip(out / filmstrip_name(name), out / r["log"])
+                except EvaluationError as err:  # its images do not decode though its records read
+                    notes.append(f"warning: {filmstrip_name(name)}: not made ({str(err).splitlines()[0]})")
+        stats = S.flatten_stats(run, rows, got.unreadable)
+        files = {"results": [RESULTS_CSV, RESULTS_PARQUET], "table": [TABLE_MD, S.TABLE_CSV], "figure": plot, "filmstrips": strips}
+        S.write_table_csv(out, stats, S.FLATTEN_TABLE + (S.SWEEP_EXTRA if run["evaluation"] == "sweep" else []))
+        S.write_summary(out, run, stats, rows, got.unreadable, files, got.log_commits)
+        figures = {"rows": len(rows), "table": table, "plot": ", ".join(plot + list(strips.values())) or "none", "stats": stats,
+                   "unreadable": got.unreadable, "notes": notes}
+    figures["summary"] = S.summary_lines(run, figures["stats"])
+    figures["performance"] = S.performance_lines(figures["stats"])
+    skip = {u["log"] for u in figures["unreadable"]}
+    figures["unreadable"] = [unreadable_warning(u) for u in figures["unreadable"]] + figures.pop("notes", [])
     if video:
-        figures["videos"] = _videos(out, run)
+        figures["videos"] = _videos(out, run, skip)
     return figures
 
 
-def _videos(out: Path, run: dict) -> str:
+def _videos(out: Path, run: dict, skip: set[str] = frozenset()) -> str:
     from evaluate.video import write_videos
 
-    return write_videos(out, run)
+    return write_videos(out, run, skip)
 
 
 def _flat_px(out: Path, run: dict) -> float | None:

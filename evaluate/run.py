@@ -110,6 +110,7 @@ def _write_run(out: Path, settings: Settings, on_disk: dict | None, command: lis
         "threshold": {**settings.rule.to_dict(), "label": settings.rule.label, "description": settings.rule.describe()},
         "overrides": settings.overrides,
         "ckpt": {**old.get("ckpt", {}), **settings.ckpts},
+        **({"reference": settings.reference or old.get("reference")} if settings.reference or old.get("reference") else {}),
         "protocol": settings.protocol(),
         "algorithms": algorithms,
         "git_commit": git_commit(),
@@ -151,6 +152,10 @@ def run_evaluation(
         check_launcher(list(launcher))
     out = Path(out) if out is not None else settings.default_out()
     on_disk = _check_existing(out, settings)
+    if settings.reference is not None:
+        known = list(dict.fromkeys([*(on_disk or {}).get("policies", []), *(a.name for a in settings.algorithms)]))
+        if settings.reference not in known:
+            raise UsageError(f"--reference={settings.reference}: not an algorithm of this evaluation ({', '.join(known)})")
     jobs = [Job(a.name, settings.run_spec(a), out / LOGS_DIR / a.name, a.start) for a in settings.algorithms]
     _validate(settings, jobs)
     try:

@@ -92,6 +92,7 @@ class Settings:
     evaluation: str = ""  # EVALUATIONS ("": the task); run.json's "evaluation"
     label: str = ""  # the default directory's name part ("": the algorithms' names)
     extra: dict = field(default_factory=dict)  # more of run.json (e.g. "sweep": the training sweep)
+    reference: str | None = None  # --reference: the algorithm of the paired comparisons (None: as recorded, else the first)
 
     @property
     def kind(self) -> str:

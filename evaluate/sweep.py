@@ -21,7 +21,7 @@ import numpy as np
 
 from evaluate import paper
 from evaluate.protocol import StopRule
-from evaluate.results import _ms, _pm
+from evaluate.results import OUTPUTS_NOTE, _ms, _pm
 from evaluate.settings import Settings, UsageError, Variant, parse_settings
 
 CKPT = Path("checkpoints") / "best.ckpt"
@@ -182,5 +182,5 @@ def format_sweep_table(run: dict, rows: list[dict]) -> str:
                   f"{sum(r['reached'] for r in mine)}/{len(mine)} trials reached C, {_mean(r['actions'] for r in mine):.1f} actions on average; "
                   f"checkpoint {run['algorithms'][best]['policy'].get('ckpt')}."]
     L += ["", "Mean ± standard deviation (population) over the trials; ranking: most trials reaching C, then fewest actions, "
-              "then the highest coverage. Per-trial rows: results.csv; curves: coverage.png."]
+              f"then the highest coverage. {OUTPUTS_NOTE}"]
     return "\n".join(L) + "\n"

@@ -111,15 +111,16 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int = FPS) -> None:
     os.replace(tmp, path)
 
 
-def write_videos(out: Path, run: dict) -> str:
-    """A video of every complete trial of DIR that has none newer than its log; a summary line."""
+def write_videos(out: Path, run: dict, skip: set[str] = frozenset()) -> str:
+    """A video of every complete trial of DIR that has none newer than its log (but the logs of
+    `skip`, relative to DIR: those that do not read); a summary line."""
     out = Path(out)
     made = kept = 0
     for name in run["policies"]:
         run_dir = out / run["algorithms"][name]["logs"]
         for i in range(int(run["protocol"]["trials"])):
             log = run_dir / EPISODES_DIR / episode_name(i)
-            if not log.is_file():
+            if not log.is_file() or log.relative_to(out).as_posix() in skip:
                 continue
             mp4 = video_path(out, name, i)
             if mp4.is_file() and mp4.stat().st_mtime_ns >= log.stat().st_mtime_ns:

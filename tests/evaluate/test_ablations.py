@@ -80,6 +80,10 @@ def test_ablations_run_four_paired_variants_into_one_directory_with_table3_besid
                   "96.0 ± 7.3 | ", "53.5 ± 30.3", "65.6 ± 27.2", "94.8 ± 6.6", "61.2 ± 28.9"):
         assert paper in md, paper
     assert md.count("reference") >= 2 and md.count("(n=2)") == 6  # paired differences of 3 ablations x 2 columns
+    table = rows(out / "table.csv")  # the same as data: each variant against the full policy
+    assert [t["algorithm"] for t in table] == list(VARIANTS) and [t["paper_row"] for t in table] == [r for r, _ in VARIANTS.values()]
+    assert {t["reference"] for t in table} == {"lp0ap1"} and [t["pairs"] for t in table] == ["0", "2", "2", "2"]
+    assert table[1]["paper_actions_mean"] == "53.5" and table[0]["d_actions_mean"] == ""
 
 
 def test_an_ablation_run_resumes_and_report_rebuilds_it_with_videos(ablation):
@@ -87,6 +91,7 @@ def test_an_ablation_run_resumes_and_report_rebuilds_it_with_videos(ablation):
     logs = sorted((out / "logs").rglob("*.mcap"))
     before = {p: p.stat().st_mtime_ns for p in logs}
     csv_before, md_before = (out / "results.csv").read_bytes(), (out / "table.md").read_bytes()
+    data_before = {n: (out / n).read_bytes() for n in ("table.csv", "summary.json", "coverage_vs_time.svg")}
     r = evaluate(*cmd)
     assert r.returncode == 0 and "0 run now" in r.stdout, r.stderr[-2000:]
     assert {p: p.stat().st_mtime_ns for p in logs} == before
@@ -95,6 +100,7 @@ def test_an_ablation_run_resumes_and_report_rebuilds_it_with_videos(ablation):
     r = evaluate("report", out, "--video")
     assert r.returncode == 0, r.stderr[-2000:]
     assert (out / "results.csv").read_bytes() == csv_before and (out / "table.md").read_bytes() == md_before
+    assert {n: (out / n).read_bytes() for n in data_before} == data_before
     assert sorted(p.relative_to(out).as_posix() for p in (out / "videos").rglob("*.mp4")) == sorted(
         f"videos/{v}/trial-{i}.mp4" for v in VARIANTS for i in range(2))
 

@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = ["--trials", "2", "--max-actions", "3", "primitives.crumple_drops=2"]
+
+
+OUTPUTS = ["results.csv", "results.parquet", "table.md", "table.csv", "summary.json", "coverage_vs_time.png", "coverage_vs_time.svg",
+           "filmstrip-rand.png", "filmstrip-aep.png"]
 
 
 def evaluate(*args, timeout=600):
@@ -44,8 +49,13 @@ def test_flatten_pairs_trials_across_algorithms_and_writes_results_table_and_log
     for x in got:
         assert 1 <= int(x["actions"]) <= 3 and x["threshold"] == "coverage>=0.96"
         assert float(x["start_coverage"]) <= float(x["max_coverage"]) and float(x["final_coverage"]) <= float(x["max_coverage"])
-        assert (x["reached"] == "true") == (x["actions_to_threshold"] != "") == (x["ended"] == "goal")
+        assert (x["reached"] == "true") == (x["ended"] == "goal")
+        # actions to C: the first observation at C, or the maximum actions when never reached (the paper's convention)
+        assert int(x["actions_to_threshold"]) == (int(x["actions"]) if x["reached"] == "true" else 3)
         assert (out / x["log"]).is_file() and float(x["sim_seconds"]) > 0 and float(x["wall_seconds"]) > 0
+        n = int(x["actions"])  # per action: the sim clock, the wall clock, the policy's deciding time (trials.jsonl)
+        assert float(x["sim_s_per_action"]) == float(x["sim_seconds"]) / n and float(x["wall_s_per_action"]) == float(x["wall_seconds"]) / n
+        assert 0 < float(x["policy_s_per_action"]) == float(x["policy_seconds"]) / n and float(x["policy_seconds"]) < float(x["wall_seconds"])
 
     import pyarrow.parquet as pq
 
@@ -56,11 +66,41 @@ def test_flatten_pairs_trials_across_algorithms_and_writes_results_table_and_log
     md = (out / "table.md").read_text()
     assert "| `rand` | RAND |" in md and "| `aep` | AEP |" in md
     assert "55.0 ± 6.0" in md and "55.3 ± 5.5" in md  # the paper's Table 1 maximum coverage of RAND and AEP
-    assert (out / "coverage.png").stat().st_size > 1000
+    # the paired comparison with the reference (the first listed): per-trial differences, from results.csv
+    import numpy as np
 
-    # --video: o_0..o_T of each trial at 2 fps, the frames as wide as the camera image
+    d_cov = np.array([float(by["aep", i]["max_coverage"]) - float(by["rand", i]["max_coverage"]) for i in range(2)]) * 100
+    assert "## Paired comparison with `rand`" in md and "| `rand` | reference | — | — |" in md
+    assert f"| `aep` | 2 | {d_cov.mean():+.1f} ± {d_cov.std():.1f} |" in md
+
+    table = rows(out / "table.csv")  # table.md as data
+    assert [t["algorithm"] for t in table] == ["rand", "aep"] and table[0]["paper_row"] == "RAND" and table[1]["paper_max_coverage_mean"] == "0.553"
+    assert float(table[1]["d_max_coverage_mean"]) == pytest.approx(d_cov.mean() / 100) and table[1]["reference"] == "rand" and table[1]["pairs"] == "2"
+    assert float(table[0]["max_coverage_mean"]) == pytest.approx(np.mean([float(by["rand", i]["max_coverage"]) for i in range(2)]))
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["git_commit"] and summary["log_git_commits"] and summary["config"]["protocol"]["max_actions"] == 3
+    assert summary["config"]["algorithms"]["aep"]["policy"]["_target_"].endswith("EdgePullPolicy.for_cell")
+    assert [t["algorithm"] for t in summary["table"]] == ["rand", "aep"] and len(summary["trials"]) == 4 and summary["unreadable"] == []
+    for name in ("rand", "aep"):  # policy time against the simulated action's, per action
+        perf = summary["performance"][name]
+        assert 0 < perf["policy_s_per_action"] < perf["wall_s_per_action"] and perf["sim_s_per_action"] > 0
+        assert perf["policy_share_of_sim"] == pytest.approx(perf["policy_s_per_action"] / perf["sim_s_per_action"])
+    # the end of the run: a line per algorithm and its performance
+    assert "\n  rand: 2/2 trials, max coverage " in r.stdout and "; vs rand (paired, n=2): Δ coverage " in r.stdout
+    assert "\n  aep: policy " in r.stdout and " vs simulated action " in r.stdout
+
+    # the figure: coverage against actions and against the sim clock, PNG and SVG (matplotlib); the median trials' filmstrips
     import cv2
 
+    png = cv2.imread(str(out / "coverage_vs_time.png"))
+    assert png.shape[1] > 2 * png.shape[0] and png.std() > 10  # two panels side by side
+    assert (out / "coverage_vs_time.svg").read_text().count("<svg") == 1
+    for name in ("rand", "aep"):
+        strip = cv2.imread(str(out / f"filmstrip-{name}.png"))
+        assert strip.shape[1] > 4 * strip.shape[0]  # o_0 .. o_T side by side
+
+    # --video: o_0..o_T of each trial at 2 fps, the frames as wide as the camera image
     from collect.log import decode_png, read_rgb_png
 
     for x in got:
@@ -100,10 +140,12 @@ def test_rerunning_resumes_without_rerunning_trials_and_report_rebuilds_the_same
     assert "0 run now" in r.stdout
     assert {p: p.stat().st_mtime_ns for p in logs} == before
     assert (out / "results.csv").read_bytes() == csv_before
-    (out / "results.csv").unlink()
+    outputs = {n: (out / n).read_bytes() for n in OUTPUTS}
+    for n in OUTPUTS:
+        (out / n).unlink()
     r = evaluate("report", out)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert (out / "results.csv").read_bytes() == csv_before
+    assert {n: (out / n).read_bytes() for n in OUTPUTS} == outputs  # every output, byte for byte, from the logs alone
     # another protocol in the same directory is refused by name
     r = evaluate("flatten", "--policies", "rand", "--trials", "3", "--max-actions", "3", "primitives.crumple_drops=2", "--out", out)
     assert r.returncode == 2 and "trials: 2 on disk vs 3 now" in r.stderr and len(r.stderr.strip().splitlines()) == 1
@@ -142,3 +184,40 @@ def test_a_learned_policy_runs_from_its_ckpt_argument_with_the_pixel_threshold(t
     run = json.loads((out / "run.json").read_text())
     assert run["ckpt"] == {"lp0ap1": str(ckpt)} and run["algorithms"]["lp0ap1"]["policy"]["ckpt"] == str(ckpt)
     assert "| `lp0ap1` | LP0AP1 |" in (out / "table.md").read_text()
+
+
+def test_report_leaves_out_a_damaged_trial_log_naming_it_and_builds_the_rest(evaluation, tmp_path):
+    out = tmp_path / "eval"
+    shutil.copytree(evaluation[0], out)
+    truncated, zeroed = out / "logs" / "aep" / "episodes" / "episode-000001.mcap", out / "logs" / "rand" / "episodes" / "episode-000000.mcap"
+    truncated.write_bytes(truncated.read_bytes()[: truncated.stat().st_size // 2])
+    zeroed.write_bytes(bytes(zeroed.stat().st_size))
+    r = evaluate("report", out)
+    assert r.returncode == 0, r.stderr[-3000:]
+    warnings = [line for line in r.stderr.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 2 and "warning: aep trial 1: logs/aep/episodes/episode-000001.mcap is unreadable (" in warnings[1]
+    assert warnings[0].startswith("warning: rand trial 0: logs/rand/episodes/episode-000000.mcap is unreadable (")
+    assert [(x["algorithm"], x["trial"]) for x in rows(out / "results.csv")] == [("rand", "1"), ("aep", "0")]
+    md = (out / "table.md").read_text()
+    assert "| `rand` | RAND | 1/2 |" in md and "Unreadable trial logs, left out of this table: `logs/rand/episodes/episode-000000.mcap`" in md
+    summary = json.loads((out / "summary.json").read_text())
+    assert [(u["algorithm"], u["trial"]) for u in summary["unreadable"]] == [("rand", 0), ("aep", 1)]
+    assert [t["unreadable"] for t in summary["table"]] == [1, 1] and (out / "filmstrip-aep.png").is_file()
+
+
+def test_reference_picks_the_row_of_the_paired_comparison_and_is_kept(evaluation, tmp_path):
+    out = tmp_path / "eval"
+    shutil.copytree(evaluation[0], out)
+    _, cmd, _ = evaluation
+    again = [out if a == evaluation[0] else a for a in cmd if a != "--video"]  # the same command on the copy: nothing left to run
+    r = evaluate(*again, "--reference", "nope")
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == ["error: --reference=nope: not an algorithm of this evaluation (rand, aep)"]
+    r = evaluate(*again, "--reference", "aep")
+    assert r.returncode == 0 and "0 run now" in r.stdout, r.stderr[-2000:]
+    md = (out / "table.md").read_text()
+    assert "## Paired comparison with `aep`" in md and "| `aep` | reference | — | — |" in md and "| `rand` | 2 | " in md
+    assert json.loads((out / "run.json").read_text())["reference"] == "aep"
+    r = evaluate(*again)  # kept on a re-run without --reference, and by report
+    assert r.returncode == 0 and "## Paired comparison with `aep`" in (out / "table.md").read_text()
+    assert evaluate("report", out).returncode == 0 and (out / "table.md").read_text() == md
+    assert [t["reference"] for t in rows(out / "table.csv")] == ["aep", "aep"]

@@ -20,6 +20,7 @@ def test_fold_evaluation_scores_paired_trials_against_the_goal_and_resumes(tmp_p
     out = tmp_path / "fold"
     cmd = ["evaluate", "fold", "--policies", "fold_oracle,asm", "--trials", "2", "--workers", "2", "--out", str(out)]
     r = run(*cmd)
+    printed = r.stdout
     assert "| GOAL | GOAL |" in r.stdout and "0.74 ± 0.06" in r.stdout  # the paper's HUMAN row beside the demonstrator's
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert len(rows) == 4 and {r["algorithm"] for r in rows} == {"fold_oracle", "asm"}
@@ -33,12 +34,21 @@ def test_fold_evaluation_scores_paired_trials_against_the_goal_and_resumes(tmp_p
     first = [read_episode(out / "logs" / a / "episodes" / "episode-000001.mcap").steps[0].observation.rgb for a in ("fold_oracle", "asm")]
     assert (first[0] == first[1]).all()
     assert (out / "goal.npz").is_file() and (out / "filmstrip-asm.png").is_file()
+    for r in rows:  # per action: the sim clock and the policy's deciding time (trials.jsonl)
+        assert float(r["sim_s_per_action"]) > 0 and 0 < float(r["policy_s_per_action"]) < float(r["wall_s_per_action"])
+    table = list(csv.DictReader(open(out / "table.csv")))
+    assert [t["algorithm"] for t in table] == ["GOAL", "fold_oracle", "asm"] and table[1]["paper_iou_mean"] == "0.74"
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["performance"]) == {"fold_oracle", "asm"} and summary["files"]["filmstrips"]["asm"] == "filmstrip-asm.png"
+    assert "\n  asm: 2/2 trials, IoU " in printed and "\n  asm: policy " in printed
     before = (out / "results.csv").read_bytes()
     mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("*.mcap")}
     assert "0 run now" in run(*cmd).stdout
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*.mcap")} == mtimes and (out / "results.csv").read_bytes() == before
+    outputs = {p.name: p.read_bytes() for p in out.iterdir() if p.suffix in (".csv", ".md", ".json", ".png", ".parquet") and p.name != "run.json"}
     run("evaluate", "report", str(out))
     assert (out / "results.csv").read_bytes() == before
+    assert {n: (out / n).read_bytes() for n in outputs} == outputs  # table.csv, summary.json, filmstrips: the same bytes
 
 
 def test_flatten_and_fold_refuse_each_others_policies(tmp_path):

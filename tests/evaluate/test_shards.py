@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
+CLOCKS = ("wall_seconds", "policy_seconds", "wall_s_per_action", "policy_s_per_action")  # this machine's clock, per run
 SMALL = ["flatten", "--policies", "rand", "--trials", "2", "--max-actions", "2", "primitives.crumple_drops=2"]
 
 
@@ -20,7 +21,7 @@ def evaluate(*args, timeout=600):
 
 def rows(path: Path) -> list[dict]:
     with open(path, newline="") as f:
-        return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in csv.DictReader(f)]  # wall clock: never the same twice
+        return [{k: v for k, v in r.items() if k not in CLOCKS} for r in csv.DictReader(f)]  # wall clock: never the same twice
 
 
 def trial(path: Path) -> list:
@@ -41,6 +42,8 @@ def test_two_submitit_shards_write_one_directory_that_reports_as_a_single_machin
     assert r.returncode == 0, r.stderr[-3000:]
 
     assert rows(sharded / "results.csv") == rows(single / "results.csv")
+    for name in ("coverage_vs_time.png", "coverage_vs_time.svg", "filmstrip-rand.png"):  # from the logs alone: the same bytes
+        assert (sharded / name).read_bytes() == (single / name).read_bytes(), name
     for i in range(2):
         name = f"logs/rand/episodes/episode-{i:06d}.mcap"
         assert trial(sharded / name) == trial(single / name)

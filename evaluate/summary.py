@@ -1,0 +1,289 @@
+"""An evaluation's machine-readable outputs and the lines printed at its end.
+
+- `table.csv`: table.md as data, one row per algorithm: mean and standard deviation (population)
+  over its trials of every figure of results.csv, the paired comparison with the reference
+  algorithm, and the paper's values for its row (`FLATTEN_TABLE` / `FOLD_TABLE`). Coverage is a
+  fraction of the flat shirt throughout (the paper's percentages divided by 100).
+- `summary.json`: the same rows, the per-trial rows of results.csv, each algorithm's performance
+  (policy time against the simulated action's time, per action), the trials whose logs do not
+  read, the evaluation's config (run.json's protocol and every algorithm's composed config,
+  overrides, checkpoints), the git commit of run.json and those of the trial logs, and the files
+  written. Only run.json, the logs and the timing files go into it (no clock, no video), so a run
+  and `report` of it write the same bytes.
+
+The reference of the paired comparisons is `--reference NAME` (run.json's `reference`), else an
+ablation evaluation's full policy, else the first algorithm listed.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from evaluate import paper
+
+TABLE_CSV = "table.csv"
+SUMMARY_JSON = "summary.json"
+
+PER_ACTION = ("sim_s_per_action", "wall_s_per_action", "policy_s_per_action")
+
+
+def msd(values, scale: float = 1.0) -> tuple[float | None, float | None, int]:
+    """Mean, population sd and count of the values that are not None (None, None, 0 if none)."""
+    v = [float(x) for x in values if x is not None]
+    if not v:
+        return None, None, 0
+    a = np.asarray(v, np.float64) * scale
+    return float(a.mean()), float(a.std()), len(v)
+
+
+def paired(rows: list[dict], name: str, reference: str, key: str, scale: float = 1.0) -> tuple[float | None, float | None, int]:
+    """Mean, sd and count of the per-trial differences `name - reference` of `key` over the trials both have."""
+    a = {r["trial"]: r[key] for r in rows if r["algorithm"] == name}
+    b = {r["trial"]: r[key] for r in rows if r["algorithm"] == reference}
+    return msd([a[t] - b[t] for t in sorted(set(a) & set(b)) if a[t] is not None and b[t] is not None], scale)
+
+
+def pm(stat, digits: int = 1, sign: bool = False, pairs: bool = False) -> str:
+    """'m ± s' of an msd()/paired() triple ('—' when empty); `pairs` adds '(n=...)'."""
+    m, s, n = stat
+    if m is None:
+        return "—"
+    return f"{m:{'+' if sign else ''}.{digits}f} ± {s:.{digits}f}" + (f" (n={n})" if pairs else "")
+
+
+def reference_of(run: dict) -> str | None:
+    """The algorithm the paired comparisons are against."""
+    for ref in (run.get("reference"), (run.get("ablations") or {}).get("reference")):
+        if ref in run.get("policies", []):
+            return ref
+    return run["policies"][0] if run.get("policies") else None
+
+
+def _policy_of(run: dict, name: str) -> str:
+    return (run["algorithms"][name].get("variant") or {}).get("of", name)
+
+
+def _own_overrides(run: dict, name: str) -> str:
+    alg = run["algorithms"][name]
+    if alg.get("variant"):
+        return " ".join(alg["variant"].get("overrides", []))
+    return " ".join(o for o in alg.get("overrides", []) if o.lstrip("+~").startswith("policy."))
+
+
+def _share(policy: float | None, sim: float | None) -> float | None:
+    return None if policy is None or not sim else policy / sim
+
+
+def _columns(*groups) -> list[tuple[str, str, str]]:
+    out = []
+    for g in groups:
+        out += g
+    return out
+
+
+def _ms_cols(name: str, what: str, kind: str = "float64") -> list[tuple[str, str, str]]:
+    return [(f"{name}_mean", kind, f"mean over the trials of {what}"), (f"{name}_sd", kind, f"population sd of {what}")]
+
+
+_TIMES = _ms_cols("sim_s_per_action", "the simulated cell's clock per action") + _ms_cols(
+    "wall_s_per_action", "this machine's wall clock per action (crumple included)") + _ms_cols(
+    "policy_s_per_action", "the policy's deciding time (policy.act) per action") + [
+    ("policy_share_of_sim", "float64", "policy_s_per_action_mean / sim_s_per_action_mean: a decision's cost against the simulated action")]
+
+FLATTEN_TABLE = _columns(
+    [("algorithm", "string", "the algorithm (policy or variant)"), ("policy", "string", "conf/policy/<policy>.yaml"),
+     ("overrides", "string", "its own policy.* overrides"), ("paper_row", "string", "the paper's row shown beside it"),
+     ("trials", "int64", "complete, readable trials"), ("trials_planned", "int64", "the evaluation's --trials"),
+     ("unreadable", "int64", "trials whose complete-looking log does not read (left out)")],
+    _ms_cols("start_coverage", "start_coverage"), _ms_cols("max_coverage", "max_coverage (the paper's % Coverage, as a fraction)"),
+    _ms_cols("final_coverage", "final_coverage"), _ms_cols("actions", "actions (the paper's Actions)"),
+    [("reached", "int64", "trials that met the threshold C")],
+    _ms_cols("actions_to_threshold", "actions_to_threshold (the maximum when never reached, as the paper)"),
+    _ms_cols("actions_to_threshold_reached", "actions_to_threshold over the trials that reached C"),
+    _TIMES,
+    [("reference", "string", "the algorithm of the paired comparison"), ("pairs", "int64", "trials both have (0 for the reference)")],
+    _ms_cols("d_max_coverage", "the per-trial differences (algorithm - reference) of max_coverage"),
+    _ms_cols("d_actions", "the per-trial differences (algorithm - reference) of actions"),
+    _ms_cols("paper_max_coverage", "the paper's % Coverage / 100"), _ms_cols("paper_actions", "the paper's Actions"),
+    _ms_cols("paper_time_per_action", "the paper's Time/Act (s, the real robot)"),
+    [("paper_dataset", "int64", "the paper's Dataset (null: N/A)")],
+)
+SWEEP_EXTRA = [("job", "string", "the training sweep's job"), ("swept", "string", "its overrides that differ between the jobs"),
+               ("train_best_val_loss", "float64", "its training's best_val_loss (metrics.json)")]
+
+FOLD_TABLE = _columns(
+    [("algorithm", "string", "the algorithm (GOAL: the demonstration against itself after a random rigid move)"),
+     ("policy", "string", "conf/policy/<policy>.yaml"), ("paper_row", "string", "the paper's Table 2 row"),
+     ("trials", "int64", "complete, readable trials"), ("trials_planned", "int64", "the evaluation's --trials"),
+     ("unreadable", "int64", "trials whose complete-looking log does not read (left out)")],
+    _ms_cols("iou", "the fold IoU"), _ms_cols("wrinkle", "the wrinkle penalty"), _ms_cols("actions", "actions"), _TIMES,
+    _ms_cols("paper_iou", "the paper's IoU"), _ms_cols("paper_wrinkle", "the paper's Wrinkle"), _ms_cols("paper_actions", "the paper's Actions"),
+    _ms_cols("paper_time_per_action", "the paper's Time/Act (s, the real robot)"),
+)
+
+
+def _put(d: dict, name: str, stat) -> None:
+    d[f"{name}_mean"], d[f"{name}_sd"] = stat[0], stat[1]
+
+
+def _put_pair(d: dict, name: str, pair, scale: float = 1.0) -> None:
+    d[f"{name}_mean"], d[f"{name}_sd"] = (None, None) if pair is None else (round(pair[0] / scale, 10), round(pair[1] / scale, 10))
+
+
+def _times(d: dict, mine: list[dict]) -> None:
+    for key in PER_ACTION:
+        _put(d, key, msd(r[key] for r in mine))
+    d["policy_share_of_sim"] = _share(d["policy_s_per_action_mean"], d["sim_s_per_action_mean"])
+
+
+def _paper_flatten(run: dict, name: str) -> tuple[str | None, paper.PaperRow | None]:
+    row = (run["algorithms"][name].get("variant") or {}).get("paper_row")
+    if row in paper.TABLE3:
+        return row, paper.TABLE3[row]
+    return paper.row_for(_policy_of(run, name))
+
+
+def flatten_stats(run: dict, rows: list[dict], unreadable: list[dict]) -> list[dict]:
+    """table.csv's rows of a flattening evaluation (flatten, ablations, sweep), in run.json's order."""
+    trials = int(run["protocol"]["trials"])
+    ref = reference_of(run)
+    out = []
+    for name in run["policies"]:
+        mine = [r for r in rows if r["algorithm"] == name]
+        row_name, p = _paper_flatten(run, name)
+        d = {"algorithm": name, "policy": _policy_of(run, name), "overrides": _own_overrides(run, name), "paper_row": row_name,
+             "trials": len(mine), "trials_planned": trials, "unreadable": sum(u["algorithm"] == name for u in unreadable)}
+        for key in ("start_coverage", "max_coverage", "final_coverage", "actions", "actions_to_threshold"):
+            _put(d, key, msd(r[key] for r in mine))
+        d["reached"] = sum(bool(r["reached"]) for r in mine)
+        _put(d, "actions_to_threshold_reached", msd(r["actions_to_threshold"] for r in mine if r["reached"]))
+        _times(d, mine)
+        d["reference"] = ref
+        pair_cov = paired(rows, name, ref, "max_coverage") if ref is not None and name != ref else (None, None, 0)
+        pair_act = paired(rows, name, ref, "actions") if ref is not None and name != ref else (None, None, 0)
+        d["pairs"] = pair_cov[2]
+        _put(d, "d_max_coverage", pair_cov)
+        _put(d, "d_actions", pair_act)
+        _put_pair(d, "paper_max_coverage", p.coverage if p else None, 100.0)
+        _put_pair(d, "paper_actions", p.actions if p else None)
+        _put_pair(d, "paper_time_per_action", p.time_per_action if p else None)
+        d["paper_dataset"] = p.dataset if p else None
+        if run["evaluation"] == "sweep":
+            v = run["algorithms"][name].get("variant") or {}
+            loss = (v.get("train_metrics") or {}).get("best_val_loss")
+            d.update(job=v.get("job"), swept=" ".join(v.get("swept") or []), train_best_val_loss=None if loss is None else float(loss))
+        out.append(d)
+    return out
+
+
+def fold_stats(run: dict, rows: list[dict], unreadable: list[dict], goal: dict) -> list[dict]:
+    """table.csv's rows of a folding evaluation: GOAL, then each algorithm."""
+    trials = int(run["protocol"]["trials"])
+    g = paper.TABLE2["GOAL"]
+    empty = {c: None for c, _, _ in FOLD_TABLE}
+    out = [{**empty, "algorithm": "GOAL", "paper_row": "GOAL", "trials": 0, "trials_planned": 0, "unreadable": 0,
+            "iou_mean": float(goal["iou"]), "wrinkle_mean": float(goal["wrinkle"]),
+            "paper_iou_mean": g.iou[0], "paper_iou_sd": g.iou[1], "paper_wrinkle_mean": g.wrinkle[0], "paper_wrinkle_sd": g.wrinkle[1]}]
+    for name in run["policies"]:
+        mine = [r for r in rows if r["algorithm"] == name]
+        row_name = paper.FOLD_ROW.get(_policy_of(run, name))
+        p = paper.TABLE2.get(row_name) if row_name else None
+        d = {"algorithm": name, "policy": _policy_of(run, name), "paper_row": row_name, "trials": len(mine), "trials_planned": trials,
+             "unreadable": sum(u["algorithm"] == name for u in unreadable)}
+        for key in ("iou", "wrinkle", "actions"):
+            _put(d, key, msd(r[key] for r in mine))
+        _times(d, mine)
+        for key in ("iou", "wrinkle", "actions", "time_per_action"):
+            _put_pair(d, f"paper_{key}", getattr(p, key) if p else None)
+        out.append(d)
+    return out
+
+
+def performance(stats: list[dict]) -> dict[str, dict]:
+    """Per algorithm: the policy's time against the simulated action's, per action (mean over trials)."""
+    keys = ("trials", "policy_s_per_action_mean", "sim_s_per_action_mean", "wall_s_per_action_mean", "policy_share_of_sim")
+    return {d["algorithm"]: {k.removesuffix("_mean"): d[k] for k in keys} for d in stats if d["algorithm"] != "GOAL" or d["trials"]}
+
+
+# ---- what is printed -------------------------------------------------------------------------
+
+
+def summary_lines(run: dict, stats: list[dict]) -> list[str]:
+    """One line per algorithm."""
+    lines = []
+    for d in stats:
+        name = d["algorithm"]
+        if run["protocol"]["task"] == "fold":
+            if name == "GOAL":
+                continue
+            lines.append(f"{name}: {d['trials']}/{d['trials_planned']} trials, IoU {pm(_g(d, 'iou'), 2)}, wrinkle {pm(_g(d, 'wrinkle'), 3)}, "
+                         f"{pm(_g(d, 'actions'))} actions")
+            continue
+        line = (f"{name}: {d['trials']}/{d['trials_planned']} trials, max coverage {pm(_g(d, 'max_coverage', 100))} %, "
+                f"{pm(_g(d, 'actions'))} actions, reached C {d['reached']}/{d['trials']}, "
+                f"actions to C {pm(_g(d, 'actions_to_threshold'))} (the maximum when never reached)")
+        if d["pairs"]:
+            line += (f"; vs {d['reference']} (paired, n={d['pairs']}): Δ coverage {pm(_g(d, 'd_max_coverage', 100), sign=True)} points, "
+                     f"Δ actions {pm(_g(d, 'd_actions'), sign=True)}")
+        lines.append(line)
+    return lines
+
+
+def _g(d: dict, key: str, scale: float = 1.0):
+    m, s = d.get(f"{key}_mean"), d.get(f"{key}_sd")
+    return (None, None, 0) if m is None else (m * scale, (s or 0.0) * scale, 1)
+
+
+def _s(v: float | None, digits: int) -> str:
+    return "—" if v is None else f"{v:.{digits}f} s"
+
+
+def performance_lines(stats: list[dict]) -> list[str]:
+    """Per algorithm: policy time vs simulation time per action."""
+    lines = []
+    for name, p in performance(stats).items():
+        share = "" if p["policy_share_of_sim"] is None else f" ({100 * p['policy_share_of_sim']:.1f} % of it)"
+        lines.append(f"{name}: policy {_s(p['policy_s_per_action'], 4)} vs simulated action {_s(p['sim_s_per_action'], 2)} per action"
+                     f"{share}; wall {_s(p['wall_s_per_action'], 2)} per action")
+    return lines
+
+
+# ---- files -----------------------------------------------------------------------------------
+
+
+def write_table_csv(out: Path, stats: list[dict], columns) -> None:
+    from evaluate.results import write_csv
+
+    write_csv(Path(out) / TABLE_CSV, [{c: d.get(c) for c, _, _ in columns} for d in stats], columns)
+
+
+def write_summary(out: Path, run: dict, stats: list[dict], rows: list[dict], unreadable: list[dict], files: dict, log_commits: list[str],
+                  extra: dict | None = None) -> None:
+    """summary.json (keys sorted, floats in full precision)."""
+    from evaluate.results import _replace
+
+    keep = ("evaluation", "command", "commands", "git_commit", "git_dirty", "foldcell_version", "machine", "created", "ablations", "sweep")
+    summary = {
+        **{k: run[k] for k in keep if k in run},
+        "config": {k: run.get(k) for k in ("policies", "protocol", "algorithms", "overrides", "ckpt", "threshold")},
+        "log_git_commits": sorted(set(log_commits)),
+        "reference": reference_of(run) if run["protocol"]["task"] != "fold" else None,
+        "table": stats,
+        "performance": performance(stats),
+        "trials": rows,
+        "unreadable": unreadable,
+        "files": files,
+        **(extra or {}),
+    }
+    _replace(Path(out) / SUMMARY_JSON, (json.dumps(summary, indent=1, sort_keys=True, allow_nan=False) + "\n").encode())
+
+
+def unreadable_note(unreadable: list[dict]) -> str:
+    """table.md's note of the trials left out (empty without any)."""
+    if not unreadable:
+        return ""
+    items = "; ".join(f"`{u['log']}` ({u['algorithm']} trial {u['trial']})" for u in unreadable)
+    return f"\nUnreadable trial logs, left out of this table: {items}. Re-run the evaluation's command to run them again.\n"
