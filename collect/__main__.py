@@ -179,23 +179,9 @@ def _collect(parser, args, cfg) -> int:
 
 
 def _override_error(err: BaseException) -> str:
-    """Hydra's composition error as one line: the override and what is wrong with it."""
-    import re
+    from collect.config import hydra_error_line
 
-    text = str(err)
-    m = re.search(r"Could not override '([^']+)'", text)
-    if m:
-        return f"{m.group(1)}: no such key in the config; check its spelling (the keys are those of conf/: cell.*, primitives.*, policy.*)"
-    lines = []
-    for raw in text.splitlines():
-        line = raw.strip()
-        if line.startswith("Config search path"):
-            break
-        if raw.startswith("\t") and lines:  # a list of options under its heading
-            lines[-1] += (": " if lines[-1].endswith("'") else ", ") + line
-        elif line and not line.startswith(("full_key:", "object_type=", "reference_type=")):
-            lines.append(line.rstrip(":."))
-    return "; ".join(lines) or type(err).__name__
+    return hydra_error_line(err, "the keys are those of conf/: cell.*, primitives.*, policy.*")
 
 
 if __name__ == "__main__":

@@ -282,27 +282,25 @@ class Run:
             self.log(f"new run: n={self.spec.n} seed={self.spec.seed} policy={self.spec.policy.get('_target_')}")
         done: dict[int, int] = {}
         for part in sorted(self.episodes_dir.glob(f"*{PART_SUFFIX}")):
-            crashed = self.out / CRASHED_DIR
-            crashed.mkdir(exist_ok=True)
             # Still ends in .part, so readers treat it as the crashed episode it is.
-            dest = crashed / f"{part.name[: -len(PART_SUFFIX)]}-{time.strftime('%Y%m%d-%H%M%S')}{PART_SUFFIX}"
-            shutil.move(str(part), dest)
-            self.log(f"crashed episode {part.name}: moved to {dest.relative_to(self.out)}; it will be re-collected from scratch")
-            tqdm.write(f"found crashed episode {part.name}: kept as {dest.relative_to(self.out)}, re-collecting it")
+            self._set_aside(part, f"{part.name[: -len(PART_SUFFIX)]}-{{time}}{PART_SUFFIX}", "crashed episode")
         for f in sorted(self.episodes_dir.glob("episode-*.mcap")):
             try:
                 info = episode_summary(f)
                 done[int(info["metadata"]["episode_index"])] = int(info["summary"]["transitions"])
             except (LogError, KeyError, ValueError) as err:
-                # Damaged after it was completed (truncated, zeroed): kept aside, never deleted, and
-                # its episode re-collected like a crashed one.
-                crashed = self.out / CRASHED_DIR
-                crashed.mkdir(exist_ok=True)
-                dest = crashed / f"{f.stem}-unreadable-{time.strftime('%Y%m%d-%H%M%S')}.mcap.bad"
-                shutil.move(str(f), dest)
-                self.log(f"unreadable episode {f.name} ({err}): moved to {dest.relative_to(self.out)}; it will be re-collected")
-                tqdm.write(f"unreadable episode {f.name}: kept as {dest.relative_to(self.out)}, re-collecting it")
+                # Damaged after it was completed (truncated, zeroed): set aside like a crashed one.
+                self._set_aside(f, f"{f.stem}-unreadable-{{time}}.mcap.bad", "unreadable episode", f" ({err})")
         return done
+
+    def _set_aside(self, path: Path, name: str, what: str, detail: str = "") -> None:
+        """Move an episode file into crashed/ (kept, never deleted); its episode is re-collected."""
+        crashed = self.out / CRASHED_DIR
+        crashed.mkdir(exist_ok=True)
+        dest = crashed / name.format(time=time.strftime("%Y%m%d-%H%M%S"))
+        shutil.move(str(path), dest)
+        self.log(f"{what} {path.name}{detail}: moved to {dest.relative_to(self.out)}; it will be re-collected from scratch")
+        tqdm.write(f"found {what} {path.name}: kept as {dest.relative_to(self.out)}, re-collecting it")
 
 
 def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect") -> dict:

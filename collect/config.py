@@ -377,3 +377,24 @@ def make_cell(cell=None):
     cfg.setdefault("_target_", DEFAULT_CELL_TARGET)
     cfg.setdefault("_convert_", "all")
     return instantiate(cfg)
+
+
+def hydra_error_line(err: BaseException, unknown_key_hint: str) -> str:
+    """Hydra's composition error as one line: the override and what is wrong with it (an unknown
+    key gets `unknown_key_hint`: where the keys are)."""
+    import re
+
+    text = str(err)
+    m = re.search(r"Could not override '([^']+)'", text)
+    if m:
+        return f"{m.group(1)}: no such key in the config; check its spelling ({unknown_key_hint})"
+    lines = []
+    for raw in text.splitlines():
+        line = raw.strip()
+        if line.startswith("Config search path"):
+            break
+        if raw.startswith("\t") and lines:  # a list of options under its heading
+            lines[-1] += (": " if lines[-1].endswith("'") else ", ") + line
+        elif line and not line.startswith(("full_key:", "object_type=", "reference_type=")):
+            lines.append(line.rstrip(":."))
+    return "; ".join(lines) or type(err).__name__

@@ -141,6 +141,11 @@ class FoldDemonstration:
         return d
 
     @classmethod
+    def for_cell(cls, cell, path=None, primitives=None) -> "FoldDemonstration":
+        """The demonstration at `path` if given, else the simulated cell's own (recorded)."""
+        return cls.load(path) if path else cls.record(cell, primitives)
+
+    @classmethod
     def record(cls, cell: PrivilegedCell, primitives=None) -> "FoldDemonstration":
         """The fold demonstrator's run on `cell` from the centred flat shirt; the cell is restored
         to its state before."""
@@ -187,8 +192,7 @@ class ASMPolicy(Policy):
     @classmethod
     def for_cell(cls, cell, primitives=None, **params) -> "ASMPolicy":
         p = parse(ASMParams, params, "policy")
-        demo = FoldDemonstration.load(p.demo) if p.demo else FoldDemonstration.record(cell, primitives)
-        return cls(p, demo=demo, workspace=cell.workspace_bounds, primitives=primitives)
+        return cls(p, demo=FoldDemonstration.for_cell(cell, p.demo, primitives), workspace=cell.workspace_bounds, primitives=primitives)
 
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 import sys
 from pathlib import Path
 
@@ -86,20 +85,9 @@ def override_error(argv: list[str]) -> str | None:
 
 
 def one_line(err: BaseException) -> str:
-    text = str(err)
-    m = re.search(r"Could not override '([^']+)'", text)
-    if m:
-        return f"{m.group(1)}: no such key in the train config; check its spelling (`python -m train --cfg job` shows the keys)"
-    lines = []
-    for raw in text.splitlines():
-        line = raw.strip()
-        if line.startswith("Config search path"):
-            break
-        if raw.startswith("\t") and lines:  # a list of options under its heading
-            lines[-1] += (": " if lines[-1].endswith("'") else ", ") + line
-        elif line and not line.startswith(("full_key:", "object_type=", "reference_type=")):
-            lines.append(line.rstrip(":."))
-    return "; ".join(lines) or type(err).__name__
+    from collect.config import hydra_error_line
+
+    return hydra_error_line(err, "`python -m train --cfg job` shows the keys")
 
 
 if __name__ == "__main__":

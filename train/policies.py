@@ -401,8 +401,7 @@ class AASMPolicy(Policy):
     @classmethod
     def for_cell(cls, cell, primitives=None, **params) -> "AASMPolicy":
         p = parse(AASMParams, params, "policy")
-        demo = FoldDemonstration.load(p.demo) if p.demo else FoldDemonstration.record(cell, primitives)
-        return cls(p, demo=demo, workspace=cell.workspace_bounds, primitives=primitives)
+        return cls(p, demo=FoldDemonstration.for_cell(cell, p.demo, primitives), workspace=cell.workspace_bounds, primitives=primitives)
 
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)
