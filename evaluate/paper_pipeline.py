@@ -13,7 +13,8 @@ runs, evaluations):
    fold FCN trained on them;
 6. `drop`: centre-of-mass drops collected, LP0AP1's pick-and-places from the recipe's rounds,
    DROP's threshold fitted by Q-iteration;
-7. `flatten`, `ablations`, `fold`: the three evaluations (Tables 1, 3, 2);
+7. `flatten`, `ablations`, `fold`: the three evaluations (Tables 1, 3, 2), each one evaluation
+   directory under `DIR/eval/` (`ablations`: `python -m evaluate ablations`' four paired variants);
 8. `tables`: `DIR/paper.md`, the three tables with the wall time of every stage.
 
 Profiles (conf/paper/<profile>.yaml) size every stage: `smoke` runs the whole chain in minutes
@@ -161,22 +162,17 @@ class Pipeline:
         return self._evaluate("flatten", list(f["policies"]), f, self.out / "eval" / "flatten", [drop_below])
 
     def ablations(self) -> dict:
-        """LP0AP1 without each of its additions (Table 3), one evaluation per variant on the same
-        paired trials, and their table."""
-        from evaluate import paper
-        from evaluate.results import read_csv
+        """LP0AP1 in full and without each of its additions (Table 3): `python -m evaluate ablations`
+        (evaluate.ablations) into one directory, the four variants on the same paired trials."""
+        from evaluate.ablations import ablation_settings
+        from evaluate.run import run_evaluation
 
         a = self.p["ablations"]
-        variants = {"LP0AP1": [], **{name: [o] for name, o in paper.TABLE3_OVERRIDES.items()}}
-        rows = []
-        for name, extra in variants.items():
-            out = self.out / "eval" / "ablations" / name.lower().replace(" ", "_")
-            self._evaluate("flatten", ["lp0ap1"], a, out, extra)
-            mine = read_csv(out / "results.csv")
-            rows.append((name, extra, mine))
-        table = self.out / "eval" / "ablations" / "table.md"
-        table.write_text(ablation_table(rows, int(a["trials"])))
-        return {"table": str(table)}
+        out = self.out / "eval" / "ablations"
+        overrides = [*self.common, f"ckpt.lp0ap1={self._ckpts()['lp0ap1']}"]
+        settings = ablation_settings("lp0ap1", int(a["trials"]), int(a["max_actions"]), int(self.p.get("seed", 0)), None, overrides)
+        fig = run_evaluation(settings, out, self.workers, ["python", "-m", "evaluate", "paper"])
+        return {"dir": str(out), "table": str(out / "table.md"), "trials": fig["rows"]}
 
     def fold(self) -> dict:
         f = self.p["fold"]
@@ -199,24 +195,6 @@ class Pipeline:
         for name in STAGES:
             self.run(name, steps[name])
         return {"paper": self.out / "paper.md", "stages": {s: self.done(s)["seconds"] for s in STAGES}}
-
-
-def ablation_table(rows: list[tuple[str, list[str], list[dict]]], trials: int) -> str:
-    import numpy as np
-
-    from evaluate import paper
-
-    L = ["# Ablations of LP0AP1 (the paper's Table 3)", "",
-         f"Ours: {trials} paired trials per variant (the same seeded crumples). Paper: 10 trials on the real cell.", "",
-         "| Variant | override | % Coverage (max) | paper | Actions | paper | Reached C |", "| --- | --- | --- | --- | --- | --- | --- |"]
-    for name, extra, mine in rows:
-        p = paper.TABLE3[name]
-        cov = np.array([float(r["max_coverage"]) for r in mine]) * 100
-        acts = np.array([int(r["actions"]) for r in mine])
-        reached = sum(r["reached"] == "true" for r in mine)
-        L.append(f"| {name} | {' '.join(extra) or '—'} | {cov.mean():.1f} ± {cov.std():.1f} | {p.coverage[0]:.1f} ± {p.coverage[1]:.1f} | "
-                 f"{acts.mean():.1f} ± {acts.std():.1f} | {p.actions[0]:.1f} ± {p.actions[1]:.1f} | {reached}/{len(mine)} |")
-    return "\n".join(L) + "\n"
 
 
 def run_paper(out: Path, profile_name: str, workers: int) -> dict:

@@ -15,7 +15,7 @@ def test_the_smoke_profile_runs_the_whole_chain_and_resumes(tmp_path):
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stderr[-3000:]
     paper = (tmp_path / "paper" / "paper.md").read_text()
-    for title in ("Flattening (the paper's Table 1)", "Ablations of LP0AP1 (the paper's Table 3)", "Folding (the paper's Table 2)", "Wall time per stage"):
+    for title in ("Flattening (the paper's Table 1)", "Ablations (the paper's Table 3)", "Folding (the paper's Table 2)", "Wall time per stage"):
         assert title in paper
     for row in ("`lp0ap1`", "`drop`", "`idyn`", "`kp`", "`crl`", "No Recovery", "`lp0lp1`", "`a_asm`"):
         assert row in paper, row
