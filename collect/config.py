@@ -379,7 +379,7 @@ def make_cell(cell=None):
     return instantiate(cfg)
 
 
-def hydra_error_line(err: BaseException, unknown_key_hint: str) -> str:
+def hydra_error_line(err: BaseException, unknown_key_hint: str, config: str = "the config") -> str:
     """Hydra's composition error as one line: the override and what is wrong with it (an unknown
     key gets `unknown_key_hint`: where the keys are)."""
     import re
@@ -387,7 +387,7 @@ def hydra_error_line(err: BaseException, unknown_key_hint: str) -> str:
     text = str(err)
     m = re.search(r"Could not override '([^']+)'", text)
     if m:
-        return f"{m.group(1)}: no such key in the config; check its spelling ({unknown_key_hint})"
+        return f"{m.group(1)}: no such key in {config}; check its spelling ({unknown_key_hint})"
     lines = []
     for raw in text.splitlines():
         line = raw.strip()

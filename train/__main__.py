@@ -87,7 +87,7 @@ def override_error(argv: list[str]) -> str | None:
 def one_line(err: BaseException) -> str:
     from collect.config import hydra_error_line
 
-    return hydra_error_line(err, "`python -m train --cfg job` shows the keys")
+    return hydra_error_line(err, "`python -m train --cfg job` shows the keys", "the train config")
 
 
 if __name__ == "__main__":
