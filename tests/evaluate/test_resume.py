@@ -1,0 +1,51 @@
+"""An evaluation killed with -9 resumes to the same trials, whatever the worker count."""
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+ARGS = ["flatten", "--policies", "rand", "--trials", "3", "--max-actions", "4", "primitives.crumple_drops=2"]
+CLOCK = {"wall_seconds", "wall_s_per_action", "policy_seconds", "policy_s_per_action"}  # this machine's clock
+
+
+def evaluate(*args, wait=True):
+    cmd = [sys.executable, "-m", "evaluate", *map(str, args)]
+    env = {**os.environ, "MUJOCO_GL": "egl", "TQDM_DISABLE": "1"}
+    if not wait:
+        return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+def logs(out: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted((out / "logs" / "rand" / "episodes").glob("*.mcap"))}
+
+
+def results(out: Path) -> list[dict]:
+    import csv
+
+    with open(out / "results.csv", newline="") as f:
+        return [{k: v for k, v in r.items() if k not in CLOCK} for r in csv.DictReader(f)]
+
+
+def test_kill_minus_nine_mid_run_then_rerun_gives_the_single_worker_runs_trials(tmp_path):
+    ref = tmp_path / "ref"
+    evaluate(*ARGS, "--workers", "1", "--out", ref)
+    out = tmp_path / "killed"
+    p = evaluate(*ARGS, "--workers", "2", "--out", out, wait=False)
+    episodes = out / "logs" / "rand" / "episodes"
+    deadline = time.time() + 300
+    while time.time() < deadline and not list(episodes.glob("*.mcap")):
+        time.sleep(0.2)
+    os.killpg(p.pid, signal.SIGKILL)  # the main process and its workers, mid-run
+    p.wait()
+    assert list(episodes.glob("*.mcap")), "no trial finished before the kill"
+    evaluate(*ARGS, "--workers", "2", "--out", out)
+    assert logs(out) == logs(ref) and len(logs(ref)) == 3  # byte-identical trial logs, 1 worker or 2, killed or not
+    assert results(out) == results(ref)
