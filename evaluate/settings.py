@@ -117,10 +117,11 @@ class Settings:
     def from_run(cls, run: dict) -> "Settings":
         """The settings a DIR's run.json records (what a shard job runs from)."""
         proto = run["protocol"]
+        task = proto.get("task", "flatten")  # run.json of evaluations before the fold task had none
         algorithms = [Algorithm.from_dict(n, run["algorithms"][n]) for n in run["policies"]]
         return cls(algorithms, int(proto["trials"]), int(proto["seed"]), int(proto["max_actions"]), StopRule.from_dict(proto["threshold"]),
-                   proto["cell"], proto["primitives"], list(run.get("overrides", [])), dict(run.get("ckpt", {})), proto["task"],
-                   run["evaluation"] if run["evaluation"] != proto["task"] else "")
+                   proto["cell"], proto["primitives"], list(run.get("overrides", [])), dict(run.get("ckpt", {})), task,
+                   run["evaluation"] if run["evaluation"] != task else "")
 
     def run_spec(self, alg: Algorithm) -> RunSpec:
         """The collection-stage run of one algorithm's trials: episode i is trial i (seeded from

@@ -216,7 +216,7 @@ def summary_lines(run: dict, stats: list[dict]) -> list[str]:
     lines = []
     for d in stats:
         name = d["algorithm"]
-        if run["protocol"]["task"] == "fold":
+        if run["protocol"].get("task", run.get("evaluation", "flatten")) == "fold":
             if name == "GOAL":
                 continue
             lines.append(f"{name}: {d['trials']}/{d['trials_planned']} trials, IoU {pm(_g(d, 'iou'), 2)}, wrinkle {pm(_g(d, 'wrinkle'), 3)}, "
@@ -270,7 +270,7 @@ def write_summary(out: Path, run: dict, stats: list[dict], rows: list[dict], unr
         **{k: run[k] for k in keep if k in run},
         "config": {k: run.get(k) for k in ("policies", "protocol", "algorithms", "overrides", "ckpt", "threshold")},
         "log_git_commits": sorted(set(log_commits)),
-        "reference": reference_of(run) if run["protocol"]["task"] != "fold" else None,
+        "reference": reference_of(run) if run["protocol"].get("task", run.get("evaluation", "flatten")) != "fold" else None,
         "table": stats,
         "performance": performance(stats),
         "trials": rows,
