@@ -119,13 +119,25 @@ class _Index:
         self._perception: dict[str, perception.GarmentPerception] | None = None
 
     def perception(self, eid: str) -> perception.GarmentPerception:
-        """How episode `eid`'s camera saw the garment, as its log recorded it (episodes.parquet)."""
+        """How episode `eid`'s camera saw the garment: as its log recorded it (episodes.parquet),
+        or, for a log from before foldcell recorded it, measured on a cell rebuilt from the logged
+        cell config (once per config)."""
         if self._perception is None:
-            t = pq.read_table(self.root / S.EPISODES_FILE, columns=["episode_id", "perception"]) if "perception" in pq.read_schema(self.root / S.EPISODES_FILE).names else None
-            rows = t.to_pylist() if t is not None else []
-            self._perception = {r["episode_id"]: perception.GarmentPerception.from_dict(json.loads(r["perception"])) for r in rows if r["perception"]}
+            names = pq.read_schema(self.root / S.EPISODES_FILE).names
+            t = pq.read_table(self.root / S.EPISODES_FILE, columns=[c for c in ("episode_id", "cell", "perception") if c in names])
+            self._perception, measured = {}, {}
+            for r in t.to_pylist():
+                if r.get("perception"):
+                    self._perception[r["episode_id"]] = perception.GarmentPerception.from_dict(json.loads(r["perception"]))
+                elif r.get("cell"):
+                    if r["cell"] not in measured:
+                        from collect.config import make_cell
+
+                        with make_cell(json.loads(r["cell"])) as cell:
+                            measured[r["cell"]] = cell.perception
+                    self._perception[r["episode_id"]] = measured[r["cell"]]
         if eid not in self._perception:
-            raise S.DatasetError(f"{self.root}: episode {eid} has no recorded perception (logged before foldcell recorded it); rebuild from a newer log")
+            raise S.DatasetError(f"{self.root}: episode {eid} has neither a recorded perception nor a cell config to measure one on")
         return self._perception[eid]
 
     def observations(self, eid: str) -> int:

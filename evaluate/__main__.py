@@ -65,16 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     f.add_argument("--policies", required=True, help="comma-separated policies (conf/policy/*.yaml), e.g. rand,aep,oracle")
-    f.add_argument("--trials", type=int, default=10, help="trials per policy (the paper: 10)")
-    f.add_argument("--max-actions", type=int, default=100, help="actions per trial at most (the paper: 100)")
-    f.add_argument("--threshold-px", type=int, default=None, metavar="N",
-                   help="stop at coverage_px >= N mask pixels (the paper's code: 45000) instead of 96%% of the flat shirt")
-    f.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple of default_rng([seed, i])")
-    f.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores; with --shards, per shard)")
-    f.add_argument("--out", type=Path, default=None, help="evaluation directory (default: runs/evaluate/flatten-<policies>-<hash of the settings>)")
+    _trial_options(f, "flatten-<policies>")
     f.add_argument("--reference", default=None, metavar="NAME",
                    help="the algorithm every other is compared with, trial by trial, in table.md (default: the first listed; kept on re-runs)")
-    _scale_out(f)
     a = sub.add_parser(
         "ablations",
         help="the paper's ablations (Table 3): a policy in full, without recovery, recentering and shrinking",
@@ -100,13 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     fo.add_argument("--policies", required=True, help="comma-separated folding policies, e.g. fold_oracle,asm,lp0lp1,a_asm")
-    fo.add_argument("--trials", type=int, default=5, help="trials per policy (the paper: 5)")
-    fo.add_argument("--max-actions", type=int, default=100, help="actions per trial at most (folding policies stop after their folds)")
-    fo.add_argument("--seed", type=int, default=0, help="trial i starts from the pose (or crumple) of default_rng([seed, i])")
-    fo.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores; with --shards, per shard)")
+    _trial_options(fo, "fold-<policies>", trials=5, threshold=False)
     fo.add_argument("--demo", type=Path, default=None, help="a recorded fold demonstration (.npz) as the GOAL (default: the sim cell records one)")
-    fo.add_argument("--out", type=Path, default=None, help="evaluation directory (default: runs/evaluate/fold-<policies>-<hash of the settings>)")
-    _scale_out(fo)
     d = sub.add_parser("drop-fit", help="fit DROP's drop threshold by Q-iteration from logged pick-and-places and drops")
     d.add_argument("logs", nargs="+", type=Path, help="episode logs or directories of them (e.g. an evaluation's logs/lp0ap1 and logs/com_drop)")
     d.add_argument("--pnp-policy", default="lp0ap1", help="whose pick-and-places model the pick-and-place action (default: lp0ap1)")
@@ -136,12 +124,14 @@ def _scale_out(p: argparse.ArgumentParser) -> None:
                    help="run the trials as K Hydra launcher jobs (trial i in shard i %% K) into DIR; with hydra/launcher=submitit_slurm on SLURM")
 
 
-def _trial_options(p: argparse.ArgumentParser, out: str) -> None:
-    p.add_argument("--trials", type=int, default=10, help="trials per variant (the paper: 10)")
-    p.add_argument("--max-actions", type=int, default=100, help="actions per trial at most (the paper: 100)")
-    p.add_argument("--threshold-px", type=int, default=None, metavar="N",
-                   help="stop at coverage_px >= N mask pixels (the paper's code: 45000) instead of 96%% of the flat shirt")
-    p.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple of default_rng([seed, i])")
+def _trial_options(p: argparse.ArgumentParser, out: str, trials: int = 10, threshold: bool = True) -> None:
+    """The options every evaluation shares (folding: no coverage threshold, its policies end it)."""
+    p.add_argument("--trials", type=int, default=trials, help=f"trials per policy or variant (the paper: {trials})")
+    p.add_argument("--max-actions", type=int, default=100, help="actions per trial at most (the paper: 100; folding policies stop after their folds)")
+    if threshold:
+        p.add_argument("--threshold-px", type=int, default=None, metavar="N",
+                       help="stop at coverage_px >= N mask pixels (the paper's code: 45000) instead of 96%% of the flat shirt")
+    p.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple (folding: the flat pose) of default_rng([seed, i])")
     p.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores; with --shards, per shard)")
     p.add_argument("--out", type=Path, default=None, help=f"evaluation directory (default: runs/evaluate/{out}-<hash of the settings>)")
     _scale_out(p)
