@@ -130,21 +130,26 @@ def _root_cause(err: BaseException) -> str:
     return str(err)
 
 
-def _init_worker(spec_dict: dict, progress, parent_pid: int) -> None:
-    if mp.parent_process() is not None and parent_pid != os.getpid():  # a pool worker (not a direct call)
-        # Die with the main process however it ends (kill -9 included): the kernel's parent-death
-        # signal (Linux), then the parent check, for a parent that died before it was set.
-        if sys.platform.startswith("linux"):
-            try:
-                import ctypes
+def die_with_parent(parent_pid: int) -> None:
+    """In a pool worker: die with the main process however it ends (kill -9 included) — the
+    kernel's parent-death signal (Linux), then the parent check, for a parent that died before it
+    was set — and leave Ctrl-C to the main process, which stops the run and its workers."""
+    if mp.parent_process() is None or parent_pid == os.getpid():  # not a pool worker (a direct call)
+        return
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
 
-                ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # prctl(PR_SET_PDEATHSIG, SIGKILL)
-            except (OSError, AttributeError):
-                pass
-        if os.getppid() != parent_pid:
-            os._exit(1)
-        # Ctrl-C reaches the whole process group: the main process stops the run and its workers.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # prctl(PR_SET_PDEATHSIG, SIGKILL)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _init_worker(spec_dict: dict, progress, parent_pid: int) -> None:
+    die_with_parent(parent_pid)
     os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         cell, policy = build_cell_and_policy(spec_dict)

@@ -101,7 +101,9 @@ def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int
         if done.get("n") == n and done.get("seed") == seed:
             return done
     ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max(1, min(workers, n)), mp_context=ctx) as pool:
+    from collect.collector import die_with_parent
+
+    with ProcessPoolExecutor(max(1, min(workers, n)), mp_context=ctx, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
         rows = list(pool.map(_crumple, [cell_cfg] * n, [primitives] * n, [seed] * n, range(n)))
     cov = np.array([r["coverage"] for r in rows])
     result = {

@@ -95,6 +95,9 @@ _worker: dict[str, Any] = {}
 
 
 def _init_worker(parent_pid: int) -> None:
+    from collect.collector import die_with_parent
+
+    die_with_parent(parent_pid)
     os.environ.setdefault("MUJOCO_GL", "egl")
     _worker["parent"] = parent_pid
 

@@ -1,4 +1,4 @@
-"""An evaluation killed with -9 resumes to the same trials, whatever the worker count."""
+"""An evaluation killed with -9 takes its workers with it and resumes to the same trials, whatever the worker count."""
 
 import hashlib
 import os
@@ -34,6 +34,13 @@ def results(out: Path) -> list[dict]:
         return [{k: v for k, v in r.items() if k not in CLOCK} for r in csv.DictReader(f)]
 
 
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except (OSError, IndexError):
+        return False
+
+
 def test_kill_minus_nine_mid_run_then_rerun_gives_the_single_worker_runs_trials(tmp_path):
     ref = tmp_path / "ref"
     evaluate(*ARGS, "--workers", "1", "--out", ref)
@@ -43,8 +50,13 @@ def test_kill_minus_nine_mid_run_then_rerun_gives_the_single_worker_runs_trials(
     deadline = time.time() + 300
     while time.time() < deadline and not list(episodes.glob("*.mcap")):
         time.sleep(0.2)
-    os.killpg(p.pid, signal.SIGKILL)  # the main process and its workers, mid-run
+    workers = [int(c) for c in subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True).stdout.split()]
+    os.kill(p.pid, signal.SIGKILL)  # the main process only, mid-run: its workers must not simulate on
     p.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline and any(_alive(w) for w in workers):
+        time.sleep(0.05)
+    assert len(workers) >= 2 and not any(_alive(w) for w in workers)
     assert list(episodes.glob("*.mcap")), "no trial finished before the kill"
     evaluate(*ARGS, "--workers", "2", "--out", out)
     assert logs(out) == logs(ref) and len(logs(ref)) == 3  # byte-identical trial logs, 1 worker or 2, killed or not
