@@ -42,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--crumples", type=int, default=5, help="bench: crumple resets to time")
     parser.add_argument("--collect", type=int, default=0, metavar="N", help="bench: also time a RAND collection of N transitions with 1 and 2 workers")
     parser.add_argument("--json", action="store_true", help="bench/inspect: print the figures as JSON too")
+    parser.add_argument("--against", metavar="CELL", help="bench: also time cell=CELL (e.g. sim_fast) in the same run and print the ratios")
     parser.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT", help="serve the running collection to the Foxglove app on ws://127.0.0.1:PORT (default 8765; 0: a free port): each worker's observation, action and coverage. Give it after the overrides, or as --live=PORT")
     return parser
 
@@ -108,6 +109,19 @@ def main(argv: list[str] | None = None) -> int:
 
             figures = run_bench(cell, prim_cfg, crumples=args.crumples)
             print(format_bench(figures))
+            if args.against:
+                from collect.bench import format_ratios
+
+                try:
+                    other_cfg = compose([*overrides, f"cell={args.against}"])
+                    other = instantiate(other_cfg.cell)
+                except Exception as err:  # noqa: BLE001 - an unknown cell config: Hydra names it
+                    parser.exit(2, f"error: --against {args.against}: {_override_error(err)}\n")
+                with other:
+                    figures["against"] = run_bench(other, PrimitiveConfig(**other_cfg.primitives), crumples=args.crumples)
+                print(f"\nagainst cell={args.against}:")
+                print(format_bench(figures["against"]))
+                print(format_ratios(figures, figures["against"], args.against))
             if args.collect:
                 from collect.bench import format_collect_bench, run_collect_bench
 

@@ -57,6 +57,12 @@ def format_bench(r: dict) -> str:
     )
 
 
+def format_ratios(mine: dict, other: dict, other_name: str) -> str:
+    """This cell's figures over the other's, measured in the same run."""
+    rows = [("flattening pick-and-place", "pick_and_place_s"), ("crumple reset", "crumple_s"), ("render", "render_ms")]
+    return "\n".join([f"ratios, this cell / cell={other_name}:"] + [f"  {label:<26}: {mine[k] / other[k]:.2f}x" for label, k in rows])
+
+
 def run_collect_bench(spec, transitions: int, workers: tuple[int, ...] = (1, 2)) -> dict:
     """Side by side: the same RAND collection with 1 and with 2 workers, in throwaway directories."""
     import dataclasses

@@ -363,7 +363,10 @@ class SimCell(PrivilegedCell):
 
     def describe(self) -> dict:
         g = self.config.garment
-        return {"type": "SimCell", "cloth vertices": int(self.model.nflexvert), "self-collision": "on" if g.selfcollide else "off"}
+        p = self.config.physics
+        return {"type": "SimCell", "cloth vertices": int(self.model.nflexvert), "self-collision": "on" if g.selfcollide else "off",
+                "shell": f"{1000 * g.thickness:g} mm", "cloth-mat friction": p.mat_friction if p.mat_priority > 0 else max(p.mat_friction, g.friction),
+                "step": f"{1000 * p.timestep:g} ms"}
 
     def close(self) -> None:
         if self._gl is not None:

@@ -31,3 +31,15 @@ def test_bad_override_is_a_clear_error():
     assert r.returncode != 0 and "garment.mass=-2: expected > 0.0" in r.stderr
     r = run("demo", "notanoverride")
     assert r.returncode == 2 and "expected key=value" in r.stderr
+
+
+def test_bench_times_two_cells_side_by_side():
+    r = run("bench", "--crumples", "1", "--against", "sim_fast", "--json", "primitives.crumple_drops=2")
+    assert r.returncode == 0, r.stderr
+    figures = json.loads(r.stdout.strip().splitlines()[-1])
+    mine, other = figures, figures["against"]
+    assert mine["cell"]["shell"] != other["cell"]["shell"]  # the calibrated cell against the fast one
+    assert mine["samples"]["pick_and_place"] == other["samples"]["pick_and_place"] == 10
+    assert "ratios, this cell / cell=sim_fast:" in r.stdout
+    r = run("bench", "--crumples", "1", "--against", "nosuchcell")
+    assert r.returncode == 2 and "nosuchcell" in r.stderr
