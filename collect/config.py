@@ -52,9 +52,11 @@ class GarmentConfig:
     mass: float = 0.10  # kg
     young: float = 2e5  # Pa, membrane stiffness (stretch and bending)
     poisson: float = 0.3
-    thickness: float = 1.5e-3  # m, shell thickness: sets the bending stiffness
+    # m, shell thickness: sets the bending stiffness (~thickness^3). Calibrated: 0.5 mm, 27x softer
+    # in bending than the 1.5 mm of the fast cell (`cell=sim_fast`); jersey bends almost freely.
+    thickness: float = 0.5e-3
     damping: float = 1e-4  # elasticity damping
-    friction: float = 0.5  # cloth-cloth and cloth-mat sliding friction
+    friction: float = 0.5  # cloth-cloth sliding friction (and cloth-mat when the mat has no priority)
     # m, collision radius of the cloth (half the layer thickness). At 4 mm, 4 of 10 crumples passed
     # the 3.5 cm triangles through each other (interlocked states no pull undoes); 6 mm: 2 of 30.
     radius: float = 0.006
@@ -94,11 +96,12 @@ class CameraConfig:
 class PhysicsConfig:
     timestep: float = 0.008  # s; 16 ms lets layers pass through each other
     iterations: int = 30
-    mat_friction: float = 0.8
+    # Calibrated: a grippy silicone mat (the fast cell: 0.8, max'ed with the cloth's 0.5 as below).
+    mat_friction: float = 1.5
     # MuJoCo mixes a contact's friction as the max of the pair's unless one geom has priority: with
     # the mat's priority above the cloth's, cloth-mat contacts take the mat's friction while
-    # cloth-cloth ones keep the cloth's (layers that stick on a mat that lets the stack slide).
-    mat_priority: int = 0
+    # cloth-cloth ones keep the cloth's.
+    mat_priority: int = 1
     mat_color: Any = (1.0, 0.55, 0.72)  # the pink silicone mat
     rest_speed: float = 0.03  # m/s: the cloth is at rest when no vertex moves faster (averaged over rest_window)
     rest_window: float = 0.1  # s: contact chatter makes instantaneous speeds of a resting cloth reach 0.4 m/s

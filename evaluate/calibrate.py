@@ -7,7 +7,9 @@ ORACLE standing in for HUMAN; the learned rows and the ablations are held out) â
 - crumple statistics over `--crumples` seeded crumples: coverage mean and sd, how many show cloth
   through cloth (`SimCell.self_intersections`), wall seconds per crumple;
 - `evaluate flatten --policies rand,aep,oracle` with the paper's protocol (paired trials, at most
-  `--max-actions`, stop at C), into `DIR/<config>/`.
+  `--max-actions`, stop at C), into `DIR/<config>/`. The ORACLE, HUMAN's stand-in, asks whether a
+  good policy can still flatten the cloth, so it plays its best: with `lookahead` (its 4 best pulls
+  tried on the simulator and undone), the same for every configuration.
 
 Each figure is scored against its target band (TARGETS: the paper's real-cell numbers and the
 issue's bands); `DIR/calibration.md` holds the table (configurations x figures, ours beside the
@@ -33,6 +35,7 @@ from collect.paths import conf_dir
 from evaluate.settings import UsageError
 
 CRUMPLES_FILE = "crumples.json"
+ORACLE_OVERRIDES = ["policy.lookahead=4"]  # scoped by `evaluate flatten` to the policies that have the key: the ORACLE
 
 # (figure, low, high, the paper's value as printed): the calibrated default must fall in each band.
 TARGETS = [
@@ -123,7 +126,7 @@ def flatten_rows(out: Path, overrides: list[str], trials: int, max_actions: int,
     from evaluate.run import run_evaluation
     from evaluate.settings import parse_settings
 
-    settings = parse_settings("rand,aep,oracle", trials, max_actions, seed, None, list(overrides))
+    settings = parse_settings("rand,aep,oracle", trials, max_actions, seed, None, [*overrides, *ORACLE_OVERRIDES])
     run_evaluation(settings, out, workers, ["python", "-m", "evaluate", "calibrate"])
     rows = read_csv(out / "results.csv")
     fig = {}

@@ -1,11 +1,25 @@
 # Candidate cell configurations for `python -m evaluate calibrate` (each: cell.* / primitives.* overrides).
 # Measured only on the baseline rows (crumple, RAND, AEP, ORACLE); see evaluate/calibrate.py.
+# Each starts from the fast cell (cell=sim_fast, SimCellConfig's defaults), so a name means the same
+# cloth whichever cell is the default.
 configs:
-  current: []
+  # The cell before calibration (the default until issue 14), kept as cell=sim_fast.
+  sim_fast: [cell=sim_fast]
   # Finer and 27x softer in bending (thickness^3): jersey bends almost freely.
-  soft_025: [cell.garment.spacing=0.025, cell.garment.thickness=0.0005]
+  soft_025: [cell=sim_fast, cell.garment.spacing=0.025, cell.garment.thickness=0.0005]
   # ... with layers that stick (cloth-cloth 1.5) on a mat that holds less (0.6; the mat's priority
   # makes cloth-mat contacts use it).
-  soft_025_sticky: [cell.garment.spacing=0.025, cell.garment.thickness=0.0005, cell.garment.friction=1.5, cell.physics.mat_friction=0.6, cell.physics.mat_priority=1]
+  soft_025_sticky: [cell=sim_fast, cell.garment.spacing=0.025, cell.garment.thickness=0.0005, cell.garment.friction=1.5, cell.physics.mat_friction=0.6, cell.physics.mat_priority=1]
   # ... and a heavier adult-weight shirt (0.2 kg).
-  soft_025_sticky_heavy: [cell.garment.spacing=0.025, cell.garment.thickness=0.0005, cell.garment.friction=1.5, cell.physics.mat_friction=0.6, cell.physics.mat_priority=1, cell.garment.mass=0.2]
+  soft_025_sticky_heavy: [cell=sim_fast, cell.garment.spacing=0.025, cell.garment.thickness=0.0005, cell.garment.friction=1.5, cell.physics.mat_friction=0.6, cell.physics.mat_priority=1, cell.garment.mass=0.2]
+  # The 3.5 cm mesh (150 vertices, today's speed) with the 0.5 mm shell, on a grippy silicone mat:
+  # cloth-mat friction 1.5 (the mat's priority), cloth-cloth 0.5. A pull drags the shirt less and
+  # folds the lifted part over itself more.
+  grippy: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1]
+  # ... with 5 ms steps: fewer crumples with cloth through cloth (2 of 10 against 4 of 10 at 8 ms).
+  grippy_5ms: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.timestep=0.005]
+  # ... with layers that stick (cloth-cloth 1.2): pulling a fold's top layer drags the layer under it.
+  grippy_sticky: [cell=sim_fast, cell.garment.thickness=0.0005, cell.garment.friction=1.2, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1]
+  # ... and a pinch, not a patch: the jaws take the cloth within 2 cm of the tip (2.5 cm before;
+  # 2 cm is the farthest a point can lie from the 3.5 cm mesh's nearest vertex, so a pick on the cloth seldom misses).
+  grippy_sticky_pinch: [cell=sim_fast, cell.garment.thickness=0.0005, cell.garment.friction=1.2, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.tool.grasp_radius=0.02]

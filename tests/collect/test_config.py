@@ -1,3 +1,5 @@
+import dataclasses
+
 import pytest
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
@@ -45,3 +47,20 @@ def test_hydra_composes_the_cell_with_overrides():
 def test_hydra_reports_a_bad_value_before_building_the_cell():
     with pytest.raises(InstantiationException, match="garment.mass=-1: expected > 0.0"):
         instantiate(compose(["cell.garment.mass=-1"]).cell)
+
+
+def _composed_cell(overrides):
+    from omegaconf import OmegaConf
+
+    raw = OmegaConf.to_container(compose(overrides).cell, resolve=True)
+    raw.pop("_convert_", None)
+    return SimCellConfig.from_dict(raw)
+
+
+def test_the_default_cell_is_the_calibrated_dataclass_defaults_and_sim_fast_the_old_cloth():
+    calibrated, fast = _composed_cell([]), _composed_cell(["cell=sim_fast"])
+    assert calibrated == SimCellConfig()  # SimCell(), make_cell() and the Gym env get the calibrated cell too
+    assert (fast.garment.thickness, fast.physics.mat_friction, fast.physics.mat_priority) == (0.0015, 0.8, 0)
+    # the calibration changed the cloth and the mat, nothing that moves the camera or sizes the shirt
+    assert fast.camera == calibrated.camera and fast.workspace == calibrated.workspace
+    assert dataclasses.replace(fast.garment, thickness=calibrated.garment.thickness) == calibrated.garment

@@ -1,6 +1,7 @@
 """Long statistics on the real sim: crumple coverage and robustness under random actions.
 
-Each runs in two processes (CI has two cores); every process builds its own cell.
+On the calibrated default cell (`cell=sim`), the one the paper's tables are measured on. Each runs
+in two processes (CI has two cores); every process builds its own cell.
 """
 
 import multiprocessing as mp
@@ -12,11 +13,18 @@ import pytest
 pytestmark = pytest.mark.slow
 
 
+def _default_cell():
+    from omegaconf import OmegaConf
+
+    from collect.config import compose, make_cell
+
+    return make_cell(OmegaConf.to_container(compose().cell, resolve=True))
+
+
 def _crumple_coverages(seeds: list[int]) -> list[float]:
     from collect import primitives
-    from collect.sim import SimCell
 
-    cell = SimCell()
+    cell = _default_cell()
     out = []
     for seed in seeds:
         cell.reset()
@@ -31,9 +39,8 @@ def _random_actions(seed: int, count: int) -> dict:
     from collect import primitives
     from collect.cell import SimulationUnstable
     from collect.policies import RandomPolicy
-    from collect.sim import SimCell
 
-    cell = SimCell()
+    cell = _default_cell()
     rng = np.random.default_rng(seed)
     policy = RandomPolicy.for_cell(cell)
     policy.reset(rng)
