@@ -96,6 +96,9 @@ class CameraConfig:
 class PhysicsConfig:
     timestep: float = 0.008  # s; 16 ms lets layers pass through each other
     iterations: int = 30
+    # Friction cone. Pyramidal cones at cloth-mat friction 1.5 let resting cloth sink up to 18 mm
+    # into the mat (soft normal contact); elliptic ones hold it at the surface.
+    cone: str = "elliptic"
     # Calibrated: a grippy silicone mat (the fast cell: 0.8, max'ed with the cloth's 0.5 as below).
     mat_friction: float = 1.5
     # MuJoCo mixes a contact's friction as the max of the pair's unless one geom has priority: with
@@ -113,6 +116,8 @@ class PhysicsConfig:
         _check("physics.timestep", self.timestep, 1e-4, 0.02)
         if not isinstance(self.iterations, int) or not 1 <= self.iterations <= 1000:
             raise ConfigError(f"physics.iterations={self.iterations!r}: expected an integer in [1, 1000]")
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise ConfigError(f"physics.cone={self.cone!r}: expected 'elliptic' or 'pyramidal'")
         _check("physics.mat_friction", self.mat_friction, 0.0, 5.0)
         if not isinstance(self.mat_priority, int) or isinstance(self.mat_priority, bool) or not 0 <= self.mat_priority <= 10:
             raise ConfigError(f"physics.mat_priority={self.mat_priority!r}: expected an integer in [0, 10]")

@@ -71,7 +71,7 @@ class SimCell(PrivilegedCell):
         )
         return f"""
 <mujoco model="foldcell">
-  <option timestep="{p.timestep}" integrator="discrete" solver="CG" iterations="{p.iterations}"/>
+  <option timestep="{p.timestep}" integrator="discrete" solver="CG" iterations="{p.iterations}" cone="{p.cone}"/>
   <visual>
     <global offwidth="{cam.width}" offheight="{cam.height}"/>
     <headlight ambient="0.45 0.45 0.45" diffuse="0.45 0.45 0.45" specular="0 0 0"/>
@@ -366,7 +366,7 @@ class SimCell(PrivilegedCell):
         p = self.config.physics
         return {"type": "SimCell", "cloth vertices": int(self.model.nflexvert), "self-collision": "on" if g.selfcollide else "off",
                 "shell": f"{1000 * g.thickness:g} mm", "cloth-mat friction": p.mat_friction if p.mat_priority > 0 else max(p.mat_friction, g.friction),
-                "step": f"{1000 * p.timestep:g} ms"}
+                "step": f"{1000 * p.timestep:g} ms", "friction cone": p.cone}
 
     def close(self) -> None:
         if self._gl is not None:

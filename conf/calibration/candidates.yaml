@@ -17,6 +17,9 @@ configs:
   # folds the lifted part over itself more.
   grippy: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1]
   # ... with 5 ms steps: fewer crumples with cloth through cloth (2 of 10 against 4 of 10 at 8 ms).
+  # ... with elliptic friction cones: pyramidal ones at cloth-mat 1.5 let resting cloth sink up to
+  # 18 mm into the mat. The calibrated default (cell=sim).
+  grippy_elliptic: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic]
   grippy_5ms: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.timestep=0.005]
   # ... with layers that stick (cloth-cloth 1.2): pulling a fold's top layer drags the layer under it.
   grippy_sticky: [cell=sim_fast, cell.garment.thickness=0.0005, cell.garment.friction=1.2, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1]

@@ -11,3 +11,4 @@ garment:
 physics:
   mat_friction: 0.8
   mat_priority: 0
+  cone: pyramidal

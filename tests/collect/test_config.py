@@ -16,6 +16,7 @@ from collect.config import ConfigError, GarmentConfig, PrimitiveConfig, SimCellC
         ("garment", "young", float("nan"), "garment.young=nan: expected a finite number"),
         ("camera", "width", 0, "camera.width=0: expected an integer in [16, 4096]"),
         ("physics", "timestep", 0.5, "physics.timestep=0.5: expected <= 0.02"),
+        ("physics", "cone", "round", "physics.cone='round': expected 'elliptic' or 'pyramidal'"),
         ("tool", "speed", 0, "tool.speed=0: expected > 0.0"),
     ],
 )
@@ -60,7 +61,7 @@ def _composed_cell(overrides):
 def test_the_default_cell_is_the_calibrated_dataclass_defaults_and_sim_fast_the_old_cloth():
     calibrated, fast = _composed_cell([]), _composed_cell(["cell=sim_fast"])
     assert calibrated == SimCellConfig()  # SimCell(), make_cell() and the Gym env get the calibrated cell too
-    assert (fast.garment.thickness, fast.physics.mat_friction, fast.physics.mat_priority) == (0.0015, 0.8, 0)
+    assert (fast.garment.thickness, fast.physics.mat_friction, fast.physics.mat_priority, fast.physics.cone) == (0.0015, 0.8, 0, "pyramidal")
     # the calibration changed the cloth and the mat, nothing that moves the camera or sizes the shirt
     assert fast.camera == calibrated.camera and fast.workspace == calibrated.workspace
     assert dataclasses.replace(fast.garment, thickness=calibrated.garment.thickness) == calibrated.garment
