@@ -135,11 +135,19 @@ class ToolConfig:
     acceleration: float = 4.0  # m/s^2
     grasp_radius: float = 0.025  # m: vertices this close (horizontally) to the jaws are grasped
     max_grasp_vertices: int = 16  # size of the grasp-constraint pool in the model
+    # N of load each grasped vertex holds: a pinch loaded past grasp_strength x the vertices it
+    # holds slips out of the jaws (a thin pinch drops a lifted shirt; a bunch holds). 0: never slips.
+    grasp_strength: float = 0.0
+    # m the jaws reach below the top layer in a pick at the surface (a real pinch in a crumpled
+    # region takes more than the top layer): 0 takes the top layer, 0.012 the layer under it too.
+    grasp_depth: float = 0.0
 
     def __post_init__(self):
         _check("tool.speed", self.speed, 0.0, 10.0, lo_open=True)
         _check("tool.acceleration", self.acceleration, 0.0, 100.0, lo_open=True)
         _check("tool.grasp_radius", self.grasp_radius, 0.001, 0.2)
+        _check("tool.grasp_strength", self.grasp_strength, 0.0, 1000.0)
+        _check("tool.grasp_depth", self.grasp_depth, 0.0, 0.5)
         if not isinstance(self.max_grasp_vertices, int) or not 1 <= self.max_grasp_vertices <= 256:
             raise ConfigError(f"tool.max_grasp_vertices={self.max_grasp_vertices!r}: expected an integer in [1, 256]")
 

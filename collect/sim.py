@@ -53,6 +53,7 @@ class SimCell(PrivilegedCell):
         self._grasped: list[int] = []
         self._skipped_time = 0.0
         self.instabilities = 0  # how often the cell had to be reset after an unstable step
+        self.grasp_slips = 0  # how often a grasp slipped out of the jaws (tool.grasp_strength)
         self._perception: GarmentPerception | None = None
         self.lay_flat()
 
@@ -206,8 +207,9 @@ class SimCell(PrivilegedCell):
         """Grasp the cloth vertices under the jaws: within the grasp radius, at or above the tip.
 
         A vertex centre lies one radius below the surface it shows; the jaws take those down to
-        `layer_depth` further (default one radius: the next layer down sits two radii lower), so a
-        tip lowered onto the surface takes the top layer and a tip pushed down takes every layer.
+        `layer_depth` further (default one radius plus `tool.grasp_depth`: the next layer down sits
+        two radii lower), so a tip lowered onto the surface takes the top layer and a tip pushed
+        down takes every layer.
         """
         if self._grasped:
             return len(self._grasped)
@@ -225,10 +227,11 @@ class SimCell(PrivilegedCell):
 
     def grasp_ids(self, tip, vertices, layer_depth: float | None = None) -> np.ndarray:
         """The jaws at `tip` take the vertices within the grasp radius (horizontally), from 1 cm
-        above the surface they touch down to `layer_depth` below it (default one radius), nearest
+        above the surface they touch down to `layer_depth` below it (default one radius plus
+        `tool.grasp_depth`), nearest
         first, at most the grasp pool's size."""
         r = self.config.garment.radius
-        depth = r if layer_depth is None else float(layer_depth)
+        depth = r + self.config.tool.grasp_depth if layer_depth is None else float(layer_depth)
         tip = np.asarray(tip, np.float64)
         horiz = np.linalg.norm(vertices[:, :2] - tip[:2], axis=1)
         z = vertices[:, 2]
@@ -262,6 +265,21 @@ class SimCell(PrivilegedCell):
     def _step(self) -> None:
         mujoco.mj_step(self.model, self.data)
         self._check_stable()
+        if self._grasped and self.config.tool.grasp_strength > 0:
+            self._check_grasp()
+
+    def _check_grasp(self) -> None:
+        """A pinch holds grasp_strength per vertex it holds: past that total the cloth slips out
+        (the jaws stay closed, on nothing)."""
+        d = self.data
+        rows = np.flatnonzero(d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+        squared = np.zeros(self.model.neq)
+        np.add.at(squared, d.efc_id[rows], d.efc_force[rows] ** 2)  # a connect has 3 rows
+        load = float(np.sqrt(squared[self._slots]).sum())
+        if load > self.config.tool.grasp_strength * len(self._grasped):
+            self.data.eq_active[self._slots] = 0
+            self._grasped = []
+            self.grasp_slips += 1
 
     def _check_stable(self) -> None:
         pos = self.data.flexvert_xpos
@@ -318,14 +336,14 @@ class SimCell(PrivilegedCell):
             "data": copy.copy(self.data),  # mj_copyData: stepping on from it is bit-identical
             "eq_obj2id": self.model.eq_obj2id.copy(),
             "eq_data": self.model.eq_data.copy(),
-            "cell": (list(self._grasped), self._gripper_closed, self._skipped_time, self._warnings, self.instabilities),
+            "cell": (list(self._grasped), self._gripper_closed, self._skipped_time, self._warnings, self.instabilities, self.grasp_slips),
         }
 
     def restore(self, snap: dict) -> None:
         self.data = copy.copy(snap["data"])
         self.model.eq_obj2id[:] = snap["eq_obj2id"]
         self.model.eq_data[:] = snap["eq_data"]
-        grasped, self._gripper_closed, self._skipped_time, self._warnings, self.instabilities = snap["cell"]
+        grasped, self._gripper_closed, self._skipped_time, self._warnings, self.instabilities, self.grasp_slips = snap["cell"]
         self._grasped = list(grasped)
 
     # ---- rendering and privileged state ------------------------------------------------------
@@ -362,11 +380,12 @@ class SimCell(PrivilegedCell):
         self._depth_buf = np.zeros((h, w), dtype=np.float32)
 
     def describe(self) -> dict:
-        g = self.config.garment
-        p = self.config.physics
+        g, p, t = self.config.garment, self.config.physics, self.config.tool
         return {"type": "SimCell", "cloth vertices": int(self.model.nflexvert), "self-collision": "on" if g.selfcollide else "off",
                 "shell": f"{1000 * g.thickness:g} mm", "cloth-mat friction": p.mat_friction if p.mat_priority > 0 else max(p.mat_friction, g.friction),
-                "step": f"{1000 * p.timestep:g} ms", "friction cone": p.cone}
+                "step": f"{1000 * p.timestep:g} ms", "friction cone": p.cone,
+                "pinch": f"slips past {t.grasp_strength:g} N per vertex" if t.grasp_strength > 0 else "never slips",
+                "jaws' reach below the top layer": f"{1000 * t.grasp_depth:g} mm"}
 
     def close(self) -> None:
         if self._gl is not None:

@@ -26,3 +26,12 @@ configs:
   # ... and a pinch, not a patch: the jaws take the cloth within 2 cm of the tip (2.5 cm before;
   # 2 cm is the farthest a point can lie from the 3.5 cm mesh's nearest vertex, so a pick on the cloth seldom misses).
   grippy_sticky_pinch: [cell=sim_fast, cell.garment.thickness=0.0005, cell.garment.friction=1.2, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.tool.grasp_radius=0.02]
+  # The calibrated soft cloth with a pinch that can slip: a grasp holds grasp_strength (N) per
+  # vertex in the jaws; loaded past that it slips out. A thin pinch drops a shirt it lifts part-way
+  # (a crumple's drop height, and so its coverage, varies as on the real cell); a bunch holds.
+  slip_045: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.45]
+  slip_0475: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.475]
+  slip_05: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.5]
+  # ... and jaws that reach one layer (12 mm) below the top one in a flattening pick: a pull on a
+  # fold drags the layer under it too.
+  slip_0475_deep: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.475, cell.tool.grasp_depth=0.012]

@@ -126,24 +126,27 @@ def test_pulling_a_corner_moves_it(flat_cell):
     assert np.isfinite(flat_cell.vertices).all() and flat_cell.vertices[:, 2].min() > -0.005
 
 
-def test_flattening_pick_takes_the_top_layer_and_folding_pick_every_layer(flat_cell):
-    # Fold the right sleeve onto the body, then pick through the two layers.
-    obs = flat_cell.observe()
-    state = flat_cell.privileged(obs.depth)
-    sleeve = state.keypoint_ids["right_sleeve"]
+def _fold_sleeve_and_touch_the_fold(cell) -> np.ndarray:
+    """Fold the right sleeve onto the body; put the tip on the folded layer, well inside the fold
+    (the upper-layer vertex with the most upper-layer neighbours). Returns that vertex."""
+    obs = cell.observe()
+    state = cell.privileged(obs.depth)
     sleeve_px = state.keypoint_pixels[KEYPOINT_NAMES.index("right_sleeve")]
-    onto = sleeve_px + [-110, 0]
-    primitives.pick_and_place(flat_cell, obs, sleeve_px, onto, fold=True)
-    obs = flat_cell.observe()
-    verts = flat_cell.vertices
-    r = flat_cell.config.garment.radius
-    upper = np.flatnonzero(verts[:, 2] > 2.5 * r)  # the folded-over sleeve
+    primitives.pick_and_place(cell, obs, sleeve_px, sleeve_px + [-110, 0], fold=True)
+    obs = cell.observe()
+    verts = cell.vertices
+    upper = np.flatnonzero(verts[:, 2] > 2.5 * cell.config.garment.radius)  # the folded-over sleeve
     assert len(upper) >= 3
-    # The upper-layer vertex with the most upper-layer neighbours: a pick well inside the fold.
     near = np.linalg.norm(verts[upper, None, :2] - verts[None, upper, :2], axis=2) < 0.03
     top = verts[upper[near.sum(1).argmax()]]
-    px = obs.camera.project(top + [0, 0, r])
-    flat_cell.move_tool(obs.camera.deproject(px, obs.depth))
+    px = obs.camera.project(top + [0, 0, cell.config.garment.radius])
+    cell.move_tool(obs.camera.deproject(px, obs.depth))
+    return top
+
+
+def test_flattening_pick_takes_the_top_layer_and_folding_pick_every_layer(flat_cell):
+    r = flat_cell.config.garment.radius
+    top = _fold_sleeve_and_touch_the_fold(flat_cell)
     top_layer = flat_cell.close_gripper()
     z = flat_cell.vertices[flat_cell.grasped_vertices, 2]
     flat_cell.open_gripper()
@@ -153,6 +156,22 @@ def test_flattening_pick_takes_the_top_layer_and_folding_pick_every_layer(flat_c
     flat_cell.open_gripper()
     assert top_layer > 0 and z.min() > 2.5 * r  # only the folded-over layer
     assert all_layers > top_layer and z_all.min() < 1.5 * r  # down to the mat
+
+
+def test_jaws_that_reach_a_layer_deeper_take_the_layer_under_the_fold_too():
+    from omegaconf import OmegaConf
+
+    from collect.config import compose, make_cell
+
+    overrides = ["cell=sim_fast", "cell.tool.grasp_depth=0.012"]  # two radii: one more layer
+    with make_cell(OmegaConf.to_container(compose(overrides).cell, resolve=True)) as c:
+        _fold_sleeve_and_touch_the_fold(c)
+        r = c.config.garment.radius
+        top_only = c.grasp_ids(c.data.mocap_pos[0], c.vertices, layer_depth=r)  # what grasp_depth=0 takes
+        c.close_gripper()
+        z = c.vertices[c.grasped_vertices, 2]
+    assert len(z) > len(top_only) > 0
+    assert z.max() - z.min() > 1.5 * r  # a second layer, two radii under the first
 
 
 def test_edge_pull_from_crumpled_usually_raises_coverage(cell):
@@ -270,3 +289,34 @@ def test_seeded_crumples_seldom_pass_the_cloth_through_itself(cell):
         primitives.crumple(cell, np.random.default_rng([0, episode]))
         through.append(cell.self_intersections())
     assert sum(n > 0 for n in through) <= 2, f"edges through the other layer, per crumple: {through}"
+
+
+def _lift_corner(strength: float, grasp_radius: float = 0.025) -> tuple[SimCell, int, float]:
+    """Grasp the flat shirt's hem corner and lift it 0.3 m; returns the cell, what the jaws took and
+    the corner's height once up."""
+    from omegaconf import OmegaConf
+
+    from collect.config import compose, make_cell
+
+    overrides = ["cell=sim_fast", f"cell.tool.grasp_strength={strength}", f"cell.tool.grasp_radius={grasp_radius}"]
+    c = make_cell(OmegaConf.to_container(compose(overrides).cell, resolve=True))
+    state = c.privileged(c.observe().depth)
+    corner = state.keypoint_ids["right_base"]
+    x = c.vertices[corner]
+    c.move_tool((x[0], x[1], x[2] + c.config.garment.radius))
+    held = c.close_gripper()
+    c.move_tool((x[0], x[1], 0.3))
+    return c, held, float(c.vertices[corner, 2])
+
+
+def test_a_thin_pinch_slips_under_the_shirts_weight_and_a_bunch_holds():
+    weak, held, z = _lift_corner(0.2)
+    assert 1 <= held <= 2 and weak.grasp_slips == 1 and weak.grasped_vertices == []
+    weak.settle()
+    assert weak.vertices[:, 2].max() < 0.05  # the shirt fell back onto the mat
+    strong, held, z = _lift_corner(0.0)  # 0: never slips
+    assert strong.grasp_slips == 0 and strong.grasped_vertices and z > 0.25
+    bunch, held, z = _lift_corner(0.2, grasp_radius=0.07)  # the same pinch strength, more cloth in the jaws
+    assert held > 5 and bunch.grasp_slips == 0 and z > 0.25
+    for c in (weak, strong, bunch):
+        c.close()
