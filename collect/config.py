@@ -137,7 +137,8 @@ class ToolConfig:
     max_grasp_vertices: int = 16  # size of the grasp-constraint pool in the model
     # N of load each grasped vertex holds: a pinch loaded past grasp_strength x the vertices it
     # holds slips out of the jaws (a thin pinch drops a lifted shirt; a bunch holds). 0: never slips.
-    grasp_strength: float = 0.0
+    # Calibrated on the crumple's spread (README); the fast cell's never slips.
+    grasp_strength: float = 0.475
     # m the jaws reach below the top layer in a pick at the surface (a real pinch in a crumpled
     # region takes more than the top layer): 0 takes the top layer, 0.012 the layer under it too.
     grasp_depth: float = 0.0

@@ -1,6 +1,6 @@
 # Candidate cell configurations for `python -m evaluate calibrate` (each: cell.* / primitives.* overrides).
 # Measured only on the baseline rows (crumple, RAND, AEP, ORACLE); see evaluate/calibrate.py.
-# Each starts from the fast cell (cell=sim_fast, SimCellConfig's defaults), so a name means the same
+# Each starts from the fast cell (cell=sim_fast), so a name means the same
 # cloth whichever cell is the default.
 configs:
   # The cell before calibration (the default until issue 14), kept as cell=sim_fast.
@@ -18,7 +18,7 @@ configs:
   grippy: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1]
   # ... with 5 ms steps: fewer crumples with cloth through cloth (2 of 10 against 4 of 10 at 8 ms).
   # ... with elliptic friction cones: pyramidal ones at cloth-mat 1.5 let resting cloth sink up to
-  # 18 mm into the mat. The calibrated default (cell=sim).
+  # 18 mm into the mat. The default until the slipping pinch (slip_0475).
   grippy_elliptic: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic]
   grippy_5ms: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.timestep=0.005]
   # ... with layers that stick (cloth-cloth 1.2): pulling a fold's top layer drags the layer under it.
@@ -30,6 +30,7 @@ configs:
   # vertex in the jaws; loaded past that it slips out. A thin pinch drops a shirt it lifts part-way
   # (a crumple's drop height, and so its coverage, varies as on the real cell); a bunch holds.
   slip_045: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.45]
+  # The calibrated default (cell=sim).
   slip_0475: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.475]
   slip_05: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.5]
   # ... and jaws that reach one layer (12 mm) below the top one in a flattening pick: a pull on a
