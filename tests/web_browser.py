@@ -11,6 +11,7 @@ run as real processes; `Served` reads the URL they print.
 import json
 import os
 import queue
+import signal
 import re
 import subprocess
 import sys
@@ -74,7 +75,10 @@ class Served:
         self.stderr_path = tmp_path / f"{name}.stderr"
         self._stderr = open(self.stderr_path, "w")
         env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONUNBUFFERED": "1"}
-        self.proc = subprocess.Popen([str(c) for c in cmd], cwd=ROOT, stdout=subprocess.PIPE, stderr=self._stderr, text=True, env=env)
+        # SIGINT as a terminal delivers it, even when pytest itself runs as a background job (which
+        # starts its children with SIGINT ignored, and Python then never raises KeyboardInterrupt).
+        self.proc = subprocess.Popen([str(c) for c in cmd], cwd=ROOT, stdout=subprocess.PIPE, stderr=self._stderr, text=True, env=env,
+                                     preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         self.lines: queue.Queue = queue.Queue()
         self.stdout: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()
@@ -109,8 +113,6 @@ class Served:
 
     def interrupt(self) -> int:
         """Ctrl-C, as a person stops it."""
-        import signal
-
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         return self.wait()

@@ -102,8 +102,10 @@ def test_without_live_there_is_no_publisher(monkeypatch):
 def test_collect_live_serves_the_spawned_workers(tmp_path):
     """`python -m collect ... --live=0`: the server in the main process, the workers' frames through it."""
     err = open(tmp_path / "stderr.txt", "w")
+    # The fast cell: with the calibrated pinch a one-drop crumple can slip and leave the shirt at C,
+    # ending an episode before its first action.
     cmd = [sys.executable, "-m", "collect", "rand", "--n", "4", "--reset-every", "2", "--workers", "2", "primitives.crumple_drops=1",
-           "cell.camera.width=160", "cell.camera.height=90", "--out", str(tmp_path / "run"), "--live=0"]  # fmt: skip
+           "cell=sim_fast", "cell.camera.width=160", "cell.camera.height=90", "--out", str(tmp_path / "run"), "--live=0"]  # fmt: skip
     main = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True, env={**os.environ, "MUJOCO_GL": "egl"})
     try:
         line = ""

@@ -170,7 +170,12 @@ def test_a_dagger_round_holds_its_version_and_its_parent(labelled, tmp_path):
     args = ["dagger", "--parent", parent, "--out", out, "--round", "1", "--policy", "aep", "--n", "3", "--runs", tmp_path / "runs",
             "primitives.crumple_drops=2"]
     first = start(*args)
-    paused_holder(first, tmp_path / ".v1.lock")
+    wait_for_lock(tmp_path / ".v1.lock", first.pid)
+    # The parent's read lock is taken just after out's: stop the round once it is collecting.
+    deadline = time.time() + 120
+    while not (tmp_path / "runs" / "v1-round1").exists() and time.time() < deadline:
+        time.sleep(0.002)
+    os.kill(first.pid, signal.SIGSTOP)
     second = cli(*args)
     assert second.returncode == 1
     one_line(second.stderr, f"{out}: another process is writing or reading this dataset right now: pid {first.pid} (`", "-m datasets dagger")
