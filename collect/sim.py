@@ -228,8 +228,7 @@ class SimCell(PrivilegedCell):
     def grasp_ids(self, tip, vertices, layer_depth: float | None = None) -> np.ndarray:
         """The jaws at `tip` take the vertices within the grasp radius (horizontally), from 1 cm
         above the surface they touch down to `layer_depth` below it (default one radius plus
-        `tool.grasp_depth`), nearest
-        first, at most the grasp pool's size."""
+        `tool.grasp_depth`), nearest first, at most the grasp pool's size."""
         r = self.config.garment.radius
         depth = r + self.config.tool.grasp_depth if layer_depth is None else float(layer_depth)
         tip = np.asarray(tip, np.float64)
