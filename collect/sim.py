@@ -269,11 +269,19 @@ class SimCell(PrivilegedCell):
 
     def _check_grasp(self) -> None:
         """A pinch holds grasp_strength per vertex it holds: past that total the cloth slips out
-        (the jaws stay closed, on nothing)."""
+        (the jaws stay closed, on nothing). Only pulls count: jaws pressing the held cloth down
+        onto the mat or a layer below (a fold's lowering) push it with their faces and cannot pull
+        it out."""
         d = self.data
         rows = np.flatnonzero(d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+        # Every equality is a grasp connect: 3 rows, world x, y, z of (tool anchor - vertex). Its force on the vertex
+        # is minus the row force, so a vertex pushed down has a positive z-row force.
+        force = d.efc_force[rows].copy()
+        is_z = np.zeros(len(rows), bool)
+        is_z[2::3] = True
+        force[is_z] = np.minimum(force[is_z], 0.0)
         squared = np.zeros(self.model.neq)
-        np.add.at(squared, d.efc_id[rows], d.efc_force[rows] ** 2)  # a connect has 3 rows
+        np.add.at(squared, d.efc_id[rows], force ** 2)
         load = float(np.sqrt(squared[self._slots]).sum())
         if load > self.config.tool.grasp_strength * len(self._grasped):
             self.data.eq_active[self._slots] = 0

@@ -320,3 +320,22 @@ def test_a_thin_pinch_slips_under_the_shirts_weight_and_a_bunch_holds():
     assert held > 5 and bunch.grasp_slips == 0 and z > 0.25
     for c in (weak, strong, bunch):
         c.close()
+
+
+def test_jaws_pressing_held_cloth_onto_the_mat_do_not_slip():
+    # A fold lowers the held cloth onto the layer below before letting go: the jaws push it down
+    # with their faces, which cannot pull it out of them; only pulls count against the pinch.
+    from omegaconf import OmegaConf
+
+    from collect.config import compose, make_cell
+
+    c = make_cell(OmegaConf.to_container(compose(["cell=sim_fast", "cell.tool.grasp_strength=0.2"]).cell, resolve=True))
+    corner = c.privileged(c.observe().depth).keypoint_ids["right_base"]
+    x = c.vertices[corner]
+    c.move_tool((x[0], x[1], x[2] + c.config.garment.radius))
+    assert c.close_gripper() >= 1
+    c.move_tool((x[0], x[1], 0.03))
+    c.move_tool((x[0], x[1], -0.01))  # pressed a centimetre into the mat
+    assert c.grasp_slips == 0 and c.grasped_vertices
+    assert c.vertices[corner, 2] < x[2] + 0.003  # it was pressed down, not left hanging
+    c.close()
