@@ -381,6 +381,31 @@ def compose(overrides: list[str] | None = None, config_name: str = "collect"):
 DEFAULT_CELL_TARGET = "collect.sim.SimCell"
 
 
+# Keys added to the simulated cell's config after logs were first written, each with the value that
+# gives the cell as it was before the key existed (MuJoCo's pyramidal cones, no mat priority, jaws
+# that never slip or reach deeper). A logged config records every key of its day, so one without
+# these was collected on that older cell, whatever today's defaults are.
+ADDED_CELL_KEYS = {
+    ("physics", "mat_priority"): 0,
+    ("physics", "cone"): "pyramidal",
+    ("tool", "grasp_strength"): 0.0,
+    ("tool", "grasp_depth"): 0.0,
+}
+
+
+def logged_cell_config(cell: Mapping[str, Any]) -> dict:
+    """A simulated cell's config as read back from a log (every key it had then), with the keys
+    added since (ADDED_CELL_KEYS) at their value from before, so the cell rebuilt from it is the one
+    the log was collected on. Another cell's config, or a partial mapping of overrides, is returned
+    as is."""
+    cfg = {k: dict(v) if isinstance(v, Mapping) else v for k, v in dict(cell).items()}
+    if cfg.get("_target_", DEFAULT_CELL_TARGET) != DEFAULT_CELL_TARGET or not all(f.name in cfg for f in dataclasses.fields(SimCellConfig)):
+        return cfg
+    for (section, key), before in ADDED_CELL_KEYS.items():
+        cfg[section].setdefault(key, before)
+    return cfg
+
+
 def make_cell(cell=None):
     """A `Cell` from its config: a mapping with a `_target_` (as `conf/cell/*.yaml` compose), a
     mapping of the default simulated cell's overrides, or a cell itself (returned as is)."""

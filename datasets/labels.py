@@ -190,7 +190,7 @@ def label_with_oracle(out: Path, round_: int = 0, labeler: str = "oracle", episo
 def _label_with_oracle(out: Path, round_: int, labeler: str, episode_ids) -> dict:
     from collect.camera import CameraInfo
     from collect.cell import Observation, SimState
-    from collect.config import make_cell
+    from collect.config import logged_cell_config, make_cell
     from collect.log import decode_depth, decode_png
     from collect.oracle import OraclePolicy
 
@@ -206,7 +206,7 @@ def _label_with_oracle(out: Path, round_: int, labeler: str, episode_ids) -> dic
             continue
         cell_cfg = e["cell"]
         if cell_cfg not in oracles:
-            cell = make_cell(json.loads(cell_cfg) if cell_cfg else {})  # rebuilds the logged garment: the template the oracle needs
+            cell = make_cell(logged_cell_config(json.loads(cell_cfg)) if cell_cfg else {})  # rebuilds the logged garment: the template the oracle needs
             oracles[cell_cfg] = OraclePolicy.for_cell(cell)
             cell.perception  # measured while the renderer is open
             cell.close()

@@ -131,9 +131,9 @@ class _Index:
                     self._perception[r["episode_id"]] = perception.GarmentPerception.from_dict(json.loads(r["perception"]))
                 elif r.get("cell"):
                     if r["cell"] not in measured:
-                        from collect.config import make_cell
+                        from collect.config import logged_cell_config, make_cell
 
-                        with make_cell(json.loads(r["cell"])) as cell:
+                        with make_cell(logged_cell_config(json.loads(r["cell"]))) as cell:
                             measured[r["cell"]] = cell.perception
                     self._perception[r["episode_id"]] = measured[r["cell"]]
         if eid not in self._perception:

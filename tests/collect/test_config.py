@@ -66,3 +66,20 @@ def test_the_default_cell_is_the_calibrated_dataclass_defaults_and_sim_fast_the_
     # the calibration changed the cloth and the mat, nothing that moves the camera or sizes the shirt
     assert fast.camera == calibrated.camera and fast.workspace == calibrated.workspace
     assert dataclasses.replace(fast.garment, thickness=calibrated.garment.thickness) == calibrated.garment
+
+
+def test_a_logged_cell_config_without_a_key_added_since_rebuilds_the_cell_it_was_collected_on():
+    from omegaconf import OmegaConf
+
+    from collect.config import ADDED_CELL_KEYS, logged_cell_config, make_cell
+
+    today = OmegaConf.to_container(compose([]).cell, resolve=True)  # what a run logs: every key
+    assert logged_cell_config(today) == today  # nothing missing: nothing changes
+    old = {k: dict(v) if isinstance(v, dict) else v for k, v in today.items()}
+    for section, key in ADDED_CELL_KEYS:
+        del old[section][key]  # a log from before these keys existed
+    with make_cell(logged_cell_config(old)) as cell:
+        assert (cell.config.tool.grasp_strength, cell.config.tool.grasp_depth) == (0.0, 0.0)  # jaws that never slipped
+        assert (cell.config.physics.cone, cell.config.physics.mat_priority) == ("pyramidal", 0)
+        assert cell.config.physics.mat_friction == today["physics"]["mat_friction"]  # logged keys are kept
+    assert logged_cell_config({"tool": {"speed": 0.5}}) == {"tool": {"speed": 0.5}}  # overrides, not a log
