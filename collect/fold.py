@@ -1,16 +1,20 @@
 """Folding: the simulated fold demonstrator, a recorded demonstration, and ASM.
 
-The paper folds the flat T-shirt in 4 folding pick-and-places from a single human demonstration
+The paper folds the flat T-shirt in about 4 folding pick-and-places from a single human demonstration
 (ASM), from two (LP0LP1), or by a person at the GUI (HUMAN). In simulation the demonstrator
 `FoldOraclePolicy` stands in for the person: on privileged state it runs the fold sequence below,
 expressed in the flat garment's own frame and moved with the shirt's rigid pose. A
 `FoldDemonstration` records one run from the centred flat shirt: ASM's template and its pick and
 place pixels, and the folded GOAL image the fold metrics compare against.
 
-The sequence (garment frame: x across the chest, y from hem to collar; w = half the chest):
-1. the left sleeve's end to just left of the centre line; 2. the right sleeve's likewise;
-3. the hem's middle up onto the collar (the body in half, bottom over top);
-4. the left edge of the folded body across to the right edge (in half again).
+The sequence (garment frame: x across the chest, y from hem to collar): each sleeve folded back
+over the body along the body's side (its end mirrored across the side seam), then the body in half,
+hem onto shoulders, picked inside the left hem corner: that fold drags the rest of the hem up with
+it. The result is a rectangle of the body's width and half its length, sleeves inside. Folds that
+move a point further than the cloth between it and the fold line can reach (a sleeve to the centre
+line, the hem's middle onto the collar) and a fourth fold (the right hem corner, or the body in
+half again) pile this cloth up instead. Picks lie inside the corners, so the jaws take two or three
+vertices.
 """
 
 from __future__ import annotations
@@ -28,35 +32,34 @@ from collect.oracle import fit_rigid_xy, place_pixel
 from collect.perception import GarmentPerception
 from collect.policies import Action, Policy
 
-FOLD_STEPS = ("left sleeve in", "right sleeve in", "hem onto collar", "left edge onto right")
+FOLD_STEPS = ("left sleeve in", "right sleeve in", "hem onto shoulders")
 
 
-def fold_sequence(rest: np.ndarray, keypoints: dict[str, int]) -> list[tuple[int, np.ndarray]]:
-    """The 4 folds as (vertex to pick, rest-frame xy to place it at), sized by the garment."""
+def fold_sequence(rest: np.ndarray, keypoints: dict[str, int]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The folds of FOLD_STEPS as (rest-frame xy to pick, rest-frame xy to place it at), sized by
+    the garment."""
     k = {name: rest[i] for name, i in keypoints.items()}
-    w = float(k["right_base"][0])
+    side = float(k["right_base"][0])  # the body's half width: the side seams lie at +-side
     hem, collar = float(k["left_base"][1]), float(k["collar"][1])
-    quarter = (0.5 * (hem + collar) + collar) / 2  # the middle of the body folded in half
-
-    def nearest(xy) -> int:
-        return int(np.argmin(np.linalg.norm(rest - np.asarray(xy), axis=1)))
-
-    return [
-        (keypoints["left_sleeve"], np.array([-0.15 * w, k["left_sleeve"][1]])),
-        (keypoints["right_sleeve"], np.array([0.15 * w, k["right_sleeve"][1]])),
-        (nearest((0.0, hem)), np.array([0.0, collar - 0.05 * (collar - hem)])),
-        (nearest((-w, quarter)), np.array([0.9 * w, quarter])),
-    ]
+    sleeve_x, sleeve_y = abs(float(k["right_sleeve"][0])), float(k["right_sleeve"][1])
+    inset = 0.1 * side  # a pick inside the corner: the jaws take more than the corner vertex
+    end_x = sleeve_x - inset  # the sleeve's end, mirrored across the side seam
+    corner_y, shoulder_y = hem + 0.04 * (collar - hem), collar - 0.05 * (collar - hem)
+    folds = []
+    for sign in (-1.0, 1.0):
+        folds.append(((sign * end_x, sleeve_y), (sign * (2 * side - end_x), sleeve_y)))
+    folds.append(((-(side - inset), corner_y), (-(side - inset), shoulder_y)))
+    return [(np.array(a), np.array(b)) for a, b in folds]
 
 
 @dataclass(frozen=True)
 class FoldOracleParams:
-    actions: int = param(4, 1, 4, doc="folds of the sequence to run")
+    actions: int = param(len(FOLD_STEPS), 1, len(FOLD_STEPS), doc="folds of the sequence to run")
 
 
 class FoldOraclePolicy(Policy):
-    """The fold demonstrator (sim only): the fold sequence on privileged state, picks at the
-    current positions of the sequence's vertices, places moved with the shirt's pose at its start."""
+    """The fold demonstrator (sim only): the fold sequence on privileged state, its picks and places
+    moved with the shirt's rigid pose at the start (a fold moves no cloth a later fold picks)."""
 
     name = "fold_oracle"
     Params = FoldOracleParams
@@ -89,9 +92,8 @@ class FoldOraclePolicy(Policy):
         if self.pose is None:  # the flat shirt's rigid pose, fixed for the episode
             self.pose = fit_rigid_xy(self.rest, verts[:, :2])
         r, t = self.pose
-        vertex, target = self.sequence[self.taken]
-        cam, top = obs.camera, [obs.camera.width - 1, obs.camera.height - 1]
-        pick = np.clip(cam.project(verts[vertex]), 0, top)
+        point, target = self.sequence[self.taken]
+        pick = place_pixel(obs, r @ point + t)
         place = place_pixel(obs, r @ target + t)
         self.taken += 1
         return Action("fold", pick, place, info={"fold_step": self.taken, "fold": FOLD_STEPS[self.taken - 1]})
@@ -156,7 +158,7 @@ class FoldDemonstration:
         snap = cell.snapshot()
         try:
             actions = []
-            r = rollout(cell, FoldOraclePolicy.for_cell(cell, primitives), np.random.default_rng(0), max_actions=4,
+            r = rollout(cell, FoldOraclePolicy.for_cell(cell, primitives), np.random.default_rng(0), max_actions=len(FOLD_STEPS),
                         primitive_config=primitives, start="flat", on_step=actions.append)
             if r.ended != "goal":
                 raise FoldError(f"the fold demonstration ended early: {r.ended}")

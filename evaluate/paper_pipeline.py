@@ -122,12 +122,13 @@ class Pipeline:
         return {"dataset": str(last), "ckpt": self._train(last, "lp0ap1"), "transitions": sum(int(r["transitions"]) for r in rounds)}
 
     def lp0lp1(self) -> dict:
+        from collect.fold import FOLD_STEPS
         from datasets.build import build
         from datasets.labels import label_with_actions
 
         episodes = int(self.p["fold_demos"]["episodes"])
         run, data = self.out / "runs" / "fold_demos", self.out / "data" / "fold_demos"
-        self._collect("fold_oracle", 4 * episodes, 4, run)
+        self._collect("fold_oracle", len(FOLD_STEPS) * episodes, len(FOLD_STEPS), run)
         build([run], data, ["python", "-m", "evaluate", "paper"])
         labels = label_with_actions(data, kind="fold")
         return {"dataset": str(data), "labels": labels["labels"], "ckpt": self._train(data, "lp0lp1")}

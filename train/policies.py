@@ -22,7 +22,7 @@ from collect.config import param, parse
 from collect.policies import (
     Action, EdgePullParams, FlatteningPolicy, Policy, SupervisionParams, edge_pull, edge_pull_place, sample_rand_actions,
 )
-from collect.fold import ASMParams, ASMPolicy, FoldDemonstration
+from collect.fold import FOLD_STEPS, ASMParams, ASMPolicy, FoldDemonstration
 from collect.template import FlatTemplate
 from datasets.augment import center_crop_origin, transform_points, warp_image
 from datasets.torch_data import HEATMAP_SIGMA_PX, KEYPOINT_CAPS, com_crop_origin, points_to_unit, unit_to_points, view_matrix
@@ -318,13 +318,13 @@ class IDYNPolicy(FlatteningPolicy):
 @dataclass(frozen=True, kw_only=True)
 class LP0LP1Params:
     ckpt: str
-    actions: int = param(4, 1, 100, doc="folds per episode")
+    actions: int = param(len(FOLD_STEPS), 1, 100, doc="folds per episode (the sim's fold demonstrator makes 3; the paper's people 4)")
 
 
 class LP0LP1Policy(Policy):
     """LP0LP1 (folding): the 2-channel heatmaps of the crop at the garment's centre of mass give the
-    fold pick (channel 0's maximum) and place (channel 1's); `actions` (4) fold pick-and-places from
-    the flat shirt, then done."""
+    fold pick (channel 0's maximum) and place (channel 1's); `actions` fold pick-and-places from
+    the flat shirt (as many as the demonstrations have), then done."""
 
     name = "lp0lp1"
     Params = LP0LP1Params

@@ -1,4 +1,4 @@
-# ASM (analytic shape matching): one demonstration's 4 folds moved onto the shirt by the best rotation of its template; a real cell needs policy.demo=PATH.npz.
+# ASM (analytic shape matching): one demonstration's folds moved onto the shirt by the best rotation of its template; a real cell needs policy.demo=PATH.npz.
 # Parameters, defaults and accepted ranges: collect.fold.ASMParams (registered as policy_defaults/asm).
 defaults:
   - /policy_defaults@_here_: asm

@@ -4,10 +4,23 @@ import numpy as np
 import pytest
 
 from collect import perception as P
-from collect.fold import ASMPolicy, FoldDemonstration, FoldError
+from collect.fold import FOLD_STEPS, ASMPolicy, FoldDemonstration, FoldError
 from collect.rollout import rollout
 from evaluate import drop
 from evaluate.fold_metrics import fold_iou, wrinkle_penalty
+
+
+@pytest.fixture(scope="module")
+def cell():
+    """Folding runs on the calibrated cloth (`cell=sim`): on the fast cell's stiff sheet and slippery
+    mat a hem fold drags the whole shirt along instead of folding it."""
+    from omegaconf import OmegaConf
+
+    from collect.config import compose, make_cell
+
+    c = make_cell(OmegaConf.to_container(compose([]).cell, resolve=True))
+    yield c
+    c.close()
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +33,8 @@ def test_the_demonstration_folds_the_shirt_and_leaves_the_cell_as_it_was(cell, d
     before = cell.vertices
     d = FoldDemonstration.record(cell)
     np.testing.assert_array_equal(cell.vertices, before)  # restored
-    assert len(d.picks) == 4 and d.perception.coverage(d.goal_mask) < 0.6  # folded: under 60 % of the flat area
+    # folded in half, sleeves in: about half the flat area
+    assert len(d.picks) == len(FOLD_STEPS) and 0.4 < d.perception.coverage(d.goal_mask) < 0.6
     np.testing.assert_array_equal(d.goal_rgb, demo.goal_rgb)  # deterministic
 
 
@@ -45,16 +59,31 @@ def test_asm_folds_shirts_at_random_flat_poses_close_to_the_goal(cell, demo):
     scores = []
     for i in range(2):
         r = rollout(cell, policy, np.random.default_rng([3, i]), max_actions=10, primitive_config={"crumple_drops": 2})
-        assert r.ended == "goal" and r.transitions == 4
+        assert r.ended == "goal" and r.transitions == len(FOLD_STEPS)
         scores.append(fold_iou(r.last.mask, demo.goal_mask)[0])
     assert min(scores) >= 0.6, scores
 
 
+def test_against_the_goal_a_fold_scores_far_above_a_crumple_of_similar_area(cell, demo):
+    # The GOAL must tell a fold from a pile: the best rigid overlay of a crumple on it stays low.
+    policy = ASMPolicy(demo=demo, workspace=cell.workspace_bounds, primitives={"crumple_drops": 2})
+    folded = rollout(cell, policy, np.random.default_rng([4, 0]), max_actions=10, primitive_config={"crumple_drops": 2}).last.mask
+    crumples = []
+    for i in range(3):
+        cell.reset("crumpled", np.random.default_rng([5, i]))
+        crumples.append(fold_iou(cell.observe().mask, demo.goal_mask)[0])
+    fold = fold_iou(folded, demo.goal_mask)[0]
+    assert fold >= 0.8 and max(crumples) <= fold - 0.15, (fold, crumples)
+
+
 def test_the_wrinkle_penalty_ranks_a_crumpled_shirt_above_a_flat_one(cell, demo):
     flat = wrinkle_penalty(demo.template_rgb, demo.template_mask)
-    cell.reset("crumpled", np.random.default_rng(0))
-    o = cell.observe()
-    assert wrinkle_penalty(o.rgb, o.mask) > flat
+    crumpled = []
+    for i in range(3):  # on average: one crumple can be a smooth pile with no edge inside
+        cell.reset("crumpled", np.random.default_rng(i))
+        o = cell.observe()
+        crumpled.append(wrinkle_penalty(o.rgb, o.mask))
+    assert np.mean(crumpled) > flat, crumpled
     assert wrinkle_penalty(demo.goal_rgb, demo.goal_mask) > flat  # the folds' edges
 
 

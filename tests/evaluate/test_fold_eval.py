@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from collect.fold import FOLD_STEPS
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -25,7 +27,7 @@ def test_fold_evaluation_scores_paired_trials_against_the_goal_and_resumes(tmp_p
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert len(rows) == 4 and {r["algorithm"] for r in rows} == {"fold_oracle", "asm"}
     for r in rows:
-        assert r["start"] == "flat_pose" and int(r["actions"]) == 4 and r["ended"] == "goal"
+        assert r["start"] == "flat_pose" and int(r["actions"]) == len(FOLD_STEPS) and r["ended"] == "goal"
         assert 0.5 < float(r["iou"]) <= 1.0 and 0.0 <= float(r["wrinkle"]) < 1.0
         assert float(r["start_coverage"]) > 0.97  # a flat start
     # trial i of both algorithms starts from the same pose: the same first image

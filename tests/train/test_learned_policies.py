@@ -186,18 +186,20 @@ def test_kp_and_idyn_from_checkpoints_act_on_the_sim_cell(checkpoints, cell):
     assert len(pts) <= 5 and all((classes == c).sum() <= cap for c, cap in enumerate((1, 2, 2)))
 
 
-def test_lp0lp1_episodes_are_four_folds_from_the_flat_shirt_through_collect(checkpoints, tmp_path):
+def test_lp0lp1_episodes_are_the_demonstrations_folds_from_the_flat_shirt_through_collect(checkpoints, tmp_path):
+    from collect.fold import FOLD_STEPS
+
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "collect", "lp0lp1", "--n", "8", "--ckpt", checkpoints["fold_fcn"], "--workers", "1", "--out", str(out)],
+    r = subprocess.run([sys.executable, "-m", "collect", "lp0lp1", "--n", str(2 * len(FOLD_STEPS)), "--ckpt", checkpoints["fold_fcn"], "--workers", "1", "--out", str(out)],
                        cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     from collect.log import read_episode
 
     paths = sorted((out / "episodes").glob("*.mcap"))
-    assert len(paths) == 2  # each episode ends after its 4 folds
+    assert len(paths) == 2  # each episode ends after its folds
     for path in paths:
         ep = read_episode(path)
-        assert [s.action["primitive"] for s in ep.steps] == ["fold"] * 4
+        assert [s.action["primitive"] for s in ep.steps] == ["fold"] * len(FOLD_STEPS)
         assert ep.steps[0].record["coverage_before"] > 0.95  # folding starts from the flat shirt
 
 
