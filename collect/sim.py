@@ -274,8 +274,8 @@ class SimCell(PrivilegedCell):
         it out."""
         d = self.data
         rows = np.flatnonzero(d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
-        # Every equality is a grasp connect: 3 rows, world x, y, z of (tool anchor - vertex). Its force on the vertex
-        # is minus the row force, so a vertex pushed down has a positive z-row force.
+        # Every equality is a grasp connect: 3 rows, world x, y, z of (tool anchor - vertex). Its
+        # force on the vertex is minus the row force, so a vertex pushed down has a positive z row.
         force = d.efc_force[rows].copy()
         is_z = np.zeros(len(rows), bool)
         is_z[2::3] = True
