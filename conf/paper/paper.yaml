@@ -14,4 +14,5 @@ fold_demos: {episodes: 2}
 drops: {n: 200, reset_every: 10}
 flatten: {trials: 10, max_actions: 100, policies: [rand, aep, oracle, idyn, kp, crl, lp0ap1, drop]}
 ablations: {trials: 10, max_actions: 100}
-fold: {trials: 5, max_actions: 104, policies: [fold_oracle, asm, lp0lp1, a_asm]}
+# fold: at most 100 flattening actions (A-ASM) and then the 3 folds of the sim demonstration
+fold: {trials: 5, max_actions: 103, policies: [fold_oracle, asm, lp0lp1, a_asm]}
