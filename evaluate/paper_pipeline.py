@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -45,6 +46,15 @@ def load_profile(name: str) -> dict:
     return OmegaConf.to_container(OmegaConf.load(path), resolve=True)
 
 
+HEARTBEAT_S = 30.0
+
+
+def _write_json(path: Path, record: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(record, indent=1, default=str))
+    os.replace(tmp, path)
+
+
 class Pipeline:
     def __init__(self, out: Path, profile: dict, workers: int):
         self.out, self.p, self.workers = Path(out), profile, workers
@@ -57,18 +67,41 @@ class Pipeline:
         return json.loads(f.read_text()) if f.is_file() else None
 
     def run(self, name: str, fn) -> dict:
+        """Run stage `name` unless its record exists. Its wall time counts every attempt: a
+        heartbeat (`stages/<name>.running.json`, every HEARTBEAT_S) keeps the time so far, so a
+        stage killed and resumed later (a run split across days) reports its whole cost."""
         old = self.done(name)
         if old is not None:
             print(f"[{name}] kept ({old['seconds']:.0f} s when it ran)", flush=True)
             return old
-        print(f"[{name}] ...", flush=True)
-        t = time.perf_counter()
-        result = dict(fn())
-        result["seconds"] = time.perf_counter() - t
         self.stages_dir.mkdir(parents=True, exist_ok=True)
-        tmp = self.stages_dir / f"{name}.json.tmp"
-        tmp.write_text(json.dumps(result, indent=1, default=str))
-        os.replace(tmp, self.stages_dir / f"{name}.json")
+        running = self.stages_dir / f"{name}.running.json"
+        earlier = json.loads(running.read_text()) if running.is_file() else {"seconds": 0.0, "attempts": 0}
+        attempts = int(earlier["attempts"]) + 1
+        print(f"[{name}] ..." + (f" (attempt {attempts}, {earlier['seconds']:.0f} s before)" if attempts > 1 else ""), flush=True)
+        t = time.perf_counter()
+
+        def so_far() -> dict:
+            return {"seconds": float(earlier["seconds"]) + time.perf_counter() - t, "attempts": attempts}
+
+        stop = threading.Event()
+
+        def heartbeat() -> None:
+            while not stop.wait(HEARTBEAT_S):
+                _write_json(running, so_far())
+
+        _write_json(running, so_far())
+        beat = threading.Thread(target=heartbeat, daemon=True)
+        beat.start()
+        try:
+            result = dict(fn())
+        finally:
+            stop.set()
+            beat.join()
+            _write_json(running, so_far())
+        result.update(so_far())
+        _write_json(self.stages_dir / f"{name}.json", result)
+        running.unlink()
         print(f"[{name}] done in {result['seconds']:.0f} s", flush=True)
         return result
 
@@ -184,8 +217,8 @@ class Pipeline:
                  f"Profile `{self.p.get('name')}` ({self.p.get('description', '')}); seed {self.p.get('seed', 0)}; overrides: {' '.join(self.common) or 'none'}.", ""]
         for stage in ("flatten", "ablations", "fold"):
             parts += [Path(self.done(stage)["table"]).read_text(), ""]
-        parts += ["## Wall time per stage", "", "| stage | seconds |", "| --- | --- |"]
-        parts += [f"| {s} | {self.done(s)['seconds']:.0f} |" for s in STAGES[:-1]]
+        parts += ["## Wall time per stage", "", "| stage | seconds | attempts |", "| --- | --- | --- |"]
+        parts += [f"| {s} | {self.done(s)['seconds']:.0f} | {self.done(s).get('attempts', 1)} |" for s in STAGES[:-1]]
         (self.out / "paper.md").write_text("\n".join(parts) + "\n")
         return {"paper": str(self.out / "paper.md")}
 

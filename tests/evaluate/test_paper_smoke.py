@@ -21,3 +21,23 @@ def test_the_smoke_profile_runs_the_whole_chain_and_resumes(tmp_path):
         assert row in paper, row
     again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and again.stdout.count("kept") == 12  # every stage is reused
+
+
+def test_a_stage_stopped_part_way_reports_the_wall_time_of_every_attempt(tmp_path):
+    import time
+
+    from evaluate.paper_pipeline import Pipeline
+
+    pipe = Pipeline(tmp_path, {}, workers=1)
+
+    def interrupted():
+        time.sleep(0.3)
+        raise KeyboardInterrupt  # as a session ending part-way through the stage
+
+    with pytest.raises(KeyboardInterrupt):
+        pipe.run("rand", interrupted)
+    assert pipe.done("rand") is None  # not finished: it will run again
+    record = pipe.run("rand", lambda: (time.sleep(0.2), {"n": 1})[1])
+    assert record["attempts"] == 2 and record["seconds"] >= 0.5 and record["n"] == 1
+    assert not (tmp_path / "stages" / "rand.running.json").exists()
+    assert pipe.run("rand", lambda: {"n": 2}) == record  # a finished stage is reused
