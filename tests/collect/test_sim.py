@@ -291,20 +291,25 @@ def test_seeded_crumples_seldom_pass_the_cloth_through_itself(cell):
     assert sum(n > 0 for n in through) <= 2, f"edges through the other layer, per crumple: {through}"
 
 
-def _lift_corner(strength: float, grasp_radius: float = 0.025) -> tuple[SimCell, int, float]:
-    """Grasp the flat shirt's hem corner and lift it 0.3 m; returns the cell, what the jaws took and
-    the corner's height once up."""
+def _grasp_corner(strength: float, grasp_radius: float = 0.025) -> tuple[SimCell, int, np.ndarray, int]:
+    """The fast cell with a pinch of `strength`, its jaws closed on the flat shirt's hem corner;
+    returns the cell, the corner's vertex and rest position, and what the jaws took."""
     from omegaconf import OmegaConf
 
     from collect.config import compose, make_cell
 
     overrides = ["cell=sim_fast", f"cell.tool.grasp_strength={strength}", f"cell.tool.grasp_radius={grasp_radius}"]
     c = make_cell(OmegaConf.to_container(compose(overrides).cell, resolve=True))
-    state = c.privileged(c.observe().depth)
-    corner = state.keypoint_ids["right_base"]
+    corner = c.privileged(c.observe().depth).keypoint_ids["right_base"]
     x = c.vertices[corner]
     c.move_tool((x[0], x[1], x[2] + c.config.garment.radius))
-    held = c.close_gripper()
+    return c, corner, x, c.close_gripper()
+
+
+def _lift_corner(strength: float, grasp_radius: float = 0.025) -> tuple[SimCell, int, float]:
+    """Grasp the flat shirt's hem corner and lift it 0.3 m; returns the cell, what the jaws took and
+    the corner's height once up."""
+    c, corner, x, held = _grasp_corner(strength, grasp_radius)
     c.move_tool((x[0], x[1], 0.3))
     return c, held, float(c.vertices[corner, 2])
 
@@ -325,15 +330,8 @@ def test_a_thin_pinch_slips_under_the_shirts_weight_and_a_bunch_holds():
 def test_jaws_pressing_held_cloth_onto_the_mat_do_not_slip():
     # A fold lowers the held cloth onto the layer below before letting go: the jaws push it down
     # with their faces, which cannot pull it out of them; only pulls count against the pinch.
-    from omegaconf import OmegaConf
-
-    from collect.config import compose, make_cell
-
-    c = make_cell(OmegaConf.to_container(compose(["cell=sim_fast", "cell.tool.grasp_strength=0.2"]).cell, resolve=True))
-    corner = c.privileged(c.observe().depth).keypoint_ids["right_base"]
-    x = c.vertices[corner]
-    c.move_tool((x[0], x[1], x[2] + c.config.garment.radius))
-    assert c.close_gripper() >= 1
+    c, corner, x, held = _grasp_corner(0.2)
+    assert held >= 1
     c.move_tool((x[0], x[1], 0.03))
     c.move_tool((x[0], x[1], -0.01))  # pressed a centimetre into the mat
     assert c.grasp_slips == 0 and c.grasped_vertices

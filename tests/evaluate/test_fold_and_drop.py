@@ -64,7 +64,7 @@ def test_asm_folds_shirts_at_random_flat_poses_close_to_the_goal(cell, demo):
     assert min(scores) >= 0.6, scores
 
 
-def test_against_the_goal_a_fold_scores_far_above_a_crumple_of_similar_area(cell, demo):
+def test_against_the_goal_a_fold_scores_far_above_a_crumple(cell, demo):
     # The GOAL must tell a fold from a pile: the best rigid overlay of a crumple on it stays low.
     policy = ASMPolicy(demo=demo, workspace=cell.workspace_bounds, primitives={"crumple_drops": 2})
     folded = rollout(cell, policy, np.random.default_rng([4, 0]), max_actions=10, primitive_config={"crumple_drops": 2}).last.mask
