@@ -1,8 +1,13 @@
 """One training run from a composed config: data split, model, Lightning trainer, outputs.
 
 Outputs in the run directory: `config.yaml` (resolved), `logs/` (CSV metrics), `checkpoints/best.ckpt`
-(lowest validation loss; carries the model name and network config for `train.policies`), and
-`metrics.json`.
+(lowest validation loss; carries the model name and network config for `train.policies`),
+`checkpoints/last.ckpt` (the last finished epoch) and `metrics.json`.
+
+A run stopped part way resumes from `last.ckpt` when trained again into the same directory with the
+same config, and ends with the weights of a run that never stopped: each epoch's order and
+augmentations are drawn from (seed, epoch) alone. A directory holding a run of another config is
+refused, so nothing in it is overwritten.
 
 A split with no validation episode (one episode, or `data.val_fraction=0`) trains without
 validation: `metrics.json` records `"validation": "none"`, the checkpoint is the last epoch's and
@@ -13,16 +18,18 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import lightning as L
+import numpy as np
 import torch
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import DictConfig, OmegaConf
 
 from collect.paths import conf_dir
-from torch.utils.data import DataLoader, Subset
+from torch.utils.data import DataLoader, Sampler, Subset
 
 from datasets.schema import MANIFEST_FILE, DatasetError
 from datasets.torch_data import as_float, collate, worker_init_fn
@@ -59,14 +66,39 @@ def split(train_full, val_full, fraction: float, max_samples: int | None):
     return Subset(train_full, train_idx), Subset(val_full, val_idx)  # val may be empty: no validation
 
 
-class EpochAugmentation(L.Callback):
-    """New augmentations every epoch: the datasets draw them from (seed, epoch, item)."""
+class EpochShuffle(Sampler[int]):
+    """A new order of the training items every epoch, drawn from (seed, epoch) alone, so that a run
+    resumed at epoch k sees the order an unbroken run saw there (a generator carried across epochs
+    would restart at epoch 0's). The epoch is read when an epoch's iterator starts, and also set on
+    the dataset, which draws its augmentations from (seed, epoch, item): Lightning creates the
+    iterator of a resumed run's first epoch, and prefetches from it, before any epoch hook runs."""
 
-    def __init__(self, dataset):
-        self.dataset = dataset
+    def __init__(self, n: int, seed: int, epoch: Callable[[], int], dataset):
+        self.n, self.seed, self.epoch, self.dataset = n, seed, epoch, dataset
 
-    def on_train_epoch_start(self, trainer, pl_module):
-        self.dataset.set_epoch(trainer.current_epoch)
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self):
+        epoch = self.epoch()
+        self.dataset.set_epoch(epoch)
+        g = torch.Generator().manual_seed(int(np.random.SeedSequence([self.seed, epoch]).generate_state(1)[0]))
+        return iter(torch.randperm(self.n, generator=g).tolist())
+
+
+class CurrentEpoch(L.Callback):
+    """The epoch about to run, for `EpochShuffle`: the epochs processed so far. Lightning's
+    `current_epoch` (epochs completed) still reads one less when a resumed run's first iterator is
+    made."""
+
+    def __init__(self):
+        self.trainer = None
+
+    def setup(self, trainer, pl_module, stage):
+        self.trainer = trainer
+
+    def __call__(self) -> int:
+        return int(self.trainer.fit_loop.epoch_progress.current.processed) if self.trainer is not None else 0
 
 
 class FoldcellCheckpoint(L.Callback):
@@ -166,6 +198,20 @@ def _root_cause(err: BaseException) -> str:
     return str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
 
 
+def _resumable(out: Path, config: str) -> str | None:
+    """The checkpoint to resume from: `out` holds a stopped (or finished) run of this very config.
+    Another config's run there is refused rather than overwritten."""
+    last = out / "checkpoints" / "last.ckpt"
+    if not last.is_file():
+        return None
+    saved = out / "config.yaml"
+    if not saved.is_file() or saved.read_text() != config:
+        raise TrainError(f"{out}: holds a training run of another config (its config.yaml); re-run that config to resume it, "
+                         "or train into another directory")
+    print(f"resuming {out} from {last} ({torch.load(last, map_location='cpu', weights_only=False)['epoch'] + 1} epoch(s) done)")
+    return str(last)
+
+
 def fit(cfg: DictConfig, out: Path) -> dict:
     out = Path(out)
     check_config(cfg)
@@ -173,6 +219,11 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     root = Path(str(data.path))
     if not (root / MANIFEST_FILE).exists():
         raise TrainError(f"data.path={root}: not a dataset directory (no {MANIFEST_FILE}); build one with `python -m datasets build`")
+    config = OmegaConf.to_yaml(cfg, resolve=True)
+    resume = _resumable(out, config)
+    if resume and (out / "metrics.json").is_file():
+        print(f"{out}: already trained with this config; its metrics.json stands")
+        return json.loads((out / "metrics.json").read_text())
     L.seed_everything(int(cfg.seed), workers=True)
     make = instantiate(cfg.model.dataset)
     try:
@@ -186,20 +237,21 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     module = instantiate(cfg.model.module)(model=net, optimizer=instantiate(cfg.optimizer))
     loader = dict(batch_size=int(data.batch_size), num_workers=int(data.num_workers), worker_init_fn=worker_init_fn,
                   persistent_workers=int(data.num_workers) > 0, collate_fn=collate)
-    gen = torch.Generator().manual_seed(int(cfg.seed))
-    train_loader = DataLoader(train_ds, shuffle=True, generator=gen, **loader)
+    epoch = CurrentEpoch()
+    train_loader = DataLoader(train_ds, sampler=EpochShuffle(len(train_ds), int(cfg.seed), epoch, train_full), **loader)
     val_loader = DataLoader(val_ds, shuffle=False, **loader) if validation else None
     # Without validation episodes the checkpoint is the last epoch's (nothing held out to pick a best by).
-    best = ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor="val_loss" if validation else None, mode="min", save_top_k=1)
+    best = ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor="val_loss" if validation else None, mode="min", save_top_k=1,
+                           save_last=True)
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     try:
         trainer = L.Trainer(**OmegaConf.to_container(cfg.trainer, resolve=True), logger=instantiate(cfg.logger, save_dir=str(out)),
-                            callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side), EpochAugmentation(train_full)],
+                            callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side), epoch],
                             default_root_dir=str(out), enable_model_summary=False)
     except (TypeError, ValueError) as err:  # a trainer key or value Lightning does not take
         raise TrainError(f"trainer: {_root_cause(err)}") from None
-    (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    trainer.fit(module, train_loader, val_loader)
+    (out / "config.yaml").write_text(config)
+    trainer.fit(module, train_loader, val_loader, ckpt_path=resume)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     if validation:
         if best.best_model_path:

@@ -1,10 +1,14 @@
-"""One-line refusals of `python -m train`, and runs without validation episodes said as such (issue 11)."""
+"""One-line refusals of `python -m train`, runs without validation episodes said as such, and runs
+that resume after a kill (issue 11)."""
 
 import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
+
+import torch
 
 ROOT = Path(__file__).resolve().parents[2]
 QUICK = ["model.net.backbone=resnet18", "data.resolution=64", "data.num_workers=0", "trainer.log_every_n_steps=1"]
@@ -51,3 +55,35 @@ def test_a_split_without_validation_episodes_says_so_and_reports_no_validation_f
     assert metrics["validation"] == "none" and metrics["val_samples"] == 0 and metrics["train_samples"] > 0
     assert not [k for k in metrics if "val" in k and k not in ("validation", "val_samples")], metrics
     assert Path(metrics["best_checkpoint"]).is_file()  # the last epoch's: a policy still loads it
+
+
+def _weights(run: Path) -> dict:
+    return torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)["state_dict"]
+
+
+def test_a_run_killed_after_an_epoch_resumes_and_ends_with_the_weights_of_one_that_never_stopped(labelled_dataset, tmp_path):
+    # Two loader workers: they prefetch the resumed epoch's first batches before any epoch hook runs.
+    args = [f"data.path={labelled_dataset}", "trainer.max_epochs=3", "data.val_fraction=0.3", "data.num_workers=2"]
+    straight, stopped = tmp_path / "straight", tmp_path / "stopped"
+    assert train(*args, f"hydra.run.dir={straight}").returncode == 0
+    cmd = [sys.executable, "-m", "train", *QUICK, *args, f"hydra.run.dir={stopped}"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    last = stopped / "checkpoints" / "last.ckpt"
+    while not last.exists() and proc.poll() is None:  # written atomically at the end of each epoch
+        time.sleep(0.02)
+    proc.kill()
+    proc.wait()
+    assert last.exists() and not (stopped / "metrics.json").exists()  # killed part way, after an epoch
+    r = train(*args, f"hydra.run.dir={stopped}")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert f"resuming {stopped}" in r.stdout
+    a, b = _weights(straight), _weights(stopped)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert json.loads((stopped / "metrics.json").read_text())["epochs"] == 3
+
+    # Another config into that directory is refused, and nothing there changes.
+    before = last.read_bytes()
+    r = train(*args, "optimizer.lr=5e-4", f"hydra.run.dir={stopped}")
+    assert r.returncode == 1
+    assert error_line(r.stderr).startswith(f"error: {stopped}: holds a training run of another config")
+    assert last.read_bytes() == before
