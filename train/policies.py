@@ -380,11 +380,14 @@ class DropLP0AP1Policy(LP0AP1Policy):
 class AASMParams(LP0AP1Params):
     demo: str | None = None  # a recorded FoldDemonstration .npz; None: the simulated cell records its own
     step_deg: float = param(1.0, 0.01, 90.0, doc="rotation sweep step of ASM's shape match")
+    flatten_actions: int = param(100, 0, 100_000, doc="flattening actions after which ASM folds even short of C (the paper's flattening budget)")
 
 
 class AASMPolicy(Policy):
-    """A-ASM: LP0AP1 flattens the crumpled shirt until the coverage reaches the threshold C, then
-    ASM folds it, in one episode (done after ASM's folds)."""
+    """A-ASM: LP0AP1 flattens the crumpled shirt until the coverage reaches the threshold C, or for
+    at most `flatten_actions` actions, then ASM folds it, in one episode (done after ASM's folds).
+    Without the budget a flattener that never reaches C would never fold, and the fold row would
+    score a half-spread shirt."""
 
     name = "a_asm"
     Params = AASMParams
@@ -397,6 +400,7 @@ class AASMPolicy(Policy):
         self.flattener = LP0AP1Policy(LP0AP1Params(**{k: getattr(p, k) for k in flat_fields}), workspace=self.workspace, primitives=self.primitives)
         self.folder = ASMPolicy(ASMParams(demo=p.demo, step_deg=p.step_deg), demo=demo, workspace=self.workspace, primitives=self.primitives)
         self.folding = False
+        self.flattened = 0  # flattening actions so far this episode
 
     @classmethod
     def for_cell(cls, cell, primitives=None, **params) -> "AASMPolicy":
@@ -408,12 +412,14 @@ class AASMPolicy(Policy):
         self.flattener.reset(rng)
         self.folder.reset(rng)
         self.folding = False
+        self.flattened = 0
 
     def done(self, obs: Observation) -> bool:
         return self.folder.done(obs)
 
     def act(self, obs: Observation, privileged=None) -> Action:
-        self.folding = self.folding or obs.flat
+        self.folding = self.folding or obs.flat or self.flattened >= self.params.flatten_actions
         a = (self.folder if self.folding else self.flattener).act(obs)
         a.info["phase"] = "fold" if self.folding else "flatten"
+        self.flattened += not self.folding
         return a

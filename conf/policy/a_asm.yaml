@@ -1,4 +1,5 @@
-# A-ASM (paper): LP0AP1 flattens from the crumple to the threshold C, then ASM folds, in one episode; needs --ckpt of a pick_fcn run.
+# A-ASM (paper): LP0AP1 flattens from the crumple to the threshold C (or for policy.flatten_actions, 100), then ASM folds, in one episode;
+# needs --ckpt of a pick_fcn run.
 # Parameters, defaults and accepted ranges: train.policies.AASMParams (registered as policy_defaults/a_asm).
 defaults:
   - /policy_defaults@_here_: a_asm

@@ -15,6 +15,7 @@ from collect.template import FlatTemplate, TemplateError
 from datasets.labels import add_labels, iter_observations
 from sim_perception import garment_mask
 from train.policies import (
+    AASMPolicy,
     CheckpointError,
     IDYNPolicy,
     KPPolicy,
@@ -42,7 +43,7 @@ def template(cell):
 
 @pytest.fixture(scope="module")
 def checkpoints(labelled_dataset, tmp_path_factory):
-    """kp_fcn, idyn and fold_fcn trained one epoch on a real labelled RAND dataset (plus fold labels)."""
+    """kp_fcn, idyn, fold_fcn and pick_fcn trained one epoch on a real labelled RAND dataset (plus fold labels)."""
     base = tmp_path_factory.mktemp("learned")
     ds = base / "ds"
     shutil.copytree(labelled_dataset, ds)
@@ -54,7 +55,7 @@ def checkpoints(labelled_dataset, tmp_path_factory):
                          v2=float(com[1]), source="human", labeler="test", round=0, visible=True))
     add_labels(ds, rows, "folds")
     out = {}
-    for model in ("kp_fcn", "idyn", "fold_fcn"):
+    for model in ("kp_fcn", "idyn", "fold_fcn", "pick_fcn"):
         run = base / model
         r = subprocess.run([sys.executable, "-m", "train", f"model={model}", f"data.path={ds}", f"hydra.run.dir={run}", *QUICK],
                            cwd=ROOT, capture_output=True, text=True, timeout=900)
@@ -184,6 +185,20 @@ def test_kp_and_idyn_from_checkpoints_act_on_the_sim_cell(checkpoints, cell):
     kp = KPPolicy.for_cell(cell, ckpt=checkpoints["kp_fcn"])
     pts, classes = kp.keypoints(obs.rgb)
     assert len(pts) <= 5 and all((classes == c).sum() <= cap for c, cap in enumerate((1, 2, 2)))
+
+
+def test_a_asm_folds_once_its_flattening_budget_is_spent_short_of_the_threshold(checkpoints, cell):
+    policy = AASMPolicy.for_cell(cell, ckpt=checkpoints["pick_fcn"], flatten_actions=2, recenter=False, recovery=False)
+    rng, obs = crumpled(cell, 5)
+    policy.reset(rng)
+    phases = []
+    for _ in range(3):
+        assert not obs.flat  # still short of C: only the budget can start the fold
+        action = policy.act(obs)
+        phases.append((action.info["phase"], action.primitive))
+        primitives.run_primitive(cell, obs, action.primitive, action.pick_px, action.place_px, rng)
+        obs = cell.observe()
+    assert phases == [("flatten", "flatten"), ("flatten", "flatten"), ("fold", "fold")]
 
 
 def test_lp0lp1_episodes_are_the_demonstrations_folds_from_the_flat_shirt_through_collect(checkpoints, tmp_path):
