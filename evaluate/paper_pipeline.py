@@ -24,7 +24,6 @@ Profiles (conf/paper/<profile>.yaml) size every stage: `smoke` runs the whole ch
 from __future__ import annotations
 
 import json
-import os
 import threading
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from collect.paths import conf_dir
+from evaluate.results import _replace
 from evaluate.settings import UsageError
 
 STAGES = ("rand", "rand_data", "idyn", "kp", "crl", "lp0ap1", "lp0lp1", "drop", "flatten", "ablations", "fold", "tables")
@@ -50,9 +50,7 @@ HEARTBEAT_S = 30.0
 
 
 def _write_json(path: Path, record: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=1, default=str))
-    os.replace(tmp, path)
+    _replace(path, json.dumps(record, indent=1, default=str).encode())  # whole or not at all
 
 
 class Pipeline:

@@ -208,7 +208,7 @@ def _resumable(out: Path, config: str) -> str | None:
     if not saved.is_file() or saved.read_text() != config:
         raise TrainError(f"{out}: holds a training run of another config (its config.yaml); re-run that config to resume it, "
                          "or train into another directory")
-    print(f"resuming {out} from {last} ({torch.load(last, map_location='cpu', weights_only=False)['epoch'] + 1} epoch(s) done)")
+    print(f"resuming {out} from {last}")  # Lightning loads it (and says so); no second read here
     return str(last)
 
 
