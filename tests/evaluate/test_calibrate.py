@@ -1,0 +1,54 @@
+"""`python -m evaluate calibrate`: candidate cells measured on the baseline rows, on the real cell."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import pytest
+
+from collect.config import SimCellConfig
+from evaluate.calibrate import _cell_config, calibrate, load_configs
+from evaluate.settings import UsageError
+
+
+def test_every_candidate_is_a_valid_cell_and_slip_0475_is_the_default():
+    configs = load_configs(None)
+    assert {"sim_fast", "slip_0475", "mesh_2cm"} <= set(configs)
+    for name, overrides in configs.items():
+        cell, _ = _cell_config(overrides)
+        fields = {k: v for k, v in cell.items() if not k.startswith("_")}  # Hydra's _target_, _convert_
+        SimCellConfig.from_dict(fields)  # a typo or an out-of-range value fails here, naming the field
+    # The README's calibration table calls the default `slip_0475`: the same cell, field for field.
+    assert _cell_config(configs["slip_0475"]) == _cell_config([])
+    assert _cell_config(configs["mesh_2cm"]) == _cell_config(["cell.garment.spacing=0.02", "cell.tool.grasp_strength=0.18"])
+
+
+def test_an_unknown_candidate_is_refused_by_name():
+    with pytest.raises(UsageError, match="no_such_cell"):
+        load_configs(["sim_fast", "no_such_cell"])
+
+
+def test_calibrate_measures_the_baseline_rows_writes_the_report_and_resumes(tmp_path):
+    out = tmp_path / "cal"
+    first = calibrate(out, ["sim_fast"], crumples=2, trials=1, max_actions=1, seed=0, workers=1)
+    fig = first["results"]["sim_fast"]
+    assert fig["n"] == 2 and len(fig["coverage"]) == 2
+    assert all(0.1 < c < 0.95 for c in fig["coverage"])  # crumpled, not flat and not gone
+    assert 0 <= fig["clean_crumples"] <= 2
+    for alg in ("rand", "aep", "oracle"):
+        assert 0.0 < fig[f"{alg}_max"] <= 1.0 and fig[f"{alg}_wall_per_action"] > 0
+    table = (out / "calibration.md").read_text()
+    assert "`sim_fast`" in table and "| crumple_mean |" in table and "Most figures in band: `sim_fast`" in table
+    saved = json.loads((out / "calibration.json").read_text())
+    assert saved["sim_fast"]["coverage"] == fig["coverage"] and "images" not in saved["sim_fast"]
+    montage = cv2.imread(str(out / "crumples.png"))
+    assert montage is not None and montage.shape[1] == 2 * 160  # the two crumples, a quarter of 640 px each
+
+    # A re-run keeps what is finished: the crumple statistics are read back, not crumpled again.
+    crumples = out / "sim_fast" / "crumples.json"
+    stamp = crumples.stat().st_mtime_ns
+    again = calibrate(out, ["sim_fast"], crumples=2, trials=1, max_actions=1, seed=0, workers=1)
+    assert crumples.stat().st_mtime_ns == stamp
+    assert again["results"]["sim_fast"]["coverage"] == fig["coverage"]
+    assert again["results"]["sim_fast"]["rand_max"] == fig["rand_max"]
