@@ -184,7 +184,7 @@ class SimCellConfig:
             if unknown:
                 raise ConfigError(f"{f.name}: unknown key(s) {sorted(unknown)}; expected some of {sorted(known)}")
             parts[f.name] = sub_cls(**{k: _plain(v) for k, v in dict(sub).items()})
-        raw.pop("_target_", None)
+        raw = {k: v for k, v in raw.items() if not str(k).startswith("_")}  # Hydra's _target_, _convert_, ...
         if raw:
             raise ConfigError(f"cell: unknown key(s) {sorted(raw)}; expected some of {[f.name for f in dataclasses.fields(cls)]}")
         return cls(**parts)

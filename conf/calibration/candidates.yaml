@@ -36,9 +36,9 @@ configs:
   # ... and jaws that reach one layer (12 mm) below the top one in a flattening pick: a pull on a
   # fold drags the layer under it too.
   slip_0475_deep: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.475, cell.tool.grasp_depth=0.012]
-  # ... and a pinch, not a patch (the 3-jaw gripper closes on the cloth within 2 cm of its tip, not
-  # 2.5 cm): 2 cm is the farthest a point can lie from the 3.5 cm mesh's nearest vertex, so a pick on
-  # the cloth still grasps, but mostly one vertex, and a pinch that thin slips under a heavy pull.
+  # ... and a pinch, not a patch: jaws that take the cloth within 2 cm of the tip, not 2.5 cm (2 cm is
+  # the farthest a point can lie from the 3.5 cm mesh's nearest vertex, so a pick on the cloth still
+  # grasps, mostly one vertex). Measured: the crumple's grabs slip out low, 68 % coverage; not kept.
   slip_0475_pinch: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.475, cell.tool.grasp_radius=0.02]
   # A finer mesh: 2 cm edges (395 vertices against 150). A soft shell on 3.5 cm triangles folds
   # sharply enough for an edge to slip through a triangle; on 2 cm ones it seldom does. The jaws'

@@ -17,8 +17,7 @@ def test_every_candidate_is_a_valid_cell_and_slip_0475_is_the_default():
     assert {"sim_fast", "slip_0475", "mesh_2cm"} <= set(configs)
     for name, overrides in configs.items():
         cell, _ = _cell_config(overrides)
-        fields = {k: v for k, v in cell.items() if not k.startswith("_")}  # Hydra's _target_, _convert_
-        SimCellConfig.from_dict(fields)  # a typo or an out-of-range value fails here, naming the field
+        SimCellConfig.from_dict(cell)  # a typo or an out-of-range value fails here, naming the field
     # The README's calibration table calls the default `slip_0475`: the same cell, field for field.
     assert _cell_config(configs["slip_0475"]) == _cell_config([])
     assert _cell_config(configs["mesh_2cm"]) == _cell_config(["cell.garment.spacing=0.02", "cell.tool.grasp_strength=0.18"])
