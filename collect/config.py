@@ -213,6 +213,7 @@ class PrimitiveConfig:
     crumple_offset: float = 0.1  # m, uniform +- offset of each crumple grasp
     recenter_threshold_px: float = 100.0
     recenter_noise_px: float = 12.5
+    recenter_inset_px: float = 15.0  # a recentering pick aimed from beside the garment lands this far inside its edge
 
     def __post_init__(self):
         for f in ("approach_height", "lift_height", "fold_depth", "drop_height", "crumple_offset"):
@@ -222,6 +223,7 @@ class PrimitiveConfig:
             raise ConfigError(f"primitives.crumple_drops={self.crumple_drops!r}: expected an integer in [0, 100]")
         _check("primitives.recenter_threshold_px", self.recenter_threshold_px, 0.0, 10000.0)
         _check("primitives.recenter_noise_px", self.recenter_noise_px, 0.0, 1000.0)
+        _check("primitives.recenter_inset_px", self.recenter_inset_px, 0.0, 1000.0)
 
 
 # ---- typed parameters of policies (and anything else built from a flat Hydra mapping) --------

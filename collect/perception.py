@@ -126,6 +126,23 @@ def nearest_garment(mask: np.ndarray, point) -> np.ndarray:
     return np.array([us[i], vs[i]], dtype=np.float64)
 
 
+def into_garment(mask: np.ndarray, point, inset: float) -> np.ndarray:
+    """`point` (u, v) if it lies on the garment; else the nearest garment pixel moved `inset` px
+    further in, along the way from `point` to it (kept on the edge where the garment is thinner),
+    so that a pick aimed from outside lands inside the edge and not on its last pixel."""
+    p = np.asarray(point, dtype=np.float64)
+    if _on(mask, p):
+        return p
+    g = nearest_garment(mask, p)
+    inside = g + inset * _unit(g - p)
+    return inside if _on(mask, inside) else g
+
+
+def _on(mask: np.ndarray, p: np.ndarray) -> bool:
+    u, v = int(round(p[0])), int(round(p[1]))
+    return 0 <= v < mask.shape[0] and 0 <= u < mask.shape[1] and bool(mask[v, u])
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     n = float(np.linalg.norm(v))
     return v / n if n > 0 else np.zeros_like(v)

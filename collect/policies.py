@@ -142,8 +142,10 @@ class SupervisionParams:
 
 class Supervisor:
     """Recentering (the garment's centre of mass more than the threshold off the workspace centre)
-    and random recovery (coverage stalled: below 75 %, >= 5 actions, the last 2 worse on average
-    than the 2 before) take over from a flattening policy's own pull."""
+    and random recovery (coverage stalled: below 75 %, >= 5 actions since the start or the last
+    recovery, the last 2 worse on average than the 2 before) take over from a flattening policy's
+    own pull. A recovery starts the count again, as the paper's code clears its coverage buffer:
+    without that a stalled shirt gets a run of random pulls, one after another."""
 
     def __init__(self, params: SupervisionParams, workspace: np.ndarray, primitives: PrimitiveConfig):
         self.params, self.workspace, self.primitives = params, workspace, primitives
@@ -168,6 +170,7 @@ class Supervisor:
         if self.params.recenter and np.any(np.abs(com - center_px) > self.primitives.recenter_threshold_px):
             return Action("recenter", info={"reason": "centre of mass off centre"})
         if self.params.recovery and self.stalled():
+            self.coverage_history = []
             return Action("recover", info={"reason": "coverage stalled"})
         return None
 

@@ -138,14 +138,18 @@ def crumple(cell: Cell, rng: np.random.Generator, *, cfg: PrimitiveConfig = Prim
 
 
 def recenter(cell: Cell, obs: Observation, rng: np.random.Generator, *, cfg: PrimitiveConfig = PrimitiveConfig()) -> PrimitiveResult:
-    """Pick the garment pixel nearest the workspace centre (+- noise), place it at the centre."""
+    """Pick the garment near the workspace centre (+- noise) and move it by the centre of mass's
+    offset from the centre, as the paper's code does. (Its text places the pick at the centre: with
+    the centre on the shirt that pick is already there, the shirt does not move, and the
+    recentering repeats action after action.)"""
     mask = obs.mask
     center_px = obs.camera.project((*cell.workspace_center, 0.0))
     if not mask.any():
         return PrimitiveResult("recenter", info={"skipped": "no garment in view"})
-    p0 = perception.nearest_garment(mask, center_px) + rng.uniform(-cfg.recenter_noise_px, cfg.recenter_noise_px, size=2)
-    p0 = _clip(p0, obs)
-    result = pick_and_place(cell, obs, p0, _clip(center_px, obs), cfg=cfg)
+    p0 = perception.into_garment(mask, center_px, cfg.recenter_inset_px)
+    p0 = _clip(perception.into_garment(mask, p0 + rng.uniform(-cfg.recenter_noise_px, cfg.recenter_noise_px, size=2), cfg.recenter_inset_px), obs)
+    p1 = _clip(p0 + (center_px - perception.center_of_mass(mask)), obs)
+    result = pick_and_place(cell, obs, p0, p1, cfg=cfg)
     result.primitive = "recenter"
     return result
 

@@ -126,6 +126,21 @@ def test_pulling_a_corner_moves_it(flat_cell):
     assert np.isfinite(flat_cell.vertices).all() and flat_cell.vertices[:, 2].min() > -0.005
 
 
+@pytest.mark.parametrize("pose", [(0.2, 0.0, 0.0), (0.0, 0.18, 0.0)], ids=["beside the centre", "over the centre"])
+def test_recentering_moves_the_centre_of_mass_to_the_workspace_centre(flat_cell, pose):
+    """The pick moves by the centre of mass's offset: a shirt lying over the workspace centre moves
+    too (a pick placed at the centre would already be there)."""
+    flat_cell.lay_flat(pose)
+    flat_cell.settle()
+    obs = flat_cell.observe()
+    center = obs.camera.project((*flat_cell.workspace_center, 0.0))
+    before = np.linalg.norm(P.center_of_mass(obs.mask) - center)
+    result = primitives.recenter(flat_cell, obs, np.random.default_rng(0))
+    after = np.linalg.norm(P.center_of_mass(flat_cell.observe().mask) - center)
+    assert result.grasped > 0 and obs.mask[int(result.pick_px[1]), int(result.pick_px[0])]
+    assert before > 80 and after < 0.5 * before, (before, after)
+
+
 def _fold_sleeve_and_touch_the_fold(cell) -> np.ndarray:
     """Fold the right sleeve onto the body; put the tip on the folded layer, well inside the fold
     (the upper-layer vertex with the most upper-layer neighbours). Returns that vertex."""
@@ -172,6 +187,20 @@ def test_jaws_that_reach_a_layer_deeper_take_the_layer_under_the_fold_too():
         z = c.vertices[c.grasped_vertices, 2]
     assert len(z) > len(top_only) > 0
     assert z.max() - z.min() > 1.5 * r  # a second layer, two radii under the first
+
+
+def test_random_recovery_waits_five_actions_after_the_last_one(flat_cell):
+    """Coverage falling at every action below 75 %: a recovery at the fifth action, then the next
+    only five actions after it, not at every action."""
+    from collect.policies import EdgePullParams, EdgePullPolicy
+
+    policy = EdgePullPolicy(EdgePullParams(recenter=False))
+    policy.reset(np.random.default_rng(0))
+    kinds = []
+    for dy in np.linspace(0.2, 0.32, 13):  # the shirt slides out of view: 72 % down to 40 %
+        flat_cell.lay_flat((0.0, dy, 0.0))
+        kinds.append(policy.act(flat_cell.observe()).primitive)
+    assert [i for i, k in enumerate(kinds) if k == "recover"] == [5, 11], kinds
 
 
 def test_edge_pull_from_crumpled_usually_raises_coverage(cell):
