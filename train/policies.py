@@ -138,16 +138,17 @@ class LP0AP1Policy(FlatteningPolicy):
 
 
 @dataclass(frozen=True, kw_only=True)
-class CRLParams:
+class CRLParams(SupervisionParams):
     ckpt: str
     samples: int = param(10_000, 1, 10_000_000, doc="RAND-style candidate actions scored per decision")
     batch: int = param(4096, 1, 1_000_000, doc="candidates per head pass")
     max_fraction: float = param(0.5, 0.0, 1.0, lo_open=True, doc="RAND's place range (fraction of the workspace)")
 
 
-class CRLPolicy(Policy):
+class CRLPolicy(FlatteningPolicy):
     """CRL: sample RAND-style actions (vectorised, one mask), score them all with one encoder pass
-    and a batched head, run the best."""
+    and a batched head, run the best. Recentering and recovery as the other flattening policies
+    (the paper's code runs them before CRL's sampling too)."""
 
     name = "crl"
     Params = CRLParams
@@ -168,7 +169,7 @@ class CRLPolicy(Policy):
         norm = points_to_unit(q, res).reshape(-1, 4)  # the datasets' action normalisation
         return self.net.score_actions(x, torch.from_numpy(norm).float(), self.params.batch).numpy()
 
-    def act(self, obs: Observation, privileged=None) -> Action:
+    def pull(self, obs: Observation) -> Action:
         cands = self.candidates(obs)
         if len(cands) == 0:
             return Action("drop", info={"reason": "no garment in view"})

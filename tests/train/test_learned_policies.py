@@ -251,3 +251,17 @@ def test_a_dagger_recipe_trains_between_rounds_and_rolls_out_the_new_checkpoint(
     assert len(lp) == 3  # round 1 ran the checkpoint trained on round 0
     again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)  # a finished recipe: every version kept
     assert again.returncode == 0 and again.stdout.count("(kept from an earlier run)") == 2, again.stdout + again.stderr
+
+
+def test_crl_recentres_an_off_centre_shirt_as_the_other_flattening_policies_do(cell, tmp_path):
+    from train.bench_crl import write_checkpoint
+    from train.policies import CRLPolicy
+
+    ckpt = tmp_path / "crl.ckpt"
+    write_checkpoint(ckpt, "resnet18", 64)  # random weights: the supervision does not depend on them
+    cell.lay_flat((0.2, 0.0, 0.0))  # its centre of mass some 120 px right of the workspace centre
+    obs = cell.observe()
+    for recenter, expected in ((True, "recenter"), (False, "flatten")):
+        policy = CRLPolicy.for_cell(cell, ckpt=str(ckpt), samples=64, recenter=recenter)
+        policy.reset(np.random.default_rng(0))
+        assert policy.act(obs).primitive == expected
