@@ -212,7 +212,6 @@ class ASMPolicy(Policy):
         theta, m = self.match
         top = [obs.camera.width - 1, obs.camera.height - 1]
         pick, place = (np.clip(perception.transform_pixels(m, p)[0], 0, top) for p in (self.demo.picks[self.taken], self.demo.places[self.taken]))
-        pick = perception.nearest_garment(obs.mask, pick) if not obs.mask[int(round(pick[1])), int(round(pick[0]))] else pick
-        place = perception.nearest_garment(obs.mask, place) if not obs.mask[int(round(place[1])), int(round(place[0]))] else place
+        pick, place = (perception.into_garment(obs.mask, p, 0.0) for p in (pick, place))  # the paper projects both onto the mask
         self.taken += 1
         return Action("fold", pick, place, info={"fold_step": self.taken, "theta_deg": theta})
