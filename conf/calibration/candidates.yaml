@@ -32,6 +32,9 @@ configs:
   slip_045: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.45]
   # The calibrated default (cell=sim).
   slip_0475: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.475]
+  # ... a little weaker (0.46 N): chosen on the crumple statistics alone, 30 crumples on each of two
+  # seeds (default_rng([0, i]) 40.2 ± 10.0 %, [1, i] 38.4 ± 10.5 %; 0.475 N: 38.3 ± 9.3 %, 37.8 ± 9.4 %).
+  slip_046: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.46]
   slip_05: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.5]
   # ... and jaws that reach one layer (12 mm) below the top one in a flattening pick: a pull on a
   # fold drags the layer under it too.
