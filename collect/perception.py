@@ -129,9 +129,10 @@ def nearest_garment(mask: np.ndarray, point) -> np.ndarray:
 def into_garment(mask: np.ndarray, point, inset: float) -> np.ndarray:
     """`point` (u, v) if it lies on the garment; else the nearest garment pixel moved `inset` px
     further in, along the way from `point` to it (kept on the edge where the garment is thinner),
-    so that a pick aimed from outside lands inside the edge and not on its last pixel."""
+    so that a pick aimed from outside lands inside the edge and not on its last pixel. An empty
+    mask leaves `point` as it is."""
     p = np.asarray(point, dtype=np.float64)
-    if _on(mask, p):
+    if _on(mask, p) or not mask.any():
         return p
     g = nearest_garment(mask, p)
     inside = g + inset * _unit(g - p)

@@ -77,10 +77,14 @@ def on_image(obs: Observation, p) -> np.ndarray:
     return np.clip(np.round(np.asarray(p, np.float64)), [0, 0], [obs.camera.width - 1, obs.camera.height - 1])
 
 
+# The paper's text: "if the pick point misses the fabric, it is analytically corrected to the
+# nearest point on the fabric mask" (its code moves every model pick 15 px further in).
+MISSED_PICK_INSET_PX = 0.0
+
+
 def onto_garment(mask: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """The paper: "if the pick point misses the fabric, it is analytically corrected to the nearest
-    point on the fabric mask"."""
-    return p if mask[int(p[1]), int(p[0])] or not mask.any() else perception.nearest_garment(mask, p)
+    """A model's pick `p`, corrected onto the garment as the paper's text says."""
+    return perception.into_garment(mask, p, MISSED_PICK_INSET_PX)
 
 
 def heatmap_points(heat: np.ndarray, threshold: float, k: int, min_distance: float) -> np.ndarray:

@@ -60,6 +60,17 @@ def test_nearest_background_and_garment_pixels():
     np.testing.assert_array_equal(P.nearest_garment(m, (20, 150)), [100, 150])
 
 
+def test_into_garment_keeps_a_point_on_it_and_moves_one_beside_it_inside_the_edge():
+    m = rect_mask()  # x 100..299, y 50..249
+    on = np.array([150.0, 150.0])
+    assert P.into_garment(m, on, 15.0) is on
+    np.testing.assert_array_equal(P.into_garment(m, (20, 150), 0.0), [100, 150])
+    np.testing.assert_array_equal(P.into_garment(m, (20, 150), 15.0), [115, 150])
+    sliver = rect_mask(box=(100, 50, 105, 250))  # 5 px wide: 15 px in would leave it
+    np.testing.assert_array_equal(P.into_garment(sliver, (20, 150), 15.0), [100, 150])
+    np.testing.assert_array_equal(P.into_garment(np.zeros_like(m), (20, 150), 15.0), [20, 150])
+
+
 def test_edge_pull_moves_outwards_from_the_centre():
     m = rect_mask()
     p0 = np.array([105.0, 150.0])  # near the left edge, level with the centre
