@@ -38,6 +38,7 @@ import numpy as np
 from tqdm import tqdm
 
 from collect.config import PrimitiveConfig
+from collect.files import temporary_for, write_atomic
 from collect.rollout import rollout
 from collect.log import PART_SUFFIX, EpisodeWriter, LogError, episode_summary, git_commit, git_dirty
 
@@ -281,9 +282,7 @@ class Run:
         else:
             if any(self.episodes_dir.iterdir()):
                 raise CollectError(f"{self.episodes_dir}: holds files but {run_file} is missing; refusing to mix with an unknown run")
-            tmp = run_file.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(wanted, indent=1, sort_keys=True))
-            os.replace(tmp, run_file)
+            write_atomic(run_file, json.dumps(wanted, indent=1, sort_keys=True))
             self.log(f"new run: n={self.spec.n} seed={self.spec.seed} policy={self.spec.policy.get('_target_')}")
         done: dict[int, int] = {}
         for part in sorted(self.episodes_dir.glob(f"*{PART_SUFFIX}")):
@@ -389,7 +388,7 @@ def _check_run_out(out: Path) -> None:
         return
     if (out / "manifest.json").exists():
         raise CollectError(f"--out {out}: is a dataset (manifest.json), not a run directory; collect writes episode logs: choose another --out")
-    ours = {".lock", ".write-probe", f"{RUN_FILE}.tmp", EPISODES_DIR}  # what a run stopped before its run.json leaves
+    ours = {".lock", ".write-probe", temporary_for(Path(RUN_FILE)).name, EPISODES_DIR}  # what a run stopped before its run.json leaves
     foreign = sorted(p.name for p in out.iterdir() if p.name not in ours)
     if foreign:
         raise CollectError(f"--out {out}: holds files that are not a foldcell run (no {RUN_FILE}; e.g. {foreign[0]}); {expected}")

@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from collect.files import write_atomic
+
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
 TOKEN_HEADER = "X-Foldcell-Token"
@@ -670,12 +672,7 @@ class LabelSession:
     def _journal_write(self, eid: str, k: int, rows: list[dict]) -> None:
         self.journal.mkdir(parents=True, exist_ok=True)
         path = self._journal_path(eid, k)
-        tmp = path.with_name(f".{path.name}.tmp")
-        with open(tmp, "w") as f:
-            json.dump({"rows": rows}, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        write_atomic(path, json.dumps({"rows": rows}))
 
     def _replay(self, episode_ids) -> int:
         """Add the journal's rows of observations the dataset has no human label of this kind for."""

@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 from omegaconf import OmegaConf
 
+from collect.files import write_atomic
 from collect.paths import conf_dir
 from evaluate.settings import UsageError
 
@@ -115,9 +116,7 @@ def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int
         "coverage": cov.tolist(), "images": [r["image"] for r in rows if r["image"]],
     }
     out.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result))
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(result))
     return result
 
 

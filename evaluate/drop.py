@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from collect.files import write_atomic
+
 BINS = 200
 ACTIONS = ("pnp", "drop")
 
@@ -120,7 +122,6 @@ def write_fit(out: Path, sources: list[Path], pnp_policy: str = "lp0ap1", goal_c
     and expected actions per bin, the counts and the logs used) and drop_fit.png (expected actions
     to C of each action by coverage, and the two measured distributions)."""
     import json
-    import os
 
     pnp, drops, files = transitions_from_logs(sources, pnp_policy)
     f = fit(pnp, drops, goal_coverage, bins)
@@ -138,9 +139,7 @@ def write_fit(out: Path, sources: list[Path], pnp_policy: str = "lp0ap1", goal_c
         "expected_actions_drop": (-q[1]).tolist(),
         "logs": files,
     }
-    tmp = out / (FIT_FILE + ".tmp")
-    tmp.write_text(json.dumps(result, indent=1))
-    os.replace(tmp, out / FIT_FILE)
+    write_atomic(out / FIT_FILE, json.dumps(result, indent=1))
     _plot(out / PLOT_FILE, q, pnp, drops, f.threshold, goal_coverage, bins)
     return result
 

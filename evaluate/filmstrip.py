@@ -10,12 +10,12 @@ folding by IoU. The PNG is a function of the log alone, so a run and `report` wr
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from collect.files import write_atomic
 from collect.log import LogError, decode_png, read_episode, read_rgb_png
 from evaluate.settings import EvaluationError
 
@@ -74,7 +74,5 @@ def write_filmstrip(path: Path, log: Path) -> str:
     if not ok:
         raise EvaluationError(f"{path}: OpenCV could not encode the filmstrip")
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(png.tobytes())
-    os.replace(tmp, path)
+    write_atomic(path, png.tobytes())
     return path.name

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from collect.collector import EPISODES_DIR, episode_name
+from collect.files import replacing, write_atomic
 from collect.fold import FoldDemonstration, FoldError
 from collect.log import LogError, read_episode
 from collect.perception import GarmentPerception, rigid_matrix, warp_mask, center_of_mass
@@ -30,7 +31,7 @@ from evaluate import paper
 from evaluate import summary as S
 from evaluate.filmstrip import filmstrip_name, median_trial, write_filmstrip
 from evaluate.fold_metrics import fold_iou, wrinkle_penalty
-from evaluate.results import (RESULTS_CSV, RESULTS_PARQUET, TABLE_MD, UnreadableLog, _ms, _replace, load_run, per_action, timing,
+from evaluate.results import (RESULTS_CSV, RESULTS_PARQUET, TABLE_MD, UnreadableLog, _ms, load_run, per_action, timing,
                               unreadable_entry, write_csv, write_parquet)
 from evaluate.settings import EvaluationError, UsageError
 from evaluate.trials import read_timings
@@ -74,9 +75,8 @@ def ensure_goal(out: Path, cell_cfg: dict, primitives: dict, demo: Path | None =
                 d = FoldDemonstration.record(cell, primitives)
     except FoldError as err:
         raise UsageError(str(err)) from None
-    tmp = path.with_name("goal.tmp.npz")
-    d.save(tmp)
-    tmp.replace(path)
+    with replacing(path) as tmp:
+        d.save(tmp)
     return d
 
 
@@ -215,7 +215,7 @@ def write_fold_outputs(out: Path) -> dict:
     write_parquet(out / RESULTS_PARQUET, rows, FOLD_COLUMNS)
     goal = goal_scores(goal_demo, int(run["protocol"]["seed"]))
     table = format_fold_table(run, rows, goal) + S.unreadable_note(unreadable)
-    _replace(out / TABLE_MD, table.encode())
+    write_atomic(out / TABLE_MD, table)
     stats = S.fold_stats(run, rows, unreadable, goal)
     files = {"results": [RESULTS_CSV, RESULTS_PARQUET], "table": [TABLE_MD, S.TABLE_CSV], "goal": GOAL_FILE, "filmstrips": strips}
     S.write_table_csv(out, stats, S.FOLD_TABLE)

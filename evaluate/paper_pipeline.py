@@ -30,8 +30,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from collect.files import write_atomic
 from collect.paths import conf_dir
-from evaluate.results import _replace
 from evaluate.settings import UsageError
 
 STAGES = ("rand", "rand_data", "idyn", "kp", "crl", "lp0ap1", "lp0lp1", "drop", "flatten", "ablations", "fold", "tables")
@@ -50,7 +50,7 @@ HEARTBEAT_S = 30.0
 
 
 def _write_json(path: Path, record: dict) -> None:
-    _replace(path, json.dumps(record, indent=1, default=str).encode())  # whole or not at all
+    write_atomic(path, json.dumps(record, indent=1, default=str))
 
 
 class Pipeline:

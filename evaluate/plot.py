@@ -13,10 +13,11 @@ the matplotlib version only), so a run and `report` of it write the same bytes.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
+
+from collect.files import replacing
 
 FIGURE = "coverage_vs_time"  # DIR/coverage_vs_time.png and DIR/coverage_vs_time.svg
 TIME_POINTS = 201  # the time axis's sample points
@@ -80,9 +81,8 @@ def plot_coverage(out: Path, curves: dict[str, list[list[float]]], times: dict[s
         written = []
         for ext, meta in (("png", {"Software": f"matplotlib {matplotlib.__version__}"}), ("svg", {"Date": None})):
             path = Path(out) / f"{FIGURE}.{ext}"
-            tmp = path.with_name(f".{path.stem}.tmp.{ext}")
-            fig.savefig(tmp, format=ext, metadata=meta)
-            os.replace(tmp, path)
+            with replacing(path) as tmp:
+                fig.savefig(tmp, format=ext, metadata=meta)
             written.append(path.name)
         plt.close(fig)
     return written

@@ -14,13 +14,13 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from collect.collector import EPISODES_DIR, episode_name
+from collect.files import replacing, write_atomic
 from collect.log import LogError, decode_png, episode_summary, read_rgb_png
 from collect.perception import GarmentPerception
 from evaluate import paper
@@ -189,12 +189,6 @@ def collect_rows(out: Path, run: dict) -> Collected:
 # ---- files -----------------------------------------------------------------------------------
 
 
-def _replace(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def _cell(v) -> str:
     if v is None:
         return ""
@@ -211,7 +205,7 @@ def write_csv(path: Path, rows: list[dict], columns=COLUMNS) -> None:
     w.writerow([c for c, _, _ in columns])
     for r in rows:
         w.writerow([_cell(r[c]) for c, _, _ in columns])
-    _replace(path, buf.getvalue().encode())
+    write_atomic(path, buf.getvalue())
 
 
 def write_parquet(path: Path, rows: list[dict], columns=COLUMNS) -> None:
@@ -221,9 +215,8 @@ def write_parquet(path: Path, rows: list[dict], columns=COLUMNS) -> None:
     types = {"string": pa.string(), "int64": pa.int64(), "float64": pa.float64(), "bool": pa.bool_()}
     schema = pa.schema([(c, types[t]) for c, t, _ in columns])
     table = pa.Table.from_pylist(rows, schema=schema)
-    tmp = path.with_name(path.name + ".tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+    with replacing(path) as tmp:
+        pq.write_table(table, tmp)
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -377,7 +370,7 @@ def write_outputs(out: Path, video: bool = False) -> dict:
         else:
             table = format_table(run, rows)
         table += S.unreadable_note(got.unreadable)
-        _replace(out / TABLE_MD, table.encode())
+        write_atomic(out / TABLE_MD, table)
         rule = StopRule.from_dict(run["protocol"]["threshold"])
         flat_px = _flat_px(out, run)
         level = rule.value if rule.rule == "fraction" else (rule.value / flat_px if flat_px else None)

@@ -263,7 +263,7 @@ def write_table_csv(out: Path, stats: list[dict], columns) -> None:
 def write_summary(out: Path, run: dict, stats: list[dict], rows: list[dict], unreadable: list[dict], files: dict, log_commits: list[str],
                   extra: dict | None = None) -> None:
     """summary.json (keys sorted, floats in full precision)."""
-    from evaluate.results import _replace
+    from collect.files import write_atomic
 
     keep = ("evaluation", "command", "commands", "git_commit", "git_dirty", "foldcell_version", "machine", "created", "ablations", "sweep")
     summary = {
@@ -278,7 +278,7 @@ def write_summary(out: Path, run: dict, stats: list[dict], rows: list[dict], unr
         "files": files,
         **(extra or {}),
     }
-    _replace(Path(out) / SUMMARY_JSON, (json.dumps(summary, indent=1, sort_keys=True, allow_nan=False) + "\n").encode())
+    write_atomic(Path(out) / SUMMARY_JSON, json.dumps(summary, indent=1, sort_keys=True, allow_nan=False) + "\n")
 
 
 def unreadable_note(unreadable: list[dict]) -> str:

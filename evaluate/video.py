@@ -10,13 +10,13 @@ are missing.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from collect.collector import EPISODES_DIR, episode_name
+from collect.files import replacing
 from collect.log import LogError, decode_png, read_episode, read_rgb_png
 from evaluate.settings import EvaluationError
 
@@ -98,17 +98,16 @@ def trial_frames(path: Path, algorithm: str) -> list[np.ndarray]:
 def write_video(path: Path, frames: list[np.ndarray], fps: int = FPS) -> None:
     """The frames (BGR) as an MP4 at `path` (through a temporary file, renamed when complete)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.mp4")
     h, w = frames[0].shape[:2]
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*FOURCC), fps, (w, h))
-    if not writer.isOpened():
-        raise EvaluationError(f"{path}: OpenCV cannot write an {FOURCC} MP4 here (its VideoWriter does not open)")
-    try:
-        for f in frames:
-            writer.write(f)
-    finally:
-        writer.release()
-    os.replace(tmp, path)
+    with replacing(path) as tmp:
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*FOURCC), fps, (w, h))
+        if not writer.isOpened():
+            raise EvaluationError(f"{path}: OpenCV cannot write an {FOURCC} MP4 here (its VideoWriter does not open)")
+        try:
+            for f in frames:
+                writer.write(f)
+        finally:
+            writer.release()
 
 
 def write_videos(out: Path, run: dict, skip: set[str] = frozenset()) -> str:
