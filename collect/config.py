@@ -142,6 +142,10 @@ class ToolConfig:
     # m the jaws reach below the top layer in a pick at the surface (a real pinch in a crumpled
     # region takes more than the top layer): 0 takes the top layer, 0.012 the layer under it too.
     grasp_depth: float = 0.0
+    # m of relief the cloth under the jaws needs for a pick at the surface to hold: a soft pinch
+    # slides over cloth lying flat, and catches a fold, a wrinkle, a layer over another (the height
+    # span of the cloth within the grasp radius) or the cloth's free edge. 0: every pinch holds.
+    pinch_relief: float = 0.0
 
     def __post_init__(self):
         _check("tool.speed", self.speed, 0.0, 10.0, lo_open=True)
@@ -149,6 +153,7 @@ class ToolConfig:
         _check("tool.grasp_radius", self.grasp_radius, 0.001, 0.2)
         _check("tool.grasp_strength", self.grasp_strength, 0.0, 1000.0)
         _check("tool.grasp_depth", self.grasp_depth, 0.0, 0.5)
+        _check("tool.pinch_relief", self.pinch_relief, 0.0, 0.1)
         if not isinstance(self.max_grasp_vertices, int) or not 1 <= self.max_grasp_vertices <= 256:
             raise ConfigError(f"tool.max_grasp_vertices={self.max_grasp_vertices!r}: expected an integer in [1, 256]")
 
@@ -392,6 +397,7 @@ ADDED_CELL_KEYS = {
     ("physics", "cone"): "pyramidal",
     ("tool", "grasp_strength"): 0.0,
     ("tool", "grasp_depth"): 0.0,
+    ("tool", "pinch_relief"): 0.0,
 }
 
 

@@ -29,6 +29,15 @@ STOW_POSITION = np.array([0.0, 0.0, 1.5])  # above and behind the camera: out of
 GRASP_SLOT = "grasp{}"
 
 
+def _outline_vertices(triangles: np.ndarray, n: int) -> np.ndarray:
+    """(n,) bool: the vertices on the mesh's outline (on an edge that only one triangle has)."""
+    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    hem = np.zeros(n, bool)
+    hem[unique[counts == 1].ravel()] = True
+    return hem
+
+
 class SimCell(PrivilegedCell):
     def __init__(self, config: SimCellConfig | Mapping[str, Any] | None = None, **overrides):
         if not isinstance(config, SimCellConfig):
@@ -47,6 +56,7 @@ class SimCell(PrivilegedCell):
         self._edges = self.model.flex_edge[: self.model.nflexedge].copy()
         # (edge, triangle) pairs sharing a vertex: fixed by the mesh, excluded from self_intersections
         self._edge_in_triangle = (self._edges[:, None, :, None] == self.mesh.triangles[None, :, None, :]).any((2, 3))
+        self._hem = _outline_vertices(self.mesh.triangles, len(self.mesh.vertices))  # the cloth's free edge
         w, h = config.camera.width, config.camera.height
         self._camera = overhead_camera(w, h, config.camera.fovy, (0.0, 0.0), config.camera.distance)
         self._gl: mujoco.GLContext | None = None
@@ -228,14 +238,20 @@ class SimCell(PrivilegedCell):
     def grasp_ids(self, tip, vertices, layer_depth: float | None = None) -> np.ndarray:
         """The jaws at `tip` take the vertices within the grasp radius (horizontally), from 1 cm
         above the surface they touch down to `layer_depth` below it (default one radius plus
-        `tool.grasp_depth`), nearest first, at most the grasp pool's size."""
+        `tool.grasp_depth`), nearest first, at most the grasp pool's size. At the surface (the
+        default depth) with `tool.pinch_relief` > 0 they take nothing from flat cloth: under the
+        relief in height within the radius, and no vertex of the outline among those taken."""
         r = self.config.garment.radius
         depth = r + self.config.tool.grasp_depth if layer_depth is None else float(layer_depth)
         tip = np.asarray(tip, np.float64)
         horiz = np.linalg.norm(vertices[:, :2] - tip[:2], axis=1)
         z = vertices[:, 2]
-        ok = (horiz <= self.config.tool.grasp_radius) & (z >= tip[2] - depth - r) & (z <= tip[2] + 2 * r + 0.01)
+        under = horiz <= self.config.tool.grasp_radius
+        ok = under & (z >= tip[2] - depth - r) & (z <= tip[2] + 2 * r + 0.01)
         ids = np.flatnonzero(ok)
+        relief = self.config.tool.pinch_relief
+        if layer_depth is None and relief > 0 and not self._hem[ids].any() and (not under.any() or np.ptp(z[under]) < relief):
+            return np.zeros(0, np.int64)  # a pinch at the surface slides over flat cloth away from its edge
         return ids[np.argsort(horiz[ids], kind="stable")][: len(self._slots)]
 
     @property
@@ -392,7 +408,8 @@ class SimCell(PrivilegedCell):
                 "shell": f"{1000 * g.thickness:g} mm", "cloth-mat friction": p.mat_friction if p.mat_priority > 0 else max(p.mat_friction, g.friction),
                 "step": f"{1000 * p.timestep:g} ms", "friction cone": p.cone,
                 "pinch": f"slips past {t.grasp_strength:g} N per vertex" if t.grasp_strength > 0 else "never slips",
-                "jaws' reach below the top layer": f"{1000 * t.grasp_depth:g} mm"}
+                "jaws' reach below the top layer": f"{1000 * t.grasp_depth:g} mm",
+                **({"pinch at the surface": f"needs {1000 * t.pinch_relief:g} mm of relief or the cloth's edge"} if t.pinch_relief > 0 else {})}
 
     def close(self) -> None:
         if self._gl is not None:

@@ -35,6 +35,11 @@ configs:
   # ... a little weaker (0.46 N): chosen on the crumple statistics alone, 30 crumples on each of two
   # seeds (default_rng([0, i]) 40.2 ± 10.0 %, [1, i] 38.4 ± 10.5 %; 0.475 N: 38.3 ± 9.3 %, 37.8 ± 9.4 %).
   slip_046: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.46]
+  # The default with a pinch that needs relief (cell.tool.pinch_relief): at the surface, the soft
+  # jaws slide over cloth lying flat (the cloth within the grasp radius spans under 6 mm in height),
+  # unless they reach the cloth's free edge. Measured: RAND 59.0 %, AEP 77.5 %, ORACLE 20.9 actions
+  # (without the edge's exception: RAND 59.1 %, AEP 66.9 %, ORACLE 8 of 10; README levers table).
+  relief_6mm: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.475, cell.tool.pinch_relief=0.006]
   slip_05: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.5]
   # ... and jaws that reach one layer (12 mm) below the top one in a flattening pick: a pull on a
   # fold drags the layer under it too.

@@ -189,6 +189,24 @@ def test_jaws_that_reach_a_layer_deeper_take_the_layer_under_the_fold_too():
     assert z.max() - z.min() > 1.5 * r  # a second layer, two radii under the first
 
 
+def test_a_pinch_that_needs_relief_slides_over_flat_cloth_and_catches_a_fold():
+    from omegaconf import OmegaConf
+
+    from collect.config import compose, make_cell
+
+    with make_cell(OmegaConf.to_container(compose(["cell=sim_fast", "cell.tool.pinch_relief=0.006"]).cell, resolve=True)) as c:
+        obs = c.observe()
+        chest = obs.camera.deproject(obs.camera.project(np.array([0.0, 0.0, 0.0])), obs.depth)
+        assert len(c.grasp_ids(chest, c.vertices)) == 0  # the middle of the flat shirt: nothing to catch
+        corner = c.vertices[c.mesh.keypoints["right_base"]] + [0, 0, c.config.garment.radius]
+        assert len(c.grasp_ids(corner, c.vertices)) > 0  # its free edge, flat too, is caught
+        assert len(c.grasp_ids(chest, c.vertices, layer_depth=0.1)) > 0  # a folding pick, pushed down, still takes it
+        _fold_sleeve_and_touch_the_fold(c)
+        assert c.close_gripper() > 0  # the folded sleeve over the body: a layer's relief
+    with make_cell(OmegaConf.to_container(compose(["cell=sim_fast"]).cell, resolve=True)) as plain:
+        assert len(plain.grasp_ids(chest, plain.vertices)) > 0  # every pinch holds: the flat cloth is taken
+
+
 def test_random_recovery_waits_five_actions_after_the_last_one(flat_cell):
     """Coverage falling at every action below 75 %: a recovery at the fifth action, then the next
     only five actions after it, not at every action."""
