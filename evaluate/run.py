@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from collect.collector import CollectError, build_cell_and_policy
+from collect.files import write_atomic
 from evaluate.results import RUN_FILE, write_outputs
 from evaluate.settings import LOGS_DIR, EvaluationError, Settings, UsageError, differences
 from evaluate.trials import Job, run_trials
@@ -120,9 +121,7 @@ def _write_run(out: Path, settings: Settings, on_disk: dict | None, command: lis
         "created": old.get("created", now),
         "updated": now,
     }
-    tmp = out / (RUN_FILE + ".tmp")
-    tmp.write_text(json.dumps(run, indent=1, sort_keys=True))
-    os.replace(tmp, out / RUN_FILE)
+    write_atomic(out / RUN_FILE, json.dumps(run, indent=1, sort_keys=True))
     return run
 
 
