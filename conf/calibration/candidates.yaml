@@ -40,6 +40,13 @@ configs:
   # unless they reach the cloth's free edge. Measured: RAND 59.0 %, AEP 77.5 %, ORACLE 20.9 actions
   # (without the edge's exception: RAND 59.1 %, AEP 66.9 %, ORACLE 8 of 10; README levers table).
   relief_6mm: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.475, cell.tool.pinch_relief=0.006]
+  # The paper code's crumple height: its lift pose (CENTER_LIFT_POSE) is 0.55 m above the grab
+  # pose, which sits 1 cm above the worksurface (the text's 0.3 m is the lift pose's z in the arm's
+  # frame). The shirt hangs free before each drop, and lands more spread: the pinch was chosen again
+  # on the crumple statistics alone (30 crumples on each of two seeds: 0.5 N 43.5 ± 10.8 % and
+  # 41.8 ± 10.9 %; 0.52 N 41.8 ± 11.0 % and 38.8 ± 6.6 %; 0.475 N 46.5 ± 14.3 %). Measured: 3 of 8
+  # in band (RAND 66.2 %, AEP 75.4 %, ORACLE 19.6 actions; README levers table); not kept.
+  drop_055: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.5, primitives.drop_height=0.55]
   slip_05: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.5]
   # ... and jaws that reach one layer (12 mm) below the top one in a flattening pick: a pull on a
   # fold drags the layer under it too.
