@@ -20,9 +20,12 @@ _OWN_CONFIG_FLAGS = ("--config-path", "-cp", "--config-name", "-cn", "--config-d
 
 @hydra.main(config_path=CONF, config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
-    from train.run import TrainError, fit
+    from train.config import TrainError, check_config
 
     try:
+        check_config(cfg)  # before train.run loads torch and Lightning: a bad config is refused at once
+        from train.run import fit
+
         result = fit(cfg, Path(HydraConfig.get().runtime.output_dir))
     except TrainError as err:
         print(f"error: {err}", file=sys.stderr)

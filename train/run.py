@@ -31,12 +31,9 @@ from omegaconf import DictConfig, OmegaConf
 from collect.paths import conf_dir
 from torch.utils.data import DataLoader, Sampler, Subset
 
-from datasets.schema import MANIFEST_FILE, DatasetError
+from datasets.schema import DatasetError
 from datasets.torch_data import as_float, collate, worker_init_fn
-
-
-class TrainError(ValueError):
-    """A run that cannot start: the message names the setting and what was expected."""
+from train.config import TrainError, check_config, root_cause
 
 
 def _held_out(episode_id: str, fraction: float) -> bool:
@@ -144,60 +141,6 @@ def mean_target_baseline(module, train_loader, val_loader) -> dict[str, float]:
     return _distribution(f"baseline_val_{module.metric}", errors)
 
 
-ROOT_KEYS = {"model", "optimizer", "trainer", "logger", "seed", "data"}
-DATA_KEYS = {"path", "val_fraction", "batch_size", "num_workers", "augment", "resolution", "max_samples"}
-
-
-def _number(key: str, value, kind=float, lo=None, lo_open=False, hi=None, optional=False):
-    """A config value checked for its type and range; a TrainError naming `key` otherwise."""
-    if value is None and optional:
-        return None
-    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and value == value and abs(value) != float("inf")
-    if ok and kind is int:
-        ok = float(value).is_integer()
-    if ok and lo is not None:
-        ok = value > lo if lo_open else value >= lo
-    if ok and hi is not None:
-        ok = value <= hi
-    if not ok:
-        what = "an integer" if kind is int else "a number"
-        bounds = ([f"{'>' if lo_open else '>='} {lo}"] if lo is not None else []) + ([f"<= {hi}"] if hi is not None else [])
-        raise TrainError(f"{key}={value!r}: expected {what}{' ' + ' and '.join(bounds) if bounds else ''}{' or null' if optional else ''}")
-    return kind(value)
-
-
-def check_config(cfg: DictConfig) -> None:
-    """Refuse what would fail (or silently mislead) later, one line naming the key."""
-    unknown = sorted(set(cfg) - ROOT_KEYS)
-    if unknown:
-        raise TrainError(f"unknown key(s) {unknown} (from +key=value?); expected some of {sorted(ROOT_KEYS)}")
-    unknown = sorted(set(cfg.data) - DATA_KEYS)
-    if unknown:
-        raise TrainError(f"data: unknown key(s) {unknown}; expected some of {sorted(DATA_KEYS)}")
-    if OmegaConf.is_missing(cfg.data, "path"):
-        raise TrainError("data.path: missing; give the dataset directory, e.g. data.path=data/rand (python -m datasets build makes one)")
-    data = cfg.data
-    _number("data.val_fraction", data.val_fraction, lo=0, hi=1)
-    _number("data.batch_size", data.batch_size, int, lo=1)
-    _number("data.num_workers", data.num_workers, int, lo=0)
-    _number("data.resolution", data.resolution, int, lo=0, lo_open=True, optional=True)
-    _number("data.max_samples", data.max_samples, int, lo=1, optional=True)
-    _number("seed", cfg.seed, int, lo=0)
-    for key in ("lr", "weight_decay"):
-        if key in cfg.optimizer:
-            _number(f"optimizer.{key}", cfg.optimizer[key], lo=0, lo_open=key == "lr")
-    try:  # the optimiser as the module will build it: any other bad value fails here, by name
-        instantiate(cfg.optimizer)([torch.nn.Parameter(torch.zeros(1))])
-    except Exception as err:  # noqa: BLE001 - the optimiser's own message names the value
-        raise TrainError(f"optimizer ({cfg.optimizer.get('_target_')}): {_root_cause(err)}") from None
-
-
-def _root_cause(err: BaseException) -> str:
-    while err.__cause__ is not None:
-        err = err.__cause__
-    return str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-
-
 def _resumable(out: Path, config: str) -> str | None:
     """The checkpoint to resume from: `out` holds a stopped (or finished) run of this very config.
     Another config's run there is refused rather than overwritten."""
@@ -217,8 +160,6 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     check_config(cfg)
     data = cfg.data
     root = Path(str(data.path))
-    if not (root / MANIFEST_FILE).exists():
-        raise TrainError(f"data.path={root}: not a dataset directory (no {MANIFEST_FILE}); build one with `python -m datasets build`")
     config = OmegaConf.to_yaml(cfg, resolve=True)
     resume = _resumable(out, config)
     if resume and (out / "metrics.json").is_file():
@@ -249,7 +190,7 @@ def fit(cfg: DictConfig, out: Path) -> dict:
                             callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side), epoch],
                             default_root_dir=str(out), enable_model_summary=False)
     except (TypeError, ValueError) as err:  # a trainer key or value Lightning does not take
-        raise TrainError(f"trainer: {_root_cause(err)}") from None
+        raise TrainError(f"trainer: {root_cause(err)}") from None
     (out / "config.yaml").write_text(config)
     trainer.fit(module, train_loader, val_loader, ckpt_path=resume)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}

@@ -2,7 +2,8 @@ import hashlib
 
 import pytest
 
-from train.run import TrainError, split
+from train.config import TrainError
+from train.run import split
 
 
 class Items:
