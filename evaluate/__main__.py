@@ -100,7 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--pnp-policy", default="lp0ap1", help="whose pick-and-places model the pick-and-place action (default: lp0ap1)")
     d.add_argument("--goal", type=float, default=0.96, help="the coverage threshold C (default: 0.96)")
     d.add_argument("--out", type=Path, default=Path("runs/evaluate/drop-fit"), help="where drop_fit.json and drop_fit.png go")
-    c = sub.add_parser("calibrate", help="measure candidate cell configurations on the paper's baseline rows (crumple, RAND, AEP, ORACLE)")
+    c = sub.add_parser("calibrate", help="measure candidate cell configurations on the paper's baseline rows (crumple, RAND, AEP, ORACLE)",
+                       description="cell.*/primitives.* overrides after the options (key=a,b sweeps) lay a grid over each configuration: "
+                                   "one candidate per point, named <config>+<key>=<value>...")
     c.add_argument("--configs", default=None, help="comma-separated names from conf/calibration/*.yaml (default: all)")
     c.add_argument("--crumples", type=int, default=30, help="seeded crumples for the crumple statistics (default 30)")
     c.add_argument("--trials", type=int, default=10, help="flattening trials per baseline (default 10)")
@@ -108,6 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     c.add_argument("--out", type=Path, default=Path("runs/evaluate/calibration"))
+    c.add_argument("--crumples-only", action="store_true", help="the crumple statistics alone, no flattening rows")
     pp = sub.add_parser("paper", help="the paper's experiments from nothing: data, labels, DAgger, every model, DROP, Tables 1-3 (resumable by stage)")
     pp.add_argument("--profile", default="smoke", help="conf/paper/<profile>.yaml: smoke (minutes, tests the chain), cpu, paper (GPU)")
     pp.add_argument("--workers", type=int, default=os.cpu_count() or 1)
@@ -184,12 +187,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"-> {r['paper']} ({sum(r['stages'].values()):.0f} s in all)")
             return 0
         if args.command == "calibrate":
-            if extra:
-                parser.error(f"calibrate: unexpected {' '.join(extra)}; candidate configurations live in conf/calibration/*.yaml")
+            bad = [e for e in extra if e.startswith("-") or "=" not in e]
+            if bad:
+                parser.error(f"calibrate: unrecognized {bad[0]!r}; expected options (--help) or a grid of cell.*/primitives.* overrides")
             from evaluate.calibrate import calibrate
 
             names = [n.strip() for n in args.configs.split(",")] if args.configs else None
-            r = calibrate(args.out, names, args.crumples, args.trials, args.max_actions, args.seed, args.workers)
+            r = calibrate(args.out, names, args.crumples, args.trials, args.max_actions, args.seed, args.workers, extra, args.crumples_only)
             print(r["table"], end="")
             print(f"{args.out}: calibration.md, calibration.json, crumples.png")
             return 0

@@ -11,6 +11,12 @@ ORACLE standing in for HUMAN; the learned rows and the ablations are held out) â
   good policy can still flatten the cloth, so it plays its best: with `lookahead` (its 4 best pulls
   tried on the simulator and undone), the same for every configuration.
 
+A grid of Hydra overrides after the options (`cell.tool.grasp_strength=0.46,0.475
+primitives.drop_height=0.3,0.55`, Hydra's sweep syntax; `cell.*` and `primitives.*` only) is laid
+over each named configuration: every point of it is a candidate of its own, named
+`<config>+<key>=<value>...`. `--crumples-only` measures the crumple statistics alone (the first,
+cheap cut of a lever, before its flattening rows).
+
 Each figure is scored against its target band (TARGETS: the paper's real-cell numbers and the
 issue's bands); `DIR/calibration.md` holds the table (configurations x figures, ours beside the
 paper's, each marked in or out of its band), the configuration with the most figures in band, and
@@ -65,14 +71,45 @@ def load_configs(names: list[str] | None) -> dict[str, list[str]]:
     return configs
 
 
+def expand_grid(configs: dict[str, list[str]], grid: list[str]) -> dict[str, list[str]]:
+    """Each configuration crossed with every point of `grid` (Hydra overrides, `key=a,b` sweeps)."""
+    if not grid:
+        return configs
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    axes = []
+    for text in grid:
+        try:
+            (o,) = OverridesParser.create().parse_overrides([text])
+        except Exception as err:  # noqa: BLE001 - Hydra's parse error names the override
+            raise UsageError(f"calibrate: {text}: {str(err).strip().splitlines()[0]}") from None
+        key = o.get_key_element()
+        if key.split(".")[0] not in ("cell", "primitives") or o.is_hydra_override():
+            raise UsageError(f"calibrate: {text}: expected a cell.* or primitives.* override (a candidate is a cell configuration)")
+        values = list(o.sweep_string_iterator()) if o.is_sweep_override() else [text.split("=", 1)[1]]
+        axes.append([f"{key}={v}" for v in values])
+    points = [[]]
+    for axis in axes:
+        points = [p + [o] for p in points for o in axis]
+    return {"+".join([name, *point]): [*overrides, *point] for name, overrides in configs.items() for point in points}
+
+
 def _cell_config(overrides: list[str]) -> tuple[dict, dict]:
-    from collect.config import compose
+    """The composed cell and primitives of a candidate, checked here (a value out of range fails by
+    name now, not in a crumple worker)."""
+    from collect.config import ConfigError, PrimitiveConfig, SimCellConfig, compose
 
     try:
         cfg = compose(list(overrides))
     except Exception as err:  # noqa: BLE001 - Hydra names the bad override
         raise UsageError(f"overrides {' '.join(overrides)}: {str(err).splitlines()[0]}") from None
-    return OmegaConf.to_container(cfg.cell, resolve=True), OmegaConf.to_container(cfg.primitives, resolve=True)
+    cell, primitives = OmegaConf.to_container(cfg.cell, resolve=True), OmegaConf.to_container(cfg.primitives, resolve=True)
+    try:
+        SimCellConfig.from_dict(cell)
+        PrimitiveConfig(**primitives)
+    except (ConfigError, TypeError) as err:
+        raise UsageError(f"overrides {' '.join(overrides)}: {err}") from None
+    return cell, primitives
 
 
 def _crumple(cell_cfg: dict, primitives: dict, seed: int, i: int) -> dict:
@@ -205,20 +242,23 @@ def _montage(path: Path, results: dict[str, dict]) -> None:
         cv2.imwrite(str(path), np.concatenate(rows, axis=0))
 
 
-def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, max_actions: int, seed: int, workers: int) -> dict:
+def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, max_actions: int, seed: int, workers: int,
+              grid: list[str] | None = None, crumples_only: bool = False) -> dict:
     if crumples <= 0 or trials <= 0 or max_actions <= 0:
         raise UsageError(f"--crumples={crumples}, --trials={trials}, --max-actions={max_actions}: expected positive numbers")
-    configs = load_configs(names)
+    configs = expand_grid(load_configs(names), list(grid or []))
     if not configs:
         raise UsageError("no calibration configurations (conf/calibration/*.yaml)")
+    cells = {name: _cell_config(overrides) for name, overrides in configs.items()}  # every bad override before any run
     out = Path(out)
     results = {}
     for name, overrides in configs.items():
-        cell_cfg, primitives = _cell_config(overrides)
+        cell_cfg, primitives = cells[name]
         print(f"{name}: {' '.join(overrides) or '(default)'}", flush=True)
         fig = dict(crumple_stats(out / name, cell_cfg, primitives, crumples, seed, workers))
-        fig.update(flatten_rows(out / name / "flatten", overrides, trials, max_actions, seed, workers))
+        if not crumples_only:
+            fig.update(flatten_rows(out / name / "flatten", overrides, trials, max_actions, seed, workers))
         results[name] = fig
-        (out / "calibration.md").write_text(report(out, results, configs, crumples))
-    (out / "calibration.json").write_text(json.dumps({n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()}, indent=1))
+        write_atomic(out / "calibration.md", report(out, results, configs, crumples))
+    write_atomic(out / "calibration.json", json.dumps({n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()}, indent=1))
     return {"out": out, "table": (out / "calibration.md").read_text(), "results": results}

@@ -51,3 +51,52 @@ def test_calibrate_measures_the_baseline_rows_writes_the_report_and_resumes(tmp_
     assert crumples.stat().st_mtime_ns == stamp
     assert again["results"]["sim_fast"]["coverage"] == fig["coverage"]
     assert again["results"]["sim_fast"]["rand_max"] == fig["rand_max"]
+
+
+def test_a_grid_of_overrides_makes_one_candidate_per_point_and_crumples_only_skips_flattening(tmp_path):
+    import numpy as np
+
+    from collect.config import make_cell
+
+    out = tmp_path / "grid"
+    r = calibrate(out, ["sim_fast"], crumples=2, trials=1, max_actions=1, seed=0, workers=1,
+                  grid=["primitives.crumple_drops=1,2"], crumples_only=True)
+    names = ["sim_fast+primitives.crumple_drops=1", "sim_fast+primitives.crumple_drops=2"]
+    assert list(r["results"]) == names
+    one, two = (r["results"][n] for n in names)
+    assert one["coverage"] != two["coverage"] and "rand_max" not in one
+    assert not (out / names[0] / "flatten").exists()
+    # The grid point is that configuration: its first crumple, made again on a cell built from it.
+    cell_cfg, prim = _cell_config(["cell=sim_fast", "primitives.crumple_drops=1"])
+    cell = make_cell(cell_cfg)
+    try:
+        cell.reset("crumpled", np.random.default_rng([0, 0]), prim)
+        assert cell.observe().coverage == one["coverage"][0]
+    finally:
+        cell.close()
+    table = (out / "calibration.md").read_text()
+    assert all(f"`{n}`" in table for n in names) and "| rand_max | 48.0 %–62.0 % | 55.0 ± 6.0 | — | — |" in table
+
+
+@pytest.mark.parametrize("grid, message", [
+    (["policy.lookahead=3"], r"policy.lookahead=3: expected a cell.\* or primitives.\* override"),
+    (["cell.tool.grasp_strength=0.5,-1"], r"tool.grasp_strength=-1: expected >= 0.0"),
+    (["cell.no_such_key=1"], r"cell.no_such_key"),
+    (["cell.tool.grasp_strength=[1,2"], r"cell.tool.grasp_strength=\[1,2"),
+])
+def test_a_bad_grid_override_is_refused_by_name_before_anything_runs(tmp_path, grid, message):
+    with pytest.raises(UsageError, match=message):
+        calibrate(tmp_path / "bad", ["sim_fast"], crumples=2, trials=1, max_actions=1, seed=0, workers=1, grid=grid, crumples_only=True)
+    assert not (tmp_path / "bad").exists()
+
+
+def test_the_cli_takes_a_grid_after_the_options_and_refuses_an_unknown_option(tmp_path):
+    import subprocess
+    import sys
+
+    base = [sys.executable, "-m", "evaluate", "calibrate", "--configs", "sim_fast", "--crumples-only", "--out", str(tmp_path / "c")]
+    r = subprocess.run([*base, "--bogus"], capture_output=True, text=True)
+    assert r.returncode == 2 and "unrecognized '--bogus'" in r.stderr
+    r = subprocess.run([*base, "policy.lookahead=3"], capture_output=True, text=True)
+    assert r.returncode != 0 and "policy.lookahead=3: expected a cell.* or primitives.* override" in r.stderr
+    assert not (tmp_path / "c").exists()
