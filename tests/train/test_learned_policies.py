@@ -54,14 +54,16 @@ def checkpoints(labelled_dataset, tmp_path_factory):
         rows.append(dict(episode_id=ep["episode_id"], obs_index=k, kind="fold", u=float(com[0]), v=float(com[1]), u2=float(com[0]) + 40.0,
                          v2=float(com[1]), source="human", labeler="test", round=0, visible=True))
     add_labels(ds, rows, "folds")
+    models = ("kp_fcn", "idyn", "fold_fcn", "pick_fcn")
+    # Side by side: most of a one-epoch run is starting Python and loading torch and Lightning.
+    runs = {m: subprocess.Popen([sys.executable, "-m", "train", f"model={m}", f"data.path={ds}", f"hydra.run.dir={base / m}", *QUICK],
+                                cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for m in models}
     out = {}
-    for model in ("kp_fcn", "idyn", "fold_fcn", "pick_fcn"):
-        run = base / model
-        r = subprocess.run([sys.executable, "-m", "train", f"model={model}", f"data.path={ds}", f"hydra.run.dir={run}", *QUICK],
-                           cwd=ROOT, capture_output=True, text=True, timeout=900)
-        assert r.returncode == 0, r.stderr[-3000:]
-        assert json.loads((run / "metrics.json").read_text())["model"] == model
-        out[model] = str(run / "checkpoints" / "best.ckpt")
+    for model, proc in runs.items():
+        _, err = proc.communicate(timeout=900)
+        assert proc.returncode == 0, err[-3000:]
+        assert json.loads((base / model / "metrics.json").read_text())["model"] == model
+        out[model] = str(base / model / "checkpoints" / "best.ckpt")
     return out
 
 
