@@ -221,7 +221,7 @@ def report(out: Path, results: dict[str, dict], configs: dict[str, list[str]], c
     L += ["", "Configurations:", *[f"- `{n}`: {' '.join(configs[n]) or '(the default cell)'}" for n in names], ""]
     if best:
         hit, of = score(results[best], crumples)
-        L.append(f"Most figures in band: `{best}` ({hit} of {of}).")
+        L.append(f"Most figures in band: `{best}` ({hit} of {of}{'' if of == len(TARGETS) else ' measured'}).")
     _montage(out / "crumples.png", results)
     return "\n".join(L) + "\n"
 

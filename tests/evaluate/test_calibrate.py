@@ -76,6 +76,7 @@ def test_a_grid_of_overrides_makes_one_candidate_per_point_and_crumples_only_ski
         cell.close()
     table = (out / "calibration.md").read_text()
     assert all(f"`{n}`" in table for n in names) and "| rand_max | 48.0 %–62.0 % | 55.0 ± 6.0 | — | — |" in table
+    assert " of 3 measured)." in table  # the crumple figures alone are scored
 
 
 @pytest.mark.parametrize("grid, message", [
