@@ -155,6 +155,13 @@ def _print_end(figures: dict) -> None:
         print(line, file=sys.stderr)
 
 
+def _refuse_non_overrides(parser: argparse.ArgumentParser, command: str, extra: list[str], expected: str) -> None:
+    """What argparse left over must be key=value overrides; anything else is named and refused."""
+    bad = [e for e in extra if e.startswith("-") or "=" not in e]
+    if bad:
+        parser.error(f"{command}: unrecognized {bad[0]!r}; expected options (--help) or {expected}")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
@@ -187,9 +194,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"-> {r['paper']} ({sum(r['stages'].values()):.0f} s in all)")
             return 0
         if args.command == "calibrate":
-            bad = [e for e in extra if e.startswith("-") or "=" not in e]
-            if bad:
-                parser.error(f"calibrate: unrecognized {bad[0]!r}; expected options (--help) or a grid of cell.*/primitives.* overrides")
+            _refuse_non_overrides(parser, "calibrate", extra, "a grid of cell.*/primitives.* overrides")
             from evaluate.calibrate import calibrate
 
             names = [n.strip() for n in args.configs.split(",")] if args.configs else None
@@ -209,9 +214,7 @@ def main(argv: list[str] | None = None) -> int:
                   + (f"; videos: {figures['videos']}" if "videos" in figures else ""))
             return 0
 
-        bad = [e for e in extra if e.startswith("-") or "=" not in e]
-        if bad:
-            parser.error(f"{args.command}: unrecognized {bad[0]!r}; expected options (--help) or Hydra key=value overrides")
+        _refuse_non_overrides(parser, args.command, extra, "Hydra key=value overrides")
         from evaluate.run import run_evaluation
         from evaluate.settings import parse_settings
         from evaluate.shard import launcher_overrides
