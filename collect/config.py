@@ -146,6 +146,10 @@ class ToolConfig:
     # slides over cloth lying flat, and catches a fold, a wrinkle, a layer over another (the height
     # span of the cloth within the grasp radius) or the cloth's free edge. 0: every pinch holds.
     pinch_relief: float = 0.0
+    # m: with pinch_relief, the free edge is caught only where an outline vertex lies this close
+    # (horizontally) to the jaws: a soft jaw slides under a flat hem it lands on, not one beside it.
+    # None: anywhere within the grasp radius.
+    edge_catch_radius: float | None = None
 
     def __post_init__(self):
         _check("tool.speed", self.speed, 0.0, 10.0, lo_open=True)
@@ -154,6 +158,8 @@ class ToolConfig:
         _check("tool.grasp_strength", self.grasp_strength, 0.0, 1000.0)
         _check("tool.grasp_depth", self.grasp_depth, 0.0, 0.5)
         _check("tool.pinch_relief", self.pinch_relief, 0.0, 0.1)
+        if self.edge_catch_radius is not None:
+            _check("tool.edge_catch_radius", self.edge_catch_radius, 0.0, 0.2)
         if not isinstance(self.max_grasp_vertices, int) or not 1 <= self.max_grasp_vertices <= 256:
             raise ConfigError(f"tool.max_grasp_vertices={self.max_grasp_vertices!r}: expected an integer in [1, 256]")
 
@@ -398,6 +404,7 @@ ADDED_CELL_KEYS = {
     ("tool", "grasp_strength"): 0.0,
     ("tool", "grasp_depth"): 0.0,
     ("tool", "pinch_relief"): 0.0,
+    ("tool", "edge_catch_radius"): None,
 }
 
 

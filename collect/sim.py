@@ -240,7 +240,8 @@ class SimCell(PrivilegedCell):
         above the surface they touch down to `layer_depth` below it (default one radius plus
         `tool.grasp_depth`), nearest first, at most the grasp pool's size. At the surface (the
         default depth) with `tool.pinch_relief` > 0 they take nothing from flat cloth: under the
-        relief in height within the radius, and no vertex of the outline among those taken."""
+        relief in height within the radius, and no vertex of the outline among those taken (within
+        `tool.edge_catch_radius`, if set)."""
         r = self.config.garment.radius
         depth = r + self.config.tool.grasp_depth if layer_depth is None else float(layer_depth)
         tip = np.asarray(tip, np.float64)
@@ -249,8 +250,10 @@ class SimCell(PrivilegedCell):
         under = horiz <= self.config.tool.grasp_radius
         ok = under & (z >= tip[2] - depth - r) & (z <= tip[2] + 2 * r + 0.01)
         ids = np.flatnonzero(ok)
-        relief = self.config.tool.pinch_relief
-        if layer_depth is None and relief > 0 and not self._hem[ids].any() and (not under.any() or np.ptp(z[under]) < relief):
+        t = self.config.tool
+        catch = t.grasp_radius if t.edge_catch_radius is None else t.edge_catch_radius
+        edge_caught = (self._hem[ids] & (horiz[ids] <= catch)).any()
+        if layer_depth is None and t.pinch_relief > 0 and not edge_caught and (not under.any() or np.ptp(z[under]) < t.pinch_relief):
             return np.zeros(0, np.int64)  # a pinch at the surface slides over flat cloth away from its edge
         return ids[np.argsort(horiz[ids], kind="stable")][: len(self._slots)]
 

@@ -207,6 +207,23 @@ def test_a_pinch_that_needs_relief_slides_over_flat_cloth_and_catches_a_fold():
         assert len(plain.grasp_ids(chest, plain.vertices)) > 0  # every pinch holds: the flat cloth is taken
 
 
+def test_a_flat_hem_is_caught_only_where_the_jaws_land_on_it():
+    """With `tool.edge_catch_radius`, a pick beside the hem of the flat shirt (1.5 cm in from a
+    corner) slides over it, while one on the corner still catches; without it, both catch."""
+    from omegaconf import OmegaConf
+
+    from collect.config import compose, make_cell
+
+    base = ["cell=sim_fast", "cell.tool.pinch_relief=0.006"]
+    for extra, beside_caught in (([], True), (["cell.tool.edge_catch_radius=0.005"], False)):
+        with make_cell(OmegaConf.to_container(compose(base + extra).cell, resolve=True)) as c:
+            corner = c.vertices[c.mesh.keypoints["right_base"]] + [0, 0, c.config.garment.radius]
+            inward = -corner[:2] / np.linalg.norm(corner[:2])  # towards the shirt's middle
+            beside = corner + [*(0.015 * inward), 0.0]
+            assert len(c.grasp_ids(corner, c.vertices)) > 0
+            assert (len(c.grasp_ids(beside, c.vertices)) > 0) == beside_caught, extra
+
+
 def test_random_recovery_waits_five_actions_after_the_last_one(flat_cell):
     """Coverage falling at every action below 75 %: a recovery at the fifth action, then the next
     only five actions after it, not at every action."""
