@@ -377,7 +377,7 @@ class SimCell(PrivilegedCell):
         """RGB and metric depth from one render pass (colour and depth buffers read together)."""
         if self._gl is None:
             self._open_renderer()
-        m, w, h = self.model, self.config.camera.width, self.config.camera.height
+        m = self.model
         self._gl.make_current()
         mujoco.mjv_updateScene(m, self.data if data is None else data, self._vopt, None, self._vcam, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
         mujoco.mjr_render(self._viewport, self._scene, self._mjr)
