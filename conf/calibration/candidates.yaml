@@ -40,6 +40,11 @@ configs:
   # unless they reach the cloth's free edge. Measured: RAND 59.0 %, AEP 77.5 %, ORACLE 20.9 actions
   # (without the edge's exception: RAND 59.1 %, AEP 66.9 %, ORACLE 8 of 10; README levers table).
   relief_6mm: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.475, cell.tool.pinch_relief=0.006]
+  # ... with the free edge caught only where the jaws land within 1 cm of the outline
+  # (cell.tool.edge_catch_radius): a soft jaw slides under a flat hem it lands on, not one beside
+  # it, while a person (and the ORACLE, which picks at vertices) clicks the corner itself. Measured:
+  # 5 of 8 in band, RAND 60.0 %, AEP 71.7 %, ORACLE 15.0 actions (README levers table); not kept.
+  relief_6mm_hem1cm: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.475, cell.tool.pinch_relief=0.006, cell.tool.edge_catch_radius=0.01]
   # The paper code's crumple height: its lift pose (CENTER_LIFT_POSE) is 0.55 m above the grab
   # pose, which sits 1 cm above the worksurface (the text's 0.3 m is the lift pose's z in the arm's
   # frame). The shirt hangs free before each drop, and lands more spread: the pinch was chosen again
