@@ -111,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     c.add_argument("--out", type=Path, default=Path("runs/evaluate/calibration"))
     c.add_argument("--crumples-only", action="store_true", help="the crumple statistics alone, no flattening rows")
+    c.add_argument("--against", type=Path, default=None, metavar="REF",
+                   help="a candidate's directory from an earlier run (DIR/<config>): report each candidate's paired differences from it")
     pp = sub.add_parser("paper", help="the paper's experiments from nothing: data, labels, DAgger, every model, DROP, Tables 1-3 (resumable by stage)")
     pp.add_argument("--profile", default="smoke", help="conf/paper/<profile>.yaml: smoke (minutes, tests the chain), cpu, paper (GPU)")
     pp.add_argument("--workers", type=int, default=os.cpu_count() or 1)
@@ -198,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
             from evaluate.calibrate import calibrate
 
             names = [n.strip() for n in args.configs.split(",")] if args.configs else None
-            r = calibrate(args.out, names, args.crumples, args.trials, args.max_actions, args.seed, args.workers, extra, args.crumples_only)
+            r = calibrate(args.out, names, args.crumples, args.trials, args.max_actions, args.seed, args.workers, extra, args.crumples_only,
+                          args.against)
             print(r["table"], end="")
             print(f"{args.out}: calibration.md, calibration.json, crumples.png")
             return 0

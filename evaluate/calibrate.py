@@ -20,8 +20,10 @@ cheap cut of a lever, before its flattening rows).
 Each figure is scored against its target band (TARGETS: the paper's real-cell numbers and the
 issue's bands); `DIR/calibration.md` holds the table (configurations x figures, ours beside the
 paper's, each marked in or out of its band), the configuration with the most figures in band, and
-`DIR/crumples.png` the first crumples of each configuration side by side. Resumable: finished
-crumple statistics (`DIR/<config>/crumples.json`) and finished trials are kept.
+`DIR/crumples.png` the first crumples of each configuration side by side. `--against REF` (a
+candidate's directory from an earlier run, `DIR/<config>`) adds each candidate's paired differences
+from it: crumple i against its crumple i, trial i against its trial i (the same seeds). Resumable:
+finished crumple statistics (`DIR/<config>/crumples.json`) and finished trials are kept.
 """
 
 from __future__ import annotations
@@ -157,7 +159,8 @@ def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int
     return result
 
 
-def flatten_rows(out: Path, overrides: list[str], trials: int, max_actions: int, seed: int, workers: int) -> dict:
+def flatten_rows(out: Path, overrides: list[str], trials: int, max_actions: int, seed: int, workers: int) -> tuple[dict, list[dict]]:
+    """The flattening figures of a candidate, and its trials (results.csv's rows)."""
     from evaluate.results import read_csv
     from evaluate.run import run_evaluation
     from evaluate.settings import parse_settings
@@ -177,7 +180,54 @@ def flatten_rows(out: Path, overrides: list[str], trials: int, max_actions: int,
         walls = [float(r["wall_seconds"]) / int(r["actions"]) for r in mine if r["wall_seconds"] and int(r["actions"])]
         fig[f"{alg}_wall_per_action"] = float(np.median(walls)) if walls else None
     fig["trials"] = trials
-    return fig
+    return fig, rows
+
+
+# (figure, what is compared, scale): the paired differences `--against` reports.
+PAIRED = [("crumple coverage (points)", None, 100), ("RAND max coverage (points)", ("rand", "max_coverage"), 100),
+          ("AEP max coverage (points)", ("aep", "max_coverage"), 100), ("ORACLE actions", ("oracle", "actions"), 1)]
+
+
+def load_reference(path: Path, seed: int, max_actions: int) -> dict:
+    """An earlier run's candidate directory to pair against: its crumple coverages and its
+    flattening trials, refused unless they were made with this run's seed and action limit."""
+    from evaluate.results import read_csv
+
+    path = Path(path)
+    crumples, results = path / CRUMPLES_FILE, path / "flatten" / "results.csv"
+    if not crumples.is_file() and not results.is_file():
+        raise UsageError(f"--against {path}: no {CRUMPLES_FILE} or flatten/results.csv there; expected a candidate's "
+                         "directory of an earlier `evaluate calibrate` run (its DIR/<config>)")
+    ref = {"path": str(path), "coverage": None, "rows": []}
+    if crumples.is_file():
+        done = json.loads(crumples.read_text())
+        if done.get("seed") != seed:
+            raise UsageError(f"--against {crumples}: crumpled with seed {done.get('seed')}; this run's --seed is {seed} (paired trials need the same seeds)")
+        ref["coverage"] = done["coverage"]
+    if results.is_file():
+        run = json.loads((results.parent / "run.json").read_text()) if (results.parent / "run.json").is_file() else {}
+        if run.get("seed", seed) != seed or run.get("max_actions", max_actions) != max_actions:
+            raise UsageError(f"--against {results.parent}: run with seed {run.get('seed')} and at most {run.get('max_actions')} actions; "
+                             f"this run has --seed {seed} and --max-actions {max_actions} (paired trials need the same protocol)")
+        ref["rows"] = read_csv(results)
+    return ref
+
+
+def paired_differences(fig: dict, rows: list[dict], ref: dict) -> dict[str, tuple]:
+    """Mean, sd and count of candidate - reference over what both measured, for each PAIRED figure."""
+    from evaluate.summary import msd
+
+    out = {}
+    for label, what, scale in PAIRED:
+        if what is None:
+            a, b = fig.get("coverage") or [], ref["coverage"] or []
+            out[label] = msd([x - y for x, y in zip(a, b)], scale)
+            continue
+        alg, key = what
+        mine = {r["trial"]: float(r[key]) for r in rows if r["algorithm"] == alg}
+        theirs = {r["trial"]: float(r[key]) for r in ref["rows"] if r["algorithm"] == alg}
+        out[label] = msd([mine[t] - theirs[t] for t in sorted(set(mine) & set(theirs), key=int)], scale)
+    return out
 
 
 def in_band(figure: str, value, low, high, crumples: int) -> bool | None:
@@ -201,7 +251,7 @@ def _fmt(figure: str, v) -> str:
     return f"{v:.1f}" if isinstance(v, float) else str(v)
 
 
-def report(out: Path, results: dict[str, dict], configs: dict[str, list[str]], crumples: int) -> str:
+def report(out: Path, results: dict[str, dict], configs: dict[str, list[str]], crumples: int, reference: dict | None = None) -> str:
     names = list(results)
     best = max(names, key=lambda n: score(results[n], crumples)[0]) if names else None
     L = ["# Calibration of the simulated cell against the paper's baseline rows", "",
@@ -222,6 +272,15 @@ def report(out: Path, results: dict[str, dict], configs: dict[str, list[str]], c
     if best:
         hit, of = score(results[best], crumples)
         L.append(f"Most figures in band: `{best}` ({hit} of {of}{'' if of == len(TARGETS) else ' measured'}).")
+    if reference is not None:
+        from evaluate.summary import pm
+
+        L += ["", f"Paired against `{reference['path']}` (candidate minus reference, mean ± sd over the crumples and trials "
+              "both have; the same seeds, so crumple i and trial i start from the same seeded procedure):", "",
+              "| difference | " + " | ".join(f"`{n}`" for n in names) + " |", "| --- | " + " | ".join("---" for _ in names) + " |"]
+        diffs = {n: results[n]["paired"] for n in names}
+        for label, _, _ in PAIRED:
+            L.append(f"| {label} | " + " | ".join(pm(diffs[n][label], sign=True, pairs=True) for n in names) + " |")
     _montage(out / "crumples.png", results)
     return "\n".join(L) + "\n"
 
@@ -243,9 +302,10 @@ def _montage(path: Path, results: dict[str, dict]) -> None:
 
 
 def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, max_actions: int, seed: int, workers: int,
-              grid: list[str] | None = None, crumples_only: bool = False) -> dict:
+              grid: list[str] | None = None, crumples_only: bool = False, against: Path | None = None) -> dict:
     if crumples <= 0 or trials <= 0 or max_actions <= 0:
         raise UsageError(f"--crumples={crumples}, --trials={trials}, --max-actions={max_actions}: expected positive numbers")
+    reference = load_reference(against, seed, max_actions) if against is not None else None
     configs = expand_grid(load_configs(names), list(grid or []))
     if not configs:
         raise UsageError("no calibration configurations (conf/calibration/*.yaml)")
@@ -256,9 +316,13 @@ def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, ma
         cell_cfg, primitives = cells[name]
         print(f"{name}: {' '.join(overrides) or '(default)'}", flush=True)
         fig = dict(crumple_stats(out / name, cell_cfg, primitives, crumples, seed, workers))
+        rows = []
         if not crumples_only:
-            fig.update(flatten_rows(out / name / "flatten", overrides, trials, max_actions, seed, workers))
+            flat, rows = flatten_rows(out / name / "flatten", overrides, trials, max_actions, seed, workers)
+            fig.update(flat)
+        if reference is not None:
+            fig["paired"] = paired_differences(fig, rows, reference)
         results[name] = fig
-        write_atomic(out / "calibration.md", report(out, results, configs, crumples))
+        write_atomic(out / "calibration.md", report(out, results, configs, crumples, reference))
     write_atomic(out / "calibration.json", json.dumps({n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()}, indent=1))
     return {"out": out, "table": (out / "calibration.md").read_text(), "results": results}

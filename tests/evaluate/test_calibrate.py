@@ -52,6 +52,31 @@ def test_calibrate_measures_the_baseline_rows_writes_the_report_and_resumes(tmp_
     assert again["results"]["sim_fast"]["coverage"] == fig["coverage"]
     assert again["results"]["sim_fast"]["rand_max"] == fig["rand_max"]
 
+    # Paired against that run: itself (resumed) differs by nothing, trial for trial; another cell's
+    # crumples by exactly the mean of their per-crumple differences.
+    same = calibrate(out, ["sim_fast"], crumples=2, trials=1, max_actions=1, seed=0, workers=1, against=out / "sim_fast")
+    diffs = same["results"]["sim_fast"]["paired"]
+    assert diffs["RAND max coverage (points)"] == (0.0, 0.0, 1) and diffs["ORACLE actions"] == (0.0, 0.0, 1)
+    assert "| AEP max coverage (points) | +0.0 ± 0.0 (n=1) |" in (out / "calibration.md").read_text()
+    other = calibrate(tmp_path / "other", ["sim_fast"], crumples=2, trials=1, max_actions=1, seed=0, workers=1,
+                      grid=["primitives.crumple_drops=1"], crumples_only=True, against=out / "sim_fast")
+    (theirs,) = other["results"].values()
+    mean, _, n = theirs["paired"]["crumple coverage (points)"]
+    assert n == 2 and mean == pytest.approx(100 * (sum(theirs["coverage"]) - sum(fig["coverage"])) / 2) and mean != 0
+    assert theirs["paired"]["RAND max coverage (points)"] == (None, None, 0)  # no flattening rows to pair
+
+
+def test_a_reference_that_is_not_a_candidate_or_has_other_seeds_is_refused_before_anything_runs(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(UsageError, match=r"--against .*empty: no crumples.json or flatten/results.csv"):
+        calibrate(tmp_path / "a", ["sim_fast"], crumples=2, trials=1, max_actions=1, seed=0, workers=1, against=empty)
+    (tmp_path / "ref").mkdir()
+    (tmp_path / "ref" / "crumples.json").write_text(json.dumps({"n": 2, "seed": 3, "coverage": [0.4, 0.4]}))
+    with pytest.raises(UsageError, match=r"crumpled with seed 3; this run's --seed is 0"):
+        calibrate(tmp_path / "a", ["sim_fast"], crumples=2, trials=1, max_actions=1, seed=0, workers=1, against=tmp_path / "ref")
+    assert not (tmp_path / "a").exists()
+
 
 def test_a_grid_of_overrides_makes_one_candidate_per_point_and_crumples_only_skips_flattening(tmp_path):
     import numpy as np
