@@ -251,10 +251,11 @@ class SimCell(PrivilegedCell):
         ok = under & (z >= tip[2] - depth - r) & (z <= tip[2] + 2 * r + 0.01)
         ids = np.flatnonzero(ok)
         t = self.config.tool
-        catch = t.grasp_radius if t.edge_catch_radius is None else t.edge_catch_radius
-        edge_caught = (self._hem[ids] & (horiz[ids] <= catch)).any()
-        if layer_depth is None and t.pinch_relief > 0 and not edge_caught and (not under.any() or np.ptp(z[under]) < t.pinch_relief):
-            return np.zeros(0, np.int64)  # a pinch at the surface slides over flat cloth away from its edge
+        if layer_depth is None and t.pinch_relief > 0:  # the ORACLE asks this for every visible vertex: only then
+            catch = t.grasp_radius if t.edge_catch_radius is None else t.edge_catch_radius
+            edge_caught = (self._hem[ids] & (horiz[ids] <= catch)).any()
+            if not edge_caught and (not under.any() or np.ptp(z[under]) < t.pinch_relief):
+                return np.zeros(0, np.int64)  # a pinch at the surface slides over flat cloth away from its edge
         return ids[np.argsort(horiz[ids], kind="stable")][: len(self._slots)]
 
     @property
