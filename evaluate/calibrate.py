@@ -23,7 +23,8 @@ paper's, each marked in or out of its band), the configuration with the most fig
 `DIR/crumples.png` the first crumples of each configuration side by side. `--against REF` (a
 candidate's directory from an earlier run, `DIR/<config>`) adds each candidate's paired differences
 from it: crumple i against its crumple i, trial i against its trial i (the same seeds). Resumable:
-finished crumple statistics (`DIR/<config>/crumples.json`) and finished trials are kept.
+finished crumple statistics (`DIR/<config>/crumples.json`, with the configuration they were measured on:
+another configuration's are refused, never reused) and finished trials are kept.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from collect.paths import conf_dir
 from evaluate.settings import UsageError
 
 CRUMPLES_FILE = "crumples.json"
+NAME_BYTES_MAX = 255  # a candidate's name is its directory's: the longest name most filesystems take
 ORACLE_OVERRIDES = ["policy.lookahead=4"]  # scoped by `evaluate flatten` to the policies that have the key: the ORACLE
 
 # (figure, low, high, the paper's value as printed): the calibrated default must fall in each band.
@@ -137,10 +139,24 @@ def _crumple(cell_cfg: dict, primitives: dict, seed: int, i: int) -> dict:
 _cached: dict = {}
 
 
+def _flat(d: dict, prefix: str = "") -> dict:
+    """{"cell": {"garment": {"mass": 0.1}}} -> {"cell.garment.mass": 0.1}"""
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
 def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int, workers: int) -> dict:
     path = out / CRUMPLES_FILE
+    config = {"cell": cell_cfg, "primitives": primitives}
     if path.is_file():
         done = json.loads(path.read_text())
+        if "config" in done and done["config"] != config:  # files from before it was recorded resume as they did
+            now, then = _flat(config), _flat(done["config"])
+            changed = sorted(k for k in set(now) | set(then) if now.get(k) != then.get(k))
+            raise UsageError(f"{path}: crumples of another configuration (it differs in {', '.join(changed[:6])}); "
+                             "choose another --out, or remove that directory to measure this configuration")
         if done.get("n") == n and done.get("seed") == seed:
             return done
     ctx = mp.get_context("spawn")
@@ -150,7 +166,7 @@ def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int
         rows = list(pool.map(_crumple, [cell_cfg] * n, [primitives] * n, [seed] * n, range(n)))
     cov = np.array([r["coverage"] for r in rows])
     result = {
-        "n": n, "seed": seed, "crumple_mean": float(cov.mean()), "crumple_sd": float(cov.std()),
+        "n": n, "seed": seed, "config": config, "crumple_mean": float(cov.mean()), "crumple_sd": float(cov.std()),
         "clean_crumples": int(sum(r["self_intersections"] == 0 for r in rows)), "seconds_per_crumple": float(np.median([r["seconds"] for r in rows])),
         "coverage": cov.tolist(), "images": [r["image"] for r in rows if r["image"]],
     }
@@ -309,6 +325,11 @@ def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, ma
     configs = expand_grid(load_configs(names), list(grid or []))
     if not configs:
         raise UsageError("no calibration configurations (conf/calibration/*.yaml)")
+    for name in configs:
+        if len(name.encode()) > NAME_BYTES_MAX:
+            raise UsageError(f"calibrate: candidate {name[:80]}... is {len(name.encode())} bytes, longer than its directory's name "
+                             f"may be ({NAME_BYTES_MAX}): name the fixed overrides as a configuration in conf/calibration/*.yaml "
+                             "and sweep only what varies after the options")
     cells = {name: _cell_config(overrides) for name, overrides in configs.items()}  # every bad override before any run
     out = Path(out)
     results = {}

@@ -8,7 +8,7 @@ import cv2
 import pytest
 
 from collect.config import SimCellConfig
-from evaluate.calibrate import _cell_config, calibrate, load_configs
+from evaluate.calibrate import CRUMPLES_FILE, _cell_config, calibrate, crumple_stats, load_configs
 from evaluate.settings import UsageError
 
 
@@ -126,3 +126,22 @@ def test_the_cli_takes_a_grid_after_the_options_and_refuses_an_unknown_option(tm
     r = subprocess.run([*base, "policy.lookahead=3"], capture_output=True, text=True)
     assert r.returncode != 0 and "policy.lookahead=3: expected a cell.* or primitives.* override" in r.stderr
     assert not (tmp_path / "c").exists()
+
+
+def test_a_candidate_name_too_long_for_its_directory_is_refused_before_anything_runs(tmp_path):
+    long_value = "12.5" + "0" * 260  # a valid value, written out long enough to overflow a directory name
+    with pytest.raises(UsageError, match=r"bytes, longer than its directory's name may be \(255\): name the fixed overrides"):
+        calibrate(tmp_path / "long", ["sim_fast"], crumples=1, trials=1, max_actions=1, seed=0, workers=1,
+                  grid=[f"primitives.recenter_noise_px={long_value}"], crumples_only=True)
+    assert not (tmp_path / "long").exists()
+
+
+def test_crumples_of_another_configuration_are_never_resumed_as_this_one(tmp_path):
+    one = _cell_config(["cell=sim_fast", "primitives.crumple_drops=1"])
+    other = _cell_config(["cell=sim_fast", "primitives.crumple_drops=1", "cell.garment.mass=0.2"])
+    first = crumple_stats(tmp_path, *one, n=1, seed=0, workers=1)
+    assert crumple_stats(tmp_path, *one, n=1, seed=0, workers=1) == first  # resumed, not measured again
+    written = (tmp_path / CRUMPLES_FILE).read_text()
+    with pytest.raises(UsageError, match=r"crumples.json: crumples of another configuration \(it differs in cell.garment.mass\)"):
+        crumple_stats(tmp_path, *other, n=1, seed=0, workers=1)
+    assert (tmp_path / CRUMPLES_FILE).read_text() == written
