@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--crumples", type=int, default=5, help="bench: crumple resets to time")
     parser.add_argument("--collect", type=int, default=0, metavar="N", help="bench: also time a RAND collection of N transitions with 1 and 2 workers")
     parser.add_argument("--json", action="store_true", help="bench/inspect: print the figures as JSON too")
-    parser.add_argument("--against", metavar="CELL", help="bench: also time cell=CELL (e.g. sim_fast) in the same run and print the ratios")
+    parser.add_argument("--against", metavar="CELL", help="bench: also time cell=CELL (e.g. sim_fast), with the same overrides, in the same run and print the ratios")
     parser.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT", help="serve the running collection to the Foxglove app on ws://127.0.0.1:PORT (default 8765; 0: a free port): each worker's observation, action and coverage. Give it after the overrides, or as --live=PORT")
     return parser
 
