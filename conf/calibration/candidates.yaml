@@ -66,3 +66,11 @@ configs:
   # crumple statistics alone (30 crumples each: 0.16 N 40.5 ± 8.2 %, 0.18 N 38.6 ± 8.8 %, 0.2 N
   # 37.2 ± 5.6 %).
   mesh_2cm: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.garment.spacing=0.02, cell.tool.grasp_strength=0.18]
+  # An adult shirt (0.5 m chest for 0.3 m, 0.2 kg for 0.1 kg) on the default cloth, with the
+  # workspace, the camera's height and the crumple's grab offset scaled by 5/3, so the flat shirt
+  # fills the image as before (46,032 px by the cell's colour rule) on the same 3.5 cm mesh (365
+  # vertices). A heavier shirt slips out of a 0.475 N pinch sooner, so the pinch was chosen again on
+  # the crumple statistics alone (30 crumples default_rng([0, i]): 0.6 N 47.8 ± 17.1 %, 0.7 N
+  # 42.0 ± 12.1 %, 0.8 N 37.6 ± 9.4 %, 1.0 N 36.3 ± 11.2 %, never slipping 32.4 ± 6.8 %; [1, i]:
+  # 0.7 N 38.7 ± 10.2 %, 1.0 N 32.2 ± 4.9 %): 0.7 N, in band on both seeds.
+  adult_shirt: [cell=sim_fast, cell.garment.thickness=0.0005, cell.physics.mat_friction=1.5, cell.physics.mat_priority=1, cell.physics.cone=elliptic, cell.tool.grasp_strength=0.7, cell.garment.chest_width=0.5, cell.garment.body_length=0.6333, cell.garment.sleeve_length=0.2, cell.garment.mass=0.2, cell.camera.distance=1.295, cell.workspace.size_x=1.1667, cell.workspace.size_y=0.8333, primitives.crumple_offset=0.1667]
