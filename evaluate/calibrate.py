@@ -147,18 +147,26 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
+def _finished_crumples(out: Path, config: dict) -> dict | None:
+    """The crumple statistics already in `out`, if any; refused when measured on another configuration."""
+    path = out / CRUMPLES_FILE
+    if not path.is_file():
+        return None
+    done = json.loads(path.read_text())
+    if "config" in done and done["config"] != config:  # files from before it was recorded resume as they did
+        now, then = _flat(config), _flat(done["config"])
+        changed = sorted(k for k in set(now) | set(then) if now.get(k) != then.get(k))
+        raise UsageError(f"{path}: crumples of another configuration (it differs in {', '.join(changed[:6])}); "
+                         "choose another --out, or remove that directory to measure this configuration")
+    return done
+
+
 def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int, workers: int) -> dict:
     path = out / CRUMPLES_FILE
     config = {"cell": cell_cfg, "primitives": primitives}
-    if path.is_file():
-        done = json.loads(path.read_text())
-        if "config" in done and done["config"] != config:  # files from before it was recorded resume as they did
-            now, then = _flat(config), _flat(done["config"])
-            changed = sorted(k for k in set(now) | set(then) if now.get(k) != then.get(k))
-            raise UsageError(f"{path}: crumples of another configuration (it differs in {', '.join(changed[:6])}); "
-                             "choose another --out, or remove that directory to measure this configuration")
-        if done.get("n") == n and done.get("seed") == seed:
-            return done
+    done = _finished_crumples(out, config)
+    if done is not None and done.get("n") == n and done.get("seed") == seed:
+        return done
     ctx = mp.get_context("spawn")
     from collect.collector import die_with_parent
 
@@ -332,6 +340,8 @@ def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, ma
                              "and sweep only what varies after the options")
     cells = {name: _cell_config(overrides) for name, overrides in configs.items()}  # every bad override before any run
     out = Path(out)
+    for name, (cell_cfg, primitives) in cells.items():  # and every stale directory
+        _finished_crumples(out / name, {"cell": cell_cfg, "primitives": primitives})
     results = {}
     for name, overrides in configs.items():
         cell_cfg, primitives = cells[name]

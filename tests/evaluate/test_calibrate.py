@@ -145,3 +145,9 @@ def test_crumples_of_another_configuration_are_never_resumed_as_this_one(tmp_pat
     with pytest.raises(UsageError, match=r"crumples.json: crumples of another configuration \(it differs in cell.garment.mass\)"):
         crumple_stats(tmp_path, *other, n=1, seed=0, workers=1)
     assert (tmp_path / CRUMPLES_FILE).read_text() == written
+    # A whole run checks every candidate's directory before it measures anything.
+    out = tmp_path / "run"
+    crumple_stats(out / "sim_fast", *other, n=1, seed=0, workers=1)  # as if sim_fast had been edited since
+    with pytest.raises(UsageError, match=r"sim_fast/crumples.json: crumples of another configuration"):
+        calibrate(out, ["sim_fast"], crumples=1, trials=1, max_actions=1, seed=0, workers=1)
+    assert sorted(p.name for p in out.rglob("*")) == ["crumples.json", "sim_fast"]
