@@ -42,7 +42,7 @@ from omegaconf import OmegaConf
 
 from collect.files import write_atomic
 from collect.paths import conf_dir
-from evaluate.settings import UsageError
+from evaluate.settings import UsageError, differences
 
 CRUMPLES_FILE = "crumples.json"
 NAME_BYTES_MAX = 255  # a candidate's name is its directory's: the longest name most filesystems take
@@ -139,14 +139,6 @@ def _crumple(cell_cfg: dict, primitives: dict, seed: int, i: int) -> dict:
 _cached: dict = {}
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    """{"cell": {"garment": {"mass": 0.1}}} -> {"cell.garment.mass": 0.1}"""
-    out = {}
-    for k, v in d.items():
-        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-    return out
-
-
 def _finished_crumples(out: Path, config: dict) -> dict | None:
     """The crumple statistics already in `out`, if any; refused when measured on another configuration."""
     path = out / CRUMPLES_FILE
@@ -154,9 +146,7 @@ def _finished_crumples(out: Path, config: dict) -> dict | None:
         return None
     done = json.loads(path.read_text())
     if "config" in done and done["config"] != config:  # files from before it was recorded resume as they did
-        now, then = _flat(config), _flat(done["config"])
-        changed = sorted(k for k in set(now) | set(then) if now.get(k) != then.get(k))
-        raise UsageError(f"{path}: crumples of another configuration (it differs in {', '.join(changed[:6])}); "
+        raise UsageError(f"{path}: crumples of another configuration ({'; '.join(differences(done['config'], config)[:6])}); "
                          "choose another --out, or remove that directory to measure this configuration")
     return done
 

@@ -142,7 +142,7 @@ def test_crumples_of_another_configuration_are_never_resumed_as_this_one(tmp_pat
     first = crumple_stats(tmp_path, *one, n=1, seed=0, workers=1)
     assert crumple_stats(tmp_path, *one, n=1, seed=0, workers=1) == first  # resumed, not measured again
     written = (tmp_path / CRUMPLES_FILE).read_text()
-    with pytest.raises(UsageError, match=r"crumples.json: crumples of another configuration \(it differs in cell.garment.mass\)"):
+    with pytest.raises(UsageError, match=r"crumples.json: crumples of another configuration \(cell.garment.mass: 0.1 on disk vs 0.2 now\)"):
         crumple_stats(tmp_path, *other, n=1, seed=0, workers=1)
     assert (tmp_path / CRUMPLES_FILE).read_text() == written
     # A whole run checks every candidate's directory before it measures anything.
