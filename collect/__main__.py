@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 
 from collect.config import policy_names
+from collect.splits import SplitError, check_split
+
 COMMANDS = {
     "inspect": "print a run directory's episodes, transitions, coverage statistics and crashed files",
     "demo": "crumple the simulated shirt, flatten it with the analytic edge pull, write a before/after image",
@@ -35,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, default=None, help="run directory (default: resume the latest unfinished runs/<policy>-* of the same config, else a new runs/<policy>-<time>)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (default: cores)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--split", default="train", help="the start states' split: train (default: what models learn from), val or test")
     parser.add_argument("--reset-every", type=int, default=100, help="crumple (start a new episode) after this many actions")
     parser.add_argument("--max-actions", type=int, default=None, help="cap on actions per episode")
     parser.add_argument("--stop-at-flat", action=argparse.BooleanOptionalAction, default=True, help="end an episode when the policy reaches 96%% coverage")
@@ -69,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--{name.replace('_', '-')}={getattr(args, name)}: expected a positive integer")
     if args.max_actions is not None and args.max_actions <= 0:
         parser.error(f"--max-actions={args.max_actions}: expected a positive integer")
+    try:
+        check_split(args.split)
+    except SplitError as err:
+        parser.error(str(err))
 
     from hydra.utils import instantiate
 
@@ -147,6 +154,7 @@ def _spec(args, cfg, n: int, policy_cfg: dict | None = None):
         seed=args.seed,
         episode_length=min(args.reset_every, args.max_actions or args.reset_every),
         stop_at_flat=args.stop_at_flat,
+        split=args.split,
     )
 
 

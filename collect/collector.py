@@ -1,6 +1,7 @@
 """Collection runs: N transitions with a policy on the cell, as crash-safe episode logs, in parallel.
 
-Episode i starts with a crumple (a folding policy's from the flat shirt) and is seeded from (seed, i) alone, so its bytes do not depend on
+Episode i starts with a crumple (a folding policy's from the flat shirt) and is seeded from (split, seed, i) alone
+(`collect.splits`: collection runs draw from the `train` split unless told otherwise), so its bytes do not depend on
 how many workers run or in which order. An episode holds at most `episode_length` transitions
 and ends early when the policy's goal is reached (`stop_at_flat`) or the simulation was unstable.
 The run ends with exactly N transitions in complete episodes: episode i may hold at most
@@ -34,12 +35,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm import tqdm
 
 from collect.config import PrimitiveConfig
 from collect.files import temporary_for, write_atomic
 from collect.rollout import rollout
+from collect.splits import SplitError, check_split, start_rng
 from collect.log import PART_SUFFIX, EpisodeWriter, LogError, episode_summary, git_commit, git_dirty
 
 RUN_FILE = "run.json"
@@ -70,6 +71,7 @@ class RunSpec:
     seed: int
     episode_length: int
     stop_at_flat: bool
+    split: str = "train"  # collect.splits: the stream its start states are drawn from
 
     def to_dict(self) -> dict:
         from collect.log import LOG_SCHEMA_VERSION
@@ -82,6 +84,7 @@ class RunSpec:
             "seed": self.seed,
             "episode_length": self.episode_length,
             "stop_at_flat": self.stop_at_flat,
+            "split": self.split,
             "log_schema_version": LOG_SCHEMA_VERSION,
         }
 
@@ -172,6 +175,7 @@ def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, 
             "episode_index": str(index),
             "policy_name": policy.name,
             "seed": str(spec["seed"]),
+            "split": spec["split"],
             "policy": spec["policy"],
             "policy_params": policy.config(),
             "cell": spec["cell"],
@@ -209,7 +213,7 @@ def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, 
         result = rollout(
             cell,
             policy,
-            np.random.default_rng([spec["seed"], index]),
+            start_rng(spec["split"], spec["seed"], index),
             max_actions=max_transitions,
             primitive_config=spec["primitives"],
             stop_at_goal=spec["stop_at_flat"],
@@ -316,7 +320,11 @@ def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect") 
     if workers <= 0:
         raise CollectError(f"--workers={workers}: expected a positive number of processes")
     if isinstance(spec.seed, bool) or not isinstance(spec.seed, int) or spec.seed < 0:
-        raise CollectError(f"--seed={spec.seed}: expected a non-negative integer (episode i is seeded from (seed, i))")
+        raise CollectError(f"--seed={spec.seed}: expected a non-negative integer (episode i is seeded from (split, seed, i))")
+    try:
+        check_split(spec.split)
+    except SplitError as err:
+        raise CollectError(str(err)) from None
     _check_primitives(spec.primitives)
     _check_ckpt(spec.policy)
     # SIGINT and SIGTERM from here on stop the run cleanly (at the scheduler's next look).

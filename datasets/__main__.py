@@ -49,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     dag.add_argument("--kind", choices=["pick", "keypoint", "fold"], default="pick", help="human: what the person labels (default pick)")
     _human_args(dag)
     dag.add_argument("--seed", type=int, default=None)
+    dag.add_argument("--split", default="train", help="the rollouts' start states' split (default train: what models learn from)")
     dag.add_argument("--workers", type=int, default=1)
     dag.add_argument("--runs", type=Path, default=Path("runs/dagger"), help="where the rollouts' episode logs go")
     dag.add_argument("--train-override", action="append", default=[], metavar="KEY=VALUE",
@@ -115,7 +116,13 @@ def main(argv: list[str] | None = None) -> int:
             r = label_with_oracle(args.dir, round_=args.round, labeler=args.labeler)
             print(f"{args.dir}: {r['labels']} labels on {r['observations']} observations ({r['skipped_no_privileged_state']} without privileged state) -> {r['file']}")
         elif args.command == "dagger":
+            from collect.splits import SplitError, check_split
             from datasets import dagger
+
+            try:
+                check_split(args.split)
+            except SplitError as err:
+                parser.error(str(err))
 
             if args.recipe:
                 recipe = dagger.load_recipe(args.recipe)
@@ -124,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
                         parser.error(f"--train-override: recipe {args.recipe} has no train step")
                     recipe["train"]["overrides"] = [*recipe["train"].get("overrides", []), *args.train_override]
                 print(f"recipe {args.recipe}: {dagger.describe(recipe)}")
-                for r in dagger.run_recipe(recipe, args.out, runs=args.runs, workers=args.workers):
+                for r in dagger.run_recipe(recipe, args.out, runs=args.runs, workers=args.workers, split=args.split):
                     kept = " (kept from an earlier run)" if r.get("kept") else ""
                     print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions, +{r['labels']} labels{kept}")
             else:
@@ -134,7 +141,8 @@ def main(argv: list[str] | None = None) -> int:
                 if args.n <= 0:
                     parser.error(f"--n={args.n}: expected a positive number of transitions")
                 human = {"kind": args.kind, "name": args.name, "host": args.host, "port": args.port}
-                r = dagger.dagger_round(args.parent, args.out, args.round, args.policy, args.n, args.labeler, args.seed, args.runs, args.ckpt, args.overrides, args.workers, human=human)
+                r = dagger.dagger_round(args.parent, args.out, args.round, args.policy, args.n, args.labeler, args.seed, args.runs, args.ckpt, args.overrides, args.workers, human=human,
+                                       split=args.split)
                 print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions in {r['episodes']} episodes, +{r['labels']} labels")
     except DatasetError as err:
         print(f"error: {err}", file=sys.stderr)

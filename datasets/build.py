@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from collect.locks import acquire, alive
 from collect.log import PART_SUFFIX, LogError, read_episode
+from collect.splits import UNRECORDED
 from datasets import schema as S
 
 RUN_FILE = "run.json"  # collect.collector.RUN_FILE: the marker of a collection run directory
@@ -295,6 +296,7 @@ def episode_tables(path: Path, digest: str) -> tuple[pa.Table, dict]:
         "keypoint_vertex_ids": None if first_sim is None else [int(i) for i in first_sim["keypoints"]["vertex_ids"]],
         "cell": ep.metadata.get("cell", ""),
         "perception": ep.metadata.get("perception", ""),
+        "split": ep.metadata.get("split") or UNRECORDED,  # the manifest's, not a column of episodes.parquet
     }
     return table, episode
 
@@ -347,7 +349,8 @@ def _build(complete: list[Path], partial: list[Path], out: Path, command: list[s
                     raise S.DatasetError(str(err)) from err
                 pq.write_table(table, tmp / S.TRANSITIONS_DIR / f"{episode['episode_id']}.parquet", **PARQUET_OPTIONS)
                 episodes.append(episode)
-                manifest["sources"].append({"path": str(path), "sha256": digest, "episode_id": episode["episode_id"], "transitions": episode["transitions"]})
+                manifest["sources"].append({"path": str(path), "sha256": digest, "episode_id": episode["episode_id"],
+                                            "transitions": episode["transitions"], "split": episode["split"]})
                 added += 1
             episodes.sort(key=lambda e: e["episode_id"])
             manifest["sources"].sort(key=lambda s: s["episode_id"])
@@ -355,11 +358,17 @@ def _build(complete: list[Path], partial: list[Path], out: Path, command: list[s
             pq.write_table(pa.Table.from_pylist(episodes, schema=S.EPISODES), tmp / S.EPISODES_FILE)
             manifest["counts"]["episodes"] = len(episodes)
             manifest["counts"]["transitions"] = int(sum(e["transitions"] for e in episodes))
+            manifest["splits"] = manifest_splits(manifest)
             manifest["commands"].append(command)
             write_manifest(tmp, manifest, changed=[S.EPISODES_FILE])
     except OSError as err:
         raise S.DatasetError(write_error(err, out)) from err
     return {"added": added, "already_present": skipped_dupes, "skipped_partial": len(partial), **manifest["counts"]}
+
+
+def manifest_splits(manifest: dict) -> list[str]:
+    """The splits of a dataset's source logs (`unrecorded` for logs made before splits were)."""
+    return sorted({src.get("split") or UNRECORDED for src in manifest["sources"]})
 
 
 @contextlib.contextmanager

@@ -21,7 +21,7 @@ from datasets.labels import label_with_oracle
 LABELERS = ("oracle", "human")  # human: a person at the labelling page (collect.web.serve_labelling)
 
 
-def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None, episode_length: int):
+def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None, episode_length: int, split: str = "train"):
     from omegaconf import OmegaConf
 
     from collect.collector import RunSpec
@@ -48,6 +48,7 @@ def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None
         seed=seed,
         episode_length=episode_length,
         stop_at_flat=True,
+        split=split,
     )
 
 
@@ -65,6 +66,7 @@ def dagger_round(
     workers: int = 1,
     episode_length: int = 100,
     human: dict | None = None,
+    split: str = "train",
 ) -> dict:
     """One round end to end: collect `n` on-policy transitions, build, label, write version `out`.
 
@@ -84,10 +86,10 @@ def dagger_round(
         if out.exists():  # a stopped round's version, put back by clean_stale
             raise S.DatasetError(f"{given}: exists; a DAgger round writes a new dataset version, never over another")
         with _reading(parent):
-            return _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length, human)
+            return _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length, human, split)
 
 
-def _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length, human=None) -> dict:
+def _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length, human=None, split="train") -> dict:
     from collect.collector import collect
 
     parent_manifest = None
@@ -99,7 +101,7 @@ def _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides,
             raise S.DatasetError(f"{parent}: already holds round {round_}")
     seed = round_ if seed is None else seed
     run_dir = runs / f"{out.name}-round{round_}"
-    spec = _spec(policy, n, seed, list(overrides or []), ckpt, episode_length)
+    spec = _spec(policy, n, seed, list(overrides or []), ckpt, episode_length, split)
     figures = collect(spec, run_dir, workers=workers, label=f"dagger round {round_}")
     try:
         with staged(out, source=Path(parent) if parent is not None else out) as tmp:
@@ -133,6 +135,7 @@ def _aggregate(tmp: Path, parent, round_: int, labeler: str, spec, run_dir: Path
             "round": round_,
             "policy": spec.policy,
             "labeler": labeler,
+            "split": spec.split,
             "run": str(run_dir),
             "episodes": new_ids,
             "transitions": figures["transitions"],
@@ -165,8 +168,9 @@ def load_recipe(name_or_path: str) -> dict:
     return recipe
 
 
-def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), workers: int = 1, train_fn=None) -> list[dict]:
-    """Demonstrations (round 0) then each round, as dataset versions `out-r0`, `out-r1`, ...
+def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), workers: int = 1, train_fn=None, split: str = "train") -> list[dict]:
+    """Demonstrations (round 0) then each round, as dataset versions `out-r0`, `out-r1`, ..., every
+    rollout's start states drawn from `split` (collect.splits).
 
     `train_fn(dataset_dir) -> checkpoint path` (the recipe's `train` target) runs between rounds;
     without it each round runs its policy as configured (a fixed stand-in learner). Re-running a
@@ -178,7 +182,7 @@ def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), worker
     demo = recipe["demonstrations"]
     version = out.with_name(f"{out.name}-r0")
     results.append(_done(version, 0) or dagger_round(None, version, 0, demo["policy"], int(demo["n"]), demo.get("labeler", "oracle"), runs=runs,
-                                                     workers=workers, overrides=demo.get("overrides", [])))
+                                                     workers=workers, overrides=demo.get("overrides", []), split=split))
     if train_fn is None and recipe.get("train"):
         train_fn = instantiate(recipe["train"], _partial_=True)
     for k, rd in enumerate(recipe["rounds"], start=1):
@@ -187,7 +191,7 @@ def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), worker
         if done is None:
             ckpt = train_fn(version) if train_fn is not None else None
             done = dagger_round(version, nxt, k, rd["policy"], int(rd["n"]), rd.get("labeler", "oracle"), runs=runs, ckpt=ckpt,
-                                workers=workers, overrides=rd.get("overrides", []))
+                                workers=workers, overrides=rd.get("overrides", []), split=split)
         results.append(done)
         version = nxt
     return results

@@ -12,7 +12,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from datasets import schema as S
-from datasets.build import count_labels, load_manifest, manifest_digest, manifest_text, parquet_files, sha256
+from datasets.build import count_labels, load_manifest, manifest_digest, manifest_splits, manifest_text, parquet_files, sha256
 
 NO_HASHES_NOTE = (
     "records no file hashes (written before foldcell recorded them), so the files' contents were not checked "
@@ -45,12 +45,14 @@ def info(out: Path) -> dict:
         "labels": dict(labels),
         "rounds": manifest.get("rounds", []),
         "sources": len(manifest["sources"]),
+        "splits": manifest_splits(manifest),
     }
 
 
 def format_info(r: dict) -> str:
     c = r["counts"]
     lines = [f"dataset {r['dir']} (schema v{r['schema_version']}): {c['episodes']} episodes, {c['transitions']} transitions, {c['labels']} labels, {r['sources']} source logs"]
+    lines.append(f"  start-state splits of its logs: {', '.join(r['splits']) or 'none'}")
     for p, n in sorted(r["transitions_per_policy"].items()):
         lines.append(f"  policy {p}: {n} transitions")
     for k, n in sorted(r["labels"].items()):

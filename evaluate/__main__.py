@@ -108,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--trials", type=int, default=10, help="flattening trials per baseline (default 10)")
     c.add_argument("--max-actions", type=int, default=100)
     c.add_argument("--seed", type=int, default=0)
+    _split_options(c, "val", "the cloth is tuned on it", overlap=False)
     c.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     c.add_argument("--out", type=Path, default=Path("runs/evaluate/calibration"))
     c.add_argument("--crumples-only", action="store_true", help="the crumple statistics alone, no flattening rows")
@@ -116,11 +117,19 @@ def build_parser() -> argparse.ArgumentParser:
     pp = sub.add_parser("paper", help="the paper's experiments from nothing: data, labels, DAgger, every model, DROP, Tables 1-3 (resumable by stage)")
     pp.add_argument("--profile", default="smoke", help="conf/paper/<profile>.yaml: smoke (minutes, tests the chain), cpu, paper (GPU)")
     pp.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    _split_options(pp, "test", "its tables; data and models always come from train", overlap=False)
     pp.add_argument("--out", type=Path, default=None, help="default: runs/paper-<profile>")
     r = sub.add_parser("report", help="rebuild DIR's results.csv/.parquet, table.md/.csv, summary.json and plots from its logs")
     r.add_argument("dir", type=Path)
     r.add_argument("--video", action="store_true", help="also write DIR/videos/<algorithm>/trial-<i>.mp4 of each trial missing one")
     return parser
+
+
+def _split_options(p: argparse.ArgumentParser, default: str, what: str, overlap: bool = True) -> None:
+    p.add_argument("--split", default=default, help=f"the trials' start states: train, val or test (default {default}: {what})")
+    if overlap:
+        p.add_argument("--allow-overlap", action="store_true",
+                       help="evaluate a checkpoint on the split it was trained on (a deliberate experiment: its rows are marked)")
 
 
 def _scale_out(p: argparse.ArgumentParser) -> None:
@@ -136,7 +145,8 @@ def _trial_options(p: argparse.ArgumentParser, out: str, trials: int = 10, thres
     if threshold:
         p.add_argument("--threshold-px", type=int, default=None, metavar="N",
                        help="stop at coverage_px >= N mask pixels (the paper's code: 45000) instead of 96%% of the flat shirt")
-    p.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple (folding: the flat pose) of default_rng([seed, i])")
+    p.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple (folding: the flat pose) of (split, seed, i)")
+    _split_options(p, "test", "the reported tables")
     p.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores; with --shards, per shard)")
     p.add_argument("--out", type=Path, default=None, help=f"evaluation directory (default: runs/evaluate/{out}-<hash of the settings>)")
     _scale_out(p)
@@ -191,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
                 parser.error(f"paper: unexpected {' '.join(extra)}; a profile (conf/paper/*.yaml) sets every size")
             from evaluate.paper_pipeline import run_paper
 
-            r = run_paper(args.out or Path("runs") / f"paper-{args.profile}", args.profile, args.workers)
+            r = run_paper(args.out or Path("runs") / f"paper-{args.profile}", args.profile, args.workers, args.split)
             print(Path(r["paper"]).read_text(), end="")
             print(f"-> {r['paper']} ({sum(r['stages'].values()):.0f} s in all)")
             return 0
@@ -201,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
 
             names = [n.strip() for n in args.configs.split(",")] if args.configs else None
             r = calibrate(args.out, names, args.crumples, args.trials, args.max_actions, args.seed, args.workers, extra, args.crumples_only,
-                          args.against)
+                          args.against, args.split)
             print(r["table"], end="")
             print(f"{args.out}: calibration.md, calibration.json, crumples.png")
             return 0
@@ -227,13 +237,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "ablations":
             from evaluate.ablations import ablation_settings
 
-            settings = ablation_settings(args.policy, args.trials, args.max_actions, args.seed, threshold, extra)
+            settings = ablation_settings(args.policy, args.trials, args.max_actions, args.seed, threshold, extra, args.split, args.allow_overlap)
         elif args.command == "sweep":
             from evaluate.sweep import sweep_settings
 
-            settings = sweep_settings(args.multirun, args.policy, args.trials, args.max_actions, args.seed, threshold, extra)
+            settings = sweep_settings(args.multirun, args.policy, args.trials, args.max_actions, args.seed, threshold, extra, args.split,
+                                      args.allow_overlap)
         else:
-            settings = parse_settings(args.policies, args.trials, args.max_actions, args.seed, threshold, extra, task=args.command)
+            settings = parse_settings(args.policies, args.trials, args.max_actions, args.seed, threshold, extra, task=args.command, split=args.split,
+                                      allow_overlap=args.allow_overlap)
             settings.reference = getattr(args, "reference", None)
         figures = run_evaluation(settings, args.out, args.workers, ["python", "-m", "evaluate", *argv], getattr(args, "demo", None),
                                  video=args.video, shards=args.shards, launcher=launcher)

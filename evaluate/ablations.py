@@ -16,11 +16,12 @@ per-trial differences from the full policy.
 
 from __future__ import annotations
 
+from collect.splits import UNRECORDED, stream_text
 from evaluate import paper
 from evaluate.protocol import StopRule
 from evaluate.results import OUTPUTS_NOTE, _ms, _pm
 from evaluate.summary import paired as summary_paired, pm
-from evaluate.settings import Settings, UsageError, Variant, _override_key, parse_settings
+from evaluate.settings import Settings, UsageError, Variant, _override_key, checkpoint_mark, parse_settings
 
 FULL = "full"
 FULL_ROW = "LP0AP1"  # Table 3's row of the full policy
@@ -43,7 +44,8 @@ def variants(policy: str) -> list[Variant]:
     ]
 
 
-def ablation_settings(policy: str, trials: int, max_actions: int, seed: int, threshold_px: int | None, overrides: list[str]) -> Settings:
+def ablation_settings(policy: str, trials: int, max_actions: int, seed: int, threshold_px: int | None, overrides: list[str],
+                      split: str = "test", allow_overlap: bool = False) -> Settings:
     """The ablation evaluation of `policy`; UsageError naming a bad value."""
     from omegaconf import OmegaConf
 
@@ -62,7 +64,7 @@ def ablation_settings(policy: str, trials: int, max_actions: int, seed: int, thr
     for o in overrides:
         if _override_key(o) in SWITCHES:
             raise UsageError(f"{o}: ablations set {_override_key(o)} themselves (one variant each); leave it out")
-    settings = parse_settings(variants(policy), trials, max_actions, seed, threshold_px, overrides, "flatten", "ablations")
+    settings = parse_settings(variants(policy), trials, max_actions, seed, threshold_px, overrides, "flatten", "ablations", split, allow_overlap)
     settings.label = policy
     settings.extra = {"ablations": {"policy": policy, "reference": policy}}
     return settings
@@ -86,7 +88,7 @@ def format_ablation_table(run: dict, rows: list[dict]) -> str:
         "# Ablations (the paper's Table 3)",
         "",
         f"Ours: `{policy}` on the MuJoCo simulated cell, in full and with one of recovery, recentering and shrinking "
-        f"switched off, {trials} trials per variant from the same seeded crumples (trial i: default_rng([{proto['seed']}, i])), "
+        f"switched off, {trials} trials per variant from the same seeded crumples (trial i: {stream_text(proto.get('split', UNRECORDED), proto['seed'])}), "
         f"at most {proto['max_actions']} actions, stopping at {rule.describe()}. Paper: LP0AP1 on the real Google Reach cell, "
         "10 trials, at most 100 actions, C = 45,000 px.",
         "",
@@ -107,7 +109,7 @@ def format_ablation_table(run: dict, rows: list[dict]) -> str:
         is_ref = name == ref
         L.append("| " + " | ".join([
             shown,
-            f"`{name}`",
+            f"`{name}`" + checkpoint_mark(alg),
             " ".join(own) if own else "none (full)",
             f"{len(mine)}/{trials}",
             _ms([r["max_coverage"] for r in mine], 100),

@@ -23,8 +23,11 @@ paper's, each marked in or out of its band), the configuration with the most fig
 `DIR/crumples.png` the first crumples of each configuration side by side. `--against REF` (a
 candidate's directory from an earlier run, `DIR/<config>`) adds each candidate's paired differences
 from it: crumple i against its crumple i, trial i against its trial i (the same seeds). Resumable:
-finished crumple statistics (`DIR/<config>/crumples.json`, with the configuration they were measured on:
-another configuration's are refused, never reused) and finished trials are kept.
+finished crumple statistics (`DIR/<config>/crumples.json`, with the configuration and split they were measured on:
+another configuration's or split's are refused, never reused) and finished trials are kept.
+
+Crumples and trials are drawn from the `val` split (collect.splits): the cloth is tuned on them, so
+no reported table (`test`) and no training run (`train`) starts from any of them.
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from collect.files import write_atomic
+from collect.splits import UNRECORDED, SplitError, check_split, start_rng
 from collect.paths import conf_dir
 from evaluate.settings import UsageError, differences
 
@@ -116,7 +120,7 @@ def _cell_config(overrides: list[str]) -> tuple[dict, dict]:
     return cell, primitives
 
 
-def _crumple(cell_cfg: dict, primitives: dict, seed: int, i: int) -> dict:
+def _crumple(cell_cfg: dict, primitives: dict, split: str, seed: int, i: int) -> dict:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from collect.config import make_cell
 
@@ -128,7 +132,7 @@ def _crumple(cell_cfg: dict, primitives: dict, seed: int, i: int) -> dict:
         _cached = {"key": key, "cell": make_cell(cell_cfg)}
     cell = _cached["cell"]
     t = time.perf_counter()
-    cell.reset("crumpled", np.random.default_rng([seed, i]), primitives)
+    cell.reset("crumpled", start_rng(split, seed, i), primitives)
     seconds = time.perf_counter() - t
     obs = cell.observe()
     small = cv2.resize(obs.rgb, (obs.rgb.shape[1] // 4, obs.rgb.shape[0] // 4), interpolation=cv2.INTER_AREA)
@@ -139,32 +143,36 @@ def _crumple(cell_cfg: dict, primitives: dict, seed: int, i: int) -> dict:
 _cached: dict = {}
 
 
-def _finished_crumples(out: Path, config: dict) -> dict | None:
-    """The crumple statistics already in `out`, if any; refused when measured on another configuration."""
+def _finished_crumples(out: Path, config: dict, split: str) -> dict | None:
+    """The crumple statistics already in `out`, if any; refused when measured on another configuration
+    or from another split's start states."""
     path = out / CRUMPLES_FILE
     if not path.is_file():
         return None
     done = json.loads(path.read_text())
+    if done.get("split", UNRECORDED) != split:
+        raise UsageError(f"{path}: crumples of the {done.get('split', UNRECORDED)!r} split, this run draws from {split!r}; "
+                         "choose another --out, or remove that directory to measure these crumples")
     if "config" in done and done["config"] != config:  # files from before it was recorded resume as they did
         raise UsageError(f"{path}: crumples of another configuration ({'; '.join(differences(done['config'], config)[:6])}); "
                          "choose another --out, or remove that directory to measure this configuration")
     return done
 
 
-def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int, workers: int) -> dict:
+def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int, workers: int, split: str = "val") -> dict:
     path = out / CRUMPLES_FILE
     config = {"cell": cell_cfg, "primitives": primitives}
-    done = _finished_crumples(out, config)
+    done = _finished_crumples(out, config, split)
     if done is not None and done.get("n") == n and done.get("seed") == seed:
         return done
     ctx = mp.get_context("spawn")
     from collect.collector import die_with_parent
 
     with ProcessPoolExecutor(max(1, min(workers, n)), mp_context=ctx, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
-        rows = list(pool.map(_crumple, [cell_cfg] * n, [primitives] * n, [seed] * n, range(n)))
+        rows = list(pool.map(_crumple, [cell_cfg] * n, [primitives] * n, [split] * n, [seed] * n, range(n)))
     cov = np.array([r["coverage"] for r in rows])
     result = {
-        "n": n, "seed": seed, "config": config, "crumple_mean": float(cov.mean()), "crumple_sd": float(cov.std()),
+        "n": n, "seed": seed, "split": split, "config": config, "crumple_mean": float(cov.mean()), "crumple_sd": float(cov.std()),
         "clean_crumples": int(sum(r["self_intersections"] == 0 for r in rows)), "seconds_per_crumple": float(np.median([r["seconds"] for r in rows])),
         "coverage": cov.tolist(), "images": [r["image"] for r in rows if r["image"]],
     }
@@ -173,13 +181,14 @@ def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int
     return result
 
 
-def flatten_rows(out: Path, overrides: list[str], trials: int, max_actions: int, seed: int, workers: int) -> tuple[dict, list[dict]]:
+def flatten_rows(out: Path, overrides: list[str], trials: int, max_actions: int, seed: int, workers: int,
+                 split: str = "val") -> tuple[dict, list[dict]]:
     """The flattening figures of a candidate, and its trials (results.csv's rows)."""
     from evaluate.results import read_csv
     from evaluate.run import run_evaluation
     from evaluate.settings import parse_settings
 
-    settings = parse_settings("rand,aep,oracle", trials, max_actions, seed, None, [*overrides, *ORACLE_OVERRIDES])
+    settings = parse_settings("rand,aep,oracle", trials, max_actions, seed, None, [*overrides, *ORACLE_OVERRIDES], split=split)
     run_evaluation(settings, out, workers, ["python", "-m", "evaluate", "calibrate"])
     rows = read_csv(out / "results.csv")
     fig = {}
@@ -202,9 +211,9 @@ PAIRED = [("crumple coverage (points)", None, 100), ("RAND max coverage (points)
           ("AEP max coverage (points)", ("aep", "max_coverage"), 100), ("ORACLE actions", ("oracle", "actions"), 1)]
 
 
-def load_reference(path: Path, seed: int, max_actions: int) -> dict:
+def load_reference(path: Path, seed: int, max_actions: int, split: str = "val") -> dict:
     """An earlier run's candidate directory to pair against: its crumple coverages and its
-    flattening trials, refused unless they were made with this run's seed and action limit."""
+    flattening trials, refused unless they were made with this run's split, seed and action limit."""
     from evaluate.results import read_csv
 
     path = Path(path)
@@ -217,12 +226,19 @@ def load_reference(path: Path, seed: int, max_actions: int) -> dict:
         done = json.loads(crumples.read_text())
         if done.get("seed") != seed:
             raise UsageError(f"--against {crumples}: crumpled with seed {done.get('seed')}; this run's --seed is {seed} (paired trials need the same seeds)")
+        if done.get("split", UNRECORDED) != split:
+            raise UsageError(f"--against {crumples}: crumples of the {done.get('split', UNRECORDED)!r} split; this run draws from {split!r} "
+                             "(paired trials need the same starts)")
         ref["coverage"] = done["coverage"]
     if results.is_file():
         run = json.loads((results.parent / "run.json").read_text()) if (results.parent / "run.json").is_file() else {}
         if run.get("seed", seed) != seed or run.get("max_actions", max_actions) != max_actions:
             raise UsageError(f"--against {results.parent}: run with seed {run.get('seed')} and at most {run.get('max_actions')} actions; "
                              f"this run has --seed {seed} and --max-actions {max_actions} (paired trials need the same protocol)")
+        ref_split = run.get("protocol", {}).get("split", UNRECORDED)
+        if ref_split != split:
+            raise UsageError(f"--against {results.parent}: trials of the {ref_split!r} split; this run draws from {split!r} "
+                             "(paired trials need the same starts)")
         ref["rows"] = read_csv(results)
     return ref
 
@@ -316,10 +332,14 @@ def _montage(path: Path, results: dict[str, dict]) -> None:
 
 
 def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, max_actions: int, seed: int, workers: int,
-              grid: list[str] | None = None, crumples_only: bool = False, against: Path | None = None) -> dict:
+              grid: list[str] | None = None, crumples_only: bool = False, against: Path | None = None, split: str = "val") -> dict:
     if crumples <= 0 or trials <= 0 or max_actions <= 0:
         raise UsageError(f"--crumples={crumples}, --trials={trials}, --max-actions={max_actions}: expected positive numbers")
-    reference = load_reference(against, seed, max_actions) if against is not None else None
+    try:
+        check_split(split)
+    except SplitError as err:
+        raise UsageError(str(err)) from None
+    reference = load_reference(against, seed, max_actions, split) if against is not None else None
     configs = expand_grid(load_configs(names), list(grid or []))
     if not configs:
         raise UsageError("no calibration configurations (conf/calibration/*.yaml)")
@@ -331,15 +351,15 @@ def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, ma
     cells = {name: _cell_config(overrides) for name, overrides in configs.items()}  # every bad override before any run
     out = Path(out)
     for name, (cell_cfg, primitives) in cells.items():  # and every stale directory
-        _finished_crumples(out / name, {"cell": cell_cfg, "primitives": primitives})
+        _finished_crumples(out / name, {"cell": cell_cfg, "primitives": primitives}, split)
     results = {}
     for name, overrides in configs.items():
         cell_cfg, primitives = cells[name]
         print(f"{name}: {' '.join(overrides) or '(default)'}", flush=True)
-        fig = dict(crumple_stats(out / name, cell_cfg, primitives, crumples, seed, workers))
+        fig = dict(crumple_stats(out / name, cell_cfg, primitives, crumples, seed, workers, split))
         rows = []
         if not crumples_only:
-            flat, rows = flatten_rows(out / name / "flatten", overrides, trials, max_actions, seed, workers)
+            flat, rows = flatten_rows(out / name / "flatten", overrides, trials, max_actions, seed, workers, split)
             fig.update(flat)
         if reference is not None:
             fig["paired"] = paired_differences(fig, rows, reference)

@@ -27,20 +27,21 @@ from collect.files import replacing, write_atomic
 from collect.fold import FoldDemonstration, FoldError
 from collect.log import LogError, read_episode
 from collect.perception import GarmentPerception, rigid_matrix, warp_mask, center_of_mass
+from collect.splits import UNRECORDED, stream_text
 from evaluate import paper
 from evaluate import summary as S
 from evaluate.filmstrip import filmstrip_name, median_trial, write_filmstrip
 from evaluate.fold_metrics import fold_iou, wrinkle_penalty
 from evaluate.results import (RESULTS_CSV, RESULTS_PARQUET, TABLE_MD, UnreadableLog, _ms, load_run, per_action, timing,
                               unreadable_entry, write_csv, write_parquet)
-from evaluate.settings import EvaluationError, UsageError
+from evaluate.settings import EvaluationError, UsageError, checkpoint_mark
 from evaluate.trials import read_timings
 
 GOAL_FILE = "goal.npz"
 
 FOLD_COLUMNS = [
     ("algorithm", "string", "the policy (conf/policy/<name>.yaml)"),
-    ("trial", "int64", "trial index i; the episode is seeded default_rng([seed, i])"),
+    ("trial", "int64", "trial index i; the episode is seeded from (split, seed, i): collect.splits"),
     ("seed", "int64", "the evaluation's --seed"),
     ("start", "string", "the start state: flat_pose (A-ASM: crumpled)"),
     ("start_coverage", "float64", "coverage of o_0, fraction of the flat shirt"),
@@ -137,7 +138,7 @@ def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
         "# Folding (the paper's Table 2)",
         "",
         f"Ours: MuJoCo simulated cell, {trials} trials per algorithm from the flat shirt at the same seeded random rigid "
-        f"poses (trial i: default_rng([{proto['seed']}, i]); A-ASM from the seeded crumple), ending with the policy's last fold. "
+        f"poses (trial i: {stream_text(proto.get('split', UNRECORDED), proto['seed'])}; A-ASM from the seeded crumple), ending with the policy's last fold. "
         f"Paper: the real Google Reach cell, {paper.FOLD_TRIALS} trials from a flat shirt (flattened by a person; A-ASM by LP0AP1).",
         "",
         "| Algorithm | Paper row | Trials | IoU (↑) | paper | Wrinkle (↓) | paper | Actions | paper | Time/Act (s, sim) | paper (s, real) | Wall/Act (s) |",
@@ -160,7 +161,7 @@ def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
             return f"{pair[0]:.{d}f} ± {pair[1]:.{d}f}" if pair else "—"
 
         L.append("| " + " | ".join([
-            f"`{name}`", shown, f"{len(mine)}/{trials}",
+            f"`{name}`" + checkpoint_mark(run["algorithms"][name]), shown, f"{len(mine)}/{trials}",
             _ms([r["iou"] for r in mine], digits=2), pm(p.iou) if p else "—",
             _ms([r["wrinkle"] for r in mine], digits=3), pm(p.wrinkle, 3) if p else "—",
             _ms([r["actions"] for r in mine]), pm(p.actions, 1) if p else "—",

@@ -17,6 +17,10 @@ runs, evaluations):
    directory under `DIR/eval/` (`ablations`: `python -m evaluate ablations`' four paired variants);
 8. `tables`: `DIR/paper.md`, the three tables with the wall time of every stage.
 
+Splits (collect.splits): every collection (RAND data, DAgger rollouts, drops, fold demonstrations)
+draws its start states from `train`; the three evaluations from `--split` (default `test`), so no
+table row starts from a crumple any model learned from.
+
 Profiles (conf/paper/<profile>.yaml) size every stage: `smoke` runs the whole chain in minutes
 (the test of the pipeline), `cpu` is sized for a laptop CPU, `paper` has the paper's sizes.
 """
@@ -54,8 +58,8 @@ def _write_json(path: Path, record: dict) -> None:
 
 
 class Pipeline:
-    def __init__(self, out: Path, profile: dict, workers: int):
-        self.out, self.p, self.workers = Path(out), profile, workers
+    def __init__(self, out: Path, profile: dict, workers: int, split: str = "test"):
+        self.out, self.p, self.workers, self.split = Path(out), profile, workers, split
         self.stages_dir = self.out / "stages"
         self.common = list(profile.get("overrides", []))  # cell / primitives overrides of every run
 
@@ -114,13 +118,19 @@ class Pipeline:
         if ckpt:
             policy_cfg["ckpt"] = ckpt
         spec = RunSpec(policy_cfg, OC.to_container(cfg.cell, resolve=True), OC.to_container(cfg.primitives, resolve=True),
-                       n, int(self.p.get("seed", 0)), reset_every, stop_at_flat)
+                       n, int(self.p.get("seed", 0)), reset_every, stop_at_flat, split="train")
         collect(spec, out, workers=self.workers, label=policy)
+
+    def train_overrides(self, experiment: str) -> list[str]:
+        """The profile's training overrides of every model, then of this experiment's, then its weights file."""
+        pretrained = self.p.get("pretrained")
+        return [f"experiment={experiment}", *self.p["train_overrides"], *self.p.get("experiment_overrides", {}).get(experiment, []),
+                *([f"model.net.pretrained={pretrained}"] if pretrained else [])]
 
     def _train(self, dataset: Path, experiment: str) -> str:
         from train.run import train_round
 
-        return train_round(dataset, [f"experiment={experiment}", *self.p["train_overrides"]], out_root=self.out / "train" / experiment)
+        return train_round(dataset, self.train_overrides(experiment), out_root=self.out / "train" / experiment)
 
     # ---- stages -------------------------------------------------------------------------------
     def rand(self) -> dict:
@@ -184,7 +194,8 @@ class Pipeline:
 
         ckpts = self._ckpts()
         overrides = [*self.common, *extra, *[f"ckpt.{n}={ckpts[n]}" for n in policies if n in ckpts]]
-        settings = parse_settings(",".join(policies), int(part["trials"]), int(part["max_actions"]), int(self.p.get("seed", 0)), None, overrides, task=task)
+        settings = parse_settings(",".join(policies), int(part["trials"]), int(part["max_actions"]), int(self.p.get("seed", 0)), None, overrides, task=task,
+                                  split=self.split)
         fig = run_evaluation(settings, out, self.workers, ["python", "-m", "evaluate", "paper"])
         return {"dir": str(out), "table": str(out / "table.md"), "trials": fig["rows"]}
 
@@ -202,7 +213,7 @@ class Pipeline:
         a = self.p["ablations"]
         out = self.out / "eval" / "ablations"
         overrides = [*self.common, f"ckpt.lp0ap1={self._ckpts()['lp0ap1']}"]
-        settings = ablation_settings("lp0ap1", int(a["trials"]), int(a["max_actions"]), int(self.p.get("seed", 0)), None, overrides)
+        settings = ablation_settings("lp0ap1", int(a["trials"]), int(a["max_actions"]), int(self.p.get("seed", 0)), None, overrides, self.split)
         fig = run_evaluation(settings, out, self.workers, ["python", "-m", "evaluate", "paper"])
         return {"dir": str(out), "table": str(out / "table.md"), "trials": fig["rows"]}
 
@@ -212,7 +223,8 @@ class Pipeline:
 
     def tables(self) -> dict:
         parts = ["# The paper's experiments on the simulated cell", "",
-                 f"Profile `{self.p.get('name')}` ({self.p.get('description', '')}); seed {self.p.get('seed', 0)}; overrides: {' '.join(self.common) or 'none'}.", ""]
+                 f"Profile `{self.p.get('name')}` ({self.p.get('description', '')}); seed {self.p.get('seed', 0)}; "
+                 f"data and models from the train split, tables on the {self.split} split; overrides: {' '.join(self.common) or 'none'}.", ""]
         for stage in ("flatten", "ablations", "fold"):
             parts += [Path(self.done(stage)["table"]).read_text(), ""]
         parts += ["## Wall time per stage", "", "| stage | seconds | attempts |", "| --- | --- | --- |"]
@@ -229,13 +241,24 @@ class Pipeline:
         return {"paper": self.out / "paper.md", "stages": {s: self.done(s)["seconds"] for s in STAGES}}
 
 
-def run_paper(out: Path, profile_name: str, workers: int) -> dict:
+def run_paper(out: Path, profile_name: str, workers: int, split: str = "test") -> dict:
+    from collect.splits import SplitError, check_split
+
+    try:
+        check_split(split)
+    except SplitError as err:
+        raise UsageError(str(err)) from None
     profile = load_profile(profile_name)
     profile.setdefault("name", profile_name)
+    profile["tables_split"] = split  # recorded in profile.json: one directory, one split
+    pretrained = profile.get("pretrained")
+    if pretrained and not Path(pretrained).is_file():
+        raise UsageError(f"profile {profile_name}: pretrained={pretrained}: no such weights file; weights load from a local file only "
+                         "(torchvision's ResNet34_Weights.IMAGENET1K_V1, resnet34-b627a593.pth, fetched on a machine that can download)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     marker = out / "profile.json"
     if marker.is_file() and json.loads(marker.read_text()) != profile:
         raise UsageError(f"--out={out}: holds a run of another profile (its profile.json differs); choose another --out")
     marker.write_text(json.dumps(profile, indent=1))
-    return Pipeline(out, profile, workers).all()
+    return Pipeline(out, profile, workers, split).all()

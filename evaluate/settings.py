@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from collect.collector import RunSpec
+from collect.splits import UNRECORDED, SplitError, check_split
 from evaluate.protocol import StopRule
 
 TASKS = ("flatten", "fold")  # the trials' task: the paper's Table 1 (and 3) and Table 2
@@ -60,6 +61,7 @@ class Algorithm:
     overrides: tuple[str, ...]  # the Hydra overrides it was composed with
     start: str = "crumpled"  # its trials' start state (collect.cell.START_STATES)
     variant: dict | None = None  # a variant's {"of": policy, "overrides": its own, ...info}; None: the policy itself
+    checkpoint: dict | None = None  # a learned policy's checkpoint: its hashes, the splits it was trained on, whether they overlap
 
     @property
     def policy_name(self) -> str:
@@ -70,11 +72,13 @@ class Algorithm:
         d = {"policy": self.policy, "overrides": list(self.overrides), "logs": f"{LOGS_DIR}/{self.name}", "start": self.start}
         if self.variant is not None:
             d["variant"] = self.variant
+        if self.checkpoint is not None:
+            d["checkpoint"] = self.checkpoint
         return d
 
     @classmethod
     def from_dict(cls, name: str, d: dict) -> "Algorithm":
-        return cls(name, d["policy"], tuple(d.get("overrides", [])), d.get("start", "crumpled"), d.get("variant"))
+        return cls(name, d["policy"], tuple(d.get("overrides", [])), d.get("start", "crumpled"), d.get("variant"), d.get("checkpoint"))
 
 
 @dataclass
@@ -93,6 +97,7 @@ class Settings:
     label: str = ""  # the default directory's name part ("": the algorithms' names)
     extra: dict = field(default_factory=dict)  # more of run.json (e.g. "sweep": the training sweep)
     reference: str | None = None  # --reference: the algorithm of the paired comparisons (None: as recorded, else the first)
+    split: str = "test"  # collect.splits: the stream of the trials' start states
 
     @property
     def kind(self) -> str:
@@ -104,6 +109,7 @@ class Settings:
             "task": self.task,
             "trials": self.trials,
             "seed": self.seed,
+            "split": self.split,
             "max_actions": self.max_actions,
             "threshold": self.rule.to_dict(),
             "cell": self.cell,
@@ -121,11 +127,11 @@ class Settings:
         algorithms = [Algorithm.from_dict(n, run["algorithms"][n]) for n in run["policies"]]
         return cls(algorithms, int(proto["trials"]), int(proto["seed"]), int(proto["max_actions"]), StopRule.from_dict(proto["threshold"]),
                    proto["cell"], proto["primitives"], list(run.get("overrides", [])), dict(run.get("ckpt", {})), task,
-                   run["evaluation"] if run["evaluation"] != task else "")
+                   run["evaluation"] if run["evaluation"] != task else "", split=proto.get("split", UNRECORDED))
 
     def run_spec(self, alg: Algorithm) -> RunSpec:
         """The collection-stage run of one algorithm's trials: episode i is trial i (seeded from
-        (seed, i)), at most max_actions long, ended early by the stop rule. `n`, the collector's
+        (split, seed, i)), at most max_actions long, ended early by the stop rule. `n`, the collector's
         transition count, is the most the trials can hold (trials x max_actions)."""
         return RunSpec(
             policy=alg.policy,
@@ -135,6 +141,7 @@ class Settings:
             seed=self.seed,
             episode_length=self.max_actions,
             stop_at_flat=True,
+            split=self.split,
         )
 
     def default_out(self) -> Path:
@@ -162,13 +169,21 @@ def parse_settings(
     overrides: list[str],
     task: str = "flatten",
     evaluation: str = "",
+    split: str = "test",
+    allow_overlap: bool = False,
 ) -> Settings:
     """Settings from the command line's values; raises UsageError naming the bad one. `policies`:
-    `--policies a,b` (one plain algorithm per policy), or the variants an evaluation makes."""
+    `--policies a,b` (one plain algorithm per policy), or the variants an evaluation makes.
+    A checkpoint trained on starts of `split` is refused unless `allow_overlap` (then its row is
+    marked)."""
     from omegaconf import OmegaConf
 
     from collect.config import compose, policy_class, policy_names, policy_target
 
+    try:
+        check_split(split)
+    except SplitError as err:
+        raise UsageError(str(err)) from None
     if trials <= 0:
         raise UsageError(f"--trials={trials}: expected a positive number of trials")
     if max_actions <= 0:
@@ -251,6 +266,7 @@ def parse_settings(
             policy_cfg["ckpt"] = ckpt
         if policy_cfg.get("ckpt") == "???":
             raise UsageError(f"{n}: a learned policy needs its checkpoint: add ckpt.{n}=PATH (a training run's checkpoint)")
+        checkpoint = checkpoint_record(ckpt_arg or f"ckpt.{n}", policy_cfg["ckpt"], split, allow_overlap) if policy_cfg.get("ckpt") else None
         this_cell = OmegaConf.to_container(cfg.cell, resolve=True)
         this_prim = OmegaConf.to_container(cfg.primitives, resolve=True)
         if cell is None:
@@ -260,7 +276,7 @@ def parse_settings(
         own_start = getattr(policy_class(policy_target(n)), "start", "crumpled")
         start = FOLD_START if task == "fold" and own_start != "crumpled" else "crumpled"
         variant = None if plain else {"of": n, "overrides": own, **v.info}
-        algorithms.append(Algorithm(v.name, policy_cfg, tuple(common + mine + own), start, variant))
+        algorithms.append(Algorithm(v.name, policy_cfg, tuple(common + mine + own), start, variant, checkpoint))
     unused = [o for o in scoped if o not in used]
     if unused:
         raise UsageError(f"{unused[0]}: none of the policies {', '.join(names)} has the parameter {_override_key(unused[0])[len('policy.'):]!r}")
@@ -271,7 +287,38 @@ def parse_settings(
     else:
         rule = StopRule("px", float(threshold_px)) if threshold_px is not None else StopRule()
     return Settings(algorithms, trials, seed, max_actions, rule, cell, primitives, [o for o in overrides if not o.startswith("ckpt.")], ckpts, task,
-                    evaluation if evaluation != task else "")
+                    evaluation if evaluation != task else "", split=split)
+
+
+def checkpoint_mark(algorithm: dict) -> str:
+    """What a table shows beside a learned row whose checkpoint overlaps the split, or whose
+    provenance is unknown (run.json's `algorithms.<name>.checkpoint`)."""
+    record = algorithm.get("checkpoint")
+    if not record:
+        return ""
+    if record.get("overlap"):
+        return f" (trained on {', '.join(record.get('splits') or [])}: overlap allowed)"
+    return " (provenance unknown)" if record.get("provenance") == "unknown" else ""
+
+
+def checkpoint_record(arg: str, ckpt: str, split: str, allow_overlap: bool) -> dict:
+    """What run.json records of a checkpoint (its hashes and the splits its dataset was drawn from);
+    one trained on `split` is refused unless `allow_overlap`."""
+    from train.checkpoints import provenance
+    from train.policies import CheckpointError
+
+    try:
+        record = dict(provenance(ckpt))
+    except CheckpointError as err:
+        raise UsageError(str(err)) from None
+    splits = record.get("splits")
+    record["provenance"] = "unknown" if not splits or UNRECORDED in splits else "recorded"
+    record["overlap"] = bool(splits) and split in splits
+    if record["overlap"] and not allow_overlap:
+        raise UsageError(f"{arg}={ckpt}: trained on the {split!r} split (its dataset holds starts of {', '.join(splits)}); "
+                         f"evaluating it on {split!r} would score it on starts it learned from: choose another --split, "
+                         "or pass --allow-overlap for a deliberate experiment (its rows are marked)")
+    return record
 
 
 def differences(a, b, prefix: str = "") -> list[str]:

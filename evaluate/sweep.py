@@ -19,10 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from collect.splits import UNRECORDED, stream_text
 from evaluate import paper
 from evaluate.protocol import StopRule
 from evaluate.results import OUTPUTS_NOTE, _ms, _pm
-from evaluate.settings import Settings, UsageError, Variant, parse_settings
+from evaluate.settings import Settings, UsageError, Variant, checkpoint_mark, parse_settings
 
 CKPT = Path("checkpoints") / "best.ckpt"
 TRAIN_FIGURES = ("best_val_loss", "best_val_pixel_error_mean", "val_loss")
@@ -85,7 +86,7 @@ def swept(jobs: list[dict]) -> dict[str, list[str]]:
 
 
 def sweep_settings(multirun: Path, policy: str, trials: int, max_actions: int, seed: int, threshold_px: int | None,
-                   overrides: list[str]) -> Settings:
+                   overrides: list[str], split: str = "test", allow_overlap: bool = False) -> Settings:
     """The evaluation of every checkpoint of the sweep in `multirun`; UsageError naming a bad value."""
     from collect.config import policy_names
 
@@ -111,7 +112,7 @@ def sweep_settings(multirun: Path, policy: str, trials: int, max_actions: int, s
                       "train_metrics": {k: j["metrics"][k] for k in TRAIN_FIGURES if k in j["metrics"]}})
         for j in with_ckpt
     ]
-    settings = parse_settings(variants, trials, max_actions, seed, threshold_px, overrides, "flatten", "sweep")
+    settings = parse_settings(variants, trials, max_actions, seed, threshold_px, overrides, "flatten", "sweep", split, allow_overlap)
     settings.label = f"{policy}-{multirun.name}"
     settings.extra = {"sweep": {"dir": str(multirun.resolve()), "policy": policy}}
     return settings
@@ -146,7 +147,7 @@ def format_sweep_table(run: dict, rows: list[dict]) -> str:
         f"# Training sweep: `{policy}` checkpoints",
         "",
         f"Sweep: {info.get('dir', '?')}. Each job's checkpoints/best.ckpt on the MuJoCo simulated cell, {trials} trials per job "
-        f"from the same seeded crumples (trial i: default_rng([{proto['seed']}, i])), at most {proto['max_actions']} actions, "
+        f"from the same seeded crumples (trial i: {stream_text(proto.get('split', UNRECORDED), proto['seed'])}), at most {proto['max_actions']} actions, "
         f"stopping at {rule.describe()}.",
         "",
         "| Job | Overrides | Train best val_loss | Trials | % Coverage (max) | Actions | Reached C | Actions to C (reached) "
@@ -160,7 +161,7 @@ def format_sweep_table(run: dict, rows: list[dict]) -> str:
         walls = [r for r in acted if r["wall_seconds"] is not None]
         loss = (v.get("train_metrics") or {}).get("best_val_loss")
         L.append("| " + " | ".join([
-            f"{v.get('job', '?')} (`{name}`)",
+            f"{v.get('job', '?')} (`{name}`)" + checkpoint_mark(run["algorithms"][name]),
             " ".join(v.get("swept") or []) or "—",
             "—" if loss is None else f"{float(loss):.4g}",
             f"{len(mine)}/{trials}",

@@ -8,6 +8,7 @@ import cv2
 import pytest
 
 from collect.config import SimCellConfig
+from collect.splits import start_rng
 from evaluate.calibrate import CRUMPLES_FILE, _cell_config, calibrate, crumple_stats, load_configs
 from evaluate.settings import UsageError
 
@@ -79,8 +80,6 @@ def test_a_reference_that_is_not_a_candidate_or_has_other_seeds_is_refused_befor
 
 
 def test_a_grid_of_overrides_makes_one_candidate_per_point_and_crumples_only_skips_flattening(tmp_path):
-    import numpy as np
-
     from collect.config import make_cell
 
     out = tmp_path / "grid"
@@ -95,7 +94,7 @@ def test_a_grid_of_overrides_makes_one_candidate_per_point_and_crumples_only_ski
     cell_cfg, prim = _cell_config(["cell=sim_fast", "primitives.crumple_drops=1"])
     cell = make_cell(cell_cfg)
     try:
-        cell.reset("crumpled", np.random.default_rng([0, 0]), prim)
+        cell.reset("crumpled", start_rng("val", 0, 0), prim)  # calibration crumples are the val split's
         assert cell.observe().coverage == one["coverage"][0]
     finally:
         cell.close()
