@@ -1,4 +1,5 @@
-"""`python -m train [overrides]` (Hydra): one run, or a sweep with `-m`."""
+"""`python -m train [overrides]` (Hydra): one run, or a sweep with `-m`.
+`python -m train inspect PATH`: what a checkpoint records, read safely (docs/train.md)."""
 
 from __future__ import annotations
 
@@ -87,6 +88,60 @@ def override_error(argv: list[str]) -> str | None:
     return None
 
 
+def inspect_main(argv: list[str]) -> int:
+    """`python -m train inspect PATH [--json]`: a checkpoint's model, settings and provenance, read with
+    `train.checkpoints` (no code from the file runs, nothing is built); a refused file: one line, exit 2."""
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(prog="python -m train inspect", description="print what a foldcell checkpoint records, read safely")
+    parser.add_argument("path", type=Path, help="a checkpoint (.ckpt) written by python -m train")
+    parser.add_argument("--json", action="store_true", help="also print the figures as JSON")
+    args = parser.parse_args(argv)
+    from train.checkpoints import CheckpointError, best_val_loss, file_sha256, load_checkpoint, network_weights, weights_sha256
+
+    try:
+        state = load_checkpoint(args.path)
+    except CheckpointError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    meta = state["foldcell"]
+    dataset = meta.get("dataset") or {}
+    recorded = meta.get("weights_sha256")
+    report = {
+        "checkpoint": str(args.path), "model": meta["model"],
+        "net": {k: v for k, v in meta["net"].items() if k != "_target_"},  # an old file's class name: never followed
+        "resolution": meta["resolution"], "crop": meta["crop"],
+        "dataset": {"path": dataset.get("path"), "manifest_sha256": dataset.get("manifest_sha256"), "splits": dataset.get("splits")},
+        "epoch": state.get("epoch"), "global_step": state.get("global_step"), "best_val_loss": best_val_loss(state),
+        "weights_sha256": recorded or weights_sha256(network_weights(state["state_dict"])),
+        "weights_sha256_recorded": recorded is not None,
+        "file_sha256": file_sha256(args.path),
+    }
+
+    def known(value) -> str:
+        return "unknown (not recorded)" if value is None else str(value)
+
+    lines = [
+        ("checkpoint", report["checkpoint"]),
+        ("model", report["model"]),
+        ("network", " ".join(f"{k}={v}" for k, v in report["net"].items())),
+        ("resolution", f"{report['resolution']} px (model input side)"),
+        ("crop", f"{report['crop']} px (of the camera image)"),
+        ("dataset", known(dataset.get("path"))),
+        ("  manifest", known(dataset.get("manifest_sha256"))),
+        ("  splits", known(None if dataset.get("splits") is None else ", ".join(dataset["splits"]) or "none")),
+        ("epoch", f"{known(report['epoch'])} (global step {known(report['global_step'])})"),
+        ("best val_loss", known(report["best_val_loss"])),
+        ("weights_sha256", report["weights_sha256"] + ("" if recorded else " (computed: the file records none)")),
+        ("file_sha256", report["file_sha256"]),
+    ]
+    print("\n".join(f"{k:15s} {v}" for k, v in lines))
+    if args.json:
+        print(json.dumps(report))
+    return 0
+
+
 def one_line(err: BaseException) -> str:
     from collect.config import hydra_error_line
 
@@ -94,6 +149,8 @@ def one_line(err: BaseException) -> str:
 
 
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["inspect"]:  # a subcommand, before Hydra reads the command line as overrides
+        sys.exit(inspect_main(sys.argv[2:]))
     problem = override_error(sys.argv[1:])
     if problem:
         print(f"error: {problem}", file=sys.stderr)

@@ -20,15 +20,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from train.checkpoints import weights_sha256
 from train.models import CoverageCRL
 
 
 def write_checkpoint(path: Path, backbone: str, side: int) -> None:
     torch.manual_seed(0)
     model = CoverageCRL(backbone).eval()
-    net = {"_target_": "train.models.CoverageCRL", "backbone": backbone, "pretrained": None}
+    net = {"backbone": backbone, "pretrained": None}  # plain settings: the model name picks the class (train.checkpoints)
     state = {f"model.{k}": v for k, v in model.state_dict().items()}
-    torch.save({"state_dict": state, "foldcell": {"model": "crl", "net": net, "resolution": side, "crop": 360}}, path)
+    meta = {"model": "crl", "net": net, "resolution": side, "crop": 360, "weights_sha256": weights_sha256(model.state_dict())}
+    torch.save({"state_dict": state, "foldcell": meta}, path)
 
 
 def _median(f, repeats: int) -> float:

@@ -1,13 +1,14 @@
 """One training run from a composed config: data split, model, Lightning trainer, outputs.
 
-Outputs in the run directory: `config.yaml` (resolved), `logs/` (CSV metrics), `checkpoints/best.ckpt`
-(lowest validation loss; carries the model name and network config for `train.policies`),
-`checkpoints/last.ckpt` (the last finished epoch) and `metrics.json`.
+Outputs in the run directory: `config.yaml` (resolved), `dataset.json` (the training dataset's path,
+manifest hash and splits), `logs/` (CSV metrics), `checkpoints/best.ckpt` (lowest validation loss;
+carries the model name, network settings, weights hash and dataset for `train.policies`, see
+`train.checkpoints`), `checkpoints/last.ckpt` (the last finished epoch) and `metrics.json`.
 
 A run stopped part way resumes from `last.ckpt` when trained again into the same directory with the
-same config, and ends with the weights of a run that never stopped: each epoch's order and
-augmentations are drawn from (seed, epoch) alone. A directory holding a run of another config is
-refused, so nothing in it is overwritten.
+same config and dataset version, and ends with the weights of a run that never stopped: each epoch's
+order and augmentations are drawn from (seed, epoch) alone. A directory holding a run of another
+config, or of another version of the dataset, is refused, so nothing in it is overwritten.
 
 A split with no validation episode (one episode, or `data.val_fraction=0`) trains without
 validation: `metrics.json` records `"validation": "none"`, the checkpoint is the last epoch's and
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -33,6 +35,7 @@ from torch.utils.data import DataLoader, Sampler, Subset
 
 from datasets.schema import DatasetError
 from datasets.torch_data import as_float, collate, worker_init_fn
+from train.checkpoints import CheckpointError, check_metadata, load_checkpoint, network_weights, weights_sha256
 from train.config import TrainError, check_config, root_cause
 
 
@@ -99,19 +102,43 @@ class CurrentEpoch(L.Callback):
 
 
 class FoldcellCheckpoint(L.Callback):
-    """Stores what a policy needs to rebuild the network from a checkpoint alone."""
+    """Stores what a policy needs to rebuild the network from a checkpoint alone, as plain values
+    (`train.checkpoints` reads them), and where its weights came from: their hash and the dataset."""
 
-    def __init__(self, model_cfg: dict, resolution: int, crop: int):
-        self.meta = {"model": model_cfg["name"], "net": model_cfg["net"], "resolution": resolution, "crop": crop}
+    def __init__(self, model_cfg: dict, resolution: int, crop: int, dataset: dict):
+        # No `_target_`: the model name alone picks the class when the checkpoint is loaded.
+        net = {k: v for k, v in model_cfg["net"].items() if k != "_target_"}
+        self.meta = {"model": model_cfg["name"], "net": net, "resolution": resolution, "crop": crop, "dataset": dict(dataset)}
+        try:
+            check_metadata(self.meta)  # a run whose checkpoints a policy would refuse fails before training
+        except CheckpointError as why:
+            raise TrainError(f"model {model_cfg['name']}: {why} (a policy would refuse its checkpoints)") from None
 
     def on_save_checkpoint(self, trainer, pl_module, checkpoint):
-        checkpoint["foldcell"] = dict(self.meta)
+        weights = network_weights(checkpoint["state_dict"])
+        checkpoint["foldcell"] = {**self.meta, "weights_sha256": weights_sha256(weights)}
+
+
+def dataset_record(root: Path) -> dict:
+    """The training dataset as checkpoints and runs record it: path, manifest hash, splits (None
+    when its manifest has no such field)."""
+    from datasets.build import load_manifest, manifest_digest
+
+    try:
+        manifest = load_manifest(Path(root))
+    except DatasetError as err:
+        raise TrainError(str(err)) from err
+    if manifest is None:
+        return {"path": str(Path(root).resolve()), "manifest_sha256": None, "splits": None}
+    splits = manifest.get("splits")
+    return {"path": str(Path(root).resolve()), "manifest_sha256": manifest.get("manifest_sha256") or manifest_digest(manifest),
+            "splits": list(splits) if isinstance(splits, list) else None}
 
 
 @torch.no_grad()
 def error_distribution(module, ckpt: str, loader) -> dict[str, float]:
     """The best checkpoint's per-point (or per-sample) validation errors: mean, std and count."""
-    state = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
+    state = load_checkpoint(ckpt)["state_dict"]
     module.load_state_dict(state)
     module.eval()
     errors = torch.cat([module.loss_and_errors(as_float({k: v.to(module.device) for k, v in batch.items()}))[1].float().cpu() for batch in loader])
@@ -141,9 +168,23 @@ def mean_target_baseline(module, train_loader, val_loader) -> dict[str, float]:
     return _distribution(f"baseline_val_{module.metric}", errors)
 
 
-def _resumable(out: Path, config: str) -> str | None:
-    """The checkpoint to resume from: `out` holds a stopped (or finished) run of this very config.
-    Another config's run there is refused rather than overwritten."""
+DATASET_FILE = "dataset.json"  # beside config.yaml: the dataset version a run trains on
+
+
+def recorded_dataset(out: Path) -> dict | None:
+    """The dataset a run in `out` recorded (None: no run there, or one from before runs recorded it)."""
+    path = Path(out) / DATASET_FILE
+    try:
+        record = json.loads(path.read_text()) if path.is_file() else None
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) else None
+
+
+def _resumable(out: Path, config: str, dataset: dict) -> str | None:
+    """The checkpoint to resume from: `out` holds a stopped (or finished) run of this very config
+    and dataset version. Another config's run there, or a run on another version of the dataset, is
+    refused rather than overwritten."""
     last = out / "checkpoints" / "last.ckpt"
     if not last.is_file():
         return None
@@ -151,7 +192,11 @@ def _resumable(out: Path, config: str) -> str | None:
     if not saved.is_file() or saved.read_text() != config:
         raise TrainError(f"{out}: holds a training run of another config (its config.yaml); re-run that config to resume it, "
                          "or train into another directory")
-    print(f"resuming {out} from {last}")  # Lightning loads it (and says so); no second read here
+    recorded = recorded_dataset(out)
+    if recorded is not None and recorded.get("manifest_sha256") != dataset["manifest_sha256"]:
+        raise TrainError(f"{out}: holds a training run on another version of {dataset['path']} (manifest "
+                         f"{str(recorded.get('manifest_sha256'))[:12]}, now {str(dataset['manifest_sha256'])[:12]}); train into another directory")
+    print(f"resuming {out} from {last}")
     return str(last)
 
 
@@ -161,10 +206,16 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     data = cfg.data
     root = Path(str(data.path))
     config = OmegaConf.to_yaml(cfg, resolve=True)
-    resume = _resumable(out, config)
+    dataset = dataset_record(root)
+    resume = _resumable(out, config, dataset)
     if resume and (out / "metrics.json").is_file():
         print(f"{out}: already trained with this config; its metrics.json stands")
         return json.loads((out / "metrics.json").read_text())
+    if resume:
+        try:
+            load_checkpoint(resume)  # refused in one line (code, damage) before Lightning reads it
+        except CheckpointError as err:
+            raise TrainError(f"cannot resume: {err}") from None
     L.seed_everything(int(cfg.seed), workers=True)
     make = instantiate(cfg.model.dataset)
     try:
@@ -187,12 +238,13 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     try:
         trainer = L.Trainer(**OmegaConf.to_container(cfg.trainer, resolve=True), logger=instantiate(cfg.logger, save_dir=str(out)),
-                            callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side), epoch],
+                            callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side, dataset), epoch],
                             default_root_dir=str(out), enable_model_summary=False)
     except (TypeError, ValueError) as err:  # a trainer key or value Lightning does not take
         raise TrainError(f"trainer: {root_cause(err)}") from None
     (out / "config.yaml").write_text(config)
-    trainer.fit(module, train_loader, val_loader, ckpt_path=resume)
+    (out / DATASET_FILE).write_text(json.dumps(dataset, indent=1))
+    trainer.fit(module, train_loader, val_loader, ckpt_path=resume, weights_only=True)  # Lightning's own read of it: no code either
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     if validation:
         if best.best_model_path:
@@ -207,6 +259,7 @@ def fit(cfg: DictConfig, out: Path) -> dict:
         "val_samples": len(val_ds),
         "epochs": trainer.current_epoch,
         "best_checkpoint": best.best_model_path,
+        "dataset": dataset,
         **({"best_val_loss": float(best.best_model_score) if best.best_model_score is not None else None} if validation else {}),
         **metrics,
     }
@@ -215,22 +268,58 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     return result
 
 
+def _stale_reason(out: Path, config: str, dataset: dict) -> str | None:
+    """Why the run in `out` cannot stand for training on `dataset` with `config`; None when it can,
+    or when there is no run there."""
+    saved, done = out / "config.yaml", out / "metrics.json"
+    if not saved.is_file() and not done.is_file() and not (out / "checkpoints").is_dir():
+        return None
+    if not saved.is_file() or saved.read_text() != config:
+        return "its config.yaml is of another training config"
+    recorded = recorded_dataset(out)
+    if recorded is None:
+        return f"it recorded no dataset manifest hash ({DATASET_FILE}: trained before runs recorded one)"
+    if recorded.get("manifest_sha256") != dataset["manifest_sha256"]:
+        return (f"{dataset['path']} changed since it trained (manifest {str(recorded.get('manifest_sha256'))[:12]} -> "
+                f"{str(dataset['manifest_sha256'])[:12]})")
+    if done.is_file():
+        ckpt = json.loads(done.read_text()).get("best_checkpoint")
+        if not ckpt or not Path(ckpt).is_file():
+            return f"its best checkpoint {ckpt} is gone"
+    return None
+
+
+def _move_aside(out: Path) -> Path:
+    """A stale run moved whole (one rename, nothing deleted) to `<out_root>/stale-<time>/<version>/`."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    aside, n = out.parent / f"stale-{stamp}" / out.name, 1
+    while aside.exists():
+        aside, n = out.parent / f"stale-{stamp}-{n}" / out.name, n + 1
+    aside.parent.mkdir(parents=True, exist_ok=True)
+    out.rename(aside)
+    return aside
+
+
 def train_round(dataset: Path, overrides: list[str] | tuple[str, ...] = (), out_root: str | Path = "runs/dagger/train") -> str:
     """A DAgger recipe's `train` step: fit on dataset version `dataset` with the train config and
     `overrides` (e.g. ["experiment=lp0ap1"]) into `out_root/<version name>`, and return its best
-    checkpoint, which the next round's policy runs. A run already finished there is reused, so a
-    recipe that stopped part way resumes without training again."""
+    checkpoint, which the next round's policy runs. A run there of the same resolved config on the
+    same dataset manifest is reused (a recipe that stopped part way resumes without training again);
+    one of another config or dataset version is moved aside to `out_root/stale-<time>/` and retrained."""
     from hydra import compose, initialize_config_dir
 
     dataset = Path(dataset)
     out = Path(out_root) / dataset.name
-    done = out / "metrics.json"
-    if done.exists():
-        ckpt = json.loads(done.read_text()).get("best_checkpoint")
-        if ckpt and Path(ckpt).is_file():
-            return ckpt
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose(config_name="train", overrides=[f"data.path={dataset}", *overrides])
+    config = OmegaConf.to_yaml(cfg, resolve=True)  # the text `fit` saves as config.yaml
+    record = dataset_record(dataset)
+    why = _stale_reason(out, config, record)
+    if why is None and (out / "metrics.json").is_file():
+        return json.loads((out / "metrics.json").read_text())["best_checkpoint"]
+    if why is not None:
+        aside = _move_aside(out)
+        print(f"{out}: retraining, {why}; the earlier run is kept in {aside}")
     out.mkdir(parents=True, exist_ok=True)
     result = fit(cfg, out)
     if not result["best_checkpoint"]:
