@@ -23,9 +23,10 @@ from collect.collector import EPISODES_DIR, episode_name
 from collect.files import replacing, write_atomic
 from collect.log import LogError, decode_png, episode_summary, read_rgb_png
 from collect.perception import GarmentPerception
+from collect.splits import UNRECORDED, stream_text
 from evaluate import paper
 from evaluate.protocol import StopRule
-from evaluate.settings import EVALUATIONS, EvaluationError, UsageError
+from evaluate.settings import EVALUATIONS, EvaluationError, UsageError, checkpoint_mark
 from evaluate.trials import read_timings
 
 RUN_FILE = "run.json"
@@ -38,6 +39,7 @@ COLUMNS = [
     ("algorithm", "string", "the policy (conf/policy/<name>.yaml)"),
     ("trial", "int64", "trial index i; the episode is seeded default_rng([seed, i])"),
     ("seed", "int64", "the evaluation's --seed"),
+    ("split", "string", "the start states' split (run.json protocol.split: train, val or test; unrecorded if it has none)"),
     ("start_coverage", "float64", "coverage of o_0 (after the crumple), fraction of the flat shirt"),
     ("max_coverage", "float64", "the highest coverage of o_0..o_T"),
     ("final_coverage", "float64", "coverage of o_T"),
@@ -57,6 +59,11 @@ COLUMNS = [
     ("policy_s_per_action", "float64", "policy_seconds / actions (null without an action or a recorded time)"),
     ("log", "string", "the trial's episode log, relative to DIR"),
 ]
+
+
+def split_of(run: dict) -> str:
+    """The split the evaluation's start states were drawn from (run.json's protocol.split; older ones have none)."""
+    return run["protocol"].get("split") or UNRECORDED
 
 
 def per_action(seconds, actions: int) -> float | None:
@@ -165,6 +172,7 @@ def collect_rows(out: Path, run: dict) -> Collected:
     rule = StopRule.from_dict(run["protocol"]["threshold"])
     trials = int(run["protocol"]["trials"])
     max_actions = int(run["protocol"]["max_actions"])
+    split = split_of(run)
     got = Collected()
     for name in run["policies"]:
         run_dir = out / run["algorithms"][name]["logs"]
@@ -179,7 +187,7 @@ def collect_rows(out: Path, run: dict) -> Collected:
             except UnreadableLog as err:
                 got.unreadable.append(unreadable_entry(out, name, i, path, err.__cause__ or err))
                 continue
-            got.rows.append(row)
+            got.rows.append({**row, "split": split})
             got.curves[name].append(trace["coverage"])
             got.times[name].append(trace["times"])
             got.log_commits.append(trace["git_commit"])
@@ -241,15 +249,18 @@ def _pm(pair) -> str:
 
 def format_table(run: dict, rows: list[dict]) -> str:
     """table.md: the paper's Table 1 columns for flattening, ours beside the paper's."""
+    from evaluate.summary import bootstrap_intervals, ci, paired_test, paired_test_lines
+
     proto = run["protocol"]
     rule = StopRule.from_dict(proto["threshold"])
     trials = int(proto["trials"])
     learned = {n for n, a in run["algorithms"].items() if "ckpt" in a["policy"]}
+    intervals = bootstrap_intervals(run, rows)
     L = [
         "# Flattening (the paper's Table 1)",
         "",
         f"Ours: MuJoCo simulated cell, {trials} trials per algorithm from the same seeded crumples (trial i: "
-        f"default_rng([{proto['seed']}, i])), at most {proto['max_actions']} actions, stopping at {rule.describe()}. "
+        f"{stream_text(split_of(run), proto['seed'])}), at most {proto['max_actions']} actions, stopping at {rule.describe()}. "
         "Paper: the real Google Reach cell, 10 trials, at most 100 actions, C = 45,000 px (96 % of its 47,000 px flat shirt).",
         "",
         "| Algorithm | Paper row | Trials | Start coverage % | paper | % Coverage (max) | paper | Actions | paper "
@@ -273,14 +284,14 @@ def format_table(run: dict, rows: list[dict]) -> str:
             "| "
             + " | ".join(
                 [
-                    f"`{name}`" + (f" ({' '.join(scoped)})" if scoped else ""),
+                    f"`{name}`" + (f" ({' '.join(scoped)})" if scoped else "") + checkpoint_mark(run["algorithms"][name]),
                     shown,
                     f"{len(mine)}/{trials}",
                     _ms([r["start_coverage"] for r in mine], 100),
                     _pm(paper.START_COVERAGE) + "†" if p else "—",
-                    _ms([r["max_coverage"] for r in mine], 100),
+                    _ms([r["max_coverage"] for r in mine], 100) + ci(intervals[name]["max_coverage"], 100),
                     _pm(p.coverage) if p else "—",
-                    _ms([r["actions"] for r in mine]),
+                    _ms([r["actions"] for r in mine]) + ci(intervals[name]["actions"]),
                     _pm(p.actions) if p else "—",
                     f"{sum(r['reached'] for r in mine)}/{len(mine)}" if mine else "—",
                     _ms([r["actions_to_threshold"] for r in mine if r["reached"]]),
@@ -294,7 +305,9 @@ def format_table(run: dict, rows: list[dict]) -> str:
         )
     L += [
         "",
-        "Mean ± standard deviation (population) over the trials. % Coverage is the maximum coverage of a trial as a "
+        "Mean ± standard deviation (population) over the trials; [low, high]: the mean's paired bootstrap 95 % interval "
+        "(percentile, 10,000 resamples of the trials from a fixed seed, the same resampled trials for every row). "
+        "% Coverage is the maximum coverage of a trial as a "
         "percentage of the flat shirt's mask; Actions counts the actions executed (the maximum when C was never "
         "reached, as the paper counts them); Reached C counts trials that met the threshold; Time/Act is the simulated "
         "cell's clock per action (the paper's is the real robot's); Wall/Act is this machine's wall clock per action "
@@ -306,6 +319,7 @@ def format_table(run: dict, rows: list[dict]) -> str:
     if notes:
         L += ["", "\\* where ours is not the paper's algorithm:", *notes]
     L += paired_section(run, rows)
+    L += paired_test_lines(paired_test(run, rows))
     first = run["algorithms"][run["policies"][0]] if run["policies"] else {}
     common = [o for o in first.get("overrides", []) if not o.lstrip("+~").startswith("policy.")]
     L += ["", f"Overrides (cell, primitives): {' '.join(common) if common else 'none'}. {OUTPUTS_NOTE}"]
@@ -318,22 +332,25 @@ OUTPUTS_NOTE = ("Per-trial rows: results.csv; this table as data: table.csv, sum
 
 def paired_section(run: dict, rows: list[dict]) -> list[str]:
     """table.md's paired comparison of every algorithm with the reference: per-trial differences."""
-    from evaluate.summary import paired, pm, reference_of
+    from evaluate.summary import bootstrap_intervals, ci, paired, pm, reference_of
 
     ref = reference_of(run)
     if ref is None or len(run["policies"]) < 2:
         return []
+    intervals = bootstrap_intervals(run, rows)
     L = ["", f"## Paired comparison with `{ref}`", "",
-         f"Per-trial differences (algorithm − `{ref}`) over the trials both have, mean ± sd: trial i of every algorithm starts "
-         "from the same crumple, so each difference compares the two on one start. The reference is the first algorithm "
-         "listed, or `--reference NAME`.", "",
+         f"Per-trial differences (algorithm − `{ref}`) over the trials both have, mean ± sd [paired bootstrap 95 % interval of "
+         "the mean difference]: trial i of every algorithm starts from the same crumple, so each difference compares the two on "
+         "one start. The reference is the first algorithm listed, or `--reference NAME`.", "",
          "| Algorithm | Pairs | Δ % Coverage (max) | Δ Actions |", "| --- | --- | --- | --- |"]
     for name in run["policies"]:
         if name == ref:
             L.append(f"| `{name}` | reference | — | — |")
             continue
         cov, act = paired(rows, name, ref, "max_coverage", 100), paired(rows, name, ref, "actions")
-        L.append(f"| `{name}` | {cov[2]} | {pm(cov, sign=True)} | {pm(act, sign=True)} |")
+        d_cov = pm(cov, sign=True) + ci(intervals[name]["d_max_coverage"], 100, sign=True)
+        d_act = pm(act, sign=True) + ci(intervals[name]["d_actions"], sign=True)
+        L.append(f"| `{name}` | {cov[2]} | {d_cov} | {d_act} |")
     return L
 
 
@@ -369,6 +386,9 @@ def write_outputs(out: Path, video: bool = False) -> dict:
             table = format_sweep_table(run, rows)
         else:
             table = format_table(run, rows)
+        test = S.paired_test(run, rows)
+        if run["evaluation"] != "flatten":  # format_table puts it under its paired comparison; the others' tables end here
+            table += "\n".join(S.paired_test_lines(test)) + ("\n" if test else "")
         table += S.unreadable_note(got.unreadable)
         write_atomic(out / TABLE_MD, table)
         rule = StopRule.from_dict(run["protocol"]["threshold"])
@@ -387,7 +407,7 @@ def write_outputs(out: Path, video: bool = False) -> dict:
         stats = S.flatten_stats(run, rows, got.unreadable)
         files = {"results": [RESULTS_CSV, RESULTS_PARQUET], "table": [TABLE_MD, S.TABLE_CSV], "figure": plot, "filmstrips": strips}
         S.write_table_csv(out, stats, S.FLATTEN_TABLE + (S.SWEEP_EXTRA if run["evaluation"] == "sweep" else []))
-        S.write_summary(out, run, stats, rows, got.unreadable, files, got.log_commits)
+        S.write_summary(out, run, stats, rows, got.unreadable, files, got.log_commits, {"paired_test": test, "bootstrap": S.BOOTSTRAP})
         figures = {"rows": len(rows), "table": table, "plot": ", ".join(plot + list(strips.values())) or "none", "stats": stats,
                    "unreadable": got.unreadable, "notes": notes}
     figures["summary"] = S.summary_lines(run, figures["stats"])

@@ -12,7 +12,10 @@
   and `report` of it write the same bytes.
 
 The reference of the paired comparisons is `--reference NAME` (run.json's `reference`), else an
-ablation evaluation's full policy, else the first algorithm listed.
+ablation evaluation's full policy, else the first algorithm listed. Beside each mean of a
+flattening row (and each mean paired difference) is its paired bootstrap 95 % interval
+(`bootstrap_intervals`, evaluate/stats.py), and `paired_test` compares LP0AP1 with the next-best
+learned row trial by trial (Wilcoxon signed-rank and sign tests on actions to C).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluate import paper
+from evaluate import paper, stats
 
 TABLE_CSV = "table.csv"
 SUMMARY_JSON = "summary.json"
@@ -44,6 +47,125 @@ def paired(rows: list[dict], name: str, reference: str, key: str, scale: float =
     a = {r["trial"]: r[key] for r in rows if r["algorithm"] == name}
     b = {r["trial"]: r[key] for r in rows if r["algorithm"] == reference}
     return msd([a[t] - b[t] for t in sorted(set(a) & set(b)) if a[t] is not None and b[t] is not None], scale)
+
+
+CI_FIGURES = ("max_coverage", "actions", "actions_to_threshold")  # each row's means with an interval
+PAIRED_CI_FIGURES = ("max_coverage", "actions")  # the paired differences with an interval (d_<figure>)
+
+
+def _by_trial(rows: list[dict], name: str, key: str, n_trials: int) -> np.ndarray:
+    """`key` of each trial index of `name` (NaN where the trial is missing or the value null)."""
+    v = np.full(n_trials, np.nan)
+    for r in rows:
+        if r["algorithm"] == name and r[key] is not None:
+            v[int(r["trial"])] = float(r[key])
+    return v
+
+
+def bootstrap_intervals(run: dict, rows: list[dict]) -> dict[str, dict[str, tuple[float | None, float | None]]]:
+    """Per algorithm: the paired bootstrap 95 % interval of the mean of each CI_FIGURES figure, and
+    of each mean paired difference d_<figure> (algorithm - reference; (None, None) for the reference).
+    One set of resampled trial indices serves every row (trial i of each starts from the same state),
+    so the intervals are paired and the same on every rebuild."""
+    n_trials = max([int(run["protocol"]["trials"])] + [int(r["trial"]) + 1 for r in rows])
+    counts = stats.bootstrap_counts(n_trials)
+    ref = reference_of(run)
+    out = {}
+    for name in run["policies"]:
+        got = {key: stats.bootstrap_interval(_by_trial(rows, name, key, n_trials), counts) for key in CI_FIGURES}
+        for key in PAIRED_CI_FIGURES:
+            if ref is None or name == ref:
+                got[f"d_{key}"] = (None, None)
+            else:  # NaN where either trial is missing: the difference is over the trials both have
+                got[f"d_{key}"] = stats.bootstrap_interval(_by_trial(rows, name, key, n_trials) - _by_trial(rows, ref, key, n_trials), counts)
+        out[name] = got
+    return out
+
+
+def ci(interval, scale: float = 1.0, digits: int = 1, sign: bool = False) -> str:
+    """' [low, high]' of a bootstrap interval ('' when there is none)."""
+    low, high = interval
+    if low is None:
+        return ""
+    f = f"{'+' if sign else ''}.{digits}f"
+    return f" [{low * scale:{f}}, {high * scale:{f}}]"
+
+
+# summary.json's record of how the intervals were drawn
+BOOTSTRAP = {"method": "percentile; paired: one set of resampled trial indices for every row", "level": stats.CI_LEVEL,
+             "resamples": stats.BOOTSTRAP_RESAMPLES, "seed": stats.BOOTSTRAP_SEED}
+
+PAIRED_TEST_ALGORITHM = "lp0ap1"  # the paper's method, tested against the next-best learned row
+PAIRED_TEST_FIGURE = "actions_to_threshold"
+MIN_NONZERO_PAIRS = 2  # with one non-zero difference a two-sided test always gives p = 1: it tests nothing
+
+
+def learned(run: dict, name: str) -> bool:
+    """Whether the algorithm runs a trained checkpoint (its policy config has `ckpt`)."""
+    return "ckpt" in run["algorithms"][name]["policy"]
+
+
+def next_best_learned(run: dict, rows: list[dict], against: str = PAIRED_TEST_ALGORITHM) -> str | None:
+    """The learned algorithm other than `against` with the fewest mean actions to C (the maximum when
+    never reached), ties broken by the higher mean max coverage, then by run.json's order."""
+    ranked = []
+    for order, name in enumerate(run["policies"]):
+        mine = [r for r in rows if r["algorithm"] == name]
+        if name != against and learned(run, name) and mine:
+            ranked.append((msd(r[PAIRED_TEST_FIGURE] for r in mine)[0], -msd(r["max_coverage"] for r in mine)[0], order, name))
+    return min(ranked)[3] if ranked else None
+
+
+def paired_test(run: dict, rows: list[dict]) -> dict | None:
+    """LP0AP1 against the next-best learned row on the paired actions to C: the two-sided exact
+    Wilcoxon signed-rank test (Monte Carlo above 20 non-zero pairs) and the exact sign test, over
+    the trials both have. None unless the evaluation has `lp0ap1` and another learned row; the
+    p-values are None ("not defined") with fewer than MIN_NONZERO_PAIRS non-zero differences."""
+    a = PAIRED_TEST_ALGORITHM
+    if a not in run["policies"] or not learned(run, a):
+        return None
+    b = next_best_learned(run, rows, a)
+    if b is None:
+        return None
+    mine = {int(r["trial"]): r[PAIRED_TEST_FIGURE] for r in rows if r["algorithm"] == a}
+    theirs = {int(r["trial"]): r[PAIRED_TEST_FIGURE] for r in rows if r["algorithm"] == b}
+    trials = sorted(set(mine) & set(theirs))
+    diffs = [mine[t] - theirs[t] for t in trials]
+    fewer, more = sum(x < 0 for x in diffs), sum(x > 0 for x in diffs)
+    defined = fewer + more >= MIN_NONZERO_PAIRS
+    w = stats.wilcoxon_signed_rank(diffs)
+    return {
+        "algorithm": a, "against": b, "figure": PAIRED_TEST_FIGURE, "pairs": len(trials), "trials": trials,
+        "fewer": fewer, "more": more, "equal": len(diffs) - fewer - more, "defined": defined,
+        "wilcoxon": {"p": w.p if defined else None, "method": w.method if defined else None, "n": w.n, "zeros": w.zeros,
+                     "w_plus": w.w_plus, "w_minus": w.w_minus},
+        "sign_test": {"p": stats.sign_test(more, fewer) if defined else None},
+    }
+
+
+def _p(p: float) -> str:
+    return f"{p:.3f}" if p >= 0.001 else f"{p:.1e}"
+
+
+def paired_test_lines(test: dict | None) -> list[str]:
+    """table.md's lines of paired_test() (none without a test)."""
+    if test is None:
+        return []
+    a, b = f"`{test['algorithm']}`", f"`{test['against']}`"
+    head = f"{a} vs {b} on actions to C (the maximum when never reached), {test['pairs']} paired trials: "
+    if test["defined"]:
+        w = test["wilcoxon"]
+        how = "exact" if w["method"] == "exact" else f"Monte Carlo, {stats.MONTE_CARLO_DRAWS:,} draws"
+        head += f"Wilcoxon signed-rank p = {_p(w['p'])} ({how}), sign test p = {_p(test['sign_test']['p'])}"
+    else:
+        head += f"Wilcoxon signed-rank and sign test not defined (fewer than {MIN_NONZERO_PAIRS} non-zero differences)"
+    return ["", f"## Paired test: {a} vs the next-best learned row", "",
+            f"{head}; {a} fewer in {test['fewer']}, more in {test['more']}, equal in {test['equal']}.",
+            "",
+            (f"{b} is the learned row (one with a checkpoint) with the fewest mean actions to C, then the highest mean max coverage. "
+             "Both tests are two-sided on the per-trial differences, zero differences dropped; the Wilcoxon test ranks their sizes "
+             f"(midranks for ties, exact over all sign assignments up to {stats.EXACT_MAX_N} non-zero pairs), the sign test counts "
+             "their signs alone.")]
 
 
 def pm(stat, digits: int = 1, sign: bool = False, pairs: bool = False) -> str:
@@ -88,6 +210,11 @@ def _ms_cols(name: str, what: str, kind: str = "float64") -> list[tuple[str, str
     return [(f"{name}_mean", kind, f"mean over the trials of {what}"), (f"{name}_sd", kind, f"population sd of {what}")]
 
 
+def _ci_cols(name: str, what: str) -> list[tuple[str, str, str]]:
+    how = "of the paired percentile bootstrap 95 % interval of the mean of"
+    return [(f"{name}_ci_low", "float64", f"2.5th percentile {how} {what}"), (f"{name}_ci_high", "float64", f"97.5th percentile {how} {what}")]
+
+
 _TIMES = _ms_cols("sim_s_per_action", "the simulated cell's clock per action") + _ms_cols(
     "wall_s_per_action", "this machine's wall clock per action (crumple included)") + _ms_cols(
     "policy_s_per_action", "the policy's deciding time (policy.act) per action") + [
@@ -97,16 +224,21 @@ FLATTEN_TABLE = _columns(
     [("algorithm", "string", "the algorithm (policy or variant)"), ("policy", "string", "conf/policy/<policy>.yaml"),
      ("overrides", "string", "its own policy.* overrides"), ("paper_row", "string", "the paper's row shown beside it"),
      ("trials", "int64", "complete, readable trials"), ("trials_planned", "int64", "the evaluation's --trials"),
-     ("unreadable", "int64", "trials whose complete-looking log does not read (left out)")],
+     ("unreadable", "int64", "trials whose complete-looking log does not read (left out)"),
+     ("split", "string", "run.json's protocol.split: the start states' split (train, val, test; unrecorded before splits were)")],
     _ms_cols("start_coverage", "start_coverage"), _ms_cols("max_coverage", "max_coverage (the paper's % Coverage, as a fraction)"),
-    _ms_cols("final_coverage", "final_coverage"), _ms_cols("actions", "actions (the paper's Actions)"),
+    _ci_cols("max_coverage", "max_coverage"),
+    _ms_cols("final_coverage", "final_coverage"), _ms_cols("actions", "actions (the paper's Actions)"), _ci_cols("actions", "actions"),
     [("reached", "int64", "trials that met the threshold C")],
     _ms_cols("actions_to_threshold", "actions_to_threshold (the maximum when never reached, as the paper)"),
+    _ci_cols("actions_to_threshold", "actions_to_threshold"),
     _ms_cols("actions_to_threshold_reached", "actions_to_threshold over the trials that reached C"),
     _TIMES,
     [("reference", "string", "the algorithm of the paired comparison"), ("pairs", "int64", "trials both have (0 for the reference)")],
     _ms_cols("d_max_coverage", "the per-trial differences (algorithm - reference) of max_coverage"),
+    _ci_cols("d_max_coverage", "the per-trial differences of max_coverage"),
     _ms_cols("d_actions", "the per-trial differences (algorithm - reference) of actions"),
+    _ci_cols("d_actions", "the per-trial differences of actions"),
     _ms_cols("paper_max_coverage", "the paper's % Coverage / 100"), _ms_cols("paper_actions", "the paper's Actions"),
     _ms_cols("paper_time_per_action", "the paper's Time/Act (s, the real robot)"),
     [("paper_dataset", "int64", "the paper's Dataset (null: N/A)")],
@@ -129,6 +261,10 @@ def _put(d: dict, name: str, stat) -> None:
     d[f"{name}_mean"], d[f"{name}_sd"] = stat[0], stat[1]
 
 
+def _put_ci(d: dict, name: str, interval) -> None:
+    d[f"{name}_ci_low"], d[f"{name}_ci_high"] = interval
+
+
 def _put_pair(d: dict, name: str, pair, scale: float = 1.0) -> None:
     d[f"{name}_mean"], d[f"{name}_sd"] = (None, None) if pair is None else (round(pair[0] / scale, 10), round(pair[1] / scale, 10))
 
@@ -148,16 +284,22 @@ def _paper_flatten(run: dict, name: str) -> tuple[str | None, paper.PaperRow | N
 
 def flatten_stats(run: dict, rows: list[dict], unreadable: list[dict]) -> list[dict]:
     """table.csv's rows of a flattening evaluation (flatten, ablations, sweep), in run.json's order."""
+    from evaluate.results import split_of
+
     trials = int(run["protocol"]["trials"])
     ref = reference_of(run)
+    intervals = bootstrap_intervals(run, rows)
     out = []
     for name in run["policies"]:
         mine = [r for r in rows if r["algorithm"] == name]
         row_name, p = _paper_flatten(run, name)
         d = {"algorithm": name, "policy": _policy_of(run, name), "overrides": _own_overrides(run, name), "paper_row": row_name,
-             "trials": len(mine), "trials_planned": trials, "unreadable": sum(u["algorithm"] == name for u in unreadable)}
+             "trials": len(mine), "trials_planned": trials, "unreadable": sum(u["algorithm"] == name for u in unreadable),
+             "split": split_of(run)}
         for key in ("start_coverage", "max_coverage", "final_coverage", "actions", "actions_to_threshold"):
             _put(d, key, msd(r[key] for r in mine))
+        for key, interval in intervals[name].items():
+            _put_ci(d, key, interval)
         d["reached"] = sum(bool(r["reached"]) for r in mine)
         _put(d, "actions_to_threshold_reached", msd(r["actions_to_threshold"] for r in mine if r["reached"]))
         _times(d, mine)

@@ -1,6 +1,7 @@
 """`python -m evaluate flatten|report` on the real simulated cell, small: 2 trials of 3 actions (with --video)."""
 
 import csv
+import hashlib
 import json
 import os
 import shutil
@@ -71,7 +72,7 @@ def test_flatten_pairs_trials_across_algorithms_and_writes_results_table_and_log
 
     d_cov = np.array([float(by["aep", i]["max_coverage"]) - float(by["rand", i]["max_coverage"]) for i in range(2)]) * 100
     assert "## Paired comparison with `rand`" in md and "| `rand` | reference | — | — |" in md
-    assert f"| `aep` | 2 | {d_cov.mean():+.1f} ± {d_cov.std():.1f} |" in md
+    assert f"| `aep` | 2 | {d_cov.mean():+.1f} ± {d_cov.std():.1f} [" in md  # then its bootstrap interval
 
     table = rows(out / "table.csv")  # table.md as data
     assert [t["algorithm"] for t in table] == ["rand", "aep"] and table[0]["paper_row"] == "RAND" and table[1]["paper_max_coverage_mean"] == "0.553"
@@ -183,7 +184,9 @@ def test_a_learned_policy_runs_from_its_ckpt_argument_with_the_pixel_threshold(t
     assert (row["reached"] == "true") == (int(row["max_coverage_px"]) >= 45000)
     run = json.loads((out / "run.json").read_text())
     assert run["ckpt"] == {"lp0ap1": str(ckpt)} and run["algorithms"]["lp0ap1"]["policy"]["ckpt"] == str(ckpt)
-    assert "| `lp0ap1` | LP0AP1 |" in (out / "table.md").read_text()
+    # A checkpoint that records no dataset (as older runs' do) is evaluated, its row marked.
+    assert run["algorithms"]["lp0ap1"]["checkpoint"]["provenance"] == "unknown"
+    assert "| `lp0ap1` (provenance unknown) | LP0AP1 |" in (out / "table.md").read_text()
 
 
 def test_report_leaves_out_a_damaged_trial_log_naming_it_and_builds_the_rest(evaluation, tmp_path):
@@ -221,3 +224,28 @@ def test_reference_picks_the_row_of_the_paired_comparison_and_is_kept(evaluation
     assert r.returncode == 0 and "## Paired comparison with `aep`" in (out / "table.md").read_text()
     assert evaluate("report", out).returncode == 0 and (out / "table.md").read_text() == md
     assert [t["reference"] for t in rows(out / "table.csv")] == ["aep", "aep"]
+
+
+def test_a_checkpoint_trained_on_the_evaluated_split_is_refused_unless_overlap_is_allowed_and_then_marked(tmp_path):
+    torch = pytest.importorskip("torch")
+    from train.checkpoints import network_weights, weights_sha256
+    from train.models import HeatmapFCN
+
+    torch.manual_seed(0)
+    state = {f"model.{k}": v for k, v in HeatmapFCN(1, "resnet18", None).state_dict().items()}
+    meta = {"model": "pick_fcn", "net": {"out_channels": 1, "backbone": "resnet18", "pretrained": None}, "resolution": 64, "crop": 320,
+            "weights_sha256": weights_sha256(network_weights(state)),
+            "dataset": {"path": str(tmp_path / "data"), "manifest_sha256": "0" * 64, "splits": ["test", "train"]}}
+    ckpt = tmp_path / "pick.ckpt"
+    torch.save({"state_dict": state, "foldcell": meta}, ckpt)
+    out = tmp_path / "eval"
+    args = ["flatten", "--policies", "lp0ap1", "--trials", "1", "--max-actions", "1", "primitives.crumple_drops=2", f"ckpt.lp0ap1={ckpt}",
+            "--workers", "1", "--out", out]
+    r = evaluate(*args)
+    assert r.returncode == 2 and not out.exists(), r.stderr[-2000:]
+    assert f"ckpt.lp0ap1={ckpt}: trained on the 'test' split" in r.stderr and "--allow-overlap" in r.stderr
+    r = evaluate(*args, "--allow-overlap")
+    assert r.returncode == 0, r.stderr[-3000:]
+    record = json.loads((out / "run.json").read_text())["algorithms"]["lp0ap1"]["checkpoint"]
+    assert record["overlap"] is True and record["splits"] == ["test", "train"] and record["file_sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    assert "| `lp0ap1` (trained on test, train: overlap allowed) | LP0AP1 |" in (out / "table.md").read_text()

@@ -68,7 +68,9 @@ def test_a_sweep_evaluates_every_checkpoint_with_paired_trials_one_row_per_job(t
         assert alg["policy"]["ckpt"] == str((sweep / job / "checkpoints" / "best.ckpt").resolve()) and alg["logs"] == f"logs/lp0ap1-{job}"
     md = (out / "table.md").read_text()
     # one row per job showing what the sweep varied (not what all jobs share), its training loss
-    assert "| 0 (`lp0ap1-0`) | optimizer.lr=0.001 | 0.1 | 1/1 |" in md and "| 1 (`lp0ap1-1`) | optimizer.lr=0.0001 | 0.2 | 1/1 |" in md
+    # (these hand-made checkpoints record no dataset, so each row says its provenance is unknown)
+    assert "| 0 (`lp0ap1-0`) (provenance unknown) | optimizer.lr=0.001 | 0.1 | 1/1 |" in md
+    assert "| 1 (`lp0ap1-1`) (provenance unknown) | optimizer.lr=0.0001 | 0.2 | 1/1 |" in md
     assert "data.path" not in md and "Best: job " in md and "97.7 ± 1.4" in md  # the paper's LP0AP1 for reference
     assert "0 run now" in run(*cmd).stdout  # resumes
 
