@@ -10,6 +10,9 @@ visible vertex farthest from its target; after `patience` actions without gain, 
 the `explore` best pulls. With `lookahead` = K > 0 (and the live simulated cell), the K best
 pulls by the rope model, one more drawn from the next `explore`, and the fallbacks are each tried
 on the simulator and undone, and the one that leaves the highest coverage is taken.
+
+ORACLE_AEP (`OracleAEPPolicy`): ORACLE's candidate picks, each with AEP's place, scored the same way
+(the rope model, or the look-ahead); LP0AP1's teacher ceiling.
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ import numpy as np
 
 from collect.cell import Observation, PrivilegedCell
 from collect.config import ConfigError, param, parse
-from collect.policies import Action, Policy
+from collect.policies import Action, EdgePullParams, FlatteningPolicy, Policy, edge_pull, edge_pull_place
+from collect.splits import start_rng
 
 
 def fit_rigid_xy(src: np.ndarray, dst: np.ndarray, mirror: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -62,14 +66,24 @@ class Candidate(NamedTuple):
     rule: str  # pull | uncover | farthest
 
 
+def require_privileged(name: str, cell) -> None:
+    if not isinstance(cell, PrivilegedCell):
+        raise ConfigError(f"{name}: needs a simulated cell with privileged state (a PrivilegedCell); {type(cell).__name__} is not one")
+
+
+def stalled(coverage_history: list, patience: int) -> bool:
+    """No new best coverage in the last `patience` actions: the rope model misjudges this state."""
+    h, n = coverage_history, patience
+    return len(h) > n and max(h[-n:]) <= max(h[:-n])
+
+
 class OraclePolicy(Policy):
     name = "oracle"
     Params = OracleParams
     needs_privileged = True
 
     def __init__(self, cell: PrivilegedCell, params=None, *, primitives=None):
-        if not isinstance(cell, PrivilegedCell):
-            raise ConfigError(f"oracle: needs a simulated cell with privileged state (a PrivilegedCell); {type(cell).__name__} is not one")
+        require_privileged(self.name, cell)
         super().__init__(params, workspace=cell.workspace_bounds, primitives=primitives)
         self.cell = cell  # the grasp rule, the rest shape and (look-ahead) the simulator to try pulls on
         self.template = np.asarray(cell.rest_vertices, dtype=np.float64)
@@ -140,12 +154,10 @@ class OraclePolicy(Policy):
     def place_pixel(self, obs: Observation, xy: np.ndarray) -> np.ndarray:
         return place_pixel(obs, xy)
 
-    def candidates(self, obs: Observation, privileged) -> list[Candidate]:
-        """The best pull from each graspable pixel, best first, then the two fallbacks."""
-        verts = privileged.vertices
+    def shape_error(self, verts: np.ndarray):
+        """The vertices' targets and the summed distance of cloth xy (..., n, 2) from them."""
         xy = verts[:, :2]
         target = self.targets(verts)
-        err = target - xy
         # Height above the mat is error too (a tented or stacked vertex is not lying flat); a vertex
         # the pull moves is taken to be laid down on the mat.
         height2 = (self.params.height_weight * (verts[:, 2] - self.radius).clip(0)) ** 2
@@ -154,22 +166,46 @@ class OraclePolicy(Policy):
             moved = np.abs(q - xy).sum(-1) > 1e-9
             return np.sqrt(((target - q) ** 2).sum(-1) + np.where(moved, 0.0, height2)).sum(-1)
 
-        before = error(xy)
-        lo, hi = self.workspace[0] + self.params.margin, self.workspace[1] - self.params.margin
+        return target, error
+
+    def grasps(self, obs: Observation, verts: np.ndarray):
+        """(pixel, jaw tip, grasped vertices) for every pixel a vertex is seen at whose pick grasps cloth."""
         cam, top = obs.camera, [obs.camera.width - 1, obs.camera.height - 1]
-        out = []
         for p in np.unique(np.round(np.clip(cam.project(verts), 0, top)), axis=0):
             tip = cam.deproject(p, obs.depth)
             g = self.grasp(tip, verts)
-            if len(g) == 0:
-                continue
-            # Each grasped vertex's error is a candidate move for the whole grasp; cloth dragged off
-            # the workspace is paid for (twice its distance outside).
-            pred = self.predict(xy, g, err[g])
-            gain = before - error(pred) - 2.0 * (np.clip(lo - pred, 0, None) + np.clip(pred - hi, 0, None)).sum((1, 2))
+            if len(g):
+                yield p, tip, g
+
+    def pull_gains(self, xy: np.ndarray, error, before: float, g: np.ndarray, moves: np.ndarray) -> np.ndarray:
+        """The rope model's drop of the summed error for the grasp `g` moved by each of `moves` (m, 2);
+        cloth dragged off the workspace is paid for (twice its distance outside)."""
+        lo, hi = self.workspace[0] + self.params.margin, self.workspace[1] - self.params.margin
+        pred = self.predict(xy, g, moves)
+        return before - error(pred) - 2.0 * (np.clip(lo - pred, 0, None) + np.clip(pred - hi, 0, None)).sum((1, 2))
+
+    def candidates(self, obs: Observation, privileged) -> list[Candidate]:
+        """The best pull from each graspable pixel, best first, then the two fallbacks."""
+        verts = privileged.vertices
+        xy = verts[:, :2]
+        target, error = self.shape_error(verts)
+        err = target - xy
+        before = error(xy)
+        out = []
+        for p, tip, g in self.grasps(obs, verts):
+            # Each grasped vertex's error is a candidate move for the whole grasp.
+            gain = self.pull_gains(xy, error, before, g, err[g])
             k = int(np.argmax(gain))
             out.append(Candidate(float(gain[k]), p, tip[:2] + err[g[k]], "pull"))
         out.sort(key=lambda c: -c.gain)
+        return out + self.fallbacks(obs, verts, target)
+
+    def fallbacks(self, obs: Observation, verts: np.ndarray, target: np.ndarray) -> list[Candidate]:
+        """Uncover a tucked-under flap (when one is), and pull the visible vertex farthest from its target."""
+        xy = verts[:, :2]
+        err = target - xy
+        cam, top = obs.camera, [obs.camera.width - 1, obs.camera.height - 1]
+        out = []
         vis = self.visible(obs, verts)
         e = np.linalg.norm(err, axis=1)
         hidden = np.flatnonzero(~vis & (e > self.params.inlier_tol))
@@ -200,8 +236,7 @@ class OraclePolicy(Policy):
         return Action("flatten", best.pick_px, self.place_pixel(obs, best.goal_xy), info={"rule": best.rule, "gain_m": best.gain, **info})
 
     def _by_model(self, cands: list[Candidate], pulls: list[Candidate]) -> Candidate:
-        h, n = self.coverage_history, self.params.patience
-        if len(h) > n and max(h[-n:]) <= max(h[:-n]) and pulls:
+        if stalled(self.coverage_history, self.params.patience) and pulls:
             # No gain for `patience` actions: the rope model misjudges this state; try another pull.
             return pulls[self.rng.integers(min(len(pulls), self.params.explore))]
         if pulls and pulls[0].gain >= self.params.min_gain:
@@ -213,30 +248,161 @@ class OraclePolicy(Policy):
         the fallbacks on the simulator itself (snapshot, run, measure, restore) and keep the one
         whose result has the highest coverage (the garment mask, what the task measures). The
         trials leave the cell exactly as it was."""
-        from collect.cell import SimulationUnstable
-        from collect.primitives import pick_and_place
-
         tried = pulls[: self.params.lookahead]
         rest = pulls[self.params.lookahead : self.params.lookahead + self.params.explore]
         if rest:
             tried.append(rest[int(self.rng.integers(len(rest)))])
         tried += fallbacks
+        scores = self.try_on_simulator(obs, [(c.pick_px, self.place_pixel(obs, c.goal_xy)) for c in tried])
+        k = int(np.argmax(scores))
+        return tried[k], {"predicted_coverage": scores[k], "tried": len(tried)}
+
+    def try_on_simulator(self, obs: Observation, pairs) -> list[float]:
+        """The coverage each (pick, place) pixel pair leaves when run on the simulator from this
+        state (snapshot, run, measure, restore; -1 where it went unstable)."""
+        from collect.cell import SimulationUnstable
+        from collect.primitives import pick_and_place
+
         scores = []
-        for c in tried:
+        for pick_px, place_px in pairs:
             snap = self.cell.snapshot()
             try:
-                pick_and_place(self.cell, obs, c.pick_px, self.place_pixel(obs, c.goal_xy), cfg=self.primitives)
+                pick_and_place(self.cell, obs, pick_px, place_px, cfg=self.primitives)
                 scores.append(self.cell.observe().coverage)
             except SimulationUnstable:
                 scores.append(-1.0)
             finally:
                 self.cell.restore(snap)
-        k = int(np.argmax(scores))
-        return tried[k], {"predicted_coverage": scores[k], "tried": len(tried)}
+        return scores
 
-def evaluate_oracle(episodes: int = 10, max_actions: int = 30, seed: int = 0, cell=None, **params) -> dict[str, Any]:
+
+# ORACLE's parameters that ORACLE_AEP shares (min_gain is not: every pick it weighs is scored alike, none is a fallback).
+ORACLE_AEP_SHARED = ("visible_layers", "margin", "patch_radius", "inlier_tol", "height_weight", "patience", "explore", "lookahead")
+
+
+def _oracle_param(name: str):
+    """ORACLE's parameter `name` as OracleParams declares it (default, range, doc): declared once."""
+    f = OracleParams.__dataclass_fields__[name]
+    lo, hi, lo_open = f.metadata["range"]
+    return param(f.default, lo, hi, lo_open=lo_open, doc=f.metadata["doc"])
+
+
+@dataclass(frozen=True, kw_only=True)
+class OracleAEPParams(EdgePullParams):
+    visible_layers: float = _oracle_param("visible_layers")
+    margin: float = _oracle_param("margin")
+    patch_radius: float = _oracle_param("patch_radius")
+    inlier_tol: float = _oracle_param("inlier_tol")
+    height_weight: float = _oracle_param("height_weight")
+    patience: int = _oracle_param("patience")
+    explore: int = _oracle_param("explore")
+    lookahead: int = _oracle_param("lookahead")
+
+
+class AEPCandidate(NamedTuple):
+    gain: float  # the rope model's predicted drop of the summed vertex error (m) for this pick's AEP pull
+    pick_px: np.ndarray
+    place_px: np.ndarray  # AEP's place for the pick
+    rule: str  # the ORACLE candidate the pick comes from: pull | uncover | farthest
+    k: float  # AEP's place gain
+
+
+class OracleAEPPolicy(FlatteningPolicy):
+    """ORACLE_AEP (sim only): ORACLE's pick with AEP's place, LP0AP1's teacher ceiling (LP0AP1 learns
+    ORACLE's picks and places by AEP's rule): the best LP0AP1 can do with a perfect pick predictor.
+
+    Which pick: every pick ORACLE weighs (each pixel a vertex is seen at whose pick grasps cloth,
+    its uncover and farthest-vertex fallbacks, rounded to pixels) is given AEP's place, the one
+    LP0AP1 computes for that pick (`edge_pull_place`, rounded to a pixel), and scored as ORACLE
+    scores its own pulls: with `lookahead` = 0, by the rope model's drop of the summed vertex error
+    for moving that pick's grasp to the place, the best taken; after `patience` actions without a
+    new best coverage, a random one of the `explore` best, as ORACLE does; with `lookahead` = K > 0,
+    the K best by the rope model and a random one of the next `explore` are tried on the simulator
+    and undone, and the one leaving the highest coverage is taken. A pick that just changed nothing
+    is not repeated (ORACLE's rule). Around it LP0AP1's supervision, shared through
+    FlatteningPolicy: recentering, random recovery and the stop at C."""
+
+    name = "oracle_aep"
+    Params = OracleAEPParams
+    needs_privileged = True
+
+    def __init__(self, cell: PrivilegedCell, params=None, *, primitives=None):
+        require_privileged(self.name, cell)
+        super().__init__(params, workspace=cell.workspace_bounds, primitives=primitives)
+        shared = OracleParams(**{n: getattr(self.params, n) for n in ORACLE_AEP_SHARED})
+        self.oracle = OraclePolicy(cell, shared, primitives=self.primitives)  # its targets, grasps, rope model and simulator trials
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+        self.coverage_history: list[int] = []
+
+    @classmethod
+    def for_cell(cls, cell, primitives=None, **params) -> "OracleAEPPolicy":
+        return cls(cell, parse(OracleAEPParams, params, "policy"), primitives=primitives)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        super().reset(rng)
+        self.oracle.reset(rng)
+        self._last = None
+        self.coverage_history = []
+
+    def act(self, obs: Observation, privileged) -> Action:
+        return self.supervisor.intervene(obs) or self.pull(obs, privileged)
+
+    def candidates(self, obs: Observation, privileged) -> list[AEPCandidate]:
+        """ORACLE's picks that grasp cloth, each with AEP's place, best by the rope model first."""
+        o, verts = self.oracle, privileged.vertices
+        xy = verts[:, :2]
+        target, error = o.shape_error(verts)
+        before = error(xy)
+        picks = [(p, tip, g, "pull") for p, tip, g in o.grasps(obs, verts)]
+        seen = {tuple(p) for p, *_ in picks}
+        for c in o.fallbacks(obs, verts, target):
+            p = np.round(c.pick_px)
+            if tuple(p) in seen:
+                continue
+            tip = obs.camera.deproject(p, obs.depth)
+            g = o.grasp(tip, verts)
+            if len(g):
+                picks.append((p, tip, g, c.rule))
+        out = []
+        for p, tip, g, rule in picks:
+            place, k = edge_pull_place(obs, p, self.params)
+            place = np.round(place)  # a pixel, as LP0AP1 rounds its place (edge_pull_place has clipped it to the image)
+            move = obs.camera.deproject(place, obs.depth)[:2] - tip[:2]
+            out.append(AEPCandidate(float(o.pull_gains(xy, error, before, g, move[None])[0]), p, place, rule, k))
+        out.sort(key=lambda c: -c.gain)
+        return out
+
+    def pull(self, obs: Observation, privileged) -> Action:
+        p = self.params
+        cands = self.candidates(obs, privileged)
+        if self._last is not None and np.abs(privileged.vertices - self._last[0]).max() < 0.003:
+            # The last action changed nothing (its grasp missed): do not repeat it.
+            cands = [c for c in cands if np.linalg.norm(c.pick_px - self._last[1]) > 10] or cands
+        self.coverage_history.append(privileged.true_coverage_px)
+        if not cands:  # no ORACLE pick grasps cloth
+            a = edge_pull(obs, p, self.rng)
+            return Action("flatten", a.pick_px, a.place_px, info={"rule": "aep (no ORACLE pick grasps cloth)", **a.info})
+        info = {}
+        if p.lookahead:
+            tried = cands[: p.lookahead]
+            rest = cands[p.lookahead : p.lookahead + p.explore]
+            if rest:
+                tried.append(rest[int(self.rng.integers(len(rest)))])
+            scores = self.oracle.try_on_simulator(obs, [(c.pick_px, c.place_px) for c in tried])
+            best = tried[int(np.argmax(scores))]
+            info = {"predicted_coverage": max(scores), "tried": len(tried)}
+        elif stalled(self.coverage_history, p.patience):
+            best = cands[int(self.rng.integers(min(len(cands), p.explore)))]
+            info = {"explored": True}
+        else:
+            best = cands[0]
+        self._last = (privileged.vertices, best.pick_px)
+        return Action("flatten", best.pick_px, best.place_px, info={"rule": best.rule, "gain_m": best.gain, "k": best.k, **info})
+
+
+def evaluate_oracle(episodes: int = 10, max_actions: int = 30, seed: int = 0, cell=None, split: str = "val", **params) -> dict[str, Any]:
     """Crumple and flatten `episodes` shirts on `cell` (default: the default simulated cell),
-    episode i with rng default_rng([seed, i]).
+    episode i from start i of `split` (collect.splits; a diagnostic of the supervisor: `val`).
 
     Returns the actions each took to reach the flat threshold (None: not within `max_actions`),
     their mean over the successes, the success rate and each episode's final coverage.
@@ -250,7 +416,7 @@ def evaluate_oracle(episodes: int = 10, max_actions: int = 30, seed: int = 0, ce
     try:
         policy = OraclePolicy.for_cell(cell, **params)
         for i in range(episodes):
-            r = rollout(cell, policy, np.random.default_rng([seed, i]), max_actions=max_actions)
+            r = rollout(cell, policy, start_rng(split, seed, i), max_actions=max_actions)
             actions.append(r.transitions if r.ended == "goal" else None)
             final.append(r.coverage[-1])
     finally:

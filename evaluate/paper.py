@@ -59,11 +59,13 @@ PAPER_ROW = {
     "crl": "CRL",
     "drop": "DROP",
     "lp0ap1": "LP0AP1",
+    "oracle_aep": "teacher ceiling: ORACLE pick, AEP place",  # a diagnostic row: not in TABLE1, so no paper number beside it
 }
 
 # Where ours is not the paper's algorithm itself.
 NOTES = {
     "oracle": "stands in for HUMAN (teleoperation): a sim-only supervisor on the privileged cloth state",
+    "oracle_aep": "a diagnostic, not a row of the paper (no paper number): the best LP0AP1 can do with a perfect pick predictor",
 }
 
 

@@ -14,11 +14,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-from hydra.utils import instantiate
 
 from collect import perception
 from collect.cell import Observation
-from collect.config import param, parse
+from collect.config import ConfigError, param, parse
 from collect.policies import (
     Action, EdgePullParams, FlatteningPolicy, Policy, SupervisionParams, edge_pull, edge_pull_place, sample_rand_actions,
 )
@@ -26,33 +25,14 @@ from collect.fold import FOLD_STEPS, ASMParams, ASMPolicy, FoldDemonstration
 from collect.template import FlatTemplate
 from datasets.augment import center_crop_origin, transform_points, warp_image
 from datasets.torch_data import HEATMAP_SIGMA_PX, KEYPOINT_CAPS, com_crop_origin, points_to_unit, unit_to_points, view_matrix
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, unreadable, or of another model than the policy needs."""
+from train.checkpoints import CheckpointError, load_trained_network  # noqa: F401 - CheckpointError is re-exported here
 
 
 def load_network(ckpt: str | Path, expected: tuple[str, ...]) -> tuple[torch.nn.Module, dict]:
     """The trained network of a foldcell checkpoint (checked to be one of the `expected` models) and
-    its metadata: model name, network config, the input crop and the resolution it was trained at."""
-    path = Path(ckpt)
-    if not path.is_file():
-        raise CheckpointError(f"ckpt={path}: no such checkpoint file")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # noqa: BLE001 - any failure to read is the same finding
-        raise CheckpointError(f"ckpt={path}: not a readable checkpoint ({err})") from err
-    meta = state.get("foldcell") if isinstance(state, dict) else None
-    if meta is None:
-        raise CheckpointError(f"ckpt={path}: not a foldcell training checkpoint (no 'foldcell' entry)")
-    if meta["model"] not in expected:
-        raise CheckpointError(f"ckpt={path}: a {meta['model']!r} checkpoint; this policy needs one of {list(expected)}")
-    net_cfg = dict(meta["net"])
-    net_cfg["pretrained"] = None  # the checkpoint holds the trained weights
-    net = instantiate(net_cfg)
-    weights = {k[len("model."):]: v for k, v in state["state_dict"].items() if k.startswith("model.")}
-    net.load_state_dict(weights)
-    return net.eval(), meta
+    its metadata: model name, network config, the input crop and the resolution it was trained at.
+    Read safely by `train.checkpoints`: a file that holds code, or names what to build, is refused."""
+    return load_trained_network(ckpt, expected)
 
 
 def model_input(rgb: np.ndarray, origin: tuple[int, int], crop: int, resolution: int) -> tuple[torch.Tensor, np.ndarray]:
@@ -87,6 +67,30 @@ def onto_garment(mask: np.ndarray, p: np.ndarray) -> np.ndarray:
     return perception.into_garment(mask, p, MISSED_PICK_INSET_PX)
 
 
+def inset_from_edge(mask: np.ndarray, p, inset_px: float) -> np.ndarray:
+    """A pick as the paper's code corrects it (analytic_benchmark.closest_blue_pixel_to_point with
+    momentum=15, called by bc_smoothing.get_model_prediction): the nearest garment pixel (`p` itself
+    when on the garment), moved `inset_px` further from that pixel's nearest background pixel. Its
+    search runs on a 4 px grid, so it moves nearly every pick, on the cloth or not, inside the
+    outline. Kept at the garment pixel where the moved point would leave the garment (a thin sleeve)."""
+    p = np.asarray(p, np.float64)
+    if not mask.any():
+        return p
+    g = perception.nearest_garment(mask, p)
+    away = g - perception.nearest_background(mask, g)
+    inside = np.round(g + inset_px * away / max(float(np.linalg.norm(away)), 1e-9))
+    u, v = int(inside[0]), int(inside[1])
+    return inside if 0 <= v < mask.shape[0] and 0 <= u < mask.shape[1] and mask[v, u] else g
+
+
+def picks_on_garment(obs: Observation, m: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(h, w): whether each heatmap pixel's pick (its image pixel) lies on the garment mask: the
+    paper's code multiplies its heatmap by the crop's shirt mask."""
+    vs, us = np.mgrid[: shape[0], : shape[1]]
+    px = on_image(obs, to_image(m, np.stack([us.ravel(), vs.ravel()], axis=1))).astype(np.int64)
+    return obs.mask[px[:, 1], px[:, 0]].reshape(shape)
+
+
 def heatmap_points(heat: np.ndarray, threshold: float, k: int, min_distance: float) -> np.ndarray:
     """Up to `k` local maxima (u, v) of `heat` at or above `threshold`, strongest first, at least
     `min_distance` model pixels apart (the paper's thresholded heatmaps -> at most k points)."""
@@ -104,16 +108,32 @@ def heatmap_points(heat: np.ndarray, threshold: float, k: int, min_distance: flo
     return np.array(kept, np.float64).reshape(-1, 2)
 
 
+PICK_RULES = ("sample", "paper_code")
+
+
 @dataclass(frozen=True, kw_only=True)
 class LP0AP1Params(EdgePullParams):
     ckpt: str
     threshold: float = param(0.1, 0.0, 1.0, doc="heatmap values above this are pick candidates")
+    pick_rule: str = param("sample", doc="sample: the paper's text (the whole heatmap; an AEP pull when none passes); "
+                                         "paper_code: its code (the heatmap on the garment; its argmax when none passes; inset_px)")
+    inset_px: float = param(15.0, 0.0, 200.0, doc="paper_code: each pick moved this far further from the garment's edge (its code's 15)")
+
+    def __post_init__(self):
+        if self.pick_rule not in PICK_RULES:
+            raise ConfigError(f"policy.pick_rule={self.pick_rule!r}: expected one of {list(PICK_RULES)}")
 
 
 class LP0AP1Policy(FlatteningPolicy):
     """LP0AP1: sample the pick from the FCN heatmap thresholded at 0.1 with probability proportional
     to its intensity; place by the AEP rule; the paper's recentering and recovery; stop at 96 %.
-    An empty heatmap falls back to AEP's pull (said in the action's info)."""
+
+    `pick_rule=sample` (the default, the paper's text): the whole heatmap; an empty one falls back
+    to AEP's pull; a pick off the cloth is moved onto it (`onto_garment`). `pick_rule=paper_code`
+    (bc_smoothing.get_model_prediction and get_some_point of the paper's code): only the heatmap on
+    the garment; when nothing there passes the threshold, its argmax; the place computed from that
+    pick, and then the pick moved `inset_px` inside the outline (`inset_from_edge`), in that order
+    as its code does. The action's info names the rule and whether its fallback chose the pick."""
 
     name = "lp0ap1"
     Params = LP0AP1Params
@@ -130,15 +150,35 @@ class LP0AP1Policy(FlatteningPolicy):
 
     def pull(self, obs: Observation) -> Action:
         heat, m = self.heatmap(obs.rgb)
+        if self.params.pick_rule == "paper_code":
+            return self._paper_code_pull(obs, heat, m)
+        rule = {"pick_rule": "sample"}
         p = np.where(heat > self.params.threshold, heat, 0.0).ravel()
         if p.sum() <= 0:
             a = edge_pull(obs, self.params, self.rng)
-            return Action("flatten", a.pick_px, a.place_px, info={"pick": "aep (empty heatmap)", **a.info})
+            return Action("flatten", a.pick_px, a.place_px, info={"pick": "aep (empty heatmap)", **rule, "fallback": True, **a.info})
         i = int(self.rng.choice(len(p), p=p / p.sum()))
         hu, hv = i % heat.shape[1], i // heat.shape[1]
         pick = onto_garment(obs.mask, on_image(obs, to_image(m, [[hu, hv]])[0]))
         place, k = edge_pull_place(obs, pick, self.params)
-        return Action("flatten", pick, on_image(obs, place), info={"pick": "heatmap", "heatmap_px": [hu, hv], "k": k})
+        return Action("flatten", pick, on_image(obs, place), info={"pick": "heatmap", **rule, "fallback": False, "heatmap_px": [hu, hv], "k": k})
+
+    def _paper_code_pull(self, obs: Observation, heat: np.ndarray, m: np.ndarray) -> Action:
+        on_garment = picks_on_garment(obs, m, heat.shape)
+        masked = np.where(on_garment, heat, 0.0)
+        p = np.where(masked > self.params.threshold, masked, 0.0).ravel()
+        fallback = bool(p.sum() <= 0)
+        if fallback:  # its code's get_some_point(max_point=True); with no garment in the crop, the raw heatmap's
+            i = int(np.argmax(masked if on_garment.any() else heat))
+        else:
+            i = int(self.rng.choice(len(p), p=p / p.sum()))
+        hu, hv = i % heat.shape[1], i // heat.shape[1]
+        aimed = on_image(obs, to_image(m, [[hu, hv]])[0])
+        place, k = edge_pull_place(obs, aimed, self.params)  # its code places from the pick before correcting it
+        pick = inset_from_edge(obs.mask, aimed, self.params.inset_px)
+        info = {"pick": "argmax (nothing above the threshold)" if fallback else "heatmap", "pick_rule": "paper_code", "fallback": fallback,
+                "heatmap_px": [hu, hv], "aimed_px": aimed.tolist(), "k": k}
+        return Action("flatten", pick, on_image(obs, place), info=info)
 
 
 @dataclass(frozen=True, kw_only=True)

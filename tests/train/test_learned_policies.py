@@ -11,7 +11,9 @@ import pytest
 
 from collect import perception, primitives
 from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
+from collect.policies import edge_pull_place
 from collect.template import FlatTemplate, TemplateError
+from datasets.augment import transform_points
 from datasets.labels import add_labels, iter_observations
 from sim_perception import garment_mask
 from train.policies import (
@@ -19,11 +21,13 @@ from train.policies import (
     CheckpointError,
     IDYNPolicy,
     KPPolicy,
+    LP0AP1Policy,
     LP0LP1Policy,
     fit_template_rotation,
     heatmap_points,
     on_image,
     onto_garment,
+    to_image,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -267,3 +271,118 @@ def test_crl_recentres_an_off_centre_shirt_as_the_other_flattening_policies_do(c
         policy = CRLPolicy.for_cell(cell, ckpt=str(ckpt), samples=64, recenter=recenter)
         policy.reset(np.random.default_rng(0))
         assert policy.act(obs).primitive == expected
+
+
+# --- LP0AP1's pick rules --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def pick_ckpt(tmp_path_factory):
+    """An untrained pick_fcn checkpoint: the rules are tested on heatmaps made for them."""
+    import torch
+
+    from train.checkpoints import weights_sha256
+    from train.models import HeatmapFCN
+
+    torch.manual_seed(0)
+    weights = HeatmapFCN(1, "resnet18").state_dict()
+    meta = {"model": "pick_fcn", "net": {"out_channels": 1, "backbone": "resnet18", "pretrained": None}, "resolution": 64, "crop": 360,
+            "weights_sha256": weights_sha256(weights)}
+    path = tmp_path_factory.mktemp("pick") / "pick_fcn.ckpt"
+    torch.save({"state_dict": {f"model.{k}": v for k, v in weights.items()}, "foldcell": meta}, path)
+    return str(path)
+
+
+def lp0ap1(cell, ckpt, seed=0, **params):
+    policy = LP0AP1Policy.for_cell(cell, ckpt=ckpt, recenter=False, recovery=False, **params)
+    policy.reset(np.random.default_rng(seed))
+    return policy
+
+
+def inside_outline_px(mask, p) -> float:
+    """How far pixel `p` lies inside the garment's outline (its distance to the nearest mat pixel)."""
+    return float(np.linalg.norm(np.asarray(p) - perception.nearest_background(mask, p)))
+
+
+def below_the_hem(obs, m, shape):
+    """Heatmap pixels: the first one below the flat shirt's straight hem (its image point on the mat)
+    under the centre of mass, and the one above it (on the garment)."""
+    com = perception.center_of_mass(obs.mask)
+    hu, hv = np.round(transform_points(m, [com], (1, 1))[0][0]).astype(int)
+    for v in range(hv, shape[0]):
+        u_img, v_img = on_image(obs, to_image(m, [[hu, v]])[0]).astype(int)
+        if not obs.mask[v_img, u_img]:
+            return (hu, v), (hu, v - 1)
+    raise AssertionError("no mat below the hem in the heatmap's view")
+
+
+def test_paper_code_samples_only_the_heatmap_on_the_garment_where_the_text_rule_samples_all_of_it(cell, pick_ckpt):
+    cell.reset()
+    obs = cell.observe()
+    policy = lp0ap1(cell, pick_ckpt, pick_rule="paper_code")
+    _, m = policy.heatmap(obs.rgb)
+    off, on = below_the_hem(obs, m, (64, 64))
+    heat = np.zeros((64, 64))
+    heat[off[1], off[0]], heat[on[1], on[0]] = 0.9, 0.3  # the stronger peak on the mat
+    policy.heatmap = lambda rgb: (heat, m)
+    sample = lp0ap1(cell, pick_ckpt)
+    sample.heatmap = policy.heatmap
+    chosen = {"paper_code": set(), "sample": set()}
+    for _ in range(20):
+        a, b = policy.act(obs), sample.act(obs)
+        assert a.info["pick_rule"] == "paper_code" and a.info["fallback"] is False and b.info["pick_rule"] == "sample"
+        chosen["paper_code"].add(tuple(a.info["heatmap_px"]))
+        chosen["sample"].add(tuple(b.info["heatmap_px"]))
+        assert obs.mask[int(a.pick_px[1]), int(a.pick_px[0])] and inside_outline_px(obs.mask, a.pick_px) >= 15
+    assert chosen == {"paper_code": {on}, "sample": {on, off}}
+
+
+def test_paper_code_falls_back_to_the_argmax_on_the_garment_and_picks_15_px_inside_the_outline(cell, pick_ckpt):
+    cell.reset()
+    obs = cell.observe()
+    policy = lp0ap1(cell, pick_ckpt, pick_rule="paper_code")
+    _, m = policy.heatmap(obs.rgb)
+    off, on = below_the_hem(obs, m, (64, 64))
+    heat = np.full((64, 64), 0.05)
+    heat[off[1], off[0]], heat[on[1], on[0]] = 0.9, 0.08  # only the peak on the mat passes 0.1
+    policy.heatmap = lambda rgb: (heat, m)
+    a = policy.act(obs)
+    assert a.info["fallback"] is True and a.info["pick"].startswith("argmax") and tuple(a.info["heatmap_px"]) == on
+    aimed = on_image(obs, to_image(m, [on])[0])
+    assert a.info["aimed_px"] == aimed.tolist() and inside_outline_px(obs.mask, aimed) < 15
+    assert obs.mask[int(a.pick_px[1]), int(a.pick_px[0])] and inside_outline_px(obs.mask, a.pick_px) >= 15
+    assert a.pick_px[1] < aimed[1]  # moved up, away from the hem
+    # The place is AEP's for the aimed pick, as the paper's code computes it before moving the pick in.
+    np.testing.assert_array_equal(a.place_px, on_image(obs, edge_pull_place(obs, aimed, policy.params)[0]))
+    # The text's rule on the same heatmap samples the peak on the mat and snaps it onto the hem.
+    sample = lp0ap1(cell, pick_ckpt)
+    sample.heatmap = policy.heatmap
+    b = sample.act(obs)
+    assert tuple(b.info["heatmap_px"]) == off and b.info["fallback"] is False
+    assert obs.mask[int(b.pick_px[1]), int(b.pick_px[0])] and inside_outline_px(obs.mask, b.pick_px) < 15
+
+
+def test_the_sample_rule_is_the_default_and_unchanged(cell, pick_ckpt):
+    rng, obs = crumpled(cell, 3)
+    policy = lp0ap1(cell, pick_ckpt, seed=7)
+    assert policy.params.pick_rule == "sample"
+    a = policy.act(obs)
+    # the rule as it always was: the whole heatmap above 0.1, sampled by intensity, snapped onto the garment
+    heat, m = policy.heatmap(obs.rgb)
+    p = np.where(heat > 0.1, heat, 0.0).ravel()
+    i = int(np.random.default_rng(7).choice(len(p), p=p / p.sum()))
+    pick = onto_garment(obs.mask, on_image(obs, to_image(m, [[i % 64, i // 64]])[0]))
+    np.testing.assert_array_equal(a.pick_px, pick)
+    np.testing.assert_array_equal(a.place_px, on_image(obs, edge_pull_place(obs, pick, policy.params)[0]))
+    assert a.info["pick"] == "heatmap" and a.info["pick_rule"] == "sample" and a.info["fallback"] is False
+    empty = lp0ap1(cell, pick_ckpt, threshold=1.0).act(obs)  # nothing passes: AEP's pull, as before
+    assert empty.info["pick"] == "aep (empty heatmap)" and empty.info["fallback"] is True
+
+
+def test_an_unknown_pick_rule_is_refused_naming_it_and_the_choices(cell, pick_ckpt):
+    from collect.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"policy.pick_rule='argmax': expected one of \['sample', 'paper_code'\]"):
+        LP0AP1Policy.for_cell(cell, ckpt=pick_ckpt, pick_rule="argmax")
+    with pytest.raises(ConfigError, match=r"policy.inset_px=-1.0: expected >= 0.0"):
+        LP0AP1Policy.for_cell(cell, ckpt=pick_ckpt, pick_rule="paper_code", inset_px=-1.0)
