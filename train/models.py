@@ -1,6 +1,6 @@
 """The paper's networks as plain `nn.Module`s, backbones from torchvision (appendix defaults).
 
-- `HeatmapFCN`: ResNet encoder, upsampling head, per-pixel sigmoid heatmaps (LP0AP1: 1 channel,
+- `HeatmapFCN`: ResNet encoder, FPN or dilated (stride 8) decoder, per-pixel sigmoid heatmaps (LP0AP1: 1 channel,
   KP: 3, LP0LP1: 2), trained with BCE on Gaussian targets.
 - `SiameseIDYN`: one ResNet shared by o_t and o_t+1 (1,000-d each); pick head (2, sigmoid), then a
   place head conditioned on the predicted pick (2, sigmoid).
@@ -31,7 +31,8 @@ def resnet(name: str = "resnet34", pretrained: str | Path | None = None) -> nn.M
     if pretrained:
         path = Path(pretrained)
         if not path.is_file():
-            raise ModelError(f"pretrained={path}: no such weights file (weights load from a local file only)")
+            raise ModelError(f"pretrained={path}: no such weights file; weights load from a local file only (torchvision's "
+                             f"{name} ImageNet weights, e.g. resnet34-b627a593.pth, fetched on a machine that can download)")
         state = torch.load(path, map_location="cpu", weights_only=True)
         state = state.get("state_dict", state) if isinstance(state, dict) else state
         try:
@@ -42,17 +43,42 @@ def resnet(name: str = "resnet34", pretrained: str | Path | None = None) -> nn.M
     return net
 
 
-class HeatmapFCN(nn.Module):
-    """ResNet features at 1/32 scale, upsampled back to the input size by a small decoder."""
+DECODERS = ("fpn", "dilated8")
 
-    def __init__(self, out_channels: int = 1, backbone: str = "resnet34", pretrained: str | None = None):
+
+def dilate_to_stride_8(net: nn.Module) -> None:
+    """ResNet layer3/layer4 with their strides replaced by dilation 2/4: features at 1/8 of the input
+    (torchvision's own `replace_stride_with_dilation` refuses ResNet-18/34's BasicBlock)."""
+    for layer, dilation in ((net.layer3, 2), (net.layer4, 4)):
+        for module in layer.modules():
+            if isinstance(module, nn.Conv2d) and module.stride == (2, 2):
+                module.stride = (1, 1)
+            if isinstance(module, nn.Conv2d) and module.kernel_size == (3, 3):
+                module.dilation, module.padding = (dilation, dilation), (dilation, dilation)
+
+
+class HeatmapFCN(nn.Module):
+    """Per-pixel heatmaps from a ResNet encoder, by one of two decoders:
+    - `fpn`: features at 1/32 scale, upsampled back through an FPN-style top-down path (our default);
+    - `dilated8`: the paper code's Resnet34_8s, layer3/layer4 dilated to 1/8 scale, a 1x1 scoring
+      conv and one bilinear upsampling."""
+
+    def __init__(self, out_channels: int = 1, backbone: str = "resnet34", pretrained: str | None = None, decoder: str = "fpn"):
         super().__init__()
+        if decoder not in DECODERS:
+            raise ModelError(f"decoder={decoder!r}: expected one of {list(DECODERS)}")
         net = resnet(backbone, pretrained)
+        if decoder == "dilated8":
+            dilate_to_stride_8(net)
+        self.decoder = decoder
         self.stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
         self.layers = nn.ModuleList([net.layer1, net.layer2, net.layer3, net.layer4])
         widths = [64, 128, 256, 512]
-        self.lateral = nn.ModuleList([nn.Conv2d(w, 64, 1) for w in widths])
-        self.head = nn.Sequential(nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(64, out_channels, 1))
+        if decoder == "fpn":
+            self.lateral = nn.ModuleList([nn.Conv2d(w, 64, 1) for w in widths])
+            self.head = nn.Sequential(nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(64, out_channels, 1))
+        else:
+            self.head = nn.Conv2d(widths[-1], out_channels, 1)
         self.out_channels = out_channels
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -63,10 +89,13 @@ class HeatmapFCN(nn.Module):
         for layer in self.layers:
             f = layer(f)
             feats.append(f)
-        y = self.lateral[-1](feats[-1])
-        for lat, feat in zip(reversed(self.lateral[:-1]), reversed(feats[:-1])):  # FPN-style top-down path
-            y = nn.functional.interpolate(y, size=feat.shape[-2:], mode="bilinear", align_corners=False) + lat(feat)
-        y = self.head(y)
+        if self.decoder == "fpn":
+            y = self.lateral[-1](feats[-1])
+            for lat, feat in zip(reversed(self.lateral[:-1]), reversed(feats[:-1])):  # FPN-style top-down path
+                y = nn.functional.interpolate(y, size=feat.shape[-2:], mode="bilinear", align_corners=False) + lat(feat)
+            y = self.head(y)
+        else:
+            y = self.head(feats[-1])
         return nn.functional.interpolate(y, size=size, mode="bilinear", align_corners=False)
 
 
