@@ -1,9 +1,7 @@
 """Episode logs on real MCAP files written from the real sim."""
 
 import errno
-import hashlib
 import os
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -11,7 +9,6 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from collect import primitives
 from collect.collector import collect_episode
 from collect.config import PrimitiveConfig
 from collect.log import EpisodeWriter, LogError, decode_png, episode_summary, read_episode, read_rgb_png

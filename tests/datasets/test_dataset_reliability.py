@@ -361,7 +361,7 @@ def test_a_full_disk_during_a_build_is_one_line_and_the_dataset_is_unchanged(run
         "print(files() == before, sorted(p.name for p in ds.parent.iterdir()))\n"
     )
     first_log = sorted((run_dir / "episodes").glob("*.mcap"))[0]
-    cmd = ["unshare", "-rm", "sh", "-c", f'mount -t tmpfs -o size=400k tmpfs "$1" && shift && exec "$@"', "sh", str(disk),
+    cmd = ["unshare", "-rm", "sh", "-c", 'mount -t tmpfs -o size=400k tmpfs "$1" && shift && exec "$@"', "sh", str(disk),
            sys.executable, "-c", script, str(disk), str(first_log), str(run_dir)]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=ENV)
     if r.returncode != 0 and "mount" in r.stderr:
