@@ -299,6 +299,15 @@ class OracleAEPParams(EdgePullParams):
     lookahead: int = _oracle_param("lookahead")
 
 
+# LP0AP1's pick labels (OracleAEPPolicy.pick_labels): picks within 10 % of the best AEP pull, up to
+# 8, one per heatmap blob (the 8 px sigma of the label Gaussians).
+PICK_LABEL_TOLERANCE = 0.1
+PICK_LABELS_MAX = 8
+PICK_LABEL_SPACING_PX = 8.0
+NO_PICK_GRASPS = "no pick grasps cloth"
+NO_PULL_HELPS = "no AEP pull lowers the shape error"
+
+
 class AEPCandidate(NamedTuple):
     gain: float  # the rope model's predicted drop of the summed vertex error (m) for this pick's AEP pull
     pick_px: np.ndarray
@@ -371,6 +380,27 @@ class OracleAEPPolicy(FlatteningPolicy):
             out.append(AEPCandidate(float(o.pull_gains(xy, error, before, g, move[None])[0]), p, place, rule, k))
         out.sort(key=lambda c: -c.gain)
         return out
+
+    def pick_labels(self, obs: Observation, privileged, tolerance: float = PICK_LABEL_TOLERANCE, most: int = PICK_LABELS_MAX,
+                    spacing_px: float = PICK_LABEL_SPACING_PX) -> tuple[list[AEPCandidate], str | None]:
+        """LP0AP1's teacher labels: the picks whose AEP pull, run on the rope model from a copy of
+        the cloth's vertices, lowers the shape error by at least (1 - `tolerance`) of the best one's,
+        best first, at most `most`, no two closer than `spacing_px` (neighbouring pixels grasp the
+        same vertices). Several picks when several are as good, as a person seeing AEP's place
+        would mark them. Empty with the reason when no pick qualifies."""
+        cands = self.candidates(obs, privileged)
+        if not cands:
+            return [], NO_PICK_GRASPS
+        best = cands[0].gain
+        if best <= 0:
+            return [], NO_PULL_HELPS
+        kept: list[AEPCandidate] = []
+        for c in cands:
+            if c.gain < (1.0 - tolerance) * best or len(kept) == most:
+                break
+            if all(np.linalg.norm(c.pick_px - k.pick_px) >= spacing_px for k in kept):
+                kept.append(c)
+        return kept, None
 
     def pull(self, obs: Observation, privileged) -> Action:
         p = self.params

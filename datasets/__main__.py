@@ -27,13 +27,16 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("sources", nargs="+", type=Path)
     b.add_argument("--out", type=Path, required=True)
     b.add_argument("--strict", action="store_true", help="refuse crashed (.part) logs instead of skipping them")
-    for name, text in (("info", "summarise a dataset"), ("validate", "check schema, hashes, images, labels, keys")):
-        p = sub.add_parser(name, help=text)
+    for name, text, aliases in (("info", "summarise a dataset: counts, splits, labels and their census", ["inspect"]),
+                                ("validate", "check schema, hashes, images, labels, keys", [])):
+        p = sub.add_parser(name, help=text, aliases=aliases)
         p.add_argument("dir", type=Path)
         p.add_argument("--json", action="store_true")
     lab = sub.add_parser("label", help="label every unlabelled observation (oracle: from the privileged sim state; actions: with the demonstration's own actions)")
     lab.add_argument("dir", type=Path)
-    lab.add_argument("--labeler", choices=["oracle", "actions", "human"], required=True, help="human: a person labels in the browser (collect/web.py)")
+    lab.add_argument("--labeler", choices=["oracle", "oracle_aep", "actions", "human"], required=True,
+                     help="oracle: ORACLE's own pick; oracle_aep: every pick about as good as the best under AEP's place (LP0AP1's labels); "
+                          "human: a person labels in the browser (collect/web.py)")
     lab.add_argument("--kind", choices=["fold", "pick", "keypoint"], default=None, help="actions: which transitions become labels (fold pairs or picks; default fold); human: what the person labels (required)")
     lab.add_argument("--round", type=int, default=0)
     _human_args(lab)
@@ -45,7 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     dag.add_argument("--policy", default=None, help="policy to roll out (conf/policy/*.yaml)")
     dag.add_argument("--ckpt", default=None, help="its checkpoint, for a learned policy")
     dag.add_argument("--n", type=int, default=None, help="on-policy transitions to collect")
-    dag.add_argument("--labeler", default="oracle", help="oracle, or human: the round pauses at its labelling step and serves the labelling page")
+    dag.add_argument("--labeler", default="oracle_aep",
+                     help="oracle_aep (default: picks best under AEP's place, LP0AP1's labels), oracle (ORACLE's own pick), "
+                          "or human: the round pauses at its labelling step and serves the labelling page")
     dag.add_argument("--kind", choices=["pick", "keypoint", "fold"], default="pick", help="human: what the person labels (default pick)")
     _human_args(dag)
     dag.add_argument("--seed", type=int, default=None)
@@ -71,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
 
             r = build(args.sources, args.out, ["python", "-m", "datasets", *argv], strict=args.strict)
             print(f"{args.out}: added {r['added']} episodes ({r['already_present']} already present, {r['skipped_partial']} partial skipped); now {r['episodes']} episodes, {r['transitions']} transitions, {r['labels']} labels")
-        elif args.command == "info":
+        elif args.command in ("info", "inspect"):
             from datasets.validate import format_info, info
 
             r = info(args.dir)
@@ -114,10 +119,14 @@ def main(argv: list[str] | None = None) -> int:
             from datasets.labels import label_with_oracle
 
             r = label_with_oracle(args.dir, round_=args.round, labeler=args.labeler)
+            from datasets.validate import format_census
+
             print(f"{args.dir}: {r['labels']} labels on {r['observations']} observations ({r['skipped_no_privileged_state']} without privileged state) -> {r['file']}")
+            print(f"  census: {format_census(r['census'])}")
         elif args.command == "dagger":
             from collect.splits import SplitError, check_split
             from datasets import dagger
+            from datasets.validate import format_census
 
             try:
                 check_split(args.split)
@@ -134,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
                 for r in dagger.run_recipe(recipe, args.out, runs=args.runs, workers=args.workers, split=args.split):
                     kept = " (kept from an earlier run)" if r.get("kept") else ""
                     print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions, +{r['labels']} labels{kept}")
+                    if r.get("label_census"):
+                        print(f"  census: {format_census(r['label_census'])}")
             else:
                 missing = [f"--{k}" for k in ("round", "policy", "n") if getattr(args, k) is None]
                 if missing:
@@ -144,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
                 r = dagger.dagger_round(args.parent, args.out, args.round, args.policy, args.n, args.labeler, args.seed, args.runs, args.ckpt, args.overrides, args.workers, human=human,
                                        split=args.split)
                 print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions in {r['episodes']} episodes, +{r['labels']} labels")
+                if r.get("label_census"):
+                    print(f"  census: {format_census(r['label_census'])}")
     except DatasetError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1

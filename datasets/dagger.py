@@ -16,9 +16,9 @@ from typing import Any
 
 from datasets import schema as S
 from datasets.build import build, clean_stale, load_manifest, lock_dataset, output_path, staged, write_error, write_manifest
-from datasets.labels import label_with_oracle
+from datasets.labels import ORACLE_LABELERS, label_with_oracle
 
-LABELERS = ("oracle", "human")  # human: a person at the labelling page (collect.web.serve_labelling)
+LABELERS = (*ORACLE_LABELERS, "human")  # human: a person at the labelling page (collect.web.serve_labelling)
 
 
 def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None, episode_length: int, split: str = "train"):
@@ -58,7 +58,7 @@ def dagger_round(
     round_: int,
     policy: str,
     n: int,
-    labeler: str = "oracle",
+    labeler: str = "oracle_aep",
     seed: int | None = None,
     runs: Path = Path("runs/dagger"),
     ckpt: str | None = None,
@@ -140,6 +140,7 @@ def _aggregate(tmp: Path, parent, round_: int, labeler: str, spec, run_dir: Path
             "episodes": new_ids,
             "transitions": figures["transitions"],
             "labels": labels["labels"],
+            "label_census": labels.get("census"),
             "parent": None if parent is None else str(parent),
             "parent_manifest_sha256": None
             if parent is None
@@ -148,7 +149,8 @@ def _aggregate(tmp: Path, parent, round_: int, labeler: str, spec, run_dir: Path
     )
     manifest["aggregates_rounds"] = sorted(r["round"] for r in manifest["rounds"])
     write_manifest(tmp, manifest)
-    return {"round": round_, "episodes": len(new_ids), "transitions": figures["transitions"], "labels": labels["labels"]}
+    return {"round": round_, "episodes": len(new_ids), "transitions": figures["transitions"], "labels": labels["labels"],
+            "label_census": labels.get("census")}
 
 
 def load_recipe(name_or_path: str) -> dict:
@@ -181,7 +183,7 @@ def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), worker
     results = []
     demo = recipe["demonstrations"]
     version = out.with_name(f"{out.name}-r0")
-    results.append(_done(version, 0) or dagger_round(None, version, 0, demo["policy"], int(demo["n"]), demo.get("labeler", "oracle"), runs=runs,
+    results.append(_done(version, 0) or dagger_round(None, version, 0, demo["policy"], int(demo["n"]), demo.get("labeler", "oracle_aep"), runs=runs,
                                                      workers=workers, overrides=demo.get("overrides", []), split=split))
     if train_fn is None and recipe.get("train"):
         train_fn = instantiate(recipe["train"], _partial_=True)
@@ -190,7 +192,7 @@ def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), worker
         done = _done(nxt, k)
         if done is None:
             ckpt = train_fn(version) if train_fn is not None else None
-            done = dagger_round(version, nxt, k, rd["policy"], int(rd["n"]), rd.get("labeler", "oracle"), runs=runs, ckpt=ckpt,
+            done = dagger_round(version, nxt, k, rd["policy"], int(rd["n"]), rd.get("labeler", "oracle_aep"), runs=runs, ckpt=ckpt,
                                 workers=workers, overrides=rd.get("overrides", []), split=split)
         results.append(done)
         version = nxt
@@ -203,7 +205,8 @@ def _done(version: Path, round_: int) -> dict | None:
     rec = next((r for r in (manifest or {}).get("rounds", []) if r["round"] == round_), None)
     if rec is None:
         return None
-    return {"out": str(version), "round": round_, "episodes": len(rec["episodes"]), "transitions": rec["transitions"], "labels": rec["labels"], "kept": True}
+    return {"out": str(version), "round": round_, "episodes": len(rec["episodes"]), "transitions": rec["transitions"], "labels": rec["labels"],
+            "label_census": rec.get("label_census"), "kept": True}
 
 
 def recipe_totals(recipe: dict) -> dict[str, Any]:

@@ -8,6 +8,7 @@ dataset and writes them as a new file of `labels/`, atomically with the manifest
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import json
 from pathlib import Path
@@ -72,8 +73,10 @@ def writing(out: Path):
     return held()
 
 
-def add_labels(out: Path, rows: list[dict], name: str) -> Path:
-    """Validate and add label rows as `labels/<name>-<content hash>.parquet`; returns that path."""
+def add_labels(out: Path, rows: list[dict], name: str, census: dict | None = None) -> Path:
+    """Validate and add label rows as `labels/<name>-<content hash>.parquet`; returns that path.
+    `census` (what a labeller counted, e.g. why observations got no pick) goes into the manifest's
+    `label_census` with the file's name."""
     with writing(out) as out:
         manifest = load_manifest(out)
         if manifest is None:
@@ -89,6 +92,8 @@ def add_labels(out: Path, rows: list[dict], name: str) -> Path:
             with staged(out) as tmp:
                 if not (tmp / S.LABELS_DIR / fname).exists():  # the same labels again: the file is already there
                     (tmp / S.LABELS_DIR / fname).write_bytes(data)
+                if census is not None:
+                    manifest.setdefault("label_census", []).append({"file": fname, **census})
                 write_manifest(tmp, manifest)
         except OSError as err:
             raise S.DatasetError(write_error(err, out)) from err
@@ -178,11 +183,21 @@ def label_with_actions(out: Path, kind: str = "fold", round_: int = 0, labeler: 
     return {"labels": len(rows), "file": str(path) if path else None}
 
 
+# The privileged labellers: the keypoints the mesh shows, and a pick. `oracle`: ORACLE's own pick
+# (for its own pull); `oracle_aep`: the picks that are best under AEP's place (LP0AP1's place rule).
+ORACLE_LABELERS = ("oracle", "oracle_aep")
+NO_PRIVILEGED_STATE = "no privileged state (a real-cell observation)"
+
+
 def label_with_oracle(out: Path, round_: int = 0, labeler: str = "oracle", episode_ids=None) -> dict:
-    """Label every observation not yet labelled by this labeller: ORACLE's pick point from the
-    privileged state, and the visible keypoints. (Fold pairs come from folding demonstrations.)
+    """Label every observation not yet labelled by this labeller from the privileged state: the
+    visible keypoints, and pick points (`labeler`: one of ORACLE_LABELERS). (Fold pairs come from
+    folding demonstrations.) The result's `census` counts observations, pick labels per observation
+    and why an observation got no pick; it is kept in the manifest's `label_census`.
 
     Holds the dataset's lock from reading what is labelled to writing the new labels."""
+    if labeler not in ORACLE_LABELERS:
+        raise S.DatasetError(f"labeler={labeler!r}: expected one of {ORACLE_LABELERS}")
     with writing(out) as out:
         return _label_with_oracle(out, round_, labeler, episode_ids)
 
@@ -192,38 +207,58 @@ def _label_with_oracle(out: Path, round_: int, labeler: str, episode_ids) -> dic
     from collect.cell import Observation, SimState
     from collect.config import logged_cell_config, make_cell
     from collect.log import decode_depth, decode_png
-    from collect.oracle import OraclePolicy
+    from collect.oracle import OracleAEPPolicy, OraclePolicy
 
+    Teacher = OracleAEPPolicy if labeler == "oracle_aep" else OraclePolicy
     out = Path(out)
     done = labelled(out, "oracle", labeler)
     rows: list[dict] = []
-    oracles: dict[str, OraclePolicy] = {}
-    skipped = 0
+    teachers: dict = {}
+    no_pick: collections.Counter = collections.Counter()
+    picks_per_obs: collections.Counter = collections.Counter()
     todo = [o for o in iter_observations(out, episode_ids) if (o[0]["episode_id"], o[1]) not in done]
-    for e, k, png, depth_raw, verts_raw, kp_px, kp_vis in tqdm(todo, desc="label oracle", unit="obs"):
+    for e, k, png, depth_raw, verts_raw, kp_px, kp_vis in tqdm(todo, desc=f"label {labeler}", unit="obs"):
         if verts_raw is None:
-            skipped += 1  # a real-cell observation: no privileged state to label from
+            no_pick[NO_PRIVILEGED_STATE] += 1
             continue
         cell_cfg = e["cell"]
-        if cell_cfg not in oracles:
+        if cell_cfg not in teachers:
             cell = make_cell(logged_cell_config(json.loads(cell_cfg)) if cell_cfg else {})  # rebuilds the logged garment: the template the oracle needs
-            oracles[cell_cfg] = OraclePolicy.for_cell(cell)
+            teachers[cell_cfg] = Teacher.for_cell(cell)
             cell.perception  # measured while the renderer is open
             cell.close()
-        oracle = oracles[cell_cfg]
+        teacher = teachers[cell_cfg]
         cam = CameraInfo(e["width"], e["height"], np.array(e["camera_K"]).reshape(3, 3), np.array(e["world_from_camera"]).reshape(4, 4))
+        perception = (teacher.oracle if labeler == "oracle_aep" else teacher).cell.perception
         obs = Observation(
-            rgb=decode_png(png), depth=decode_depth(depth_raw, e["height"], e["width"]), camera=cam, perception=oracle.cell.perception,
+            rgb=decode_png(png), depth=decode_depth(depth_raw, e["height"], e["width"]), camera=cam, perception=perception,
             tool_position=np.zeros(3), tool_quaternion=np.array([0.0, 1.0, 0.0, 0.0]), gripper_closed=False, time=0.0,
         )
         vertices = np.frombuffer(verts_raw, "<f8").reshape(-1, 3)
         ids = dict(zip(KEYPOINT_NAMES, e["keypoint_vertex_ids"]))
         state = SimState(vertices, ids, np.array(kp_px).reshape(5, 2), np.array(kp_vis, bool), 0)
-        oracle.reset(np.random.default_rng([round_, k]))
-        action = oracle.act(obs, state)
+        teacher.reset(np.random.default_rng([round_, k]))
+        if labeler == "oracle_aep":
+            chosen, reason = teacher.pick_labels(obs, state)
+            points = [c.pick_px for c in chosen]
+        else:
+            action = teacher.act(obs, state)
+            points, reason = ([action.pick_px], None) if action.pick_px is not None else ([], "ORACLE gave no pick")
+        if reason:
+            no_pick[reason] += 1
+        picks_per_obs[len(points)] += 1
         base = {"episode_id": e["episode_id"], "obs_index": k, "source": "oracle", "labeler": labeler, "round": round_, "visible": True}
-        if action.pick_px is not None:
-            rows.append({**base, "kind": "pick", "u": float(action.pick_px[0]), "v": float(action.pick_px[1])})
+        rows += [{**base, "kind": "pick", "u": float(u), "v": float(v)} for u, v in points]
         rows += keypoint_rows(e["episode_id"], k, kp_px, kp_vis, round_, labeler)
-    path = add_labels(out, rows, f"oracle-r{round_}") if rows else None
-    return {"observations": len(todo) - skipped, "labels": len(rows), "skipped_no_privileged_state": skipped, "file": str(path) if path else None}
+    census = {
+        "labeler": labeler,
+        "round": round_,
+        "observations": len(todo),
+        "pick_labels": sum(n * c for n, c in picks_per_obs.items()),
+        "pick_labels_per_observation": {str(n): c for n, c in sorted(picks_per_obs.items())},
+        "no_pick": dict(sorted(no_pick.items())),
+    }
+    path = add_labels(out, rows, f"{labeler}-r{round_}", census=census) if todo else None
+    skipped = no_pick[NO_PRIVILEGED_STATE]
+    return {"observations": len(todo) - skipped, "labels": len(rows), "skipped_no_privileged_state": skipped, "census": census,
+            "file": str(path) if path else None}

@@ -34,9 +34,16 @@ def info(out: Path) -> dict:
     for e in episodes:
         per_policy[e["policy"]] += e["transitions"] or 0
     labels = collections.Counter()
+    picks_at: collections.Counter = collections.Counter()  # (episode_id, obs_index) -> pick labels
+    pick_sources: collections.Counter = collections.Counter()
     for f in sorted((out / S.LABELS_DIR).glob("*.parquet")):
-        t = S.read_table(f, columns=["kind", "source", "round"]).to_pylist()
+        t = S.read_table(f, columns=["episode_id", "obs_index", "kind", "source", "round"]).to_pylist()
         labels.update(f"{r['kind']}/{r['source']}/round {r['round']}" for r in t)
+        for r in t:
+            if r["kind"] == "pick":
+                picks_at[(r["episode_id"], r["obs_index"])] += 1
+                pick_sources[r["source"]] += 1
+    observations = sum(e["transitions"] + 1 for e in episodes if e["transitions"])
     return {
         "dir": str(out),
         "schema_version": manifest["schema_version"],
@@ -46,7 +53,24 @@ def info(out: Path) -> dict:
         "rounds": manifest.get("rounds", []),
         "sources": len(manifest["sources"]),
         "splits": manifest_splits(manifest),
+        "pick_targets": {
+            "observations": observations,
+            "with_pick": len(picks_at),
+            "empty": observations - len(picks_at),
+            "labels_per_labelled_observation": round(sum(picks_at.values()) / len(picks_at), 2) if picks_at else None,
+            "most_on_one_observation": max(picks_at.values(), default=0),
+            "by_source": dict(sorted(pick_sources.items())),
+        },
+        "label_census": manifest.get("label_census", []),
     }
+
+
+def format_census(c: dict) -> str:
+    """One labelling pass's census (datasets.labels.label_with_oracle), as one line."""
+    per = ", ".join(f"{n}: {k}" for n, k in c["pick_labels_per_observation"].items())
+    why = "; ".join(f"{reason}: {k}" for reason, k in c["no_pick"].items()) or "none"
+    return (f"{c['labeler']} round {c['round']}: {c['observations']} observations, {c['pick_labels']} pick labels "
+            f"(observations by pick labels, {per}); no pick: {why}")
 
 
 def format_info(r: dict) -> str:
@@ -57,6 +81,13 @@ def format_info(r: dict) -> str:
         lines.append(f"  policy {p}: {n} transitions")
     for k, n in sorted(r["labels"].items()):
         lines.append(f"  labels {k}: {n}")
+    t = r["pick_targets"]
+    if t["with_pick"]:
+        sources = ", ".join(f"{s} {n}" for s, n in t["by_source"].items())
+        lines.append(f"  pick targets: {t['with_pick']} of {t['observations']} observations carry a pick label ({t['empty']} empty), "
+                     f"{t['labels_per_labelled_observation']} labels each on average, at most {t['most_on_one_observation']}; by source: {sources}")
+    for c in r["label_census"]:
+        lines.append(f"  labelled {format_census(c)}")
     for rd in r["rounds"]:
         lines.append(f"  DAgger round {rd.get('round')}: {rd}")
     return "\n".join(lines)

@@ -188,7 +188,7 @@ def _unpickling_refusal(err: Exception, head: bytes) -> str:
 
 
 def _last_line(err: Exception) -> str:
-    lines = [l.strip() for l in str(err).splitlines() if l.strip() and not l.startswith("Check the documentation")]
+    lines = [line.strip() for line in str(err).splitlines() if line.strip() and not line.startswith("Check the documentation")]
     return (lines[-1] if lines else type(err).__name__)[:200]
 
 

@@ -5,11 +5,11 @@ overrides: []
 rand: {n: 4402, reset_every: 100}
 train_overrides: [model.net.backbone=resnet18, data.resolution=128, data.num_workers=2, trainer.max_epochs=4]
 dagger:
-  demonstrations: {policy: oracle, labeler: oracle, n: 108}
+  demonstrations: {policy: oracle_aep, labeler: oracle_aep, n: 108}
   rounds:
-    - {policy: lp0ap1, labeler: oracle, n: 139}
-    - {policy: lp0ap1, labeler: oracle, n: 139}
-    - {policy: lp0ap1, labeler: oracle, n: 138}
+    - {policy: lp0ap1, labeler: oracle_aep, n: 139}
+    - {policy: lp0ap1, labeler: oracle_aep, n: 139}
+    - {policy: lp0ap1, labeler: oracle_aep, n: 138}
 fold_demos: {episodes: 2}
 drops: {n: 200, reset_every: 10}
 flatten: {trials: 10, max_actions: 100, policies: [rand, aep, oracle, oracle_aep, idyn, kp, crl, lp0ap1, drop]}

@@ -13,11 +13,11 @@ experiment_overrides:
   lp0lp1: [model.net.decoder=dilated8]
 pretrained: null
 dagger:
-  demonstrations: {policy: oracle, labeler: oracle, n: 108}
+  demonstrations: {policy: oracle_aep, labeler: oracle_aep, n: 108}
   rounds:
-    - {policy: lp0ap1, labeler: oracle, n: 139}
-    - {policy: lp0ap1, labeler: oracle, n: 139}
-    - {policy: lp0ap1, labeler: oracle, n: 138}
+    - {policy: lp0ap1, labeler: oracle_aep, n: 139}
+    - {policy: lp0ap1, labeler: oracle_aep, n: 139}
+    - {policy: lp0ap1, labeler: oracle_aep, n: 138}
 fold_demos: {episodes: 2}
 drops: {n: 200, reset_every: 10}
 flatten: {trials: 10, max_actions: 100, policies: [rand, aep, oracle, oracle_aep, idyn, kp, crl, lp0ap1, drop]}

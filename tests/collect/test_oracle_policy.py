@@ -97,3 +97,31 @@ def test_oracle_aep_is_a_registered_policy_with_oracles_model_parameters_and_aep
     cfg = OmegaConf.to_container(compose(["policy=oracle_aep", "policy.lookahead=3", "policy.k_far=30"]).policy)
     assert cfg["_target_"] == "collect.oracle.OracleAEPPolicy.for_cell" and cfg["lookahead"] == 3 and cfg["k_far"] == 30
     assert {"recenter", "recovery", "inlier_tol", "patience"} <= set(cfg) and "min_gain" not in cfg
+
+
+def test_oracle_aep_pick_labels_are_every_spaced_pick_near_the_best_and_none_on_a_flat_shirt(cell):
+    from collect.oracle import NO_PULL_HELPS, PICK_LABEL_SPACING_PX, PICK_LABEL_TOLERANCE, PICK_LABELS_MAX, OracleAEPPolicy
+
+    policy = OracleAEPPolicy.for_cell(cell)
+    several = 0
+    for episode in range(3):
+        cell.reset()
+        primitives.crumple(cell, np.random.default_rng([8, episode]))
+        obs = cell.observe()
+        state = cell.privileged(obs.depth)
+        cands = policy.candidates(obs, state)
+        labels, reason = policy.pick_labels(obs, state)
+        assert reason is None and 1 <= len(labels) <= PICK_LABELS_MAX
+        assert np.array_equal(labels[0].pick_px, cands[0].pick_px) and labels[0].gain == cands[0].gain  # the best pick is always a label
+        assert all(c.gain >= (1 - PICK_LABEL_TOLERANCE) * cands[0].gain for c in labels)
+        gaps = [np.linalg.norm(a.pick_px - b.pick_px) for i, a in enumerate(labels) for b in labels[i + 1 :]]
+        assert all(g >= PICK_LABEL_SPACING_PX for g in gaps)
+        # a qualifying pick left out is within the spacing of a kept one, or past the cap
+        for c in cands:
+            if c.gain >= (1 - PICK_LABEL_TOLERANCE) * cands[0].gain and not any(np.array_equal(c.pick_px, k.pick_px) for k in labels):
+                assert len(labels) == PICK_LABELS_MAX or min(np.linalg.norm(c.pick_px - k.pick_px) for k in labels) < PICK_LABEL_SPACING_PX
+        several += len(labels) > 1
+    assert several >= 1  # several picks as good as the best, on some crumple
+    cell.reset()  # flat: every AEP pull would pull the shirt out of its shape
+    obs = cell.observe()
+    assert policy.pick_labels(obs, cell.privileged(obs.depth)) == ([], NO_PULL_HELPS)

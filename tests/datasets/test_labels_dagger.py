@@ -1,8 +1,8 @@
 """Labels and DAgger rounds on real data from the sim."""
 
 import json
+from pathlib import Path
 
-import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
@@ -26,24 +26,52 @@ def test_oracle_labels_every_observation_once_with_visible_keypoints_only(datase
     r = label_with_oracle(dataset)
     assert r["observations"] == 7 + 3  # o_0 .. o_T of each of the 3 episodes
     labels = pq.read_table(dataset / S.LABELS_DIR).to_pylist()
-    picks = [l for l in labels if l["kind"] == "pick"]
-    assert len(picks) >= 8 and all(l["source"] == "oracle" and l["round"] == 0 for l in labels)
+    picks = [lab for lab in labels if lab["kind"] == "pick"]
+    assert len(picks) >= 8 and all(lab["source"] == "oracle" and lab["round"] == 0 for lab in labels)
     # A pick label lies on the garment in its own observation.
     t = {(row["episode_id"], row["step"]): row for f in (dataset / S.TRANSITIONS_DIR).glob("*.parquet") for row in pq.read_table(f).to_pylist()}
-    for l in picks:
-        row = t.get((l["episode_id"], l["obs_index"]))
+    for lab in picks:
+        row = t.get((lab["episode_id"], lab["obs_index"]))
         if row is None:
             continue  # the final observation of an episode
         mask = garment_mask(decode_png(row["obs_rgb"]))
-        near = mask[max(0, int(l["v"]) - 6) : int(l["v"]) + 7, max(0, int(l["u"]) - 6) : int(l["u"]) + 7]
+        near = mask[max(0, int(lab["v"]) - 6) : int(lab["v"]) + 7, max(0, int(lab["u"]) - 6) : int(lab["u"]) + 7]
         assert near.any()
-    kps = [l for l in labels if l["kind"] == "keypoint"]
-    for l in kps:
-        row = t.get((l["episode_id"], l["obs_index"]))
+    kps = [lab for lab in labels if lab["kind"] == "keypoint"]
+    for lab in kps:
+        row = t.get((lab["episode_id"], lab["obs_index"]))
         if row is not None:
-            assert row["obs_keypoints_visible"][["collar", "left_sleeve", "right_sleeve", "left_base", "right_base"].index(l["keypoint_name"])]
+            assert row["obs_keypoints_visible"][["collar", "left_sleeve", "right_sleeve", "left_base", "right_base"].index(lab["keypoint_name"])]
     assert label_with_oracle(dataset)["labels"] == 0  # nothing left unlabelled
     assert validate(dataset) == []
+
+
+def test_oracle_aep_labels_several_picks_per_observation_with_a_census_in_the_manifest_and_inspect(dataset):
+    import subprocess
+    import sys
+
+    r = label_with_oracle(dataset, labeler="oracle_aep")
+    census = r["census"]
+    labels = pq.read_table(dataset / S.LABELS_DIR).to_pylist()
+    picks = [lab for lab in labels if lab["kind"] == "pick"]
+    per_obs = {}
+    for lab in picks:
+        assert lab["labeler"] == "oracle_aep" and lab["source"] == "oracle"
+        per_obs.setdefault((lab["episode_id"], lab["obs_index"]), []).append((lab["u"], lab["v"]))
+    # the census counts what the table holds: observations, picks, observations by pick count
+    assert census["observations"] == 7 + 3 and census["pick_labels"] == len(picks)
+    counts = {str(n): sum(1 for p in per_obs.values() if len(p) == n) for n in range(1, 9)}
+    counts["0"] = census["observations"] - len(per_obs)
+    assert {n: k for n, k in counts.items() if k} == census["pick_labels_per_observation"]
+    assert sum(census["no_pick"].values()) == counts["0"]
+    manifest = json.loads((dataset / S.MANIFEST_FILE).read_text())
+    assert manifest["label_census"] == [{"file": Path(r["file"]).name, **census}]
+    out = subprocess.run([sys.executable, "-m", "datasets", "inspect", str(dataset)], capture_output=True, text=True, check=True).stdout
+    assert f"pick targets: {len(per_obs)} of 10 observations carry a pick label ({counts['0']} empty)" in out
+    assert f"labelled oracle_aep round 0: 10 observations, {len(picks)} pick labels" in out
+    assert validate(dataset) == []
+    with pytest.raises(S.DatasetError, match=r"labeler='oracel': expected one of \('oracle', 'oracle_aep'\)"):
+        label_with_oracle(dataset, labeler="oracel")
 
 
 def test_human_labels_go_through_the_same_api_and_bad_ones_are_refused(dataset):
@@ -73,7 +101,7 @@ def test_a_dagger_round_writes_a_new_version_that_aggregates_its_parent(dataset,
     m = json.loads((out / S.MANIFEST_FILE).read_text())
     assert m["counts"]["transitions"] == 10 and m["aggregates_rounds"] == [1]
     assert m["rounds"][0]["parent"] == str(dataset) and m["rounds"][0]["policy"]["_target_"].endswith("EdgePullPolicy.for_cell")
-    rounds = {l["round"] for l in pq.read_table(out / S.LABELS_DIR).to_pylist()}
+    rounds = {lab["round"] for lab in pq.read_table(out / S.LABELS_DIR).to_pylist()}
     assert rounds == {0, 1}
     assert sorted(p.name for p in dataset.rglob("*") if p.is_file()) == parent_files  # the parent is untouched
     assert validate(out) == []
@@ -84,4 +112,6 @@ def test_a_dagger_round_writes_a_new_version_that_aggregates_its_parent(dataset,
 def test_the_papers_lp0ap1_recipe_is_one_config():
     recipe = load_recipe("lp0ap1")
     assert recipe_totals(recipe) == {"demonstrations": 108, "rounds": 3, "samples": 524}
-    assert np.all([r["labeler"] == "oracle" for r in recipe["rounds"]])
+    # LP0AP1 learns picks for AEP's place: demonstrated and labelled by ORACLE_AEP, as the paper's people picked seeing AEP's place
+    assert recipe["demonstrations"]["policy"] == "oracle_aep"
+    assert [r["labeler"] for r in [recipe["demonstrations"], *recipe["rounds"]]] == ["oracle_aep"] * 4

@@ -275,7 +275,7 @@ def test_a_dagger_round_retrains_when_its_data_or_config_changed_and_reuses_an_u
     assert first.stat().st_mtime_ns == stamp and "retraining" not in capsys.readouterr().out
 
     before = recorded["manifest_sha256"]
-    label_with_oracle(dataset, labeler="oracle-again")  # new labels: a new manifest hash
+    label_with_oracle(dataset, labeler="oracle_aep")  # new labels: a new manifest hash
     assert json.loads((dataset / "manifest.json").read_text())["manifest_sha256"] != before
     capsys.readouterr()
     again = Path(train_round(dataset, overrides, out_root=out_root))

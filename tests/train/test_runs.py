@@ -91,7 +91,7 @@ def test_a_sweep_of_two_runs_through_submitit_local(labelled_dataset, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     runs = sorted(p.parent for p in tmp_path.glob("*/metrics.json"))
     assert len(runs) == 2
-    lrs = sorted(float(next(l for l in (p / "config.yaml").read_text().splitlines() if l.strip().startswith("lr:")).split(":")[1]) for p in runs)
+    lrs = sorted(float(next(line for line in (p / "config.yaml").read_text().splitlines() if line.strip().startswith("lr:")).split(":")[1]) for p in runs)
     assert lrs == [1e-4, 1e-3]
 
 
