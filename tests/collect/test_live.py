@@ -20,7 +20,7 @@ from collect.log import read_episode
 from collect.policies import RandomPolicy
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEC = {"seed": 4, "primitives": {**PrimitiveConfig(crumple_drops=1).__dict__}, "policy": {"_target_": "collect.policies.RandomPolicy.for_cell"}, "cell": {}, "stop_at_flat": False}
+SPEC = {"seed": 4, "primitives": {**PrimitiveConfig(crumple_drops=1).__dict__}, "policy": {"_target_": "collect.policies.RandomPolicy.for_cell"}, "cell": {}, "stop_at_flat": False, "split": "train"}
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 WAIT_S = 120  # an upper bound on each wait for the server, never a timing assertion
 

@@ -18,7 +18,7 @@ FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 V1_RUN = FIXTURES / "log-v1"  # a 2-transition RAND run at 160x90, written by foldcell's version-1 (all-JSON) writer
 V1_LOG = V1_RUN / "episodes" / "episode-000000.mcap"
 
-SPEC = {"seed": 3, "primitives": {**PrimitiveConfig(crumple_drops=2).__dict__}, "policy": {"_target_": "collect.policies.RandomPolicy.for_cell"}, "cell": {}, "stop_at_flat": True}
+SPEC = {"seed": 3, "primitives": {**PrimitiveConfig(crumple_drops=2).__dict__}, "policy": {"_target_": "collect.policies.RandomPolicy.for_cell"}, "cell": {}, "stop_at_flat": True, "split": "train"}
 
 
 @pytest.fixture(scope="module")

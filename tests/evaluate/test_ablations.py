@@ -76,7 +76,9 @@ def test_ablations_run_four_paired_variants_into_one_directory_with_table3_besid
 
     md = (out / "table.md").read_text()
     assert "# Ablations (the paper's Table 3)" in md
-    for paper in ("| LP0AP1 | `lp0ap1` | none (full) | 2/2 |", "97.7 ± 1.4 |", "| No Recovery | `lp0ap1-no_recovery` | policy.recovery=false | 2/2 |",
+    # pick_checkpoint's file records no dataset: every row says its provenance is unknown
+    for paper in ("| LP0AP1 | `lp0ap1` (provenance unknown) | none (full) | 2/2 |", "97.7 ± 1.4 |",
+                  "| No Recovery | `lp0ap1-no_recovery` (provenance unknown) | policy.recovery=false | 2/2 |",
                   "96.0 ± 7.3 | ", "53.5 ± 30.3", "65.6 ± 27.2", "94.8 ± 6.6", "61.2 ± 28.9"):
         assert paper in md, paper
     assert md.count("reference") >= 2 and md.count("(n=2)") == 6  # paired differences of 3 ablations x 2 columns
