@@ -13,13 +13,17 @@ runs, evaluations):
    fold FCN trained on them;
 6. `drop`: centre-of-mass drops collected, LP0AP1's pick-and-places from the recipe's rounds,
    DROP's threshold fitted by Q-iteration;
-7. `flatten`, `ablations`, `fold`: the three evaluations (Tables 1, 3, 2), each one evaluation
+7. `pick_rule`: LP0AP1's pick rule chosen on `val` crumples (each rule of train.policies.PICK_RULES
+   with the last round's model, paired; most trials reaching C, then fewest actions, then highest
+   coverage), then used by every LP0AP1-based row of the tables;
+8. `flatten`, `ablations`, `fold`: the three evaluations (Tables 1, 3, 2), each one evaluation
    directory under `DIR/eval/` (`ablations`: `python -m evaluate ablations`' four paired variants);
-8. `tables`: `DIR/paper.md`, the three tables with the wall time of every stage.
+9. `tables`: `DIR/paper.md`, the three tables with the wall time of every stage.
 
 Splits (collect.splits): every collection (RAND data, DAgger rollouts, drops, fold demonstrations)
-draws its start states from `train`; the three evaluations from `--split` (default `test`), so no
-table row starts from a crumple any model learned from.
+draws its start states from `train`; the pick-rule choice from `val`; the three evaluations from
+`--split` (default `test`), so no table row starts from a crumple any model learned from or any
+choice was made on.
 
 Profiles (conf/paper/<profile>.yaml) size every stage: `smoke` runs the whole chain in minutes
 (the test of the pipeline), `cpu` is sized for a laptop CPU, `paper` has the paper's sizes.
@@ -38,7 +42,8 @@ from collect.files import write_atomic
 from collect.paths import conf_dir
 from evaluate.settings import UsageError
 
-STAGES = ("rand", "rand_data", "idyn", "kp", "crl", "lp0ap1", "lp0lp1", "drop", "flatten", "ablations", "fold", "tables")
+STAGES = ("rand", "rand_data", "idyn", "kp", "crl", "lp0ap1", "lp0lp1", "drop", "pick_rule", "flatten", "ablations", "fold", "tables")
+PICK_RULE_POLICIES = ("lp0ap1", "drop", "a_asm")  # the rows that pick with LP0AP1's rule
 PROFILES_DIR = "paper"
 
 
@@ -199,10 +204,37 @@ class Pipeline:
         fig = run_evaluation(settings, out, self.workers, ["python", "-m", "evaluate", "paper"])
         return {"dir": str(out), "table": str(out / "table.md"), "trials": fig["rows"]}
 
+    def pick_rule(self) -> dict:
+        """LP0AP1's pick rule, chosen on `val` (never on the tables' split): each rule flattens the
+        same `val` crumples with the last round's model (profile `pick_rule`: trials, max_actions;
+        default the flattening table's), ranked as a training sweep's jobs (evaluate.sweep.best_job)."""
+        from evaluate.results import collect_rows
+        from evaluate.run import run_evaluation
+        from evaluate.settings import Variant, parse_settings
+        from evaluate.sweep import best_job
+        from train.policies import PICK_RULES
+
+        part = self.p.get("pick_rule") or self.p["flatten"]
+        out = self.out / "eval" / "pick_rule"
+        variants = [Variant(f"lp0ap1-{rule}", "lp0ap1", (f"policy.pick_rule={rule}",), info={"pick_rule": rule}) for rule in PICK_RULES]
+        overrides = [*self.common, f"ckpt.lp0ap1={self._ckpts()['lp0ap1']}"]
+        settings = parse_settings(variants, int(part["trials"]), int(part["max_actions"]), int(self.p.get("seed", 0)), None, overrides,
+                                  "flatten", "", "val")
+        run_evaluation(settings, out, self.workers, ["python", "-m", "evaluate", "paper"])
+        run = json.loads((out / "run.json").read_text())
+        rows = collect_rows(out, run).rows
+        best = best_job(run, rows)
+        scores = {rule: {"reached": sum(r["reached"] for r in rows if r["algorithm"] == f"lp0ap1-{rule}"),
+                         "trials": sum(1 for r in rows if r["algorithm"] == f"lp0ap1-{rule}")} for rule in PICK_RULES}
+        return {"rule": best[len("lp0ap1-"):], "split": "val", "dir": str(out), "table": str(out / "table.md"), "scores": scores}
+
+    def _pick_rule_override(self, policies) -> list[str]:
+        return [f"policy.pick_rule={self.done('pick_rule')['rule']}"] if set(policies) & set(PICK_RULE_POLICIES) else []
+
     def flatten(self) -> dict:
         f = self.p["flatten"]
         drop_below = f"policy.drop_below={self.done('drop')['threshold']:g}"
-        return self._evaluate("flatten", list(f["policies"]), f, self.out / "eval" / "flatten", [drop_below])
+        return self._evaluate("flatten", list(f["policies"]), f, self.out / "eval" / "flatten", [drop_below, *self._pick_rule_override(f["policies"])])
 
     def ablations(self) -> dict:
         """LP0AP1 in full and without each of its additions (Table 3): `python -m evaluate ablations`
@@ -212,19 +244,22 @@ class Pipeline:
 
         a = self.p["ablations"]
         out = self.out / "eval" / "ablations"
-        overrides = [*self.common, f"ckpt.lp0ap1={self._ckpts()['lp0ap1']}"]
+        overrides = [*self.common, f"ckpt.lp0ap1={self._ckpts()['lp0ap1']}", *self._pick_rule_override(["lp0ap1"])]
         settings = ablation_settings("lp0ap1", int(a["trials"]), int(a["max_actions"]), int(self.p.get("seed", 0)), None, overrides, self.split)
         fig = run_evaluation(settings, out, self.workers, ["python", "-m", "evaluate", "paper"])
         return {"dir": str(out), "table": str(out / "table.md"), "trials": fig["rows"]}
 
     def fold(self) -> dict:
         f = self.p["fold"]
-        return self._evaluate("fold", list(f["policies"]), f, self.out / "eval" / "fold")
+        return self._evaluate("fold", list(f["policies"]), f, self.out / "eval" / "fold", self._pick_rule_override(f["policies"]))
 
     def tables(self) -> dict:
         parts = ["# The paper's experiments on the simulated cell", "",
                  f"Profile `{self.p.get('name')}` ({self.p.get('description', '')}); seed {self.p.get('seed', 0)}; "
                  f"data and models from the train split, tables on the {self.split} split; overrides: {' '.join(self.common) or 'none'}.", ""]
+        rule = self.done("pick_rule")
+        tried = ", ".join(f"`{r}` {v['reached']}/{v['trials']} reached C" for r, v in rule["scores"].items())
+        parts += [f"LP0AP1's pick rule, chosen on the val split ({tried}; {rule['table']}): `{rule['rule']}`, used by every LP0AP1-based row.", ""]
         for stage in ("flatten", "ablations", "fold"):
             parts += [Path(self.done(stage)["table"]).read_text(), ""]
         parts += ["## Wall time per stage", "", "| stage | seconds | attempts |", "| --- | --- | --- |"]
@@ -235,7 +270,7 @@ class Pipeline:
     def all(self) -> dict:
         steps = {"rand": self.rand, "rand_data": self.rand_data, "idyn": lambda: self.model("idyn"), "kp": lambda: self.model("kp"),
                  "crl": lambda: self.model("crl"), "lp0ap1": self.lp0ap1, "lp0lp1": self.lp0lp1, "drop": self.drop,
-                 "flatten": self.flatten, "ablations": self.ablations, "fold": self.fold, "tables": self.tables}
+                 "pick_rule": self.pick_rule, "flatten": self.flatten, "ablations": self.ablations, "fold": self.fold, "tables": self.tables}
         for name in STAGES:
             self.run(name, steps[name])
         return {"paper": self.out / "paper.md", "stages": {s: self.done(s)["seconds"] for s in STAGES}}

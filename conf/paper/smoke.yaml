@@ -10,6 +10,7 @@ dagger:
     - {policy: lp0ap1, labeler: oracle_aep, n: 3}
 fold_demos: {episodes: 2}
 drops: {n: 4, reset_every: 2}
+pick_rule: {trials: 1, max_actions: 3}
 flatten: {trials: 1, max_actions: 3, policies: [rand, aep, oracle, oracle_aep, idyn, kp, crl, lp0ap1, drop]}
 ablations: {trials: 1, max_actions: 3}
 fold: {trials: 1, max_actions: 8, policies: [fold_oracle, asm, lp0lp1, a_asm]}

@@ -19,8 +19,17 @@ def test_the_smoke_profile_runs_the_whole_chain_and_resumes(tmp_path):
         assert title in paper
     for row in ("`lp0ap1`", "`drop`", "`idyn`", "`kp`", "`crl`", "No Recovery", "`lp0lp1`", "`a_asm`"):
         assert row in paper, row
+    # the pick rule is chosen on val crumples, and the tables' LP0AP1-based rows run with it
+    import json
+
+    chosen = json.loads((tmp_path / "paper" / "stages" / "pick_rule.json").read_text())
+    assert chosen["split"] == "val" and chosen["rule"] in ("sample", "paper_code") and "chosen on the val split" in paper
+    for table in ("flatten", "ablations", "fold"):
+        run = json.loads((tmp_path / "paper" / "eval" / table / "run.json").read_text())
+        assert run["protocol"]["split"] == "test"
+        assert all(a["policy"]["pick_rule"] == chosen["rule"] for a in run["algorithms"].values() if "pick_rule" in a["policy"])
     again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert again.returncode == 0 and again.stdout.count("kept") == 12  # every stage is reused
+    assert again.returncode == 0 and again.stdout.count("kept") == 13  # every stage is reused
 
 
 def test_a_stage_stopped_part_way_reports_the_wall_time_of_every_attempt(tmp_path):
