@@ -218,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "report":
             if extra:
                 parser.error(f"report: unexpected {' '.join(extra)}; expected only the evaluation directory")
-            from evaluate.results import write_outputs
+            from evaluate.report import write_outputs
 
             figures = write_outputs(args.dir, video=args.video)
             print(figures["table"], end="")

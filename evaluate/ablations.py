@@ -19,8 +19,7 @@ from __future__ import annotations
 from collect.splits import UNRECORDED, stream_text
 from evaluate import paper
 from evaluate.protocol import StopRule
-from evaluate.results import OUTPUTS_NOTE, _ms, _pm
-from evaluate.summary import paired as summary_paired, pm
+from evaluate.summary import OUTPUTS_NOTE, mean_sd, paper_pm, paired as summary_paired, pm
 from evaluate.settings import Settings, UsageError, Variant, _override_key, checkpoint_mark, parse_settings
 
 FULL = "full"
@@ -112,17 +111,17 @@ def format_ablation_table(run: dict, rows: list[dict]) -> str:
             f"`{name}`" + checkpoint_mark(alg),
             " ".join(own) if own else "none (full)",
             f"{len(mine)}/{trials}",
-            _ms([r["max_coverage"] for r in mine], 100),
-            _pm(p.coverage) if p else "—",
-            _ms([r["actions"] for r in mine]),
-            _pm(p.actions) if p else "—",
+            mean_sd([r["max_coverage"] for r in mine], 100),
+            paper_pm(p.coverage) if p else "—",
+            mean_sd([r["actions"] for r in mine]),
+            paper_pm(p.actions) if p else "—",
             f"{sum(r['reached'] for r in mine)}/{len(mine)}" if mine else "—",
-            _ms([r["actions_to_threshold"] for r in mine if r["reached"]]),
+            mean_sd([r["actions_to_threshold"] for r in mine if r["reached"]]),
             "reference" if is_ref else paired(rows, name, ref, "actions"),
             "reference" if is_ref else paired(rows, name, ref, "max_coverage", 100),
-            _ms([r["sim_seconds"] / r["actions"] for r in acted]),
-            _pm(p.time_per_action) if p else "—",
-            _ms([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
+            mean_sd([r["sim_seconds"] / r["actions"] for r in acted]),
+            paper_pm(p.time_per_action) if p else "—",
+            mean_sd([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
             str(p.dataset) if p and p.dataset is not None else "—",
         ]) + " |")
     L += [

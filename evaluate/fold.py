@@ -32,7 +32,7 @@ from evaluate import paper
 from evaluate import summary as S
 from evaluate.filmstrip import filmstrip_name, median_trial, write_filmstrip
 from evaluate.fold_metrics import fold_iou, wrinkle_penalty
-from evaluate.results import (RESULTS_CSV, RESULTS_PARQUET, TABLE_MD, UnreadableLog, _ms, load_run, per_action, timing,
+from evaluate.results import (RESULTS_CSV, RESULTS_PARQUET, TABLE_MD, UnreadableLog, load_run, per_action, timing,
                               unreadable_entry, write_csv, write_parquet)
 from evaluate.settings import EvaluationError, UsageError, checkpoint_mark
 from evaluate.trials import read_timings
@@ -162,11 +162,11 @@ def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
 
         L.append("| " + " | ".join([
             f"`{name}`" + checkpoint_mark(run["algorithms"][name]), shown, f"{len(mine)}/{trials}",
-            _ms([r["iou"] for r in mine], digits=2), pm(p.iou) if p else "—",
-            _ms([r["wrinkle"] for r in mine], digits=3), pm(p.wrinkle, 3) if p else "—",
-            _ms([r["actions"] for r in mine]), pm(p.actions, 1) if p else "—",
-            _ms([r["sim_seconds"] / r["actions"] for r in acted]), pm(p.time_per_action, 1) if p else "—",
-            _ms([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
+            S.mean_sd([r["iou"] for r in mine], digits=2), pm(p.iou) if p else "—",
+            S.mean_sd([r["wrinkle"] for r in mine], digits=3), pm(p.wrinkle, 3) if p else "—",
+            S.mean_sd([r["actions"] for r in mine]), pm(p.actions, 1) if p else "—",
+            S.mean_sd([r["sim_seconds"] / r["actions"] for r in acted]), pm(p.time_per_action, 1) if p else "—",
+            S.mean_sd([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
         ]) + " |")
     L += [
         "",
@@ -181,7 +181,7 @@ def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
 
 
 def write_fold_outputs(out: Path) -> dict:
-    """DIR's folding outputs; figures as evaluate.results.write_outputs returns them (`stats`: table.csv's rows)."""
+    """DIR's folding outputs; figures as evaluate.report.write_outputs returns them (`stats`: table.csv's rows)."""
     out = Path(out)
     run = load_run(out)
     goal_demo = FoldDemonstration.load(out / GOAL_FILE) if (out / GOAL_FILE).is_file() else None

@@ -4,7 +4,7 @@ DIR/run.json is the evaluation's identity: the protocol (trials, seed, max actio
 rule, the cell and primitives configs) and each algorithm's composed policy config. Re-running a
 command on its DIR resumes it; a DIR of another protocol, or of the same algorithm with another
 config, is refused; an algorithm new to DIR is added to it (same protocol, so its rows pair with
-the others'). Results are always rebuilt from the logs (`evaluate.results.write_outputs`), so a
+the others'). Results are always rebuilt from the logs (`evaluate.report.write_outputs`), so a
 resumed run and `python -m evaluate report DIR` write the same results.csv.
 
 With `shards=K` the trials run as K jobs of Hydra's launcher (`evaluate.shard`; SLURM through
@@ -24,7 +24,8 @@ from pathlib import Path
 
 from collect.collector import CollectError, build_cell_and_policy
 from collect.files import write_atomic
-from evaluate.results import RUN_FILE, write_outputs
+from evaluate.report import write_outputs
+from evaluate.results import RUN_FILE
 from evaluate.settings import LOGS_DIR, EvaluationError, Settings, UsageError, differences
 from evaluate.trials import Job, run_trials
 

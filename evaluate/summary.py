@@ -26,11 +26,31 @@ from pathlib import Path
 import numpy as np
 
 from evaluate import paper, stats
+from evaluate.results import split_of, write_csv
 
 TABLE_CSV = "table.csv"
 SUMMARY_JSON = "summary.json"
 
 PER_ACTION = ("sim_s_per_action", "wall_s_per_action", "policy_s_per_action")
+
+
+OUTPUTS_NOTE = ("Per-trial rows: results.csv; this table as data: table.csv, summary.json; curves: coverage_vs_time.png (.svg); "
+                "the median trial of each algorithm: filmstrip-<algorithm>.png.")
+
+
+
+def mean_sd(values, scale: float = 1.0, digits: int = 1) -> str:
+    """'m ± s' (population sd) of the values that are not None, times `scale`; '—' when none."""
+    v = [x for x in values if x is not None]
+    if not v:
+        return "—"
+    a = np.asarray(v, dtype=np.float64) * scale
+    return f"{a.mean():.{digits}f} ± {a.std():.{digits}f}"
+
+
+def paper_pm(pair) -> str:
+    """'m ± s' of one of the paper's (mean, sd) figures."""
+    return f"{pair[0]:.1f} ± {pair[1]:.1f}"
 
 
 def msd(values, scale: float = 1.0) -> tuple[float | None, float | None, int]:
@@ -284,8 +304,6 @@ def _paper_flatten(run: dict, name: str) -> tuple[str | None, paper.PaperRow | N
 
 def flatten_stats(run: dict, rows: list[dict], unreadable: list[dict]) -> list[dict]:
     """table.csv's rows of a flattening evaluation (flatten, ablations, sweep), in run.json's order."""
-    from evaluate.results import split_of
-
     trials = int(run["protocol"]["trials"])
     ref = reference_of(run)
     intervals = bootstrap_intervals(run, rows)
@@ -397,8 +415,6 @@ def performance_lines(stats: list[dict]) -> list[str]:
 
 
 def write_table_csv(out: Path, stats: list[dict], columns) -> None:
-    from evaluate.results import write_csv
-
     write_csv(Path(out) / TABLE_CSV, [{c: d.get(c) for c, _, _ in columns} for d in stats], columns)
 
 

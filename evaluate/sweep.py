@@ -22,8 +22,8 @@ import numpy as np
 from collect.splits import UNRECORDED, stream_text
 from evaluate import paper
 from evaluate.protocol import StopRule
-from evaluate.results import OUTPUTS_NOTE, _ms, _pm
 from evaluate.settings import Settings, UsageError, Variant, checkpoint_mark, parse_settings
+from evaluate.summary import OUTPUTS_NOTE, mean_sd, paper_pm
 
 CKPT = Path("checkpoints") / "best.ckpt"
 TRAIN_FIGURES = ("best_val_loss", "best_val_pixel_error_mean", "val_loss")
@@ -165,16 +165,16 @@ def format_sweep_table(run: dict, rows: list[dict]) -> str:
             " ".join(v.get("swept") or []) or "—",
             "—" if loss is None else f"{float(loss):.4g}",
             f"{len(mine)}/{trials}",
-            _ms([r["max_coverage"] for r in mine], 100),
-            _ms([r["actions"] for r in mine]),
+            mean_sd([r["max_coverage"] for r in mine], 100),
+            mean_sd([r["actions"] for r in mine]),
             f"{sum(r['reached'] for r in mine)}/{len(mine)}" if mine else "—",
-            _ms([r["actions_to_threshold"] for r in mine if r["reached"]]),
-            _ms([r["sim_seconds"] / r["actions"] for r in acted]),
-            _ms([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
+            mean_sd([r["actions_to_threshold"] for r in mine if r["reached"]]),
+            mean_sd([r["sim_seconds"] / r["actions"] for r in acted]),
+            mean_sd([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
         ]) + " |")
     row_name, p = paper.row_for(policy)
     if p is not None:
-        L += ["", f"The paper's {row_name} (real cell, 10 trials): % Coverage {_pm(p.coverage)}, Actions {_pm(p.actions)}."]
+        L += ["", f"The paper's {row_name} (real cell, 10 trials): % Coverage {paper_pm(p.coverage)}, Actions {paper_pm(p.actions)}."]
     best = best_job(run, rows)
     if best is not None:
         v = run["algorithms"][best].get("variant") or {}
