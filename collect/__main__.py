@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from collect.config import policy_names
+from collect.compose import policy_names
 from collect.splits import SplitError, check_split
 
 COMMANDS = {
@@ -19,9 +19,16 @@ COMMANDS = {
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line (`python -m collect: error: ...`), exit 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     policies = policy_names()
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="python -m collect",
         description="foldcell collection stage.\n\nCollect N transitions with a policy:\n"
         "  python -m collect <policy> --n N [options] [overrides]\n"
@@ -79,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from hydra.utils import instantiate
 
-    from collect.config import PrimitiveConfig, compose
+    from collect.compose import compose
+    from collect.config import PrimitiveConfig
 
     overrides = list(args.args)
     if args.command in policy_names():
@@ -161,12 +169,14 @@ def _spec(args, cfg, n: int, policy_cfg: dict | None = None):
 def _collect(parser, args, cfg) -> int:
     from omegaconf import OmegaConf
 
-    from collect.collector import CollectError, collect, find_resumable
+    from collect.collector import MAX_TRANSITIONS, CollectError, collect, find_resumable
 
     if args.n is None:
         parser.error(f"{args.command}: --n is required (transitions to collect)")
     if args.n <= 0:
         parser.error(f"--n={args.n}: expected a positive number of transitions")
+    if args.n > MAX_TRANSITIONS:
+        parser.error(f"--n={args.n}: expected at most {MAX_TRANSITIONS:,} transitions in one run; collect more in several runs")
     policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
     if args.ckpt is not None:
         if "ckpt" not in policy_cfg:
@@ -174,7 +184,7 @@ def _collect(parser, args, cfg) -> int:
         policy_cfg["ckpt"] = str(args.ckpt)
     if policy_cfg.get("ckpt") == "???":
         parser.error(f"{args.command}: --ckpt PATH is required (the checkpoint of a training run of this policy's model)")
-    from collect.config import policy_class
+    from collect.compose import policy_class
 
     if getattr(policy_class(policy_cfg["_target_"]), "interactive", False) and args.workers != 1:  # a person at a page
         print(f"note: {args.command}: one person at one page: collecting with --workers 1 (not {args.workers})", file=sys.stderr)
@@ -201,7 +211,7 @@ def _collect(parser, args, cfg) -> int:
 
 
 def _override_error(err: BaseException) -> str:
-    from collect.config import hydra_error_line
+    from collect.compose import hydra_error_line
 
     return hydra_error_line(err, "the keys are those of conf/: cell.*, primitives.*, policy.*")
 

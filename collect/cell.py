@@ -13,7 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from collect import primitives as P
 from collect.camera import CameraInfo
+from collect.config import PrimitiveConfig
 from collect.perception import FLAT_THRESHOLD, GarmentPerception
 
 START_STATES = ("crumpled", "flat", "flat_pose")  # what an episode may start from (Cell.reset)
@@ -131,9 +133,6 @@ class Cell(abc.ABC):
             return
         self.lay_flat()
         if start == "crumpled":
-            from collect import primitives as P  # primitives are written on Cell: imported late
-            from collect.config import PrimitiveConfig
-
             P.crumple(self, rng, cfg=primitives if isinstance(primitives, PrimitiveConfig) else PrimitiveConfig(**(primitives or {})))
 
     def describe(self) -> dict:

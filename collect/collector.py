@@ -46,6 +46,9 @@ from collect.log import PART_SUFFIX, EpisodeWriter, LogError, episode_summary, g
 RUN_FILE = "run.json"
 EPISODES_DIR = "episodes"
 CRASHED_DIR = "crashed"
+# The most transitions one run collects: far beyond any dataset of this cell (the paper's are thousands),
+# so a larger --n is a typo that would otherwise collect for years.
+MAX_TRANSITIONS = 10_000_000
 
 
 class CollectError(RuntimeError):
@@ -257,9 +260,14 @@ class Run:
         self.log_path = self.out / "collect.log"
 
     def log(self, message: str) -> None:
+        """Append a line to collect.log; a line that cannot be written (a full disk) is not the run's
+        failure: the error that stops the run says what happened."""
         line = f"{time.strftime('%Y-%m-%d %H:%M:%S')} {message}"
-        with open(self.log_path, "a") as f:
-            f.write(line + "\n")
+        try:
+            with open(self.log_path, "a") as f:
+                f.write(line + "\n")
+        except OSError:
+            pass
 
     def prepare(self) -> dict[int, int]:
         """Create or check the run directory; returns {episode index: transitions} already complete."""
@@ -286,7 +294,10 @@ class Run:
         else:
             if any(self.episodes_dir.iterdir()):
                 raise CollectError(f"{self.episodes_dir}: holds files but {run_file} is missing; refusing to mix with an unknown run")
-            write_atomic(run_file, json.dumps(wanted, indent=1, sort_keys=True))
+            try:
+                write_atomic(run_file, json.dumps(wanted, indent=1, sort_keys=True))
+            except OSError as err:
+                raise CollectError(f"{run_file}: cannot write it: {write_problem(err)}; fix that and re-run the same command") from err
             self.log(f"new run: n={self.spec.n} seed={self.spec.seed} policy={self.spec.policy.get('_target_')}")
         done: dict[int, int] = {}
         for part in sorted(self.episodes_dir.glob(f"*{PART_SUFFIX}")):
@@ -315,6 +326,8 @@ def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect") 
     """Run (or resume) a collection into `out`; returns the run's figures."""
     if spec.n <= 0:
         raise CollectError(f"--n={spec.n}: expected a positive number of transitions")
+    if spec.n > MAX_TRANSITIONS:
+        raise CollectError(f"--n={spec.n}: expected at most {MAX_TRANSITIONS:,} transitions in one run; collect more in several runs")
     if spec.episode_length <= 0:
         raise CollectError(f"episode length {spec.episode_length}: expected a positive number of actions")
     if workers <= 0:
@@ -385,6 +398,13 @@ class _StopSignals:
         return Stopped(message, 128 + int(self.signum))
 
 
+def write_problem(err: OSError) -> str:
+    """What a failed write says to a person: a full disk by name, else the system's words."""
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        return "the disk is full (no space left on device)"
+    return err.strerror or str(err)
+
+
 def _check_run_out(out: Path) -> None:
     """`--out` is new, empty or a run directory (its run.json); anything else is refused as it is."""
     if not out.exists():
@@ -436,7 +456,7 @@ def _check_ckpt(policy: dict) -> None:
             head.decode("utf-8")
             what = "a text file"
         except UnicodeDecodeError:
-            what = "not a PyTorch checkpoint"
+            what = "binary data of another format"
     raise CollectError(f"--ckpt {path}: {what}, not a PyTorch checkpoint; {expected}")
 
 
@@ -543,9 +563,8 @@ def _schedule(run: Run, spec: RunSpec, done: dict[int, int], workers: int, label
         ) from err
     except OSError as err:
         run.log(f"write error: {err}")
-        what = "the disk is full" if err.errno == errno.ENOSPC else (err.strerror or str(err))
         raise CollectError(
-            f"writing {getattr(err, 'filename', None) or run.episodes_dir}: {what}. Complete episodes are untouched; "
+            f"writing {getattr(err, 'filename', None) or run.episodes_dir}: {write_problem(err)}. Complete episodes are untouched; "
             "free space (or fix permissions) and re-run the same command to resume."
         ) from err
     finally:

@@ -13,7 +13,8 @@ from gymnasium import spaces
 
 from collect import primitives
 from collect.cell import Cell
-from collect.config import PrimitiveConfig, make_cell, parse
+from collect.compose import make_cell
+from collect.config import PrimitiveConfig, parse
 from collect.policies import Action
 from collect.rollout import Episode
 

@@ -133,6 +133,12 @@ class FoldDemonstration:
         path = Path(path)
         if not path.is_file():
             raise FoldError(f"demo={path}: no such file (record one with FoldDemonstration.record or save)")
+        with open(path, "rb") as f:
+            head = f.read(4)
+        if head != b"PK\x03\x04":  # np.load would try anything else as a pickle and suggest loading it unsafely
+            what = "an empty file" if not head else "not a .npz archive"
+            raise FoldError(f"demo={path}: not a fold demonstration ({what}); expected one written by FoldDemonstration.save "
+                            "(a folding evaluation records DIR/goal.npz)")
         try:
             with np.load(path, allow_pickle=False) as f:
                 d = cls(f["template_rgb"], f["picks"], f["places"], f["goal_rgb"], GarmentPerception.from_dict(json.loads(str(f["perception"]))))

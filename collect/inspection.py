@@ -15,12 +15,18 @@ from collect.log import PART_SUFFIX, LogError, episode_summary, read_episode
 def inspect_run(out: Path) -> dict:
     out = Path(out)
     if not out.is_dir():
-        raise SystemExit(f"error: {out}: no such run directory")
+        what = "not a directory" if out.exists() else "no such run directory"
+        raise SystemExit(f"error: {out}: {what}; expected a run directory (the --out of python -m collect <policy>)")
     episodes_dir = out / EPISODES_DIR if (out / EPISODES_DIR).is_dir() else out
     report: dict = {"dir": str(out), "episodes": 0, "transitions": 0, "policies": {}, "crashed": [], "unreadable": [], "set_aside": []}
     run_file = out / RUN_FILE
     if run_file.exists():
-        spec = json.loads(run_file.read_text())
+        try:
+            spec = json.loads(run_file.read_text())
+        except (OSError, ValueError) as err:
+            raise SystemExit(f"error: {run_file}: unreadable ({err}); not the run.json of a collection run") from None
+        if not isinstance(spec, dict):
+            raise SystemExit(f"error: {run_file}: a JSON {type(spec).__name__}, not the run.json of a collection run (an object)")
         report["target_transitions"] = spec.get("n")
         report["seed"] = spec.get("seed")
     per_policy = defaultdict(lambda: {"episodes": 0, "transitions": 0, "start": [], "final": [], "max": [], "missed": 0})

@@ -492,6 +492,34 @@ def _messages_stream(f) -> tuple[list[_Logged], dict[str, dict[str, str]]]:
     return out, metadata
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first and the last 8 bytes of every MCAP file
+
+
+def _unreadable(path: Path, err: BaseException) -> LogError:
+    """A log that does not read, in one line that says why (empty, not MCAP at all, cut short,
+    or damaged inside) and what was expected."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+            f.seek(max(0, size - len(MCAP_MAGIC)))
+            tail = f.read(len(MCAP_MAGIC))
+    except OSError as os_err:
+        return LogError(f"{path}: unreadable ({os_err.strerror or os_err})")
+    if size == 0:
+        why = "an empty file (0 bytes)"
+    elif head.startswith(b"PAR1"):
+        why = "a Parquet file (a dataset's table)"
+    elif head != MCAP_MAGIC:
+        why = "not an MCAP file (it does not begin with the MCAP magic bytes)"
+    elif tail != MCAP_MAGIC and not path.name.endswith(PART_SUFFIX):
+        why = f"truncated ({size:,} bytes and no MCAP footer: a copy or a write cut short)"
+    else:
+        reason = str(err).strip().splitlines()[0][:200] if str(err).strip() else type(err).__name__
+        why = f"damaged ({type(err).__name__}: {reason})"
+    return LogError(f"{path}: not a readable MCAP episode log: {why}; expected an episode log written by python -m collect")
+
+
 def _check_version(path: Path, meta: dict[str, str] | None) -> dict[str, str]:
     if meta is None:
         raise LogError(f"{path}: no '{EPISODE_METADATA}' metadata; not a foldcell episode log")
@@ -521,7 +549,7 @@ def read_episode(path, salvage: bool = True) -> Episode:
             else:
                 messages, metadata = _messages_stream(f)
         except Exception as err:
-            raise LogError(f"{path}: not a readable MCAP episode log ({err})") from err
+            raise _unreadable(path, err) from err
     meta = _check_version(path, metadata.get(EPISODE_METADATA))
     if complete and COMPLETE_METADATA not in metadata:
         raise LogError(f"{path}: named complete but has no '{COMPLETE_METADATA}' record")
@@ -598,7 +626,7 @@ def episode_summary(path) -> dict:
         except LogError:
             raise
         except Exception as err:  # truncated, zeroed or otherwise damaged: mcap's own exceptions
-            raise LogError(f"{path}: not a readable MCAP episode log ({type(err).__name__}: {err})") from err
+            raise _unreadable(path, err) from err
     return {"metadata": metadata[EPISODE_METADATA], "summary": metadata[COMPLETE_METADATA], "steps": records}
 
 
@@ -614,5 +642,5 @@ def read_rgb_png(path, index: int = 0) -> bytes:
         except (ValueError, KeyError, TypeError, DecodeError) as err:
             raise LogError(f"{path}: /camera/rgb does not decode ({err})") from err
         except Exception as err:
-            raise LogError(f"{path}: not a readable MCAP episode log ({err})") from err
+            raise _unreadable(path, err) from err
     raise LogError(f"{path}: no observation {index} on /camera/rgb")

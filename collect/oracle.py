@@ -437,7 +437,7 @@ def evaluate_oracle(episodes: int = 10, max_actions: int = 30, seed: int = 0, ce
     Returns the actions each took to reach the flat threshold (None: not within `max_actions`),
     their mean over the successes, the success rate and each episode's final coverage.
     """
-    from collect.config import make_cell
+    from collect.compose import make_cell
     from collect.rollout import rollout
 
     own = cell is None

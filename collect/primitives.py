@@ -8,12 +8,15 @@ camera.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from collect import perception
-from collect.cell import Cell, Observation
 from collect.config import PrimitiveConfig
+
+if TYPE_CHECKING:  # annotations only: Cell.reset runs the crumple primitive, so collect.cell imports this module
+    from collect.cell import Cell, Observation
 
 # The primitive registry. Append-only: a primitive's index is its code in the Gym env's action
 # space and in exported datasets (LeRobot's `action` column), so existing indices never change.

@@ -19,9 +19,16 @@ def _on_sigterm(signum, frame):
     raise _Terminated()
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line (`python -m datasets build: error: ...`), exit 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser = argparse.ArgumentParser(prog="python -m datasets", description="foldcell datasets: episode logs -> Parquet datasets, labels, export")
+    parser = _Parser(prog="python -m datasets", description="foldcell datasets: episode logs -> Parquet datasets, labels, export")
     sub = parser.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="turn episode logs (files or run directories) into a dataset, incrementally")
     b.add_argument("sources", nargs="+", type=Path)
@@ -36,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     lab.add_argument("dir", type=Path)
     lab.add_argument("--labeler", choices=["oracle", "oracle_aep", "actions", "human"], required=True,
                      help="oracle: ORACLE's own pick; oracle_aep: every pick about as good as the best under AEP's place (LP0AP1's labels); "
-                          "human: a person labels in the browser (collect/web.py)")
+                          "human: a person labels in the browser (datasets/label_web.py)")
     lab.add_argument("--kind", choices=["fold", "pick", "keypoint"], default=None, help="actions: which transitions become labels (fold pairs or picks; default fold); human: what the person labels (required)")
     lab.add_argument("--round", type=int, default=0)
     _human_args(lab)
@@ -69,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     args.overrides = [e for e in extra if "=" in e and not e.startswith("-")]  # Hydra key=value for dagger rollouts
     if len(args.overrides) != len(extra) or (extra and args.command != "dagger"):
         parser.error(f"unrecognized arguments: {' '.join(e for e in extra if e not in args.overrides) or ' '.join(extra)}")
+    if getattr(args, "round", None) is not None and args.round < 0:
+        parser.error(f"--round={args.round}: expected a non-negative integer (0 for the first)")
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         if args.command == "build":
@@ -87,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
             problems, notes = check(args.dir)
             for note in notes:
                 print(f"note: {note}", file=sys.stderr)
+            if len(problems) == 1:  # one line, as every other refusal
+                print(f"error: {problems[0]}", file=sys.stderr)
+                return 1
             if problems:
                 print(f"{args.dir}: {len(problems)} problem(s)", file=sys.stderr)
                 for p in problems:
@@ -99,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
             r = export_lerobot(args.dir, args.out, fps=args.fps, depth=args.depth)
             print(f"{args.out}: LeRobot v3.0 dataset, {r['episodes']} episodes, {r['frames']} frames, {r['tasks']} task(s), {r['data_files']} data file(s)")
         elif args.command == "label" and args.labeler == "human":
-            from collect.web import serve_labelling
+            from datasets.label_web import serve_labelling
 
             if args.kind is None:
                 parser.error("label --labeler human: --kind is required (pick, keypoint or fold)")
@@ -149,8 +161,10 @@ def main(argv: list[str] | None = None) -> int:
                 missing = [f"--{k}" for k in ("round", "policy", "n") if getattr(args, k) is None]
                 if missing:
                     parser.error(f"dagger: {', '.join(missing)} required for one round (or give --recipe)")
-                if args.n <= 0:
-                    parser.error(f"--n={args.n}: expected a positive number of transitions")
+                from collect.collector import MAX_TRANSITIONS
+
+                if not 0 < args.n <= MAX_TRANSITIONS:
+                    parser.error(f"--n={args.n}: expected a positive number of transitions, at most {MAX_TRANSITIONS:,}")
                 human = {"kind": args.kind, "name": args.name, "host": args.host, "port": args.port}
                 r = dagger.dagger_round(args.parent, args.out, args.round, args.policy, args.n, args.labeler, args.seed, args.runs, args.ckpt, args.overrides, args.workers, human=human,
                                        split=args.split)
@@ -171,7 +185,12 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except Exception as err:  # a collection error inside a DAgger round, with its own message
         from collect.collector import CollectError
+        from collect.config import ConfigError
 
+        if isinstance(err, ConfigError):  # a dataset's logged config refused (collect.compose.logged_cell_config)
+            where = getattr(args, "dir", None) or getattr(args, "out", None)
+            print(f"error: {where}: {err}" if where else f"error: {err}", file=sys.stderr)
+            return 1
         if not isinstance(err, CollectError):
             raise
         stopped = getattr(err, "exit_code", 1) != 1

@@ -18,14 +18,14 @@ from datasets import schema as S
 from datasets.build import build, clean_stale, load_manifest, lock_dataset, output_path, staged, write_error, write_manifest
 from datasets.labels import ORACLE_LABELERS, label_with_oracle
 
-LABELERS = (*ORACLE_LABELERS, "human")  # human: a person at the labelling page (collect.web.serve_labelling)
+LABELERS = (*ORACLE_LABELERS, "human")  # human: a person at the labelling page (datasets.label_web.serve_labelling)
 
 
 def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None, episode_length: int, split: str = "train"):
     from omegaconf import OmegaConf
 
     from collect.collector import RunSpec
-    from collect.config import compose
+    from collect.compose import compose
 
     try:
         cfg = compose([f"policy={policy}", *overrides])
@@ -124,7 +124,7 @@ def _aggregate(tmp: Path, parent, round_: int, labeler: str, spec, run_dir: Path
     manifest = load_manifest(tmp)
     new_ids = sorted({s["episode_id"] for s in manifest["sources"]} - before)
     if labeler == "human":  # the round pauses here: a person labels the new observations; each is kept in run_dir too, for a re-run
-        from collect.web import serve_labelling
+        from datasets.label_web import serve_labelling
 
         labels = serve_labelling(tmp, round_=round_, episode_ids=new_ids, journal=run_dir / "human-labels", **(human or {}))
     else:

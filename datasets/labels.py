@@ -205,7 +205,7 @@ def label_with_oracle(out: Path, round_: int = 0, labeler: str = "oracle", episo
 def _label_with_oracle(out: Path, round_: int, labeler: str, episode_ids) -> dict:
     from collect.camera import CameraInfo
     from collect.cell import Observation, SimState
-    from collect.config import logged_cell_config, make_cell
+    from collect.compose import logged_cell_config, make_cell
     from collect.log import decode_depth, decode_png
     from collect.oracle import OracleAEPPolicy, OraclePolicy
 

@@ -138,4 +138,5 @@ def read_table(path, **kwargs) -> pa.Table:
         raise DatasetError(f"{path}: missing") from None
     except (OSError, ValueError, pa.ArrowException) as err:
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        reason = reason.split(f"'{path}': ", 1)[-1]  # Arrow's "Could not open Parquet input source '<path>': " names it twice
         raise DatasetError(f"{path}: unreadable as Parquet ({reason}); check the dataset with `python -m datasets validate`") from None

@@ -131,9 +131,14 @@ class _Index:
                     self._perception[r["episode_id"]] = perception.GarmentPerception.from_dict(json.loads(r["perception"]))
                 elif r.get("cell"):
                     if r["cell"] not in measured:
-                        from collect.config import logged_cell_config, make_cell
+                        from collect.compose import logged_cell_config, make_cell
+                        from collect.config import ConfigError
 
-                        with make_cell(logged_cell_config(json.loads(r["cell"]))) as cell:
+                        try:
+                            config = logged_cell_config(json.loads(r["cell"]))
+                        except ConfigError as err:  # a cell config that names another class: refused, not built
+                            raise S.DatasetError(f"{self.root / S.EPISODES_FILE}: episode {r['episode_id']}: {err}") from None
+                        with make_cell(config) as cell:
                             measured[r["cell"]] = cell.perception
                     self._perception[r["episode_id"]] = measured[r["cell"]]
         if eid not in self._perception:

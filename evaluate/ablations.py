@@ -48,7 +48,7 @@ def ablation_settings(policy: str, trials: int, max_actions: int, seed: int, thr
     """The ablation evaluation of `policy`; UsageError naming a bad value."""
     from omegaconf import OmegaConf
 
-    from collect.config import compose, policy_class, policy_names, policy_target
+    from collect.compose import compose, policy_class, policy_names, policy_target
 
     known = policy_names()
     if policy not in known:

@@ -105,7 +105,8 @@ def expand_grid(configs: dict[str, list[str]], grid: list[str]) -> dict[str, lis
 def _cell_config(overrides: list[str]) -> tuple[dict, dict]:
     """The composed cell and primitives of a candidate, checked here (a value out of range fails by
     name now, not in a crumple worker)."""
-    from collect.config import ConfigError, PrimitiveConfig, SimCellConfig, compose
+    from collect.compose import compose
+    from collect.config import ConfigError, PrimitiveConfig, SimCellConfig
 
     try:
         cfg = compose(list(overrides))
@@ -122,7 +123,7 @@ def _cell_config(overrides: list[str]) -> tuple[dict, dict]:
 
 def _crumple(cell_cfg: dict, primitives: dict, split: str, seed: int, i: int) -> dict:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from collect.config import make_cell
+    from collect.compose import make_cell
 
     global _cached
     key = json.dumps([cell_cfg, primitives], sort_keys=True)
@@ -335,6 +336,8 @@ def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, ma
               grid: list[str] | None = None, crumples_only: bool = False, against: Path | None = None, split: str = "val") -> dict:
     if crumples <= 0 or trials <= 0 or max_actions <= 0:
         raise UsageError(f"--crumples={crumples}, --trials={trials}, --max-actions={max_actions}: expected positive numbers")
+    if seed < 0:
+        raise UsageError(f"--seed={seed}: expected a non-negative integer (crumple i is seeded from (split, seed, i))")
     try:
         check_split(split)
     except SplitError as err:

@@ -106,8 +106,8 @@ def transitions_from_logs(sources: list[Path], pnp_policy: str = "lp0ap1") -> tu
     for f in files:
         try:
             ep = read_episode(f, salvage=False)
-        except (LogError, OSError, ValueError) as err:
-            raise ValueError(f"{f}: not a readable complete episode log ({err})") from None
+        except (LogError, OSError, ValueError) as err:  # a LogError names the file and what is wrong with it
+            raise ValueError(str(err) if isinstance(err, LogError) else f"{f}: not a readable complete episode log ({err})") from None
         for st in ep.steps:
             a, r = st.action, st.record
             if a.get("primitive") == "drop":

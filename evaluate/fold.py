@@ -63,7 +63,7 @@ FOLD_COLUMNS = [
 
 def ensure_goal(out: Path, cell_cfg: dict, primitives: dict, demo: Path | None = None) -> FoldDemonstration:
     """DIR's GOAL: kept once written; else the given demonstration file, else recorded on the cell."""
-    from collect.config import make_cell
+    from collect.compose import make_cell
 
     path = Path(out) / GOAL_FILE
     if path.is_file():

@@ -116,7 +116,7 @@ class Pipeline:
         from omegaconf import OmegaConf as OC
 
         from collect.collector import RunSpec, collect
-        from collect.config import compose
+        from collect.compose import compose
 
         cfg = compose([f"policy={policy}", *self.common, *extra])
         policy_cfg = OC.to_container(cfg.policy, resolve=True)

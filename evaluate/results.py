@@ -82,7 +82,7 @@ def load_run(out: Path) -> dict:
         run = json.loads(path.read_text())
     except ValueError as err:
         raise UsageError(f"{path}: unreadable ({err})") from None
-    if run.get("evaluation") not in EVALUATIONS or "protocol" not in run:
+    if not isinstance(run, dict) or run.get("evaluation") not in EVALUATIONS or "protocol" not in run:
         raise UsageError(f"{path}: not the run.json of an evaluation ({', '.join(EVALUATIONS)})")
     return run
 

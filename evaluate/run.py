@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from collect.collector import CollectError, build_cell_and_policy
-from collect.files import write_atomic
+from collect.files import temporary_for, write_atomic
 from evaluate.report import write_outputs
 from evaluate.results import RUN_FILE
 from evaluate.settings import LOGS_DIR, EvaluationError, Settings, UsageError, differences
@@ -37,15 +37,22 @@ def machine() -> dict:
 def _check_existing(out: Path, settings: Settings) -> dict | None:
     """DIR's run.json if it is this evaluation's (None for a new DIR); UsageError otherwise."""
     path = out / RUN_FILE
+    expected = f"expected a new path, an empty directory or an evaluation directory (with {RUN_FILE}); it was left as it is"
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out={out}: exists and is not a directory; {expected}")
     if not path.exists():
         if (out / LOGS_DIR).exists():
             raise UsageError(f"--out={out}: holds {LOGS_DIR}/ but no {RUN_FILE}; refusing to mix with an unknown run, choose another --out")
+        ours = {".lock", temporary_for(Path(RUN_FILE)).name}  # what an evaluation stopped before its run.json leaves
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in ours) if out.is_dir() else []
+        if foreign:
+            raise UsageError(f"--out={out}: holds files that are not an evaluation's (no {RUN_FILE}; e.g. {foreign[0]}); {expected}")
         return None
     try:
         on_disk = json.loads(path.read_text())
     except ValueError as err:
         raise UsageError(f"--out={out}: its {RUN_FILE} is unreadable ({err}); choose another --out") from None
-    if on_disk.get("evaluation") != settings.kind or "protocol" not in on_disk:
+    if not isinstance(on_disk, dict) or on_disk.get("evaluation") != settings.kind or "protocol" not in on_disk:
         raise UsageError(f"--out={out}: its {RUN_FILE} is not a {settings.kind} evaluation's; choose another --out")
     diff = differences(on_disk["protocol"], settings.protocol())
     for alg in settings.algorithms:
@@ -158,6 +165,13 @@ def run_evaluation(
             raise UsageError(f"--reference={settings.reference}: not an algorithm of this evaluation ({', '.join(known)})")
     jobs = [Job(a.name, settings.run_spec(a), out / LOGS_DIR / a.name, a.start) for a in settings.algorithms]
     _validate(settings, jobs)
+    if demo is not None:  # a --demo that is no demonstration is refused before anything is written
+        from collect.fold import FoldDemonstration, FoldError
+
+        try:
+            FoldDemonstration.load(demo)
+        except FoldError as err:
+            raise UsageError(str(err)) from None
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:

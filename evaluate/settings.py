@@ -29,6 +29,10 @@ TASKS = ("flatten", "fold")  # the trials' task: the paper's Table 1 (and 3) and
 EVALUATIONS = {"flatten": "flatten", "fold": "fold", "ablations": "flatten", "sweep": "flatten"}
 FOLD_START = "flat_pose"  # folding trials start flat at a seeded random rigid pose (A-ASM: crumpled)
 LOGS_DIR = "logs"
+# Far beyond any evaluation (the paper: 10 trials of at most 100 actions): a larger value is a typo
+# that would otherwise run for years.
+MAX_TRIALS = 100_000
+MAX_ACTIONS = 10_000
 
 
 class EvaluationError(RuntimeError):
@@ -178,16 +182,18 @@ def parse_settings(
     marked)."""
     from omegaconf import OmegaConf
 
-    from collect.config import compose, policy_class, policy_names, policy_target
+    from collect.compose import compose, policy_class, policy_names, policy_target
 
     try:
         check_split(split)
     except SplitError as err:
         raise UsageError(str(err)) from None
-    if trials <= 0:
-        raise UsageError(f"--trials={trials}: expected a positive number of trials")
-    if max_actions <= 0:
-        raise UsageError(f"--max-actions={max_actions}: expected a positive number of actions")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise UsageError(f"--seed={seed}: expected a non-negative integer (trial i starts from the crumple of (split, seed, i))")
+    if not 0 < trials <= MAX_TRIALS:
+        raise UsageError(f"--trials={trials}: expected a positive number of trials, at most {MAX_TRIALS:,} (the paper: 10)")
+    if not 0 < max_actions <= MAX_ACTIONS:
+        raise UsageError(f"--max-actions={max_actions}: expected a positive number of actions, at most {MAX_ACTIONS:,} (the paper: 100)")
     if threshold_px is not None and threshold_px <= 0:
         raise UsageError(f"--threshold-px={threshold_px}: expected a positive number of mask pixels (the paper's code: 45000)")
     plain = isinstance(policies, str)
@@ -254,7 +260,12 @@ def parse_settings(
         try:
             cfg = compose([f"policy={n}", *common, *mine, *own])
         except Exception as err:  # noqa: BLE001
-            raise UsageError(f"overrides {' '.join(common + mine + own)}: {_hydra_message(err)}") from None
+            from collect.compose import hydra_error_line
+
+            raise UsageError(hydra_error_line(err, "the keys are those of conf/: cell.*, primitives.*, policy.*")) from None
+        unknown = sorted(set(cfg) - {"cell", "primitives", "policy", "seed"})
+        if unknown:
+            raise UsageError(f"+{unknown[0]}: unknown key(s) {unknown}; overrides set keys under cell., primitives. and policy. only")
         policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
         given = [(f"ckpt.{k}", ckpts[k]) for k in (v.name, n) if k in ckpts]
         ckpt_arg, ckpt = (f"{v.name}: checkpoint", v.ckpt) if v.ckpt is not None else (given[0] if given else (None, None))

@@ -88,11 +88,11 @@ def swept(jobs: list[dict]) -> dict[str, list[str]]:
 def sweep_settings(multirun: Path, policy: str, trials: int, max_actions: int, seed: int, threshold_px: int | None,
                    overrides: list[str], split: str = "test", allow_overlap: bool = False) -> Settings:
     """The evaluation of every checkpoint of the sweep in `multirun`; UsageError naming a bad value."""
-    from collect.config import policy_names
+    from collect.compose import policy_names
 
     multirun = Path(multirun)
     if not multirun.is_dir():
-        raise UsageError(f"{multirun}: no such directory; expected a Hydra multirun directory (python -m train -m ... writes multirun/train/<time>)")
+        raise UsageError(f"{multirun}: {'not a directory' if multirun.exists() else 'no such directory'}; expected a Hydra multirun directory (python -m train -m ... writes multirun/train/<time>)")
     if policy not in policy_names():
         raise UsageError(f"--policy={policy!r}: not a policy; expected the learned policy the sweep trained a model for (e.g. lp0ap1)")
     given = [o for o in overrides if o.startswith("ckpt.")]

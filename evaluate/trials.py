@@ -128,7 +128,9 @@ def prepare(job: Job) -> set[int]:
 
 
 def _root_cause(err: BaseException) -> str:
-    while err.__cause__ is not None:
+    """The innermost error's message; a worker's traceback (the pool's `_RemoteTraceback` cause of
+    what `fut.result()` raises) is not a message."""
+    while err.__cause__ is not None and type(err.__cause__).__name__ != "_RemoteTraceback":
         err = err.__cause__
     return str(err) or type(err).__name__
 

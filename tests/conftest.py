@@ -7,7 +7,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 import pytest
 
-from collect.config import compose, make_cell
+from collect.compose import compose, make_cell
 
 
 def fast_cell():

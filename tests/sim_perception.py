@@ -2,7 +2,7 @@
 
 import functools
 
-from collect.config import make_cell
+from collect.compose import make_cell
 
 
 @functools.cache

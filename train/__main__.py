@@ -15,6 +15,7 @@ from collect.paths import conf_dir
 CONF = str(conf_dir())
 # Hydra's own flags that take a value (the value is not an override).
 _VALUE_FLAGS = {"--cfg", "-c", "--package", "-p", "--info", "-i", "--experimental-rerun"}
+_SHOW_FLAGS = {"--cfg", "-c", "--info", "-i", "--shell-completion", "-sc"}  # Hydra prints something and runs no job
 _OWN_CONFIG_FLAGS = ("--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd", "--help", "-h", "--hydra-help", "--version",
                      "--shell-completion", "-sc", "--experimental-rerun")
 
@@ -30,6 +31,13 @@ def main(cfg: DictConfig) -> float | None:
         result = fit(cfg, Path(HydraConfig.get().runtime.output_dir))
     except TrainError as err:
         print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
+    except OSError as err:  # a write of the run (its config, a checkpoint) failed: a full disk, permissions
+        from collect.collector import write_problem
+
+        where = f"{err.filename}: " if getattr(err, "filename", None) else ""
+        print(f"error: {where}{write_problem(err)}; fix that and re-run the same command (a stopped run resumes from its last.ckpt)",
+              file=sys.stderr)
         sys.exit(1)
     if result.get("validation") == "none":
         print(f"{result['model']}: trained without validation (no validation episode) -> {result['best_checkpoint']}")
@@ -54,12 +62,35 @@ def overrides_of(argv: list[str]) -> list[str] | None:
     return out
 
 
+def quote_values(argv: list[str]) -> list[str]:
+    """The command line with each override whose value holds non-ASCII characters (a path such as
+    data.path=/data/dätä, hydra.run.dir=runs/ü) quoted: Hydra's grammar takes only ASCII unquoted,
+    and such a value can only mean the string it is. `inspect`'s arguments are not overrides."""
+    from train.config import hydra_value
+
+    if argv[:1] == ["inspect"]:
+        return list(argv)
+    out = []
+    for a in argv:
+        key, eq, value = a.partition("=")
+        if eq and key and not a.startswith("-") and not value.isascii() and value[:1] not in ("'", '"'):
+            a = f"{key}={hydra_value(value)}"
+        out.append(a)
+    return out
+
+
 def override_error(argv: list[str]) -> str | None:
     """Compose the train config with the command line's overrides (a sweep's first value of each)
     and return Hydra's refusal as one line: an unknown key, an unknown config, a malformed override."""
+    return _compose(argv)[1]
+
+
+def _compose(argv: list[str]):
+    """(the train config the command line composes (a sweep's first value of each), None) or
+    (None, Hydra's refusal in one line); (None, None) when it names its own config or asks for help."""
     overrides = overrides_of(argv)
     if overrides is None:
-        return None
+        return None, None
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -67,7 +98,7 @@ def override_error(argv: list[str]) -> str | None:
     try:
         parsed = OverridesParser.create().parse_overrides(overrides)
     except Exception as err:  # noqa: BLE001 - Hydra's parse error names the override
-        return one_line(err)
+        return None, one_line(err)
     plain = []
     for o in parsed:
         if o.is_hydra_override():
@@ -80,11 +111,63 @@ def override_error(argv: list[str]) -> str | None:
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-            compose(config_name="train", overrides=plain)
+            return compose(config_name="train", overrides=plain), None
     except Exception as err:  # noqa: BLE001
-        return one_line(err)
+        return None, one_line(err)
     finally:
         GlobalHydra.instance().clear()
+
+
+def run_dir_error(argv: list[str]) -> str | None:
+    """The run directory named on the command line (hydra.run.dir, or hydra.sweep.dir with -m),
+    created now, as Hydra would a moment later: a path that is a file, or where nothing can be
+    created, is refused in one line instead of Hydra's traceback."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    key = "hydra.sweep.dir" if any(a in ("-m", "--multirun") for a in argv) else "hydra.run.dir"
+    given = [a for a in argv if a.split("=", 1)[0] == key]
+    if not given:
+        return None
+    try:
+        value = OverridesParser.create().parse_overrides(given[-1:])[0].value()
+    except Exception:  # noqa: BLE001 - Hydra refuses it with its own message
+        return None
+    if not isinstance(value, str) or "${" in value:
+        return None
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        return f"{key}={path}: exists and is not a directory; expected a new or a run directory"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        return f"{key}={path}: cannot create the directory ({err.strerror or err}); choose another {key}"
+    return None
+
+
+def precheck(argv: list[str]) -> int | None:
+    """What `python -m train ARGV` does before Hydra runs: `inspect` (its exit status), or the
+    refusal of a bad command line (an override Hydra refuses: 2; a config `check_config` refuses:
+    1; a run directory that cannot be: 2), one line on stderr before anything is written. None:
+    the command goes on to Hydra (which checks each job of a sweep again)."""
+    if argv[:1] == ["inspect"]:  # a subcommand, before Hydra reads the command line as overrides
+        return inspect_main(argv[1:])
+    argv = quote_values(argv)
+    cfg, problem = _compose(argv)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    if cfg is not None and not any(a.split("=", 1)[0] in _SHOW_FLAGS for a in argv):  # --cfg job shows a config, runs none
+        from train.config import TrainError, check_config
+
+        try:
+            check_config(cfg)
+        except TrainError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 1
+    problem = run_dir_error(argv)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
     return None
 
 
@@ -143,16 +226,14 @@ def inspect_main(argv: list[str]) -> int:
 
 
 def one_line(err: BaseException) -> str:
-    from collect.config import hydra_error_line
+    from collect.compose import hydra_error_line
 
     return hydra_error_line(err, "`python -m train --cfg job` shows the keys", "the train config")
 
 
 if __name__ == "__main__":
-    if sys.argv[1:2] == ["inspect"]:  # a subcommand, before Hydra reads the command line as overrides
-        sys.exit(inspect_main(sys.argv[2:]))
-    problem = override_error(sys.argv[1:])
-    if problem:
-        print(f"error: {problem}", file=sys.stderr)
-        sys.exit(2)
+    sys.argv[1:] = quote_values(sys.argv[1:])  # what Hydra reads
+    code = precheck(sys.argv[1:])
+    if code is not None:
+        sys.exit(code)
     main()

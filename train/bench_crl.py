@@ -43,7 +43,7 @@ def _median(f, repeats: int) -> float:
 
 
 def run(actions: int = 10_000, naive_subset: int = 20, side: int = 360, backbone: str = "resnet34", repeats: int = 3) -> dict:
-    from collect.config import make_cell
+    from collect.compose import make_cell
     from train.policies import CRLPolicy
 
     with tempfile.TemporaryDirectory() as tmp, make_cell() as cell:

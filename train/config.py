@@ -59,6 +59,9 @@ def check_config(cfg: DictConfig) -> None:
     _number("data.resolution", data.resolution, int, lo=0, lo_open=True, optional=True)
     _number("data.max_samples", data.max_samples, int, lo=1, optional=True)
     _number("seed", cfg.seed, int, lo=0)
+    for key in ("max_epochs", "log_every_n_steps"):  # Lightning asserts on these mid-setup, with a traceback
+        if key in cfg.trainer:
+            _number(f"trainer.{key}", cfg.trainer[key], int, lo=1)
     for key in ("lr", "weight_decay"):
         if key in cfg.optimizer:
             _number(f"optimizer.{key}", cfg.optimizer[key], lo=0, lo_open=key == "lr")
@@ -68,9 +71,38 @@ def check_config(cfg: DictConfig) -> None:
         instantiate(cfg.optimizer)([torch.nn.Parameter(torch.zeros(1))])
     except Exception as err:  # noqa: BLE001 - the optimiser's own message names the value
         raise TrainError(f"optimizer ({cfg.optimizer.get('_target_')}): {root_cause(err)}") from None
+    try:  # the network as the run will build it: an unknown backbone or decoder, a missing weights file
+        instantiate(cfg.model.net)
+    except Exception as err:  # noqa: BLE001 - train.models' ModelError names the setting
+        raise TrainError(f"model.net ({cfg.model.net.get('_target_')}): {model_error(err)}") from None
+
+
+def model_error(err: BaseException) -> str:
+    """The first line of the ModelError in `err`'s chain (it names the setting; what it wraps, e.g.
+    torch's state-dict mismatch, does not), else of the root cause."""
+    from train.models import ModelError
+
+    e: BaseException | None = err
+    while e is not None:
+        if isinstance(e, ModelError):
+            return str(e).strip().splitlines()[0]
+        e = e.__cause__
+    return root_cause(err)
 
 
 def root_cause(err: BaseException) -> str:
     while err.__cause__ is not None:
         err = err.__cause__
     return str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+
+
+def hydra_value(value: str) -> str:
+    """`value` as a quoted string of Hydra's override grammar, read back exactly as it is: a path
+    with non-ASCII letters (`data.path=/data/dätä`), brackets or commas, which the grammar does not
+    take unquoted. A quote is escaped by a backslash, and so is each backslash just before a quote
+    or at the end."""
+    import re
+
+    body = re.sub(r"(\\*)'", lambda m: m.group(1) * 2 + "\\'", value)
+    body = re.sub(r"(\\+)$", lambda m: m.group(1) * 2, body)
+    return f"'{body}'"

@@ -30,13 +30,14 @@ from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import DictConfig, OmegaConf
 
+from collect.files import write_atomic
 from collect.paths import conf_dir
 from torch.utils.data import DataLoader, Sampler, Subset
 
 from datasets.schema import DatasetError
 from datasets.torch_data import as_float, collate, worker_init_fn
 from train.checkpoints import CheckpointError, check_metadata, load_checkpoint, network_weights, weights_sha256
-from train.config import TrainError, check_config, root_cause
+from train.config import TrainError, check_config, hydra_value, root_cause
 
 
 def _held_out(episode_id: str, fraction: float) -> bool:
@@ -242,8 +243,8 @@ def fit(cfg: DictConfig, out: Path) -> dict:
                             default_root_dir=str(out), enable_model_summary=False)
     except (TypeError, ValueError) as err:  # a trainer key or value Lightning does not take
         raise TrainError(f"trainer: {root_cause(err)}") from None
-    (out / "config.yaml").write_text(config)
-    (out / DATASET_FILE).write_text(json.dumps(dataset, indent=1))
+    write_atomic(out / "config.yaml", config)  # whole or not at all: a resume compares it
+    write_atomic(out / DATASET_FILE, json.dumps(dataset, indent=1))
     trainer.fit(module, train_loader, val_loader, ckpt_path=resume, weights_only=True)  # Lightning's own read of it: no code either
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     if validation:
@@ -311,7 +312,7 @@ def train_round(dataset: Path, overrides: list[str] | tuple[str, ...] = (), out_
     dataset = Path(dataset)
     out = Path(out_root) / dataset.name
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=[f"data.path={dataset}", *overrides])
+        cfg = compose(config_name="train", overrides=[f"data.path={hydra_value(str(dataset))}", *overrides])  # any path, quoted
     config = OmegaConf.to_yaml(cfg, resolve=True)  # the text `fit` saves as config.yaml
     record = dataset_record(dataset)
     why = _stale_reason(out, config, record)

@@ -4,7 +4,9 @@ import pytest
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 
-from collect.config import ConfigError, GarmentConfig, PrimitiveConfig, SimCellConfig, compose
+from collect.compose import compose
+
+from collect.config import ConfigError, GarmentConfig, PrimitiveConfig, SimCellConfig
 
 
 @pytest.mark.parametrize(
@@ -71,7 +73,7 @@ def test_the_default_cell_is_the_calibrated_dataclass_defaults_and_sim_fast_the_
 def test_a_logged_cell_config_without_a_key_added_since_rebuilds_the_cell_it_was_collected_on():
     from omegaconf import OmegaConf
 
-    from collect.config import ADDED_CELL_KEYS, logged_cell_config, make_cell
+    from collect.compose import ADDED_CELL_KEYS, logged_cell_config, make_cell
 
     today = OmegaConf.to_container(compose([]).cell, resolve=True)  # what a run logs: every key
     assert logged_cell_config(today) == today  # nothing missing: nothing changes

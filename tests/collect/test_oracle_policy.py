@@ -82,7 +82,7 @@ def test_oracle_aep_look_ahead_runs_the_best_of_its_trials_and_leaves_the_cell_u
 def test_oracle_and_oracle_aep_are_refused_alike_without_privileged_state(name):
     from fake_cell import FakeCell
 
-    from collect.config import policy_class, policy_target
+    from collect.compose import policy_class, policy_target
 
     with pytest.raises(ConfigError, match=rf"^{name}: needs a simulated cell with privileged state \(a PrivilegedCell\); FakeCell is not one$"):
         policy_class(policy_target(name)).for_cell(FakeCell())
@@ -91,7 +91,7 @@ def test_oracle_and_oracle_aep_are_refused_alike_without_privileged_state(name):
 def test_oracle_aep_is_a_registered_policy_with_oracles_model_parameters_and_aeps_place_parameters():
     from omegaconf import OmegaConf
 
-    from collect.config import compose, policy_names
+    from collect.compose import compose, policy_names
 
     assert "oracle_aep" in policy_names()
     cfg = OmegaConf.to_container(compose(["policy=oracle_aep", "policy.lookahead=3", "policy.k_far=30"]).policy)

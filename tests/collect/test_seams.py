@@ -12,7 +12,7 @@ from fake_cell import FakeCell
 from collect import primitives
 from collect.cell import Cell, PrivilegedCell, SimulationUnstable
 from collect.collector import RunSpec, collect
-from collect.config import compose, policy_names
+from collect.compose import compose, policy_names
 from collect.log import read_episode
 from collect.paths import conf_dir
 from collect.policies import Action, EdgePullPolicy, Policy, RandomPolicy

@@ -176,7 +176,7 @@ def test_flattening_pick_takes_the_top_layer_and_folding_pick_every_layer(flat_c
 def test_jaws_that_reach_a_layer_deeper_take_the_layer_under_the_fold_too():
     from omegaconf import OmegaConf
 
-    from collect.config import compose, make_cell
+    from collect.compose import compose, make_cell
 
     overrides = ["cell=sim_fast", "cell.tool.grasp_depth=0.012"]  # two radii: one more layer
     with make_cell(OmegaConf.to_container(compose(overrides).cell, resolve=True)) as c:
@@ -192,7 +192,7 @@ def test_jaws_that_reach_a_layer_deeper_take_the_layer_under_the_fold_too():
 def test_a_pinch_that_needs_relief_slides_over_flat_cloth_and_catches_a_fold():
     from omegaconf import OmegaConf
 
-    from collect.config import compose, make_cell
+    from collect.compose import compose, make_cell
 
     with make_cell(OmegaConf.to_container(compose(["cell=sim_fast", "cell.tool.pinch_relief=0.006"]).cell, resolve=True)) as c:
         obs = c.observe()
@@ -212,7 +212,7 @@ def test_a_flat_hem_is_caught_only_where_the_jaws_land_on_it():
     corner) slides over it, while one on the corner still catches; without it, both catch."""
     from omegaconf import OmegaConf
 
-    from collect.config import compose, make_cell
+    from collect.compose import compose, make_cell
 
     base = ["cell=sim_fast", "cell.tool.pinch_relief=0.006"]
     for extra, beside_caught in (([], True), (["cell.tool.edge_catch_radius=0.005"], False)):
@@ -360,7 +360,7 @@ def _grasp_corner(strength: float, grasp_radius: float = 0.025) -> tuple[SimCell
     returns the cell, the corner's vertex and rest position, and what the jaws took."""
     from omegaconf import OmegaConf
 
-    from collect.config import compose, make_cell
+    from collect.compose import compose, make_cell
 
     overrides = ["cell=sim_fast", f"cell.tool.grasp_strength={strength}", f"cell.tool.grasp_radius={grasp_radius}"]
     c = make_cell(OmegaConf.to_container(compose(overrides).cell, resolve=True))

@@ -16,7 +16,7 @@ pytestmark = pytest.mark.slow
 def _default_cell():
     from omegaconf import OmegaConf
 
-    from collect.config import compose, make_cell
+    from collect.compose import compose, make_cell
 
     return make_cell(OmegaConf.to_container(compose().cell, resolve=True))
 

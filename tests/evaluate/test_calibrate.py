@@ -80,7 +80,7 @@ def test_a_reference_that_is_not_a_candidate_or_has_other_seeds_is_refused_befor
 
 
 def test_a_grid_of_overrides_makes_one_candidate_per_point_and_crumples_only_skips_flattening(tmp_path):
-    from collect.config import make_cell
+    from collect.compose import make_cell
 
     out = tmp_path / "grid"
     r = calibrate(out, ["sim_fast"], crumples=2, trials=1, max_actions=1, seed=0, workers=1,

@@ -16,7 +16,7 @@ def cell():
     mat a hem fold drags the whole shirt along instead of folding it."""
     from omegaconf import OmegaConf
 
-    from collect.config import compose, make_cell
+    from collect.compose import compose, make_cell
 
     c = make_cell(OmegaConf.to_container(compose([]).cell, resolve=True))
     yield c

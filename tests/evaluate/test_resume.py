@@ -1,4 +1,5 @@
-"""An evaluation killed with -9 takes its workers with it and resumes to the same trials, whatever the worker count."""
+"""An evaluation killed with -9 takes its workers with it and resumes to the same trials, whatever the worker count:
+the trials finished before the kill are not run again, and results.csv is an unbroken run's."""
 
 import hashlib
 import os
@@ -58,6 +59,9 @@ def test_kill_minus_nine_mid_run_then_rerun_gives_the_single_worker_runs_trials(
         time.sleep(0.05)
     assert len(workers) >= 2 and not any(_alive(w) for w in workers)
     assert list(episodes.glob("*.mcap")), "no trial finished before the kill"
-    evaluate(*ARGS, "--workers", "2", "--out", out)
+    finished = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in episodes.glob("*.mcap")}
+    r = evaluate(*ARGS, "--workers", "2", "--out", out)
+    assert f"3 trials ({3 - len(finished)} run now" in r.stdout  # the finished trials are not run again ...
+    assert {name: (p.stat().st_ino, p.stat().st_mtime_ns) for name, p in ((n, episodes / n) for n in finished)} == finished  # ... nor rewritten
     assert logs(out) == logs(ref) and len(logs(ref)) == 3  # byte-identical trial logs, 1 worker or 2, killed or not
     assert results(out) == results(ref)

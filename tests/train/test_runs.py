@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from collect import primitives
-from collect.config import compose as compose_collect  # noqa: F401  (registers collect's configs)
+from collect.compose import compose as compose_collect  # noqa: F401  (registers collect's configs)
 
 ROOT = Path(__file__).resolve().parents[2]
 QUICK = ["model.net.backbone=resnet18", "data.resolution=64", "data.num_workers=0", "trainer.log_every_n_steps=1"]
