@@ -132,8 +132,17 @@ class DatasetError(ValueError):
 
 def read_table(path, **kwargs) -> pa.Table:
     """`pq.read_table`, with a file that is missing or does not read as Parquet a DatasetError naming it."""
+    return _parquet(pq.read_table, path, **kwargs)
+
+
+def read_metadata(path) -> "pq.FileMetaData":
+    """A Parquet file's footer alone (its row count and schema: cheap), with the errors of read_table."""
+    return _parquet(pq.read_metadata, path)
+
+
+def _parquet(read, path, **kwargs):
     try:
-        return pq.read_table(path, **kwargs)
+        return read(path, **kwargs)
     except FileNotFoundError:
         raise DatasetError(f"{path}: missing") from None
     except (OSError, ValueError, pa.ArrowException) as err:

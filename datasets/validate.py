@@ -29,7 +29,9 @@ def _require(out: Path) -> dict:
 def info(out: Path) -> dict:
     out = Path(out)
     manifest = _require(out)
-    episodes = S.read_table(out / S.EPISODES_FILE, columns=["policy", "transitions"]).to_pylist()
+    episodes = S.read_table(out / S.EPISODES_FILE, columns=["episode_id", "policy", "transitions"]).to_pylist()
+    for e in episodes:  # each episode's table reads as Parquet (its footer: cheap); `validate` checks the rest
+        S.read_metadata(out / S.TRANSITIONS_DIR / f"{e['episode_id']}.parquet")
     per_policy = collections.Counter()
     for e in episodes:
         per_policy[e["policy"]] += e["transitions"] or 0

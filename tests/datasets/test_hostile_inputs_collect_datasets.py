@@ -188,6 +188,8 @@ def test_validate_and_info_name_a_truncated_random_or_empty_parquet_file(files, 
         before = snapshot(bad)
         line = refusal(datasets_main, ["validate", bad], capsys, 1)
         assert line == f"error: {bad / table}: content differs from its sha256 in manifest.json (corrupted or modified after it was written)"
+        line = refusal(datasets_main, ["info", bad], capsys, 1)  # info reads each table's footer
+        assert line.startswith(f"error: {bad / table}: unreadable as Parquet (") and line.endswith("`python -m datasets validate`"), line
         assert snapshot(bad) == before
     reasons = {"truncated": "Parquet magic bytes not found in footer", "random": "Parquet magic bytes not found in footer",
                "empty": "Parquet file size is 0 bytes"}
