@@ -191,13 +191,16 @@ def _collect(parser, args, cfg) -> int:
         args.workers = 1
     spec = _spec(args, cfg, args.n, policy_cfg)
     out = args.out or find_resumable(Path("runs"), args.command, spec) or Path("runs") / f"{args.command}-{time.strftime('%Y%m%d-%H%M%S')}"
-    print(f"run directory: {out}")
-    if args.live is not None:
-        from collect.live import serve
 
-        serve(args.live, args.workers)  # the Foxglove WebSocket server, until this process ends
+    def announce(run_dir: Path) -> None:  # once the checkpoint and config are accepted: a refusal prints no run directory
+        print(f"run directory: {run_dir}", flush=True)
+        if args.live is not None:
+            from collect.live import serve
+
+            serve(args.live, args.workers)  # the Foxglove WebSocket server, until this process ends
+
     try:
-        figures = collect(spec, out, workers=args.workers, label=args.command)
+        figures = collect(spec, out, workers=args.workers, label=args.command, announce=announce)
     except CollectError as err:
         code = getattr(err, "exit_code", 1)  # a Stopped run: 130 (SIGINT) or 143 (SIGTERM), its line says so
         print(str(err) if code != 1 else f"error: {err}", file=sys.stderr)

@@ -322,8 +322,9 @@ class Run:
         tqdm.write(f"found {what} {path.name}: kept as {dest.relative_to(self.out)}, re-collecting it")
 
 
-def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect") -> dict:
-    """Run (or resume) a collection into `out`; returns the run's figures."""
+def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect", announce=None) -> dict:
+    """Run (or resume) a collection into `out`; returns the run's figures. `announce(out)` is called
+    once the spec, the cell and the policy have passed their checks, before anything is written."""
     if spec.n <= 0:
         raise CollectError(f"--n={spec.n}: expected a positive number of transitions")
     if spec.n > MAX_TRANSITIONS:
@@ -350,6 +351,8 @@ def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect") 
             raise stop.stopped(0, spec.n, None)
         run = Run(out, spec)
         _check_run_out(run.out)  # before anything is written
+        if announce is not None:
+            announce(run.out)
         try:
             run.out.mkdir(parents=True, exist_ok=True)
         except OSError as err:

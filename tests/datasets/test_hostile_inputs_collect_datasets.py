@@ -90,9 +90,11 @@ def test_collect_refuses_a_checkpoint_of_another_model_or_a_damaged_one_before_t
     ]
     for ckpt, message in cases:
         before = snapshot(ckpt)
-        line = refusal(collect_main, ["lp0ap1", "--n", "1", "--ckpt", ckpt, "--out", out, *QUICK], capsys, 1)
+        argv = ["lp0ap1", "--n", "1", "--ckpt", ckpt, "--out", out, *QUICK]
+        line = refusal(collect_main, argv, capsys, 1)
         assert message in line, line
         assert not out.exists() and snapshot(ckpt) == before
+    assert "run directory" not in cli(collect_main, argv, capsys)[1]  # no run directory is announced for a refused checkpoint
 
 
 def test_collect_out_that_is_a_file_read_only_or_on_a_full_disk_is_one_line_and_nothing_is_touched(files, tmp_path, capsys, monkeypatch):
