@@ -484,6 +484,9 @@ class FoldHeatmapDataset(_HeatmapDataset):
             raise ValueError(f"crop={crop!r}: expected 'com' or 'center'")
         self.copies, self.crop = int(copies), crop
         super().__init__(*args, **kwargs)
+        if crop == "com":  # every episode's perception now: a refused logged cell stops the run here, not in a loader worker
+            for eid, *_ in self.samples[:1]:
+                self.index.perception(eid)
 
     def _label_points(self, r: dict):
         if r["u2"] is None or r["v2"] is None:

@@ -46,7 +46,7 @@ from omegaconf import OmegaConf
 from collect.files import write_atomic
 from collect.splits import UNRECORDED, SplitError, check_split, start_rng
 from collect.paths import conf_dir
-from evaluate.settings import UsageError, differences
+from evaluate.settings import MAX_ACTIONS, MAX_TRIALS, UsageError, differences
 
 CRUMPLES_FILE = "crumples.json"
 NAME_BYTES_MAX = 255  # a candidate's name is its directory's: the longest name most filesystems take
@@ -336,6 +336,9 @@ def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, ma
               grid: list[str] | None = None, crumples_only: bool = False, against: Path | None = None, split: str = "val") -> dict:
     if crumples <= 0 or trials <= 0 or max_actions <= 0:
         raise UsageError(f"--crumples={crumples}, --trials={trials}, --max-actions={max_actions}: expected positive numbers")
+    for flag, value, most in (("--crumples", crumples, MAX_TRIALS), ("--trials", trials, MAX_TRIALS), ("--max-actions", max_actions, MAX_ACTIONS)):
+        if value > most:
+            raise UsageError(f"{flag}={value}: expected at most {most:,}")
     if seed < 0:
         raise UsageError(f"--seed={seed}: expected a non-negative integer (crumple i is seeded from (split, seed, i))")
     try:

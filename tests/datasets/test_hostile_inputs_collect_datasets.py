@@ -381,3 +381,12 @@ def test_a_logged_cell_config_naming_another_target_is_refused_and_nothing_of_it
     assert status == 422 and body["detail"].endswith("refused, the logged cell._target_='builtins.open': a log does not choose what is built "
                                                      "(a logged cell is one of collect.sim.SimCell)"), body
     assert victim.read_text() == "precious\n"
+    # LP0LP1's dataset crops at the centre of mass, measured on the logged cell: refused as it is built, before any training
+    from datasets.torch_data import FoldHeatmapDataset
+
+    eid = pq.read_table(ds / S.EPISODES_FILE).to_pylist()[0]["episode_id"]
+    fold = [{"episode_id": eid, "obs_index": 0, "kind": "fold", "u": 300.0, "v": 180.0, "u2": 320.0, "v2": 200.0, "source": "human",
+             "labeler": "alice", "round": 0, "visible": True}]
+    with pytest.raises(S.DatasetError, match=r"refused, the logged cell._target_='builtins.open'"):
+        FoldHeatmapDataset(ds, labels=fold)
+    assert victim.read_text() == "precious\n"

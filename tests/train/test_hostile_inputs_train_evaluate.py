@@ -162,6 +162,7 @@ def test_evaluate_refuses_bad_policies_counts_and_overrides_in_one_line(files, t
     bad = files["ckpt_bad"]
     others = [
         (["calibrate", "--crumples", "1", "--seed", "-1"], 2, "--seed=-1: expected a non-negative integer (crumple i is seeded from (split, seed, i))"),
+        (["calibrate", "--crumples", str(10**9)], 2, "--crumples=1000000000: expected at most 100,000"),
         (["fold", "--policies", "fold_oracle", *SMALL, "--demo", bad["random"]], 2,
          f"error: demo={bad['random']}: not a fold demonstration (not a .npz archive); expected one written by FoldDemonstration.save"),
         (["fold", "--policies", "fold_oracle", *SMALL, "--demo", bad["empty"]], 2, f"error: demo={bad['empty']}: not a fold demonstration (an empty file)"),
