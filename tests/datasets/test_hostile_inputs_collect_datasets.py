@@ -300,8 +300,9 @@ def test_the_teleop_api_refuses_bad_actions_and_only_a_good_one_reaches_the_cell
     server = Server(session, port=0).start()
     url = f"http://127.0.0.1:{server.port}/"
     cell.reset()
+    obs = cell.observe()  # here: the shared cell's GL context must stay current on this (the main) thread
     decided = {}
-    waiter = threading.Thread(target=lambda: decided.update(d=session.wait(cell.observe(), can_end=True)), daemon=True)
+    waiter = threading.Thread(target=lambda: decided.update(d=session.wait(obs, can_end=True)), daemon=True)
     waiter.start()
     try:
         deadline = time.time() + 60
