@@ -93,6 +93,53 @@ def load_manifest(out: Path) -> dict | None:
     return manifest
 
 
+NO_HASHES_NOTE = (
+    "records no file hashes (written before foldcell recorded them), so the files' contents were not checked "
+    "against it; the next build or label into it records them"
+)
+
+
+def content_problems(out: Path, manifest: dict) -> tuple[list[str], list[str], set[Path]]:
+    """The manifest's own hash and every Parquet file's sha256 against it: (problems, notes, the
+    files whose content differs)."""
+    path = out / S.MANIFEST_FILE
+    files = manifest.get(S.MANIFEST_FILES)
+    if files is None:
+        return [], [f"{path}: {NO_HASHES_NOTE}"], set()
+    problems, corrupted = [], set()
+    if not isinstance(files, dict):
+        return [f"{path}: '{S.MANIFEST_FILES}' is not a mapping of file to sha256"], [], set()
+    if manifest.get(S.MANIFEST_SHA256) != manifest_digest(manifest):
+        problems.append(f"{path}: its content differs from its own {S.MANIFEST_SHA256} (edited or corrupted)")
+    elif path.read_text() != manifest_text(manifest):
+        problems.append(f"{path}: not byte for byte as foldcell writes it (edited or corrupted)")
+    on_disk = {f.relative_to(out).as_posix(): f for f in parquet_files(out)}
+    for rel, digest in sorted(files.items()):
+        f = out / rel
+        if rel not in on_disk:
+            problems.append(f"{f}: listed in {S.MANIFEST_FILE} but missing")
+        elif sha256(f) != digest:
+            problems.append(f"{f}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified after it was written)")
+            corrupted.add(f)
+    for rel, f in on_disk.items():
+        if rel not in files:
+            problems.append(f"{f}: not listed in {S.MANIFEST_FILE} (added by something other than foldcell?)")
+    return problems, [], corrupted
+
+
+def require_intact(root: Path) -> None:
+    """Refuse to write on top of a dataset whose files differ from its manifest: the new version
+    would carry the damage on under fresh hashes."""
+    manifest = load_manifest(root)
+    if manifest is None:
+        return
+    problems = content_problems(root, manifest)[0]
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise S.DatasetError(f"{problems[0]}{more}; nothing was written: rebuild {root} from its logs into a new directory "
+                             f"(`python -m datasets validate {root}` lists every problem)")
+
+
 def manifest_text(manifest: dict) -> str:
     return json.dumps(manifest, indent=1, sort_keys=True)
 
@@ -382,6 +429,7 @@ def staged(out: Path, source: Path | None = None):
     if source == out and own_staging(out):
         yield out
         return
+    require_intact(source)
     tmp = out.with_name(f".{out.name}.building-{os.getpid()}")
     if tmp.exists():
         shutil.rmtree(tmp)  # this process's own, from an earlier failed write

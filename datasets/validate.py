@@ -12,12 +12,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from datasets import schema as S
-from datasets.build import count_labels, load_manifest, manifest_digest, manifest_splits, manifest_text, parquet_files, sha256
-
-NO_HASHES_NOTE = (
-    "records no file hashes (written before foldcell recorded them), so the files' contents were not checked "
-    "against it; the next build or label into it records them"
-)
+from datasets.build import content_problems, count_labels, load_manifest, manifest_splits, sha256
 
 
 def _require(out: Path) -> dict:
@@ -98,34 +93,6 @@ def format_info(r: dict) -> str:
 def validate(out: Path, check_sources: bool = True) -> list[str]:
     """Every problem found, as 'file: what is wrong' lines; empty when the dataset is sound."""
     return check(out, check_sources)[0]
-
-
-def content_problems(out: Path, manifest: dict) -> tuple[list[str], list[str], set[Path]]:
-    """The manifest's own hash and every Parquet file's sha256 against it: (problems, notes, the
-    files whose content differs)."""
-    path = out / S.MANIFEST_FILE
-    files = manifest.get(S.MANIFEST_FILES)
-    if files is None:
-        return [], [f"{path}: {NO_HASHES_NOTE}"], set()
-    problems, corrupted = [], set()
-    if not isinstance(files, dict):
-        return [f"{path}: '{S.MANIFEST_FILES}' is not a mapping of file to sha256"], [], set()
-    if manifest.get(S.MANIFEST_SHA256) != manifest_digest(manifest):
-        problems.append(f"{path}: its content differs from its own {S.MANIFEST_SHA256} (edited or corrupted)")
-    elif path.read_text() != manifest_text(manifest):
-        problems.append(f"{path}: not byte for byte as foldcell writes it (edited or corrupted)")
-    on_disk = {f.relative_to(out).as_posix(): f for f in parquet_files(out)}
-    for rel, digest in sorted(files.items()):
-        f = out / rel
-        if rel not in on_disk:
-            problems.append(f"{f}: listed in {S.MANIFEST_FILE} but missing")
-        elif sha256(f) != digest:
-            problems.append(f"{f}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified after it was written)")
-            corrupted.add(f)
-    for rel, f in on_disk.items():
-        if rel not in files:
-            problems.append(f"{f}: not listed in {S.MANIFEST_FILE} (added by something other than foldcell?)")
-    return problems, [], corrupted
 
 
 def _out_of_range(f: Path, what: str, values, ok, expected: str) -> list[str]:

@@ -208,6 +208,21 @@ def test_validate_and_info_name_a_truncated_random_or_empty_parquet_file(files, 
         assert snapshot(bad) == before
 
 
+def test_build_and_label_on_top_of_a_damaged_dataset_are_refused_and_it_is_left_as_it_was(files, run_dir, tmp_path, capsys):
+    ds = files["ds"]
+    table = sorted((ds / S.TRANSITIONS_DIR).glob("*.parquet"))[0].relative_to(ds).as_posix()
+    bad = damaged_dataset(ds, tmp_path / "ds", table, "truncated")
+    before = snapshot(bad, beside=False)
+    expected = (f"error: {bad / table}: content differs from its sha256 in manifest.json (corrupted or modified after it was "
+                f"written); nothing was written: rebuild {bad} from its logs into a new directory "
+                f"(`python -m datasets validate {bad}` lists every problem)")
+    for argv in (["build", run_dir, "--out", bad], ["label", bad, "--labeler", "oracle"]):
+        line = refusal(datasets_main, argv, capsys, 1)
+        assert line == expected or (argv[0] == "label" and line.startswith(f"error: {bad / table}: unreadable as Parquet")), line
+        assert snapshot(bad, beside=False) == before, argv
+        assert sorted(p.name for p in tmp_path.iterdir()) == [".ds.lock", "ds", "ds-bad"], argv  # no staging left
+
+
 def test_datasets_refuses_what_is_not_a_dataset_and_bad_numbers_in_one_line(files, run_dir, tmp_path, capsys):
     notes, ds = files["notes"], files["ds"]
     before = snapshot(ds)
