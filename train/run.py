@@ -17,8 +17,10 @@ no `*val*` figure is reported (none would measure held-out data).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -201,6 +203,19 @@ def _resumable(out: Path, config: str, dataset: dict) -> str | None:
     return str(last)
 
 
+@contextlib.contextmanager
+def lightning_notices_hidden():
+    """Lightning's start-up notices (accelerators found, tips) left off the console: a refusal that
+    follows is then the one line on stderr. Its warnings (a GPU found but not used) still show."""
+    log = logging.getLogger("lightning.pytorch")
+    level = log.level
+    log.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
+
+
 def fit(cfg: DictConfig, out: Path) -> dict:
     out = Path(out)
     check_config(cfg)
@@ -217,7 +232,7 @@ def fit(cfg: DictConfig, out: Path) -> dict:
             load_checkpoint(resume)  # refused in one line (code, damage) before Lightning reads it
         except CheckpointError as err:
             raise TrainError(f"cannot resume: {err}") from None
-    L.seed_everything(int(cfg.seed), workers=True)
+    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     make = instantiate(cfg.model.dataset)
     try:
         train_full = make(root, augment=bool(data.augment), seed=int(cfg.seed), resolution=data.resolution)
@@ -238,9 +253,10 @@ def fit(cfg: DictConfig, out: Path) -> dict:
                            save_last=True)
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     try:
-        trainer = L.Trainer(**OmegaConf.to_container(cfg.trainer, resolve=True), logger=instantiate(cfg.logger, save_dir=str(out)),
-                            callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side, dataset), epoch],
-                            default_root_dir=str(out), enable_model_summary=False)
+        with lightning_notices_hidden():
+            trainer = L.Trainer(**OmegaConf.to_container(cfg.trainer, resolve=True), logger=instantiate(cfg.logger, save_dir=str(out)),
+                                callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side, dataset), epoch],
+                                default_root_dir=str(out), enable_model_summary=False)
     except (TypeError, ValueError) as err:  # a trainer key or value Lightning does not take
         raise TrainError(f"trainer: {root_cause(err)}") from None
     write_atomic(out / "config.yaml", config)  # whole or not at all: a resume compares it

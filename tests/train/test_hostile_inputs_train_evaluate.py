@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from evaluate.__main__ import main as evaluate_main
-from hostile import cli, damaged_copies, disk_full, kp_checkpoint, read_only, refusal, snapshot
+from hostile import cli, damaged_copies, disk_full, kp_checkpoint, read_only, refusal, shown_lines, snapshot
 from train.__main__ import precheck
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -113,9 +113,8 @@ def test_a_training_run_on_a_full_disk_is_one_line_and_writes_no_config_or_check
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=600,
                        env={**os.environ, "TQDM_DISABLE": "1", "PYTHONPATH": str(ROOT / "tests")})
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-3000:]
-    errors = [line for line in r.stderr.splitlines() if line.startswith("error: ")]  # Lightning's notices may precede it
-    assert errors == [f"error: {out / 'config.yaml'}: the disk is full (no space left on device); fix that and re-run the same command "
-                      "(a stopped run resumes from its last.ckpt)"], r.stderr
+    assert shown_lines(r.stderr) == [f"error: {out / 'config.yaml'}: the disk is full (no space left on device); fix that and re-run the "
+                                     "same command (a stopped run resumes from its last.ckpt)"], r.stderr
     assert not (out / "config.yaml").exists() and not (out / "checkpoints").exists()
 
 
