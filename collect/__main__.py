@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from collect.compose import policy_names
-from collect.splits import SplitError, check_split
+from collect.recording.splits import SplitError, check_split
 
 COMMANDS = {
     "inspect": "print a run directory's episodes, transitions, coverage statistics and crashed files",
@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "inspect":
         if len(args.args) != 1:
             parser.error("inspect: expected one run directory, e.g. python -m collect inspect runs/rand-...")
-        from collect.inspection import format_inspection, inspect_run
+        from collect.recording.inspection import format_inspection, inspect_run
 
         report = inspect_run(Path(args.args[0]))
         print(format_inspection(report))
@@ -86,8 +86,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from hydra.utils import instantiate
 
+    from collect.cell.config import PrimitiveConfig
     from collect.compose import compose
-    from collect.config import PrimitiveConfig
 
     overrides = list(args.args)
     if args.command in policy_names():
@@ -107,12 +107,12 @@ def main(argv: list[str] | None = None) -> int:
         cell = instantiate(cfg.cell)
         prim_cfg = PrimitiveConfig(**cfg.primitives)
     except Exception as err:  # a bad cell or primitives value: the root cause names it
-        from collect.collector import _root_cause
+        from collect.recording.collector import _root_cause
 
         parser.exit(1, f"error: {_root_cause(err)}\n")
     try:
         if args.command == "demo":
-            from collect.demo import run_demo
+            from collect.recording.demo import run_demo
 
             out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
             summary = run_demo(cell, prim_cfg, args.seed, args.max_actions or 40, out)
@@ -120,12 +120,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"coverage {cov[0]:.1%} after crumple -> {cov[-1]:.1%} after {summary['actions']} edge-pull actions")
             print(f"wrote {out / 'before_after.png'} and {out / 'summary.json'}")
         elif args.command == "bench":
-            from collect.bench import format_bench, run_bench
+            from collect.bench.sim import format_bench, run_bench
 
             figures = run_bench(cell, prim_cfg, crumples=args.crumples)
             print(format_bench(figures))
             if args.against:
-                from collect.bench import format_ratios
+                from collect.bench.sim import format_ratios
 
                 try:
                     other_cfg = compose([*overrides, f"cell={args.against}"])
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(format_bench(figures["against"]))
                 print(format_ratios(figures, figures["against"], args.against))
             if args.collect:
-                from collect.bench import format_collect_bench, run_collect_bench
+                from collect.bench.sim import format_collect_bench, run_collect_bench
 
                 figures["collect"] = run_collect_bench(_spec(args, cfg, n=args.collect), args.collect)
                 print(format_collect_bench(figures["collect"]))
@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
 def _spec(args, cfg, n: int, policy_cfg: dict | None = None):
     from omegaconf import OmegaConf
 
-    from collect.collector import RunSpec
+    from collect.recording.collector import RunSpec
 
     return RunSpec(
         policy=policy_cfg or OmegaConf.to_container(cfg.policy, resolve=True),
@@ -169,7 +169,12 @@ def _spec(args, cfg, n: int, policy_cfg: dict | None = None):
 def _collect(parser, args, cfg) -> int:
     from omegaconf import OmegaConf
 
-    from collect.collector import MAX_TRANSITIONS, CollectError, collect, find_resumable
+    from collect.recording.collector import (
+        MAX_TRANSITIONS,
+        CollectError,
+        collect,
+        find_resumable,
+    )
 
     if args.n is None:
         parser.error(f"{args.command}: --n is required (transitions to collect)")
@@ -195,7 +200,7 @@ def _collect(parser, args, cfg) -> int:
     def announce(run_dir: Path) -> None:  # once the checkpoint and config are accepted: a refusal prints no run directory
         print(f"run directory: {run_dir}", flush=True)
         if args.live is not None:
-            from collect.live import serve
+            from collect.interfaces.live import serve
 
             serve(args.live, args.workers)  # the Foxglove WebSocket server, until this process ends
 

@@ -1,7 +1,7 @@
 """Composing configs: Hydra composition of conf/ (the composition root), the policy registry
 (conf/policy/*.yaml and their classes' Params), and building a cell from its config
 (`make_cell`, `logged_cell_config` for a cell read back from a log). The typed configs themselves
-are collect.config's."""
+are collect.cell.config's."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Mapping
 
-from collect.config import ConfigError, PrimitiveConfig, SimCellConfig, defaults_of
+from collect.cell.config import ConfigError, PrimitiveConfig, SimCellConfig, defaults_of
 
 
 def register_configs(policies: list[str] | tuple[str, ...] = ()) -> None:
@@ -19,7 +19,7 @@ def register_configs(policies: list[str] | tuple[str, ...] = ()) -> None:
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
-    cell = {"_target_": "collect.sim.SimCell", "_convert_": "all", **dataclasses.asdict(SimCellConfig())}
+    cell = {"_target_": "collect.cell.sim.SimCell", "_convert_": "all", **dataclasses.asdict(SimCellConfig())}
     cs.store(group="cell", name="sim_base", node=cell)
     cs.store(group="primitives", name="paper_base", node=dataclasses.asdict(PrimitiveConfig()))
     for name in policies:
@@ -48,7 +48,7 @@ def policy_target(name: str) -> str:
 
 
 def policy_class(target: str):
-    """The policy class of a `_target_` such as `collect.policies.RandomPolicy.for_cell`."""
+    """The policy class of a `_target_` such as `collect.policies.baselines.RandomPolicy.for_cell`."""
     from hydra.utils import get_class
 
     return get_class(target.rsplit(".", 1)[0] if target.endswith(".for_cell") else target)
@@ -84,7 +84,7 @@ def compose(overrides: list[str] | None = None, config_name: str = "collect"):
         return hydra_compose(config_name=config_name, overrides=overrides)
 
 
-DEFAULT_CELL_TARGET = "collect.sim.SimCell"
+DEFAULT_CELL_TARGET = "collect.cell.sim.SimCell"
 
 
 # Keys added to the simulated cell's config after logs were first written, each with the value that
@@ -104,6 +104,34 @@ ADDED_CELL_KEYS = {
 # The cells a config read back from a log (or a dataset) may rebuild. A log may come from anyone, so
 # it does not choose what is built: any other `_target_`, at any depth, is refused, never instantiated.
 LOGGED_CELL_TARGETS = (DEFAULT_CELL_TARGET,)
+# Where classes named by a `_target_` lived when older logs and run directories were written: read
+# as today's, so such a log rebuilds its cell and such a run resumes.
+MOVED_TARGETS = {
+    "collect.sim": "collect.cell.sim",
+    "collect.oracle": "collect.policies.oracle",
+    "collect.human": "collect.policies.human",
+    "collect.fold": "collect.policies.folding",
+    **{f"collect.policies.{c}": f"collect.policies.baselines.{c}" for c in ("RandomPolicy", "EdgePullPolicy", "ComDropPolicy")},
+    "train.policies": "train.learned_policies",
+}
+
+
+def current_target(target):
+    """Today's name of a `_target_` written by an older foldcell (anything else as it is)."""
+    if isinstance(target, str):
+        for old, new in MOVED_TARGETS.items():
+            if target == old or target.startswith(old + "."):
+                return new + target[len(old):]
+    return target
+
+
+def current_targets(value):
+    """`value` (a config read back from a file) with every `_target_` at today's name."""
+    if isinstance(value, Mapping):
+        return {k: current_target(v) if k == "_target_" else current_targets(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [current_targets(v) for v in value]
+    return value
 
 
 def _logged_targets(value, path: str):
@@ -124,13 +152,15 @@ def logged_cell_config(cell: Mapping[str, Any]) -> dict:
     than one of LOGGED_CELL_TARGETS, or any nested one, raises ConfigError: nothing of it is built."""
     if not isinstance(cell, Mapping):
         raise ConfigError(f"the logged cell config is a {type(cell).__name__}, not a mapping of the cell's settings")
-    target = cell.get("_target_", DEFAULT_CELL_TARGET)
+    target = current_target(cell.get("_target_", DEFAULT_CELL_TARGET))
     if target not in LOGGED_CELL_TARGETS:
         raise ConfigError(f"refused, the logged cell._target_={target!r}: a log does not choose what is built "
                           f"(a logged cell is one of {', '.join(LOGGED_CELL_TARGETS)})")
     for where, value in _logged_targets(cell, "cell"):
         raise ConfigError(f"refused, the logged {where}={value!r}: a log does not choose what is built")
     cfg = {k: dict(v) if isinstance(v, Mapping) else v for k, v in dict(cell).items()}
+    if "_target_" in cfg:
+        cfg["_target_"] = target
     if cfg.get("_target_", DEFAULT_CELL_TARGET) != DEFAULT_CELL_TARGET or not all(f.name in cfg for f in dataclasses.fields(SimCellConfig)):
         return cfg
     for (section, key), before in ADDED_CELL_KEYS.items():

@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{args.dir}: {r['labels']} labels on {r['observations']} observations ({r['skipped_no_privileged_state']} without privileged state) -> {r['file']}")
             print(f"  census: {format_census(r['census'])}")
         elif args.command == "dagger":
-            from collect.splits import SplitError, check_split
+            from collect.recording.splits import SplitError, check_split
             from datasets import dagger
             from datasets.validate import format_census
 
@@ -161,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
                 missing = [f"--{k}" for k in ("round", "policy", "n") if getattr(args, k) is None]
                 if missing:
                     parser.error(f"dagger: {', '.join(missing)} required for one round (or give --recipe)")
-                from collect.collector import MAX_TRANSITIONS
+                from collect.recording.collector import MAX_TRANSITIONS
 
                 if not 0 < args.n <= MAX_TRANSITIONS:
                     parser.error(f"--n={args.n}: expected a positive number of transitions, at most {MAX_TRANSITIONS:,}")
@@ -184,8 +184,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {where}{err.strerror or err}", file=sys.stderr)
         return 1
     except Exception as err:  # a collection error inside a DAgger round, with its own message
-        from collect.collector import CollectError
-        from collect.config import ConfigError
+        from collect.cell.config import ConfigError
+        from collect.recording.collector import CollectError
 
         if isinstance(err, ConfigError):  # a dataset's logged config refused (collect.compose.logged_cell_config)
             where = getattr(args, "dir", None) or getattr(args, "out", None)

@@ -26,7 +26,14 @@ from torch.utils.data import DataLoader, RandomSampler
 
 from datasets import augment as A
 from datasets import schema as S
-from datasets.torch_data import PickHeatmapDataset, collate, decode_bgr, gaussian_heatmap, to_chw, worker_init_fn
+from datasets.torch_data import (
+    PickHeatmapDataset,
+    collate,
+    decode_bgr,
+    gaussian_heatmap,
+    to_chw,
+    worker_init_fn,
+)
 
 
 def action_pick_labels(root: Path) -> pa.Table:

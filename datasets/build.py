@@ -29,12 +29,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from collect.locks import acquire, alive
-from collect.log import PART_SUFFIX, LogError, read_episode
-from collect.splits import UNRECORDED
+from collect.recording.locks import acquire, alive
+from collect.recording.log import PART_SUFFIX, LogError, read_episode
+from collect.recording.splits import UNRECORDED
 from datasets import schema as S
 
-RUN_FILE = "run.json"  # collect.collector.RUN_FILE: the marker of a collection run directory
+RUN_FILE = "run.json"  # collect.recording.collector.RUN_FILE: the marker of a collection run directory
 # `.NAME.building-PID` (a build, label or DAgger round), `.NAME.exporting-PID` (an export), and
 # `.NAME.old-PID` (the previous version, during the swap of a new one into place).
 STAGING = re.compile(r"\.(?P<name>.+)\.(?P<kind>building|exporting|old)-(?P<pid>\d+)")

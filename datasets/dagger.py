@@ -15,7 +15,16 @@ from pathlib import Path
 from typing import Any
 
 from datasets import schema as S
-from datasets.build import build, clean_stale, load_manifest, lock_dataset, output_path, staged, write_error, write_manifest
+from datasets.build import (
+    build,
+    clean_stale,
+    load_manifest,
+    lock_dataset,
+    output_path,
+    staged,
+    write_error,
+    write_manifest,
+)
 from datasets.labels import ORACLE_LABELERS, label_with_oracle
 
 LABELERS = (*ORACLE_LABELERS, "human")  # human: a person at the labelling page (datasets.label_web.serve_labelling)
@@ -24,8 +33,8 @@ LABELERS = (*ORACLE_LABELERS, "human")  # human: a person at the labelling page 
 def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None, episode_length: int, split: str = "train"):
     from omegaconf import OmegaConf
 
-    from collect.collector import RunSpec
     from collect.compose import compose
+    from collect.recording.collector import RunSpec
 
     try:
         cfg = compose([f"policy={policy}", *overrides])
@@ -90,7 +99,7 @@ def dagger_round(
 
 
 def _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length, human=None, split="train") -> dict:
-    from collect.collector import collect
+    from collect.recording.collector import collect
 
     parent_manifest = None
     if parent is not None:
@@ -172,7 +181,7 @@ def load_recipe(name_or_path: str) -> dict:
 
 def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), workers: int = 1, train_fn=None, split: str = "train") -> list[dict]:
     """Demonstrations (round 0) then each round, as dataset versions `out-r0`, `out-r1`, ..., every
-    rollout's start states drawn from `split` (collect.splits).
+    rollout's start states drawn from `split` (collect.recording.splits).
 
     `train_fn(dataset_dir) -> checkpoint path` (the recipe's `train` target) runs between rounds;
     without it each round runs its policy as configured (a fixed stand-in learner). Re-running a

@@ -33,7 +33,7 @@ Features (all float32 vectors; pixel coordinates are in the overhead image, u ri
                                      is stowed out of view with the gripper open at every
                                      observation, so the tool pose would be a constant.
   action                       (5,)  pick_u, pick_v, place_u, place_v (pixels), primitive (index in
-                                     collect.primitives.PRIMITIVES)
+                                     collect.cell.primitives.PRIMITIVES)
   next.reward                  (1,)  change in coverage (the Gym env's reward)
   next.done                    (1,)  bool
 Timestamps are nominal, frame_index / fps (default fps 1: one primitive per "second"); the sim
@@ -56,9 +56,16 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from collect.primitives import PRIMITIVES, primitive_index
+from collect.cell.primitives import PRIMITIVES, primitive_index
 from datasets import schema as S
-from datasets.build import clean_stale, load_manifest, lock_dataset, output_path, sha256, write_error
+from datasets.build import (
+    clean_stale,
+    load_manifest,
+    lock_dataset,
+    output_path,
+    sha256,
+    write_error,
+)
 
 CODEBASE_VERSION = "v3.0"
 ROBOT_TYPE = "foldcell_sim"
@@ -498,7 +505,7 @@ def _runs(manifest: dict) -> list[dict]:
 def _cell_line(cell: dict) -> str:
     g, cam, ws, tool = cell.get("garment", {}), cell.get("camera", {}), cell.get("workspace", {}), cell.get("tool", {})
     return (
-        f"cell: {cell.get('_target_', 'collect.sim.SimCell')}; T-shirt chest {g.get('chest_width')} m, body {g.get('body_length')} m, "
+        f"cell: {cell.get('_target_', 'collect.cell.sim.SimCell')}; T-shirt chest {g.get('chest_width')} m, body {g.get('body_length')} m, "
         f"sleeves {g.get('sleeve_length')} m, mesh spacing {g.get('spacing')} m, mass {g.get('mass')} kg, colour {g.get('color')}; "
         f"workspace {ws.get('size_x')} x {ws.get('size_y')} m; camera {cam.get('width')}x{cam.get('height')}, "
         f"{cam.get('fovy')}° vertical field of view, {cam.get('distance')} m above the mat; tool {tool.get('speed')} m/s, "

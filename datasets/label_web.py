@@ -1,6 +1,6 @@
 """The labelling page's session: `python -m datasets label DIR --labeler human` and `datasets dagger
 --labeler human` (`serve_labelling`) serve a dataset's observations without a human label of the
-kind, in dataset order, on collect.web's app and page; each observation's labels go through
+kind, in dataset order, on collect.interfaces.web's app and page; each observation's labels go through
 `datasets.labels.add_labels` (source `human`, the annotator as labeller, the round) when the person
 moves on, so stopping the server or closing the browser loses at most the observation on screen;
 a re-run resumes at the first unlabelled observation."""
@@ -14,8 +14,18 @@ from typing import Any
 
 import numpy as np
 
-from collect.files import write_atomic
-from collect.web import DEFAULT_HOST, DEFAULT_PORT, Server, WebError, check_keys, integer, json_body, number, queue_item
+from collect.interfaces.web import (
+    DEFAULT_HOST,
+    DEFAULT_PORT,
+    Server,
+    WebError,
+    check_keys,
+    integer,
+    json_body,
+    number,
+    queue_item,
+)
+from collect.recording.files import write_atomic
 from datasets import schema as S
 from datasets.labels import add_labels, label_queue, writing
 
@@ -77,7 +87,7 @@ class LabelSession:
     # what the page asks
 
     def describe(self) -> dict:
-        from collect.garment import KEYPOINT_NAMES
+        from collect.cell.garment import KEYPOINT_NAMES
 
         return {"mode": "label", "kind": self.kind, "annotator": self.name, "round": self.round, "keypoints": list(KEYPOINT_NAMES), "total": len(self.queue)}
 
@@ -140,15 +150,15 @@ class LabelSession:
         return rows[k]
 
     def _perception(self, e: dict):
-        from collect.perception import GarmentPerception
+        from collect.cell.perception import GarmentPerception
 
         key = e["perception"] or e["cell"]
         if key not in self._perceptions:
             if e["perception"]:
                 self._perceptions[key] = GarmentPerception.from_dict(json.loads(e["perception"]))
             else:  # a dataset from before logs recorded perception: measure it on the logged cell
+                from collect.cell.config import ConfigError
                 from collect.compose import logged_cell_config, make_cell
-                from collect.config import ConfigError
 
                 try:
                     cell = make_cell(logged_cell_config(json.loads(e["cell"])) if e["cell"] else {})
@@ -162,9 +172,9 @@ class LabelSession:
 
     def aep(self, item: str, u: str, v: str) -> dict:
         """Where AEP's analytic edge pull would place a pick at (u, v) of item `item`."""
-        from collect import perception as P
-        from collect.log import decode_png
-        from collect.policies import EdgePullParams, edge_pull_gain
+        from collect.cell import perception as P
+        from collect.policies.baselines import EdgePullParams, edge_pull_gain
+        from collect.recording.log import decode_png
 
         if self.kind != "pick":
             raise WebError(f"the AEP place is shown for pick labels; this session labels {self.kind}", 409)
@@ -188,7 +198,7 @@ class LabelSession:
         return {"pick": [pu, pv], "place": [float(place[0]), float(place[1])], "k": k}
 
     def _rows(self, labels: Any, eid: str, k: int) -> list[dict]:
-        from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
+        from collect.cell.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
 
         e = self._episodes[eid]
         w, h = e["width"], e["height"]

@@ -19,9 +19,17 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
+from collect.cell.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
 from datasets import schema as S
-from datasets.build import clean_stale, load_manifest, lock_dataset, output_path, own_staging, staged, write_manifest
+from datasets.build import (
+    clean_stale,
+    load_manifest,
+    lock_dataset,
+    output_path,
+    own_staging,
+    staged,
+    write_manifest,
+)
 
 
 def _observation_index(out: Path) -> dict[str, tuple[int, int, int]]:
@@ -203,11 +211,11 @@ def label_with_oracle(out: Path, round_: int = 0, labeler: str = "oracle", episo
 
 
 def _label_with_oracle(out: Path, round_: int, labeler: str, episode_ids) -> dict:
-    from collect.camera import CameraInfo
     from collect.cell import Observation, SimState
+    from collect.cell.camera import CameraInfo
     from collect.compose import logged_cell_config, make_cell
-    from collect.log import decode_depth, decode_png
-    from collect.oracle import OracleAEPPolicy, OraclePolicy
+    from collect.policies.oracle import OracleAEPPolicy, OraclePolicy
+    from collect.recording.log import decode_depth, decode_png
 
     Teacher = OracleAEPPolicy if labeler == "oracle_aep" else OraclePolicy
     out = Path(out)

@@ -64,7 +64,7 @@ TRANSITIONS = pa.schema(
         # Privileged sim state of o_t and o_t+1 (null for a real cell): for labelling only.
         ("obs_vertices", _bin),  # float64 (n, 3), little-endian
         ("next_vertices", _bin),
-        ("obs_keypoints_px", pa.list_(_f64)),  # 5 x (u, v) in collect.garment.KEYPOINT_NAMES order
+        ("obs_keypoints_px", pa.list_(_f64)),  # 5 x (u, v) in collect.cell.garment.KEYPOINT_NAMES order
         ("next_keypoints_px", pa.list_(_f64)),
         ("obs_keypoints_visible", pa.list_(_bool)),
         ("next_keypoints_visible", pa.list_(_bool)),

@@ -42,9 +42,8 @@ decoded images per process, for small labelled sets trained for many epochs.
 
 from __future__ import annotations
 
-import json
-
 import collections
+import json
 import math
 from pathlib import Path
 
@@ -56,8 +55,8 @@ import pyarrow.parquet as pq
 import torch
 from torch.utils.data import Dataset, default_collate, get_worker_info
 
-from collect import perception
-from collect.garment import KEYPOINT_CLASSES
+from collect.cell import perception
+from collect.cell.garment import KEYPOINT_CLASSES
 from datasets import augment as A
 from datasets import schema as S
 
@@ -131,8 +130,8 @@ class _Index:
                     self._perception[r["episode_id"]] = perception.GarmentPerception.from_dict(json.loads(r["perception"]))
                 elif r.get("cell"):
                     if r["cell"] not in measured:
+                        from collect.cell.config import ConfigError
                         from collect.compose import logged_cell_config, make_cell
-                        from collect.config import ConfigError
 
                         try:
                             config = logged_cell_config(json.loads(r["cell"]))

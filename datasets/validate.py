@@ -12,7 +12,13 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from datasets import schema as S
-from datasets.build import content_problems, count_labels, load_manifest, manifest_splits, sha256
+from datasets.build import (
+    content_problems,
+    count_labels,
+    load_manifest,
+    manifest_splits,
+    sha256,
+)
 
 
 def _require(out: Path) -> dict:

@@ -1,7 +1,7 @@
 """`python -m evaluate ablations`: the paper's ablation study (its Table 3) on the cell.
 
 LP0AP1 (or `--policy`, e.g. aep) in full and with one of the paper's additions switched off, each
-a variant of the policy with its own override (`evaluate.paper.TABLE3_OVERRIDES`):
+a variant of the policy with its own override (`evaluate.paper_numbers.TABLE3_OVERRIDES`):
 
     lp0ap1                 full                 the paper's "LP0AP1"
     lp0ap1-no_recovery     policy.recovery=false   "No Recovery"
@@ -16,11 +16,19 @@ per-trial differences from the full policy.
 
 from __future__ import annotations
 
-from collect.splits import UNRECORDED, stream_text
-from evaluate import paper
+from collect.recording.splits import UNRECORDED, stream_text
+from evaluate import paper_numbers
 from evaluate.protocol import StopRule
-from evaluate.summary import OUTPUTS_NOTE, mean_sd, paper_pm, paired as summary_paired, pm
-from evaluate.settings import Settings, UsageError, Variant, _override_key, checkpoint_mark, parse_settings
+from evaluate.settings import (
+    Settings,
+    UsageError,
+    Variant,
+    _override_key,
+    checkpoint_mark,
+    parse_settings,
+)
+from evaluate.summary import OUTPUTS_NOTE, mean_sd, paper_pm, pm
+from evaluate.summary import paired as summary_paired
 
 FULL = "full"
 FULL_ROW = "LP0AP1"  # Table 3's row of the full policy
@@ -32,7 +40,7 @@ def slug(row: str) -> str:
 
 
 # (ablation, its override or None, Table 3's row)
-ABLATIONS = [(FULL, None, FULL_ROW)] + [(slug(row), o, row) for row, o in paper.TABLE3_OVERRIDES.items()]
+ABLATIONS = [(FULL, None, FULL_ROW)] + [(slug(row), o, row) for row, o in paper_numbers.TABLE3_OVERRIDES.items()]
 SWITCHES = [_override_key(o) for _, o, _ in ABLATIONS if o]  # policy.recovery, policy.recenter, policy.shrink
 
 
@@ -99,7 +107,7 @@ def format_ablation_table(run: dict, rows: list[dict]) -> str:
         alg = run["algorithms"][name]
         variant = alg.get("variant") or {}
         row_name = variant.get("paper_row")
-        p = paper.TABLE3.get(row_name) if row_name else None
+        p = paper_numbers.TABLE3.get(row_name) if row_name else None
         shown = (policy.upper() if row_name == FULL_ROW else row_name) if row_name else "—"
         mine = [r for r in rows if r["algorithm"] == name]
         acted = [r for r in mine if r["actions"] > 0]

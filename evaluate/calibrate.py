@@ -26,7 +26,7 @@ from it: crumple i against its crumple i, trial i against its trial i (the same 
 finished crumple statistics (`DIR/<config>/crumples.json`, with the configuration and split they were measured on:
 another configuration's or split's are refused, never reused) and finished trials are kept.
 
-Crumples and trials are drawn from the `val` split (collect.splits): the cloth is tuned on them, so
+Crumples and trials are drawn from the `val` split (collect.recording.splits): the cloth is tuned on them, so
 no reported table (`test`) and no training run (`train`) starts from any of them.
 """
 
@@ -43,9 +43,9 @@ import cv2
 import numpy as np
 from omegaconf import OmegaConf
 
-from collect.files import write_atomic
-from collect.splits import UNRECORDED, SplitError, check_split, start_rng
 from collect.paths import conf_dir
+from collect.recording.files import write_atomic
+from collect.recording.splits import UNRECORDED, SplitError, check_split, start_rng
 from evaluate.settings import MAX_ACTIONS, MAX_TRIALS, UsageError, differences
 
 CRUMPLES_FILE = "crumples.json"
@@ -105,8 +105,8 @@ def expand_grid(configs: dict[str, list[str]], grid: list[str]) -> dict[str, lis
 def _cell_config(overrides: list[str]) -> tuple[dict, dict]:
     """The composed cell and primitives of a candidate, checked here (a value out of range fails by
     name now, not in a crumple worker)."""
+    from collect.cell.config import ConfigError, PrimitiveConfig, SimCellConfig
     from collect.compose import compose
-    from collect.config import ConfigError, PrimitiveConfig, SimCellConfig
 
     try:
         cfg = compose(list(overrides))
@@ -167,7 +167,7 @@ def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int
     if done is not None and done.get("n") == n and done.get("seed") == seed:
         return done
     ctx = mp.get_context("spawn")
-    from collect.collector import die_with_parent
+    from collect.recording.collector import die_with_parent
 
     with ProcessPoolExecutor(max(1, min(workers, n)), mp_context=ctx, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
         rows = list(pool.map(_crumple, [cell_cfg] * n, [primitives] * n, [split] * n, [seed] * n, range(n)))

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from collect.files import write_atomic
+from collect.recording.files import write_atomic
 
 BINS = 200
 ACTIONS = ("pnp", "drop")
@@ -91,7 +91,7 @@ def transitions_from_logs(sources: list[Path], pnp_policy: str = "lp0ap1") -> tu
     """(before, after) coverage of every flattening pick-and-place that `pnp_policy` chose and the
     coverage after every drop, from complete episode logs (files, or directories searched for
     `*.mcap`), and the logs read."""
-    from collect.log import LogError, read_episode
+    from collect.recording.log import LogError, read_episode
 
     files: list[Path] = []
     for s in sources:

@@ -15,8 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from collect.files import write_atomic
-from collect.log import LogError, decode_png, read_episode, read_rgb_png
+from collect.recording.files import write_atomic
+from collect.recording.log import LogError, decode_png, read_episode, read_rgb_png
 from evaluate.settings import EvaluationError
 
 MAX_FRAMES = 12

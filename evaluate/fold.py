@@ -22,18 +22,33 @@ from pathlib import Path
 
 import numpy as np
 
-from collect.collector import EPISODES_DIR, episode_name
-from collect.files import replacing, write_atomic
-from collect.fold import FoldDemonstration, FoldError
-from collect.log import LogError, read_episode
-from collect.perception import GarmentPerception, rigid_matrix, warp_mask, center_of_mass
-from collect.splits import UNRECORDED, stream_text
-from evaluate import paper
+from collect.cell.perception import (
+    GarmentPerception,
+    center_of_mass,
+    rigid_matrix,
+    warp_mask,
+)
+from collect.policies.folding import FoldDemonstration, FoldError
+from collect.recording.collector import EPISODES_DIR, episode_name
+from collect.recording.files import replacing, write_atomic
+from collect.recording.log import LogError, read_episode
+from collect.recording.splits import UNRECORDED, stream_text
+from evaluate import paper_numbers
 from evaluate import summary as S
 from evaluate.filmstrip import filmstrip_name, median_trial, write_filmstrip
 from evaluate.fold_metrics import fold_iou, wrinkle_penalty
-from evaluate.results import (RESULTS_CSV, RESULTS_PARQUET, TABLE_MD, UnreadableLog, load_run, per_action, timing,
-                              unreadable_entry, write_csv, write_parquet)
+from evaluate.results import (
+    RESULTS_CSV,
+    RESULTS_PARQUET,
+    TABLE_MD,
+    UnreadableLog,
+    load_run,
+    per_action,
+    timing,
+    unreadable_entry,
+    write_csv,
+    write_parquet,
+)
 from evaluate.settings import EvaluationError, UsageError, checkpoint_mark
 from evaluate.trials import read_timings
 
@@ -41,7 +56,7 @@ GOAL_FILE = "goal.npz"
 
 FOLD_COLUMNS = [
     ("algorithm", "string", "the policy (conf/policy/<name>.yaml)"),
-    ("trial", "int64", "trial index i; the episode is seeded from (split, seed, i): collect.splits"),
+    ("trial", "int64", "trial index i; the episode is seeded from (split, seed, i): collect.recording.splits"),
     ("seed", "int64", "the evaluation's --seed"),
     ("start", "string", "the start state: flat_pose (A-ASM: crumpled)"),
     ("start_coverage", "float64", "coverage of o_0, fraction of the flat shirt"),
@@ -133,13 +148,13 @@ def _trial(out: Path, algorithm: str, start: str, path: Path, goal: np.ndarray, 
 def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
     proto = run["protocol"]
     trials = int(proto["trials"])
-    p_goal = paper.TABLE2["GOAL"]
+    p_goal = paper_numbers.TABLE2["GOAL"]
     L = [
         "# Folding (the paper's Table 2)",
         "",
         f"Ours: MuJoCo simulated cell, {trials} trials per algorithm from the flat shirt at the same seeded random rigid "
         f"poses (trial i: {stream_text(proto.get('split', UNRECORDED), proto['seed'])}; A-ASM from the seeded crumple), ending with the policy's last fold. "
-        f"Paper: the real Google Reach cell, {paper.FOLD_TRIALS} trials from a flat shirt (flattened by a person; A-ASM by LP0AP1).",
+        f"Paper: the real Google Reach cell, {paper_numbers.FOLD_TRIALS} trials from a flat shirt (flattened by a person; A-ASM by LP0AP1).",
         "",
         "| Algorithm | Paper row | Trials | IoU (↑) | paper | Wrinkle (↓) | paper | Actions | paper | Time/Act (s, sim) | paper (s, real) | Wall/Act (s) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
@@ -148,11 +163,11 @@ def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
     notes = []
     for name in run["policies"]:
         mine = [r for r in rows if r["algorithm"] == name]
-        row_name = paper.FOLD_ROW.get(name)
-        p = paper.TABLE2.get(row_name) if row_name else None
+        row_name = paper_numbers.FOLD_ROW.get(name)
+        p = paper_numbers.TABLE2.get(row_name) if row_name else None
         shown = row_name or "—"
-        if name in paper.FOLD_NOTES:
-            notes.append(f"- `{name}` → {row_name}: {paper.FOLD_NOTES[name]}.")
+        if name in paper_numbers.FOLD_NOTES:
+            notes.append(f"- `{name}` → {row_name}: {paper_numbers.FOLD_NOTES[name]}.")
             shown += "*"
         acted = [r for r in mine if r["actions"] > 0]
         walls = [r for r in acted if r["wall_seconds"] is not None]

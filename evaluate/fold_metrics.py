@@ -15,7 +15,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from collect import perception as P
+from collect.cell import perception as P
 
 WRINKLE_ERODE_PX = 10
 CANNY_LOW, CANNY_HIGH = 20, 60

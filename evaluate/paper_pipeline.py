@@ -13,14 +13,14 @@ runs, evaluations):
    fold FCN trained on them;
 6. `drop`: centre-of-mass drops collected, LP0AP1's pick-and-places from the recipe's rounds,
    DROP's threshold fitted by Q-iteration;
-7. `pick_rule`: LP0AP1's pick rule chosen on `val` crumples (each rule of train.policies.PICK_RULES
+7. `pick_rule`: LP0AP1's pick rule chosen on `val` crumples (each rule of train.learned_policies.PICK_RULES
    with the last round's model, paired; most trials reaching C, then fewest actions, then highest
    coverage), then used by every LP0AP1-based row of the tables;
 8. `flatten`, `ablations`, `fold`: the three evaluations (Tables 1, 3, 2), each one evaluation
    directory under `DIR/eval/` (`ablations`: `python -m evaluate ablations`' four paired variants);
 9. `tables`: `DIR/paper.md`, the three tables with the wall time of every stage.
 
-Splits (collect.splits): every collection (RAND data, DAgger rollouts, drops, fold demonstrations)
+Splits (collect.recording.splits): every collection (RAND data, DAgger rollouts, drops, fold demonstrations)
 draws its start states from `train`; the pick-rule choice from `val`; the three evaluations from
 `--split` (default `test`), so no table row starts from a crumple any model learned from or any
 choice was made on.
@@ -38,8 +38,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from collect.files import write_atomic
 from collect.paths import conf_dir
+from collect.recording.files import write_atomic
 from evaluate.settings import UsageError
 
 STAGES = ("rand", "rand_data", "idyn", "kp", "crl", "lp0ap1", "lp0lp1", "drop", "pick_rule", "flatten", "ablations", "fold", "tables")
@@ -115,8 +115,8 @@ class Pipeline:
     def _collect(self, policy: str, n: int, reset_every: int, out: Path, extra: list[str] = (), stop_at_flat: bool = True, ckpt: str | None = None) -> None:
         from omegaconf import OmegaConf as OC
 
-        from collect.collector import RunSpec, collect
         from collect.compose import compose
+        from collect.recording.collector import RunSpec, collect
 
         cfg = compose([f"policy={policy}", *self.common, *extra])
         policy_cfg = OC.to_container(cfg.policy, resolve=True)
@@ -168,7 +168,7 @@ class Pipeline:
         return {"dataset": str(last), "ckpt": self._train(last, "lp0ap1"), "transitions": sum(int(r["transitions"]) for r in rounds)}
 
     def lp0lp1(self) -> dict:
-        from collect.fold import FOLD_STEPS
+        from collect.policies.folding import FOLD_STEPS
         from datasets.build import build
         from datasets.labels import label_with_actions
 
@@ -212,7 +212,7 @@ class Pipeline:
         from evaluate.run import run_evaluation
         from evaluate.settings import Variant, parse_settings
         from evaluate.sweep import best_job
-        from train.policies import PICK_RULES
+        from train.learned_policies import PICK_RULES
 
         part = self.p.get("pick_rule") or self.p["flatten"]
         out = self.out / "eval" / "pick_rule"
@@ -277,7 +277,7 @@ class Pipeline:
 
 
 def run_paper(out: Path, profile_name: str, workers: int, split: str = "test") -> dict:
-    from collect.splits import SplitError, check_split
+    from collect.recording.splits import SplitError, check_split
 
     try:
         check_split(split)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from collect.files import replacing
+from collect.recording.files import replacing
 
 FIGURE = "coverage_vs_time"  # DIR/coverage_vs_time.png and DIR/coverage_vs_time.svg
 TIME_POINTS = 201  # the time axis's sample points

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from collect.perception import FLAT_THRESHOLD
+from collect.cell.perception import FLAT_THRESHOLD
 
 RULES = ("fraction", "px", "policy")  # policy: the policy's own goal (a folding policy's last fold)
 

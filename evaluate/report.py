@@ -7,15 +7,24 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from collect.collector import EPISODES_DIR
-from collect.files import write_atomic
-from collect.log import LogError, episode_summary
-from collect.splits import stream_text
-from evaluate import paper
+from collect.recording.collector import EPISODES_DIR
+from collect.recording.files import write_atomic
+from collect.recording.log import LogError, episode_summary
+from collect.recording.splits import stream_text
+from evaluate import paper_numbers
 from evaluate import summary as S
 from evaluate.protocol import StopRule
-from evaluate.results import (RESULTS_CSV, RESULTS_PARQUET, TABLE_MD, collect_rows, load_run, split_of, unreadable_warning, write_csv,
-                              write_parquet)
+from evaluate.results import (
+    RESULTS_CSV,
+    RESULTS_PARQUET,
+    TABLE_MD,
+    collect_rows,
+    load_run,
+    split_of,
+    unreadable_warning,
+    write_csv,
+    write_parquet,
+)
 from evaluate.settings import EvaluationError, checkpoint_mark
 from evaluate.summary import OUTPUTS_NOTE, mean_sd, paper_pm
 
@@ -41,10 +50,10 @@ def format_table(run: dict, rows: list[dict]) -> str:
     notes = []
     for name in run["policies"]:
         mine = [r for r in rows if r["algorithm"] == name]
-        row_name, p = paper.row_for(name)
+        row_name, p = paper_numbers.row_for(name)
         shown = row_name or "—"
-        if name in paper.NOTES:
-            notes.append(f"- `{name}` → {row_name}: {paper.NOTES[name]}.")
+        if name in paper_numbers.NOTES:
+            notes.append(f"- `{name}` → {row_name}: {paper_numbers.NOTES[name]}.")
             shown += "*"
         acted = [r for r in mine if r["actions"] > 0]
         walls = [r for r in acted if r["wall_seconds"] is not None]
@@ -59,7 +68,7 @@ def format_table(run: dict, rows: list[dict]) -> str:
                     shown,
                     f"{len(mine)}/{trials}",
                     mean_sd([r["start_coverage"] for r in mine], 100),
-                    paper_pm(paper.START_COVERAGE) + "†" if p else "—",
+                    paper_pm(paper_numbers.START_COVERAGE) + "†" if p else "—",
                     mean_sd([r["max_coverage"] for r in mine], 100) + S.ci(intervals[name]["max_coverage"], 100),
                     paper_pm(p.coverage) if p else "—",
                     mean_sd([r["actions"] for r in mine]) + S.ci(intervals[name]["actions"]),
@@ -83,8 +92,8 @@ def format_table(run: dict, rows: list[dict]) -> str:
         "reached, as the paper counts them); Reached C counts trials that met the threshold; Time/Act is the simulated "
         "cell's clock per action (the paper's is the real robot's); Wall/Act is this machine's wall clock per action "
         "(crumple included). Dataset is the paper's training-set size (ours is not recorded in a checkpoint).",
-        f"† the paper's start coverage is one figure for its protocol: {paper.START_COVERAGE[0]} % ± "
-        f"{paper.START_COVERAGE[1]} % over {paper.START_COVERAGE_TRIALS} crumples of 6 actions "
+        f"† the paper's start coverage is one figure for its protocol: {paper_numbers.START_COVERAGE[0]} % ± "
+        f"{paper_numbers.START_COVERAGE[1]} % over {paper_numbers.START_COVERAGE_TRIALS} crumples of 6 actions "
         f"(ours: primitives.crumple_drops={proto['primitives'].get('crumple_drops')}).",
     ]
     if notes:

@@ -1,7 +1,7 @@
 """Results of an evaluation, from its directory's logs alone: one row per trial, and the files they go into.
 
 One row per complete trial log (`DIR/logs/<algorithm>/episodes/episode-<trial>.mcap`), read
-with `collect.log.episode_summary` (no image is decoded, except the first one of a trial that
+with `collect.recording.log.episode_summary` (no image is decoded, except the first one of a trial that
 executed no action). The stop rule of `DIR/run.json` is applied to the logged coverage of every
 observation, so `reached` and `actions_to_threshold` are what the live run decided. A
 complete-looking log that does not read (truncated, zeroed) is left out and reported as unreadable;
@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from collect.collector import EPISODES_DIR, episode_name
-from collect.files import replacing, write_atomic
-from collect.log import LogError, decode_png, episode_summary, read_rgb_png
-from collect.perception import GarmentPerception
-from collect.splits import UNRECORDED
+from collect.cell.perception import GarmentPerception
+from collect.recording.collector import EPISODES_DIR, episode_name
+from collect.recording.files import replacing, write_atomic
+from collect.recording.log import LogError, decode_png, episode_summary, read_rgb_png
+from collect.recording.splits import UNRECORDED
 from evaluate.protocol import StopRule
 from evaluate.settings import EVALUATIONS, EvaluationError, UsageError
 from evaluate.trials import read_timings

@@ -22,11 +22,17 @@ import sys
 import time
 from pathlib import Path
 
-from collect.collector import CollectError, build_cell_and_policy
-from collect.files import temporary_for, write_atomic
+from collect.recording.collector import CollectError, build_cell_and_policy
+from collect.recording.files import temporary_for, write_atomic
 from evaluate.report import write_outputs
 from evaluate.results import RUN_FILE
-from evaluate.settings import LOGS_DIR, EvaluationError, Settings, UsageError, differences
+from evaluate.settings import (
+    LOGS_DIR,
+    EvaluationError,
+    Settings,
+    UsageError,
+    differences,
+)
 from evaluate.trials import Job, run_trials
 
 
@@ -94,7 +100,7 @@ def _lock(out: Path):
 
 def _write_run(out: Path, settings: Settings, on_disk: dict | None, command: list[str]) -> dict:
     from collect import __version__
-    from collect.log import git_commit, git_dirty
+    from collect.recording.log import git_commit, git_dirty
 
     now = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     old = on_disk or {}
@@ -166,7 +172,7 @@ def run_evaluation(
     jobs = [Job(a.name, settings.run_spec(a), out / LOGS_DIR / a.name, a.start) for a in settings.algorithms]
     _validate(settings, jobs)
     if demo is not None:  # a --demo that is no demonstration is refused before anything is written
-        from collect.fold import FoldDemonstration, FoldError
+        from collect.policies.folding import FoldDemonstration, FoldError
 
         try:
             FoldDemonstration.load(demo)

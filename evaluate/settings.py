@@ -20,8 +20,8 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from collect.collector import RunSpec
-from collect.splits import UNRECORDED, SplitError, check_split
+from collect.recording.collector import RunSpec
+from collect.recording.splits import UNRECORDED, SplitError, check_split
 from evaluate.protocol import StopRule
 
 TASKS = ("flatten", "fold")  # the trials' task: the paper's Table 1 (and 3) and Table 2
@@ -101,7 +101,7 @@ class Settings:
     label: str = ""  # the default directory's name part ("": the algorithms' names)
     extra: dict = field(default_factory=dict)  # more of run.json (e.g. "sweep": the training sweep)
     reference: str | None = None  # --reference: the algorithm of the paired comparisons (None: as recorded, else the first)
-    split: str = "test"  # collect.splits: the stream of the trials' start states
+    split: str = "test"  # collect.recording.splits: the stream of the trials' start states
 
     @property
     def kind(self) -> str:
@@ -316,7 +316,7 @@ def checkpoint_record(arg: str, ckpt: str, split: str, allow_overlap: bool) -> d
     """What run.json records of a checkpoint (its hashes and the splits its dataset was drawn from);
     one trained on `split` is refused unless `allow_overlap`."""
     from train.checkpoints import provenance
-    from train.policies import CheckpointError
+    from train.learned_policies import CheckpointError
 
     try:
         record = dict(provenance(ckpt))

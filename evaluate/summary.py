@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluate import paper, stats
+from evaluate import paper_numbers, stats
 from evaluate.results import split_of, write_csv
 
 TABLE_CSV = "table.csv"
@@ -295,11 +295,11 @@ def _times(d: dict, mine: list[dict]) -> None:
     d["policy_share_of_sim"] = _share(d["policy_s_per_action_mean"], d["sim_s_per_action_mean"])
 
 
-def _paper_flatten(run: dict, name: str) -> tuple[str | None, paper.PaperRow | None]:
+def _paper_flatten(run: dict, name: str) -> tuple[str | None, paper_numbers.PaperRow | None]:
     row = (run["algorithms"][name].get("variant") or {}).get("paper_row")
-    if row in paper.TABLE3:
-        return row, paper.TABLE3[row]
-    return paper.row_for(_policy_of(run, name))
+    if row in paper_numbers.TABLE3:
+        return row, paper_numbers.TABLE3[row]
+    return paper_numbers.row_for(_policy_of(run, name))
 
 
 def flatten_stats(run: dict, rows: list[dict], unreadable: list[dict]) -> list[dict]:
@@ -342,15 +342,15 @@ def flatten_stats(run: dict, rows: list[dict], unreadable: list[dict]) -> list[d
 def fold_stats(run: dict, rows: list[dict], unreadable: list[dict], goal: dict) -> list[dict]:
     """table.csv's rows of a folding evaluation: GOAL, then each algorithm."""
     trials = int(run["protocol"]["trials"])
-    g = paper.TABLE2["GOAL"]
+    g = paper_numbers.TABLE2["GOAL"]
     empty = {c: None for c, _, _ in FOLD_TABLE}
     out = [{**empty, "algorithm": "GOAL", "paper_row": "GOAL", "trials": 0, "trials_planned": 0, "unreadable": 0,
             "iou_mean": float(goal["iou"]), "wrinkle_mean": float(goal["wrinkle"]),
             "paper_iou_mean": g.iou[0], "paper_iou_sd": g.iou[1], "paper_wrinkle_mean": g.wrinkle[0], "paper_wrinkle_sd": g.wrinkle[1]}]
     for name in run["policies"]:
         mine = [r for r in rows if r["algorithm"] == name]
-        row_name = paper.FOLD_ROW.get(_policy_of(run, name))
-        p = paper.TABLE2.get(row_name) if row_name else None
+        row_name = paper_numbers.FOLD_ROW.get(_policy_of(run, name))
+        p = paper_numbers.TABLE2.get(row_name) if row_name else None
         d = {"algorithm": name, "policy": _policy_of(run, name), "paper_row": row_name, "trials": len(mine), "trials_planned": trials,
              "unreadable": sum(u["algorithm"] == name for u in unreadable)}
         for key in ("iou", "wrinkle", "actions"):
@@ -421,7 +421,7 @@ def write_table_csv(out: Path, stats: list[dict], columns) -> None:
 def write_summary(out: Path, run: dict, stats: list[dict], rows: list[dict], unreadable: list[dict], files: dict, log_commits: list[str],
                   extra: dict | None = None) -> None:
     """summary.json (keys sorted, floats in full precision)."""
-    from collect.files import write_atomic
+    from collect.recording.files import write_atomic
 
     keep = ("evaluation", "command", "commands", "git_commit", "git_dirty", "foldcell_version", "machine", "created", "ablations", "sweep")
     summary = {

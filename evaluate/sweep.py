@@ -19,10 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from collect.splits import UNRECORDED, stream_text
-from evaluate import paper
+from collect.recording.splits import UNRECORDED, stream_text
+from evaluate import paper_numbers
 from evaluate.protocol import StopRule
-from evaluate.settings import Settings, UsageError, Variant, checkpoint_mark, parse_settings
+from evaluate.settings import (
+    Settings,
+    UsageError,
+    Variant,
+    checkpoint_mark,
+    parse_settings,
+)
 from evaluate.summary import OUTPUTS_NOTE, mean_sd, paper_pm
 
 CKPT = Path("checkpoints") / "best.ckpt"
@@ -172,7 +178,7 @@ def format_sweep_table(run: dict, rows: list[dict]) -> str:
             mean_sd([r["sim_seconds"] / r["actions"] for r in acted]),
             mean_sd([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
         ]) + " |")
-    row_name, p = paper.row_for(policy)
+    row_name, p = paper_numbers.row_for(policy)
     if p is not None:
         L += ["", f"The paper's {row_name} (real cell, 10 trials): % Coverage {paper_pm(p.coverage)}, Actions {paper_pm(p.actions)}."]
     best = best_job(run, rows)

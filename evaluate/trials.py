@@ -1,14 +1,14 @@
 """The trial scheduler: trials 0..T-1 of each algorithm as collection-stage episodes, in parallel.
 
-Trial i of an algorithm is episode i of its collection run (`collect.collector.RunSpec`, run
-directory `DIR/logs/<algorithm>/`), written by `collect.collector.collect_episode` (crash-safe
+Trial i of an algorithm is episode i of its collection run (`collect.recording.collector.RunSpec`, run
+directory `DIR/logs/<algorithm>/`), written by `collect.recording.collector.collect_episode` (crash-safe
 MCAP through `.part`), seeded from (seed, i) alone: so trial i of every algorithm starts from the
 same crumple, and no result depends on the number of workers or the order trials finish in. The
 collector counts transitions; an evaluation counts trials, hence this scheduler (the collector's
 pool pattern: spawn processes, the main process's pid passed so an orphaned worker stops).
 
 Resume: a trial whose complete `episode-<i>.mcap` exists is not run again; a leftover `.part` is
-moved to `crashed/` (by `collect.collector.Run.prepare`, as the collector does) and its trial run
+moved to `crashed/` (by `collect.recording.collector.Run.prepare`, as the collector does) and its trial run
 from scratch. Each finished trial's wall-clock time and the time its policy spent deciding
 (`policy_seconds`, the wall time in policy.act; neither is in the deterministic log) are appended
 to `DIR/logs/<algorithm>/trials.jsonl`.
@@ -35,8 +35,18 @@ from typing import Any
 
 from tqdm import tqdm
 
-from collect.collector import CRASHED_DIR, EPISODES_DIR, RUN_FILE, CollectError, Run, RunSpec, build_cell_and_policy, collect_episode, episode_name
-from collect.log import PART_SUFFIX
+from collect.recording.collector import (
+    CRASHED_DIR,
+    EPISODES_DIR,
+    RUN_FILE,
+    CollectError,
+    Run,
+    RunSpec,
+    build_cell_and_policy,
+    collect_episode,
+    episode_name,
+)
+from collect.recording.log import PART_SUFFIX
 from evaluate.protocol import StopRule, TrialPolicy
 from evaluate.settings import EvaluationError
 
@@ -95,7 +105,7 @@ _worker: dict[str, Any] = {}
 
 
 def _init_worker(parent_pid: int) -> None:
-    from collect.collector import die_with_parent
+    from collect.recording.collector import die_with_parent
 
     die_with_parent(parent_pid)
     os.environ.setdefault("MUJOCO_GL", "egl")

@@ -12,9 +12,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from collect.camera import overhead_camera
 from collect.cell import TOP_DOWN, Cell, Observation
-from collect.perception import GarmentPerception
+from collect.cell.camera import overhead_camera
+from collect.cell.perception import GarmentPerception
 
 GARMENT = (30, 70, 230)  # RGB as the camera sees it
 MAT = (255, 170, 220)

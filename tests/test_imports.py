@@ -32,13 +32,15 @@ def _runtime_nodes(tree: ast.AST):
 
 
 def imports_of(path: Path, known: dict[str, Path]) -> set[str]:
-    """The foldcell modules `path` imports (a `from a import b` names a.b when b is a module)."""
+    """The foldcell modules `path` imports: a `from a import b` names a.b when b is a module, and a
+    when b is a name defined in a (a package's own `__init__`, which Python runs first for any of its
+    submodules, is counted only where one of its names is used)."""
     found = set()
     for node in _runtime_nodes(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+            names = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in known else node.module for a in node.names]
         else:
             continue
         found |= {n for n in names if n in known}

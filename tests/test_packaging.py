@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from collect.log import read_episode
+from collect.recording.log import read_episode
 
 ROOT = Path(__file__).resolve().parents[1]
 IGNORED = (".git", ".venv", "__pycache__", "*.egg-info", "build", "dist", "runs", "data", "outputs", "multirun")

@@ -1,4 +1,4 @@
-"""Real-browser tests of the pages of collect/web.py: Debian's chromium driven by Playwright for Python.
+"""Real-browser tests of the pages of collect/interfaces/web.py: Debian's chromium driven by Playwright for Python.
 
 Playwright's own browser download is not used (nor reachable here): it drives /usr/bin/chromium
 (Debian's package, which scripts/setup.sh installs), started headless with a fresh profile. A
@@ -11,8 +11,8 @@ run as real processes; `Served` reads the URL they print.
 import json
 import os
 import queue
-import signal
 import re
+import signal
 import subprocess
 import sys
 import threading

@@ -33,7 +33,7 @@ def main(cfg: DictConfig) -> float | None:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
     except OSError as err:  # a write of the run (its config, a checkpoint) failed: a full disk, permissions
-        from collect.collector import write_problem
+        from collect.recording.collector import write_problem
 
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
         print(f"error: {where}{write_problem(err)}; fix that and re-run the same command (a stopped run resumes from its last.ckpt)",
@@ -181,7 +181,14 @@ def inspect_main(argv: list[str]) -> int:
     parser.add_argument("path", type=Path, help="a checkpoint (.ckpt) written by python -m train")
     parser.add_argument("--json", action="store_true", help="also print the figures as JSON")
     args = parser.parse_args(argv)
-    from train.checkpoints import CheckpointError, best_val_loss, file_sha256, load_checkpoint, network_weights, weights_sha256
+    from train.checkpoints import (
+        CheckpointError,
+        best_val_loss,
+        file_sha256,
+        load_checkpoint,
+        network_weights,
+        weights_sha256,
+    )
 
     try:
         state = load_checkpoint(args.path)

@@ -44,7 +44,7 @@ def _median(f, repeats: int) -> float:
 
 def run(actions: int = 10_000, naive_subset: int = 20, side: int = 360, backbone: str = "resnet34", repeats: int = 3) -> dict:
     from collect.compose import make_cell
-    from train.policies import CRLPolicy
+    from train.learned_policies import CRLPolicy
 
     with tempfile.TemporaryDirectory() as tmp, make_cell() as cell:
         ckpt = Path(tmp) / "crl.ckpt"
@@ -61,9 +61,9 @@ def run(actions: int = 10_000, naive_subset: int = 20, side: int = 360, backbone
             sampling = _median(lambda: policy.candidates(obs), repeats)
             network = _median(lambda: policy.scores(obs, cands), repeats)
             fast = policy.scores(obs, cands)
-            from train.policies import centre_origin, model_input
             from datasets.augment import transform_points
             from datasets.torch_data import points_to_unit
+            from train.learned_policies import centre_origin, model_input
 
             x, m = model_input(obs.rgb, centre_origin(obs.rgb, 360), 360, side)
             q, _ = transform_points(m, cands[:naive_subset].reshape(-1, 2), (side, side))

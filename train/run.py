@@ -2,7 +2,7 @@
 
 Outputs in the run directory: `config.yaml` (resolved), `dataset.json` (the training dataset's path,
 manifest hash and splits), `logs/` (CSV metrics), `checkpoints/best.ckpt` (lowest validation loss;
-carries the model name, network settings, weights hash and dataset for `train.policies`, see
+carries the model name, network settings, weights hash and dataset for `train.learned_policies`, see
 `train.checkpoints`), `checkpoints/last.ckpt` (the last finished epoch) and `metrics.json`.
 
 A run stopped part way resumes from `last.ckpt` when trained again into the same directory with the
@@ -31,14 +31,19 @@ import torch
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import DictConfig, OmegaConf
-
-from collect.files import write_atomic
-from collect.paths import conf_dir
 from torch.utils.data import DataLoader, Sampler, Subset
 
+from collect.paths import conf_dir
+from collect.recording.files import write_atomic
 from datasets.schema import DatasetError
 from datasets.torch_data import as_float, collate, worker_init_fn
-from train.checkpoints import CheckpointError, check_metadata, load_checkpoint, network_weights, weights_sha256
+from train.checkpoints import (
+    CheckpointError,
+    check_metadata,
+    load_checkpoint,
+    network_weights,
+    weights_sha256,
+)
 from train.config import TrainError, check_config, hydra_value, root_cause
 
 

@@ -1,4 +1,4 @@
-# The paper's primitive heights and speeds (collect/config.py PrimitiveConfig holds the defaults),
+# The paper's primitive heights and speeds (collect/cell/config.py PrimitiveConfig holds the defaults),
 # e.g. `primitives.crumple_drops=3`.
 defaults:
   - paper_base

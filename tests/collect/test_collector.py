@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from collect.inspection import inspect_run
-from collect.log import read_episode
+from collect.recording.inspection import inspect_run
+from collect.recording.log import read_episode
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = ["rand", "--n", "7", "--reset-every", "3", "--seed", "5", "primitives.crumple_drops=2"]
@@ -116,9 +116,14 @@ def test_a_bad_config_value_is_refused_by_name_before_the_run_directory_exists(t
 
 
 def test_a_worker_that_cannot_start_reports_why_with_its_first_episode():
-    from collect.collector import CollectError, _init_worker, _run_in_worker, _worker
+    from collect.recording.collector import (
+        CollectError,
+        _init_worker,
+        _run_in_worker,
+        _worker,
+    )
 
-    spec = {"cell": {"_target_": "collect.sim.SimCell", "garment": {"color": "purple"}}, "policy": {}, "primitives": {}}
+    spec = {"cell": {"_target_": "collect.cell.sim.SimCell", "garment": {"color": "purple"}}, "policy": {}, "primitives": {}}
     try:
         _init_worker(spec, None, os.getpid())
         with pytest.raises(CollectError, match="worker could not start: garment.color='purple'"):

@@ -4,9 +4,13 @@ import pytest
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 
+from collect.cell.config import (
+    ConfigError,
+    GarmentConfig,
+    PrimitiveConfig,
+    SimCellConfig,
+)
 from collect.compose import compose
-
-from collect.config import ConfigError, GarmentConfig, PrimitiveConfig, SimCellConfig
 
 
 @pytest.mark.parametrize(

@@ -21,7 +21,7 @@ def test_step_reward_is_the_change_in_coverage(env):
     obs, info = env.reset(seed=5)
     assert obs["rgb"].shape == (360, 640, 3) and obs["depth"].dtype == np.float32
     mask = env.unwrapped.cell.perception.mask(obs["rgb"])
-    pick = collect.perception.sample_pixel(mask, np.random.default_rng(0)).astype(np.float32)
+    pick = collect.cell.perception.sample_pixel(mask, np.random.default_rng(0)).astype(np.float32)
     action = {"primitive": 0, "pick": pick, "place": np.clip(pick + [60, 0], 0, [639, 359]).astype(np.float32)}
     obs2, reward, terminated, truncated, info2 = env.step(action)
     assert reward == pytest.approx(info2["coverage"] - info["coverage"])

@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from collect.files import replacing, temporary_for, write_atomic
+from collect.recording.files import replacing, temporary_for, write_atomic
 
 
 def test_write_atomic_replaces_the_file_whole(tmp_path):

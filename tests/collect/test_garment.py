@@ -1,6 +1,6 @@
 import numpy as np
 
-from collect.garment import KEYPOINT_NAMES, build_tshirt
+from collect.cell.garment import KEYPOINT_NAMES, build_tshirt
 
 
 def test_tshirt_mesh_is_a_single_connected_sheet_with_its_keypoints():

@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 from websockets.sync.client import connect
 
-from collect import live
-from collect.collector import collect_episode
-from collect.config import PrimitiveConfig
-from collect.log import read_episode
-from collect.policies import RandomPolicy
+from collect.cell.config import PrimitiveConfig
+from collect.interfaces import live
+from collect.policies.baselines import RandomPolicy
+from collect.recording.collector import collect_episode
+from collect.recording.log import read_episode
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEC = {"seed": 4, "primitives": {**PrimitiveConfig(crumple_drops=1).__dict__}, "policy": {"_target_": "collect.policies.RandomPolicy.for_cell"}, "cell": {}, "stop_at_flat": False, "split": "train"}
+SPEC = {"seed": 4, "primitives": {**PrimitiveConfig(crumple_drops=1).__dict__}, "policy": {"_target_": "collect.policies.baselines.RandomPolicy.for_cell"}, "cell": {}, "stop_at_flat": False, "split": "train"}
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 WAIT_S = 120  # an upper bound on each wait for the server, never a timing assertion
 

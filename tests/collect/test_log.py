@@ -9,16 +9,23 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from collect.collector import collect_episode
-from collect.config import PrimitiveConfig
-from collect.log import EpisodeWriter, LogError, decode_png, episode_summary, read_episode, read_rgb_png
-from collect.policies import RandomPolicy
+from collect.cell.config import PrimitiveConfig
+from collect.policies.baselines import RandomPolicy
+from collect.recording.collector import collect_episode
+from collect.recording.log import (
+    EpisodeWriter,
+    LogError,
+    decode_png,
+    episode_summary,
+    read_episode,
+    read_rgb_png,
+)
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 V1_RUN = FIXTURES / "log-v1"  # a 2-transition RAND run at 160x90, written by foldcell's version-1 (all-JSON) writer
 V1_LOG = V1_RUN / "episodes" / "episode-000000.mcap"
 
-SPEC = {"seed": 3, "primitives": {**PrimitiveConfig(crumple_drops=2).__dict__}, "policy": {"_target_": "collect.policies.RandomPolicy.for_cell"}, "cell": {}, "stop_at_flat": True, "split": "train"}
+SPEC = {"seed": 3, "primitives": {**PrimitiveConfig(crumple_drops=2).__dict__}, "policy": {"_target_": "collect.policies.baselines.RandomPolicy.for_cell"}, "cell": {}, "stop_at_flat": True, "split": "train"}
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +120,7 @@ def test_protobuf_channels_decode_from_the_schemas_in_the_file(logged):
 def test_the_camera_pose_survives_the_transform_on_tf(cell):
     """world_from_camera -> (translation, quaternion) on /tf -> the matrix again: exact for the
     cell's overhead camera, to rounding for any other rotation."""
-    from collect.log import matrix_from_pose, quaternion_from_matrix
+    from collect.recording.log import matrix_from_pose, quaternion_from_matrix
 
     pose = cell.observe().camera.world_from_camera
     np.testing.assert_array_equal(matrix_from_pose(pose[:3, 3], quaternion_from_matrix(pose[:3, :3])), pose)
@@ -195,7 +202,7 @@ def test_disk_full_leaves_only_the_part_file(cell, tmp_path):
 
 def test_version_1_logs_read_inspect_and_build_into_a_dataset(tmp_path):
     """A log of foldcell's first (all-JSON) format, kept as written: every reader still takes it."""
-    from collect.inspection import inspect_run
+    from collect.recording.inspection import inspect_run
     from datasets.build import build
     from datasets.validate import validate
 

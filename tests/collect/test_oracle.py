@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from collect import primitives
-from collect.config import ConfigError
-from collect.oracle import OracleParams, OraclePolicy, evaluate_oracle
+from collect.cell import primitives
+from collect.cell.config import ConfigError
+from collect.policies.oracle import OracleParams, OraclePolicy, evaluate_oracle
 
 
 def coverage(obs) -> float:

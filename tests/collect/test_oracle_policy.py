@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from collect import primitives
-from collect.config import ConfigError
-from collect.oracle import OraclePolicy
+from collect.cell import primitives
+from collect.cell.config import ConfigError
+from collect.policies.oracle import OraclePolicy
 
 
 @pytest.mark.parametrize("episode", [6, 9])
@@ -35,8 +35,8 @@ def test_bad_oracle_hyperparameters_are_named(cell):
 
 
 def test_oracle_aep_picks_oracles_best_pick_for_aeps_place_and_raises_coverage_from_a_crumple(cell):
-    from collect.oracle import OracleAEPPolicy
-    from collect.policies import edge_pull_place
+    from collect.policies.baselines import edge_pull_place
+    from collect.policies.oracle import OracleAEPPolicy
 
     rng = np.random.default_rng([8, 0])
     cell.reset()
@@ -63,7 +63,7 @@ def test_oracle_aep_picks_oracles_best_pick_for_aeps_place_and_raises_coverage_f
 
 
 def test_oracle_aep_look_ahead_runs_the_best_of_its_trials_and_leaves_the_cell_untouched(cell):
-    from collect.oracle import OracleAEPPolicy
+    from collect.policies.oracle import OracleAEPPolicy
 
     rng = np.random.default_rng([8, 0])
     cell.reset()
@@ -95,12 +95,18 @@ def test_oracle_aep_is_a_registered_policy_with_oracles_model_parameters_and_aep
 
     assert "oracle_aep" in policy_names()
     cfg = OmegaConf.to_container(compose(["policy=oracle_aep", "policy.lookahead=3", "policy.k_far=30"]).policy)
-    assert cfg["_target_"] == "collect.oracle.OracleAEPPolicy.for_cell" and cfg["lookahead"] == 3 and cfg["k_far"] == 30
+    assert cfg["_target_"] == "collect.policies.oracle.OracleAEPPolicy.for_cell" and cfg["lookahead"] == 3 and cfg["k_far"] == 30
     assert {"recenter", "recovery", "inlier_tol", "patience"} <= set(cfg) and "min_gain" not in cfg
 
 
 def test_oracle_aep_pick_labels_are_every_spaced_pick_near_the_best_and_none_on_a_flat_shirt(cell):
-    from collect.oracle import NO_PULL_HELPS, PICK_LABEL_SPACING_PX, PICK_LABEL_TOLERANCE, PICK_LABELS_MAX, OracleAEPPolicy
+    from collect.policies.oracle import (
+        NO_PULL_HELPS,
+        PICK_LABEL_SPACING_PX,
+        PICK_LABEL_TOLERANCE,
+        PICK_LABELS_MAX,
+        OracleAEPPolicy,
+    )
 
     policy = OracleAEPPolicy.for_cell(cell)
     several = 0

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from collect import perception as P
+from collect.cell import perception as P
 
 
 def rect_mask(h=360, w=640, box=(100, 50, 300, 250)):

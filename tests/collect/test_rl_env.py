@@ -10,8 +10,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import collect
-from collect.env import FoldCellPickPlaceEnv
-from collect.perception import sample_pixel
+from collect.cell.perception import sample_pixel
+from collect.interfaces.env import FoldCellPickPlaceEnv
 
 FAST = {"crumple_drops": 1}
 MISS = np.array([-1, -1, -1, -1], np.float32)  # pick the image corner: bare mat, nothing grasped

@@ -5,18 +5,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fake_cell import FakeCell
 from omegaconf import OmegaConf
 
-from fake_cell import FakeCell
-
-from collect import primitives
-from collect.cell import Cell, PrivilegedCell, SimulationUnstable
-from collect.collector import RunSpec, collect
+from collect.cell import Cell, PrivilegedCell, SimulationUnstable, primitives
 from collect.compose import compose, policy_names
-from collect.log import read_episode
 from collect.paths import conf_dir
-from collect.policies import Action, EdgePullPolicy, Policy, RandomPolicy
-from collect.rollout import Episode, rollout
+from collect.policies import Action, Policy
+from collect.policies.baselines import EdgePullPolicy, RandomPolicy
+from collect.recording.collector import RunSpec, collect
+from collect.recording.log import read_episode
+from collect.recording.rollout import Episode, rollout
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -86,7 +85,7 @@ def _pull(obs):
 
 def test_a_collection_runs_end_to_end_on_the_fake_cell_in_worker_processes(tmp_path):
     spec = RunSpec(
-        policy={"_target_": "collect.policies.EdgePullPolicy.for_cell"},
+        policy={"_target_": "collect.policies.baselines.EdgePullPolicy.for_cell"},
         cell={"_target_": "fake_cell.FakeCell"},
         primitives={"crumple_drops": 2},
         n=7, seed=3, episode_length=3, stop_at_flat=False,

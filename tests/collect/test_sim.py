@@ -4,11 +4,10 @@ import cv2
 import numpy as np
 import pytest
 
-from collect import perception as P
-from collect import primitives
-from collect.cell import SimulationUnstable
-from collect.garment import KEYPOINT_NAMES
-from collect.sim import SimCell
+from collect.cell import SimulationUnstable, primitives
+from collect.cell import perception as P
+from collect.cell.garment import KEYPOINT_NAMES
+from collect.cell.sim import SimCell
 
 
 def test_flat_shirt_mask_matches_the_paper_and_the_true_area(flat_cell):
@@ -227,7 +226,7 @@ def test_a_flat_hem_is_caught_only_where_the_jaws_land_on_it():
 def test_random_recovery_waits_five_actions_after_the_last_one(flat_cell):
     """Coverage falling at every action below 75 %: a recovery at the fifth action, then the next
     only five actions after it, not at every action."""
-    from collect.policies import EdgePullParams, EdgePullPolicy
+    from collect.policies.baselines import EdgePullParams, EdgePullPolicy
 
     policy = EdgePullPolicy(EdgePullParams(recenter=False))
     policy.reset(np.random.default_rng(0))
@@ -239,7 +238,7 @@ def test_random_recovery_waits_five_actions_after_the_last_one(flat_cell):
 
 
 def test_edge_pull_from_crumpled_usually_raises_coverage(cell):
-    from collect.policies import EdgePullParams, EdgePullPolicy
+    from collect.policies.baselines import EdgePullParams, EdgePullPolicy
 
     rng = np.random.default_rng(3)
     policy = EdgePullPolicy(EdgePullParams(recenter=False, recovery=False))

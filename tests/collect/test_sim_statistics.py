@@ -22,7 +22,7 @@ def _default_cell():
 
 
 def _crumple_coverages(seeds: list[int]) -> list[float]:
-    from collect import primitives
+    from collect.cell import primitives
 
     cell = _default_cell()
     out = []
@@ -36,9 +36,8 @@ def _crumple_coverages(seeds: list[int]) -> list[float]:
 
 def _random_actions(seed: int, count: int) -> dict:
     """RAND's picks and places through the flatten, fold and drop primitives; what went wrong."""
-    from collect import primitives
-    from collect.cell import SimulationUnstable
-    from collect.policies import RandomPolicy
+    from collect.cell import SimulationUnstable, primitives
+    from collect.policies.baselines import RandomPolicy
 
     cell = _default_cell()
     rng = np.random.default_rng(seed)

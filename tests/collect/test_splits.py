@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from collect.log import read_episode
-from collect.splits import SPLITS, SplitError, check_split, start_rng
+from collect.recording.log import read_episode
+from collect.recording.splits import SPLITS, SplitError, check_split, start_rng
 
 ROOT = Path(__file__).resolve().parents[2]
 FAST = ["primitives.crumple_drops=2"]

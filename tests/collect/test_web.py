@@ -5,10 +5,10 @@ cell through the human policy inside the normal collector, and land in its MCAP 
 """
 
 import numpy as np
-
-from collect.log import decode_png, read_episode
 from sim_perception import garment_mask
 from web_browser import Served, browser_page, http, python_module, screenshot, wait_for
+
+from collect.recording.log import decode_png, read_episode
 
 
 def _garment_pixel(url: str, seq: int) -> tuple[int, int]:

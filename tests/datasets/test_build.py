@@ -30,7 +30,7 @@ def test_build_is_complete_deterministic_and_incremental(run_dir, tmp_path):
     assert t.num_rows == 7 and t.schema.equals(S.TRANSITIONS, check_metadata=False)
     assert set(t.column("policy").to_pylist()) == {"rand"}
     # The images are the log's own PNG bytes, not re-encoded.
-    from collect.log import read_episode
+    from collect.recording.log import read_episode
 
     ep = read_episode(logs[0])
     eid = hashlib.sha256(logs[0].read_bytes()).hexdigest()[:16]

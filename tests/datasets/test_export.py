@@ -9,7 +9,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from collect.primitives import PRIMITIVES
+from collect.cell.primitives import PRIMITIVES
 from datasets import schema as S
 from datasets.build import build, write_manifest
 from datasets.export_lerobot import export_lerobot

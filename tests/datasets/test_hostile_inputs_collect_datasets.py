@@ -1,5 +1,5 @@
 """Hostile inputs to `python -m collect`, `python -m datasets` and the browser GUI's HTTP API
-(collect/web.py), on a real sim run, real MCAP logs, a real Parquet dataset and real checkpoint files.
+(collect/interfaces/web.py), on a real sim run, real MCAP logs, a real Parquet dataset and real checkpoint files.
 
 Each bad input gets a non-zero exit (or a 4xx), one line naming the bad file, field or value and what
 was expected, no traceback, and leaves the files already there byte-identical. Paths with spaces and
@@ -16,13 +16,21 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
+from hostile import (
+    cli,
+    damaged_copies,
+    disk_full,
+    kp_checkpoint,
+    read_only,
+    refusal,
+    snapshot,
+)
+from web_browser import http
 
 from collect.__main__ import main as collect_main
 from datasets import schema as S
 from datasets.__main__ import main as datasets_main
 from datasets.build import build
-from hostile import cli, damaged_copies, disk_full, kp_checkpoint, read_only, refusal, snapshot
-from web_browser import http
 
 QUICK = ["--workers", "1", "--reset-every", "1", "primitives.crumple_drops=2"]
 
@@ -109,7 +117,7 @@ def test_collect_out_that_is_a_file_read_only_or_on_a_full_disk_is_one_line_and_
     assert line == f"error: {locked / 'run'}: cannot create the run directory (Permission denied); choose another --out"
     assert not any(locked.iterdir())
 
-    monkeypatch.setattr("collect.collector.write_atomic", disk_full)  # run.json's write, the first file of a run
+    monkeypatch.setattr("collect.recording.collector.write_atomic", disk_full)  # run.json's write, the first file of a run
     out = tmp_path / "full"
     line = refusal(collect_main, ["rand", "--n", "1", "--out", out, *QUICK], capsys, 1)
     assert line == f"error: {out / 'run.json'}: cannot write it: the disk is full (no space left on device); fix that and re-run the same command"
@@ -259,7 +267,7 @@ def _request(url: str, method: str, body: bytes | None = None) -> tuple[int, dic
 
 
 def test_the_labelling_api_answers_malformed_requests_with_a_4xx_naming_the_problem_and_writes_nothing(files, tmp_path, capfd):
-    from collect.web import Server
+    from collect.interfaces.web import Server
     from datasets.label_web import LabelSession
 
     ds = tmp_path / "ds"
@@ -309,7 +317,7 @@ def test_the_labelling_api_answers_malformed_requests_with_a_4xx_naming_the_prob
 
 
 def test_the_teleop_api_refuses_bad_actions_and_only_a_good_one_reaches_the_cell(cell, capfd):
-    from collect.web import Server, TeleopSession
+    from collect.interfaces.web import Server, TeleopSession
 
     session = TeleopSession("flatten")
     server = Server(session, port=0).start()
@@ -367,7 +375,7 @@ def _with_logged_cell(ds: Path, where: Path, cell: dict, perception: bool = True
 
 
 def test_a_logged_cell_config_naming_another_target_is_refused_and_nothing_of_it_runs(files, tmp_path, capsys):
-    from collect.web import Server
+    from collect.interfaces.web import Server
     from datasets.label_web import LabelSession
 
     victim = tmp_path / "victim.txt"
@@ -385,7 +393,7 @@ def test_a_logged_cell_config_naming_another_target_is_refused_and_nothing_of_it
         before = snapshot(ds, beside=False)
         line = refusal(datasets_main, ["label", ds, "--labeler", "oracle"], capsys, 1)  # ... whose oracle labelling rebuilds the logged cell
         assert line == f"error: {ds}: refused, the logged {where}={'builtins.open'!r}: a log does not choose what is built" + (
-            " (a logged cell is one of collect.sim.SimCell)" if name == "open" else ""), line
+            " (a logged cell is one of collect.cell.sim.SimCell)" if name == "open" else ""), line
         assert victim.read_text() == "precious\n" and snapshot(ds, beside=False) == before
 
     ds = _with_logged_cell(files["ds"], tmp_path / "ds-gui", cases["open"][0], perception=False)
@@ -395,7 +403,7 @@ def test_a_logged_cell_config_naming_another_target_is_refused_and_nothing_of_it
     finally:
         server.stop()
     assert status == 422 and body["detail"].endswith("refused, the logged cell._target_='builtins.open': a log does not choose what is built "
-                                                     "(a logged cell is one of collect.sim.SimCell)"), body
+                                                     "(a logged cell is one of collect.cell.sim.SimCell)"), body
     assert victim.read_text() == "precious\n"
     # LP0LP1's dataset crops at the centre of mass, measured on the logged cell: refused as it is built, before any training
     from datasets.torch_data import FoldHeatmapDataset

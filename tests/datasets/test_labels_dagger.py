@@ -5,9 +5,9 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
-
 from sim_perception import garment_mask
-from collect.log import decode_png
+
+from collect.recording.log import decode_png
 from datasets import schema as S
 from datasets.build import build
 from datasets.dagger import dagger_round, load_recipe, recipe_totals

@@ -9,22 +9,22 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
+from sim_perception import default_perception, garment_mask
 from torch.utils.data import DataLoader
 
-from sim_perception import default_perception, garment_mask
-from collect import perception
-from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
+from collect.cell import perception
+from collect.cell.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
 from datasets import augment as A
 from datasets import schema as S
 from datasets.build import build
 from datasets.torch_data import (
-    as_float,
     PAPER_CODE_COVERAGE_SCALE_PX,
     CoverageDynamicsDataset,
     FoldHeatmapDataset,
     InverseDynamicsDataset,
     KeypointHeatmapDataset,
     PickHeatmapDataset,
+    as_float,
     collate,
 )
 

@@ -15,14 +15,22 @@ import cv2
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from sim_perception import default_perception
+from web_browser import (
+    ROOT,
+    Served,
+    browser_page,
+    http,
+    python_module,
+    screenshot,
+    wait_for,
+)
 
-from collect import perception as P
-from collect.log import decode_png
-from collect.policies import EdgePullParams, edge_pull_gain
+from collect.cell import perception as P
+from collect.policies.baselines import EdgePullParams, edge_pull_gain
+from collect.recording.log import decode_png
 from datasets import schema as S
 from datasets.build import build
-from sim_perception import default_perception
-from web_browser import ROOT, Served, browser_page, http, python_module, screenshot, wait_for
 
 
 @pytest.fixture

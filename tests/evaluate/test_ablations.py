@@ -63,7 +63,7 @@ def test_ablations_run_four_paired_variants_into_one_directory_with_table3_besid
         assert len({x["start_coverage_px"] for x in got if x["trial"] == i}) == 1
     assert {x["start_coverage"] for x in got if x["trial"] == "0"} != {x["start_coverage"] for x in got if x["trial"] == "1"}
 
-    from collect.log import episode_summary
+    from collect.recording.log import episode_summary
 
     run = json.loads((out / "run.json").read_text())
     assert run["evaluation"] == "ablations" and run["policies"] == list(VARIANTS) and run["ablations"]["policy"] == "lp0ap1"

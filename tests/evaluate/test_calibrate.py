@@ -7,9 +7,15 @@ import json
 import cv2
 import pytest
 
-from collect.config import SimCellConfig
-from collect.splits import start_rng
-from evaluate.calibrate import CRUMPLES_FILE, _cell_config, calibrate, crumple_stats, load_configs
+from collect.cell.config import SimCellConfig
+from collect.recording.splits import start_rng
+from evaluate.calibrate import (
+    CRUMPLES_FILE,
+    _cell_config,
+    calibrate,
+    crumple_stats,
+    load_configs,
+)
 from evaluate.settings import UsageError
 
 

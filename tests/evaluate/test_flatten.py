@@ -102,7 +102,7 @@ def test_flatten_pairs_trials_across_algorithms_and_writes_results_table_and_log
         assert strip.shape[1] > 4 * strip.shape[0]  # o_0 .. o_T side by side
 
     # --video: o_0..o_T of each trial at 2 fps, the frames as wide as the camera image
-    from collect.log import decode_png, read_rgb_png
+    from collect.recording.log import decode_png, read_rgb_png
 
     for x in got:
         video = cv2.VideoCapture(str(out / "videos" / x["algorithm"] / f"trial-{x['trial']}.mp4"))

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from collect import perception as P
-from collect.fold import FOLD_STEPS, ASMPolicy, FoldDemonstration, FoldError
-from collect.rollout import rollout
+from collect.cell import perception as P
+from collect.policies.folding import FOLD_STEPS, ASMPolicy, FoldDemonstration, FoldError
+from collect.recording.rollout import rollout
 from evaluate import drop
 from evaluate.fold_metrics import fold_iou, wrinkle_penalty
 

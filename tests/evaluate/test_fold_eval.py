@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from collect.fold import FOLD_STEPS
+from collect.policies.folding import FOLD_STEPS
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -31,7 +31,7 @@ def test_fold_evaluation_scores_paired_trials_against_the_goal_and_resumes(tmp_p
         assert 0.5 < float(r["iou"]) <= 1.0 and 0.0 <= float(r["wrinkle"]) < 1.0
         assert float(r["start_coverage"]) > 0.97  # a flat start
     # trial i of both algorithms starts from the same pose: the same first image
-    from collect.log import read_episode
+    from collect.recording.log import read_episode
 
     first = [read_episode(out / "logs" / a / "episodes" / "episode-000001.mcap").steps[0].observation.rgb for a in ("fold_oracle", "asm")]
     assert (first[0] == first[1]).all()

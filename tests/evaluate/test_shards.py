@@ -26,7 +26,7 @@ def rows(path: Path) -> list[dict]:
 
 def trial(path: Path) -> list:
     """What a trial log holds, but its code version (git commit and dirty flag, which other work in the checkout may change)."""
-    from collect.log import read_episode
+    from collect.recording.log import read_episode
 
     ep = read_episode(path, salvage=False)
     meta = {k: v for k, v in ep.metadata.items() if k not in ("git_commit", "git_dirty")}

@@ -214,7 +214,7 @@ def evaluation(tmp_path_factory):
 
 
 def test_tables_from_real_logs_carry_paired_intervals_the_paired_test_and_the_split(evaluation, tmp_path):
-    from collect.splits import stream_text
+    from collect.recording.splits import stream_text
     from evaluate.report import write_outputs
 
     outputs = ("results.csv", "table.md", "table.csv", "summary.json")

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from collect import primitives
+from collect.cell import primitives
 
 ROOT = Path(__file__).resolve().parents[2]
 QUICK = ["model.net.backbone=resnet18", "data.resolution=64", "data.num_workers=0", "trainer.log_every_n_steps=1"]
@@ -77,7 +77,7 @@ def refused_everywhere(ckpt: Path, tmp_path: Path, why: str) -> None:
 
 
 def test_a_pickle_that_runs_code_is_refused_by_every_reader_and_never_runs(real_state, tmp_path):
-    from train.policies import CheckpointError, load_network
+    from train.learned_policies import CheckpointError, load_network
 
     marker = tmp_path / "MARKER"
     foldcell = {**real_state["foldcell"], "note": RunsAShellCommand(f"touch {marker}")}  # otherwise a plausible checkpoint
@@ -90,7 +90,7 @@ def test_a_pickle_that_runs_code_is_refused_by_every_reader_and_never_runs(real_
 
 def test_a_target_in_the_metadata_is_refused_with_its_key_path(real_state, tmp_path):
     from train.checkpoints import provenance
-    from train.policies import CheckpointError, load_network
+    from train.learned_policies import CheckpointError, load_network
 
     marker, victim = tmp_path / "MARKER", tmp_path / "victim"
     victim.mkdir()
@@ -116,7 +116,7 @@ def test_a_target_in_the_metadata_is_refused_with_its_key_path(real_state, tmp_p
 
 
 def test_network_settings_are_checked_against_the_model_class(real_state, tmp_path):
-    from train.policies import CheckpointError, load_network
+    from train.learned_policies import CheckpointError, load_network
 
     meta = real_state["foldcell"]
     cases = {
@@ -136,7 +136,7 @@ def test_network_settings_are_checked_against_the_model_class(real_state, tmp_pa
 
 
 def test_truncated_random_and_empty_files_each_get_their_own_line(pick_ckpt, tmp_path):
-    from train.policies import CheckpointError, load_network
+    from train.learned_policies import CheckpointError, load_network
 
     data = pick_ckpt.read_bytes()
     files = {
@@ -160,7 +160,7 @@ def test_truncated_random_and_empty_files_each_get_their_own_line(pick_ckpt, tmp
 
 
 def test_a_checkpoint_of_another_model_is_refused_by_name(pick_ckpt):
-    from train.policies import CheckpointError, CRLPolicy, LP0LP1Policy
+    from train.learned_policies import CheckpointError, CRLPolicy, LP0LP1Policy
 
     with pytest.raises(CheckpointError, match=r"a 'pick_fcn' checkpoint; this policy needs one of \['crl'\]"):
         CRLPolicy({"ckpt": str(pick_ckpt)})
@@ -169,7 +169,7 @@ def test_a_checkpoint_of_another_model_is_refused_by_name(pick_ckpt):
 
 
 def test_edited_weights_are_refused(real_state, tmp_path):
-    from train.policies import CheckpointError, load_network
+    from train.learned_policies import CheckpointError, load_network
 
     weights = dict(real_state["state_dict"])
     name = next(k for k, v in weights.items() if v.is_floating_point())
@@ -193,7 +193,7 @@ def test_the_weights_hash_covers_names_dtypes_shapes_and_bytes():
 
 def test_a_real_checkpoint_records_its_provenance_loads_and_acts(pick_ckpt, labelled_dataset, cell):
     from train.checkpoints import provenance
-    from train.policies import LP0AP1Policy, load_network
+    from train.learned_policies import LP0AP1Policy, load_network
 
     manifest = json.loads((labelled_dataset / "manifest.json").read_text())
     meta = torch.load(pick_ckpt, map_location="cpu", weights_only=True)["foldcell"]
@@ -224,7 +224,7 @@ def test_a_real_checkpoint_records_its_provenance_loads_and_acts(pick_ckpt, labe
 
 def test_a_checkpoint_from_before_provenance_still_loads_with_provenance_unknown(real_state, tmp_path):
     from train.checkpoints import provenance
-    from train.policies import load_network
+    from train.learned_policies import load_network
 
     old = {k: real_state["foldcell"][k] for k in ("model", "resolution", "crop")}
     old["net"] = {"_target_": "train.models.HeatmapFCN", **real_state["foldcell"]["net"]}  # how checkpoints used to name their class

@@ -18,9 +18,18 @@ import sys
 from pathlib import Path
 
 import pytest
+from hostile import (
+    cli,
+    damaged_copies,
+    disk_full,
+    kp_checkpoint,
+    read_only,
+    refusal,
+    shown_lines,
+    snapshot,
+)
 
 from evaluate.__main__ import main as evaluate_main
-from hostile import cli, damaged_copies, disk_full, kp_checkpoint, read_only, refusal, shown_lines, snapshot
 from train.__main__ import precheck
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -147,7 +156,7 @@ def test_evaluate_refuses_bad_policies_counts_and_overrides_in_one_line(files, t
         (["--policies", "rand", "--max-actions", "0"], "--max-actions=0: expected a positive number of actions"),
         (["--policies", "rand", "--max-actions", str(10**9)], f"--max-actions={10**9}: expected a positive number of actions, at most 10,000"),
         (["--policies", "rand", "--workers", "0"], "--workers=0: expected a positive number of processes"),
-        (["--policies", "aep", "policy.k_far=abc"], "aep: the policy config (collect.policies.EdgePullPolicy.for_cell): policy.k_far=abc: expected a number"),
+        (["--policies", "aep", "policy.k_far=abc"], "aep: the policy config (collect.policies.baselines.EdgePullPolicy.for_cell): policy.k_far=abc: expected a number"),
         (["--policies", "aep", "policy.nosuch=1"], "policy.nosuch=1: none of the policies aep has the parameter 'nosuch'"),
         (["--policies", "aep", "cell.nosuch=1"], "cell.nosuch: no such key in the config; check its spelling"),
         (["--policies", "aep", "+foo=1"], "+foo: unknown key(s) ['foo']; overrides set keys under cell., primitives. and policy. only"),
@@ -180,7 +189,7 @@ def test_evaluate_refuses_a_kp_checkpoint_for_lp0ap1_and_damaged_checkpoints_bef
     out = tmp_path / "eval"
     bad = files["ckpt_bad"]
     cases = [
-        (files["kp"], f"error: lp0ap1: the policy config (train.policies.LP0AP1Policy.for_cell): ckpt={files['kp']}: a 'kp_fcn' checkpoint; "
+        (files["kp"], f"error: lp0ap1: the policy config (train.learned_policies.LP0AP1Policy.for_cell): ckpt={files['kp']}: a 'kp_fcn' checkpoint; "
                       "this policy needs one of ['pick_fcn']"),
         (bad["truncated"], f"error: ckpt={bad['truncated']}: truncated or damaged ("),
         (bad["random"], f"error: ckpt={bad['random']}: not a torch checkpoint"),

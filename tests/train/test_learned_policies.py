@@ -8,15 +8,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sim_perception import garment_mask
 
-from collect import perception, primitives
-from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
-from collect.policies import edge_pull_place
-from collect.template import FlatTemplate, TemplateError
+from collect.cell import perception, primitives
+from collect.cell.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
+from collect.cell.template import FlatTemplate, TemplateError
+from collect.policies.baselines import edge_pull_place
 from datasets.augment import transform_points
 from datasets.labels import add_labels, iter_observations
-from sim_perception import garment_mask
-from train.policies import (
+from train.learned_policies import (
     AASMPolicy,
     CheckpointError,
     IDYNPolicy,
@@ -208,13 +208,13 @@ def test_a_asm_folds_once_its_flattening_budget_is_spent_short_of_the_threshold(
 
 
 def test_lp0lp1_episodes_are_the_demonstrations_folds_from_the_flat_shirt_through_collect(checkpoints, tmp_path):
-    from collect.fold import FOLD_STEPS
+    from collect.policies.folding import FOLD_STEPS
 
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "collect", "lp0lp1", "--n", str(2 * len(FOLD_STEPS)), "--ckpt", checkpoints["fold_fcn"], "--workers", "1", "--out", str(out)],
                        cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
-    from collect.log import read_episode
+    from collect.recording.log import read_episode
 
     paths = sorted((out / "episodes").glob("*.mcap"))
     assert len(paths) == 2  # each episode ends after its folds
@@ -250,7 +250,7 @@ def test_a_dagger_recipe_trains_between_rounds_and_rolls_out_the_new_checkpoint(
     assert "backbone: resnet18" in cfg and "max_epochs: 1" in cfg  # the recipe's experiment with the CPU overrides
     manifest = json.loads((tmp_path / "ds-r1" / "manifest.json").read_text())
     assert manifest["aggregates_rounds"] == [0, 1]
-    from collect.log import read_episode
+    from collect.recording.log import read_episode
 
     rolled = [read_episode(p) for p in sorted((tmp_path / "runs").rglob("*.mcap"))]
     lp = [s for ep in rolled for s in ep.steps if s.action["policy"] == "lp0ap1"]
@@ -261,7 +261,7 @@ def test_a_dagger_recipe_trains_between_rounds_and_rolls_out_the_new_checkpoint(
 
 def test_crl_recentres_an_off_centre_shirt_as_the_other_flattening_policies_do(cell, tmp_path):
     from train.bench_crl import write_checkpoint
-    from train.policies import CRLPolicy
+    from train.learned_policies import CRLPolicy
 
     ckpt = tmp_path / "crl.ckpt"
     write_checkpoint(ckpt, "resnet18", 64)  # random weights: the supervision does not depend on them
@@ -380,7 +380,7 @@ def test_the_sample_rule_is_the_default_and_unchanged(cell, pick_ckpt):
 
 
 def test_an_unknown_pick_rule_is_refused_naming_it_and_the_choices(cell, pick_ckpt):
-    from collect.config import ConfigError
+    from collect.cell.config import ConfigError
 
     with pytest.raises(ConfigError, match=r"policy.pick_rule='argmax': expected one of \['sample', 'paper_code'\]"):
         LP0AP1Policy.for_cell(cell, ckpt=pick_ckpt, pick_rule="argmax")

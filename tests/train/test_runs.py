@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from collect import primitives
+from collect.cell import primitives
 from collect.compose import compose as compose_collect  # noqa: F401  (registers collect's configs)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -46,7 +46,7 @@ def test_a_run_writes_config_logs_best_checkpoint_and_metrics(pick_run):
 
 
 def test_checkpoint_to_policy_to_one_action_on_the_sim_cell(pick_run, cell):
-    from train.policies import LP0AP1Policy
+    from train.learned_policies import LP0AP1Policy
 
     ckpt = str(pick_run / "checkpoints" / "best.ckpt")
     rng = np.random.default_rng(0)
@@ -66,7 +66,7 @@ def test_checkpoint_to_policy_to_one_action_on_the_sim_cell(pick_run, cell):
 
 
 def test_a_checkpoint_of_another_model_is_refused(pick_run):
-    from train.policies import CheckpointError, CRLPolicy
+    from train.learned_policies import CheckpointError, CRLPolicy
 
     with pytest.raises(CheckpointError, match=r"a 'pick_fcn' checkpoint; this policy needs one of \['crl'\]"):
         CRLPolicy({"ckpt": str(pick_run / "checkpoints" / "best.ckpt")})
@@ -105,7 +105,7 @@ def test_the_ddp_and_bf16_switches_run_here_on_two_cpu_processes(labelled_datase
     assert metrics["epochs"] == 1 and np.isfinite(metrics["best_val_pixel_error_mean"])
     cfg = (tmp_path / "config.yaml").read_text()
     assert "strategy: ddp" in cfg and "precision: bf16-mixed" in cfg
-    from train.policies import load_network
+    from train.learned_policies import load_network
 
     net, meta = load_network(tmp_path / "checkpoints" / "best.ckpt", ("pick_fcn",))
     assert meta["resolution"] == 64

@@ -1,7 +1,7 @@
 """Collection runs: N transitions with a policy on the cell, as crash-safe episode logs, in parallel.
 
 Episode i starts with a crumple (a folding policy's from the flat shirt) and is seeded from (split, seed, i) alone
-(`collect.splits`: collection runs draw from the `train` split unless told otherwise), so its bytes do not depend on
+(`collect.recording.splits`: collection runs draw from the `train` split unless told otherwise), so its bytes do not depend on
 how many workers run or in which order. An episode holds at most `episode_length` transitions
 and ends early when the policy's goal is reached (`stop_at_flat`) or the simulation was unstable.
 The run ends with exactly N transitions in complete episodes: episode i may hold at most
@@ -37,11 +37,19 @@ from typing import Any
 
 from tqdm import tqdm
 
-from collect.config import PrimitiveConfig
-from collect.files import temporary_for, write_atomic
-from collect.rollout import rollout
-from collect.splits import SplitError, check_split, start_rng
-from collect.log import PART_SUFFIX, EpisodeWriter, LogError, episode_summary, git_commit, git_dirty
+from collect.cell.config import PrimitiveConfig
+from collect.compose import current_targets
+from collect.recording.files import temporary_for, write_atomic
+from collect.recording.log import (
+    PART_SUFFIX,
+    EpisodeWriter,
+    LogError,
+    episode_summary,
+    git_commit,
+    git_dirty,
+)
+from collect.recording.rollout import rollout
+from collect.recording.splits import SplitError, check_split, start_rng
 
 RUN_FILE = "run.json"
 EPISODES_DIR = "episodes"
@@ -74,10 +82,10 @@ class RunSpec:
     seed: int
     episode_length: int
     stop_at_flat: bool
-    split: str = "train"  # collect.splits: the stream its start states are drawn from
+    split: str = "train"  # collect.recording.splits: the stream its start states are drawn from
 
     def to_dict(self) -> dict:
-        from collect.log import LOG_SCHEMA_VERSION
+        from collect.recording.log import LOG_SCHEMA_VERSION
 
         return {
             "policy": self.policy,
@@ -169,7 +177,7 @@ def _init_worker(spec_dict: dict, progress, parent_pid: int) -> None:
 def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, path: Path, progress=None, parent_pid=None) -> dict:
     """Collect episode `index` into `path` (via `path.part`); returns its summary."""
     from collect import __version__
-    from collect.live import publisher
+    from collect.interfaces.live import publisher
 
     started = time.perf_counter()
     writer = EpisodeWriter(
@@ -191,7 +199,7 @@ def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, 
         },
     )
 
-    live = publisher()  # None unless the run has --live (collect/live.py)
+    live = publisher()  # None unless the run has --live (collect/interfaces/live.py)
 
     def log_start(obs, state) -> None:
         writer.write_observation(0, obs, state)
@@ -285,7 +293,7 @@ class Run:
                 on_disk = json.loads(run_file.read_text())
             except ValueError as err:
                 raise CollectError(f"{run_file}: unreadable ({err}); this directory is not a foldcell run") from err
-            diff = _differences(on_disk, wanted)
+            diff = _differences(current_targets(on_disk), wanted)
             if diff:
                 raise CollectError(
                     f"{self.out} holds another run's logs (its {RUN_FILE} differs: " + "; ".join(diff[:8])
@@ -368,7 +376,7 @@ def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect", 
 
 def _lock(out: Path):
     """The run directory's lock (`.lock`, holding the holder's pid, command and start time)."""
-    from collect.locks import acquire
+    from collect.recording.locks import acquire
 
     return acquire(out / ".lock", f"{out}: another collection is writing this run directory", error=CollectError)
 

@@ -1,4 +1,4 @@
-"""HUMAN: a person at a browser page chooses every pick and place (collect/web.py's teleoperation).
+"""HUMAN: a person at a browser page chooses every pick and place (collect/interfaces/web.py's teleoperation).
 
 The policy runs where every policy runs (a collection or evaluation worker, inside the one rollout),
 so its actions are logged like any other's. On its first episode it starts the web server in that
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from collect.cell import START_STATES, Observation
-from collect.config import ConfigError, param
+from collect.cell.config import ConfigError, param
 from collect.policies import Action, Policy
 
 PRIMITIVES = ("flatten", "fold")
@@ -63,8 +63,8 @@ class HumanPolicy(Policy):
         self._acted = 0  # actions run in this episode
 
     def _serve(self) -> None:
-        from collect.collector import CollectError
-        from collect.web import Server, TeleopSession, WebError
+        from collect.interfaces.web import Server, TeleopSession, WebError
+        from collect.recording.collector import CollectError
 
         session = TeleopSession(self.params.primitive)
         try:

@@ -6,9 +6,9 @@ import time
 
 import numpy as np
 
-from collect.config import PrimitiveConfig
-from collect.policies import EdgePullParams, EdgePullPolicy
-from collect.rollout import rollout
+from collect.cell.config import PrimitiveConfig
+from collect.policies.baselines import EdgePullParams, EdgePullPolicy
+from collect.recording.rollout import rollout
 
 REAL_CELL_SECONDS_PER_ACTION = 25.6  # the paper's LP0AP1 time per action on the real cell
 
@@ -69,7 +69,7 @@ def run_collect_bench(spec, transitions: int, workers: tuple[int, ...] = (1, 2))
     import tempfile
     from pathlib import Path
 
-    from collect.collector import collect
+    from collect.recording.collector import collect
 
     spec = dataclasses.replace(spec, n=transitions)
     rows = {}

@@ -19,11 +19,17 @@ import cv2
 import mujoco
 import numpy as np
 
-from collect.camera import CameraInfo, overhead_camera
-from collect.cell import TOP_DOWN, Observation, PrivilegedCell, SimState, SimulationUnstable
-from collect.config import SimCellConfig
-from collect.garment import KEYPOINT_NAMES, GarmentMesh, build_tshirt
-from collect.perception import GarmentPerception
+from collect.cell import (
+    TOP_DOWN,
+    Observation,
+    PrivilegedCell,
+    SimState,
+    SimulationUnstable,
+)
+from collect.cell.camera import CameraInfo, overhead_camera
+from collect.cell.config import SimCellConfig
+from collect.cell.garment import KEYPOINT_NAMES, GarmentMesh, build_tshirt
+from collect.cell.perception import GarmentPerception
 
 STOW_POSITION = np.array([0.0, 0.0, 1.5])  # above and behind the camera: out of its view
 GRASP_SLOT = "grasp{}"

@@ -23,9 +23,10 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from collect.cell import Observation, PrivilegedCell
-from collect.config import ConfigError, param, parse
-from collect.policies import Action, EdgePullParams, FlatteningPolicy, Policy, edge_pull, edge_pull_place
-from collect.splits import start_rng
+from collect.cell.config import ConfigError, param, parse
+from collect.policies import Action, FlatteningPolicy, Policy
+from collect.policies.baselines import EdgePullParams, edge_pull, edge_pull_place
+from collect.recording.splits import start_rng
 
 
 def fit_rigid_xy(src: np.ndarray, dst: np.ndarray, mirror: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -261,7 +262,7 @@ class OraclePolicy(Policy):
         """The coverage each (pick, place) pixel pair leaves when run on the simulator from this
         state (snapshot, run, measure, restore; -1 where it went unstable)."""
         from collect.cell import SimulationUnstable
-        from collect.primitives import pick_and_place
+        from collect.cell.primitives import pick_and_place
 
         scores = []
         for pick_px, place_px in pairs:
@@ -432,13 +433,13 @@ class OracleAEPPolicy(FlatteningPolicy):
 
 def evaluate_oracle(episodes: int = 10, max_actions: int = 30, seed: int = 0, cell=None, split: str = "val", **params) -> dict[str, Any]:
     """Crumple and flatten `episodes` shirts on `cell` (default: the default simulated cell),
-    episode i from start i of `split` (collect.splits; a diagnostic of the supervisor: `val`).
+    episode i from start i of `split` (collect.recording.splits; a diagnostic of the supervisor: `val`).
 
     Returns the actions each took to reach the flat threshold (None: not within `max_actions`),
     their mean over the successes, the success rate and each episode's final coverage.
     """
     from collect.compose import make_cell
-    from collect.rollout import rollout
+    from collect.recording.rollout import rollout
 
     own = cell is None
     cell = make_cell(cell)

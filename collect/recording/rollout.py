@@ -15,9 +15,15 @@ from typing import Callable
 
 import numpy as np
 
-from collect import primitives
-from collect.cell import Cell, Observation, PrivilegedCell, SimState, SimulationUnstable
-from collect.config import PrimitiveConfig
+from collect.cell import (
+    Cell,
+    Observation,
+    PrivilegedCell,
+    SimState,
+    SimulationUnstable,
+    primitives,
+)
+from collect.cell.config import PrimitiveConfig
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """The people in the loop: one FastAPI app and one static page (`web_static/index.html`, a canvas, no
 build step), for teleoperation here and for labelling (datasets.label_web).
 
-- `TeleopSession` backs `python -m collect human` (the `human` policy, collect/human.py): the cell's
+- `TeleopSession` backs `python -m collect human` (the `human` policy, collect/policies/human.py): the cell's
   current overhead image, coverage and action count; the person's pick and place (two clicks or a
   drag, confirmed with a key) become the policy's action, which runs inside the normal collector
   and is logged like any policy's. End episode / reset (crumpled or flat) between actions.
@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
@@ -356,7 +355,7 @@ class TeleopSession:
         """Show `obs` and wait for the person's decision (an end only where `can_end`)."""
         import cv2
 
-        from collect.collector import CollectError
+        from collect.recording.collector import CollectError
 
         with self._cv:
             if obs is not self._obs:

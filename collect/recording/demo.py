@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from collect.config import PrimitiveConfig
-from collect.policies import EdgePullPolicy
-from collect.rollout import rollout
+from collect.cell.config import PrimitiveConfig
+from collect.policies.baselines import EdgePullPolicy
+from collect.recording.rollout import rollout
 
 
 def run_demo(cell, cfg: PrimitiveConfig, seed: int, max_actions: int, out: Path) -> dict:

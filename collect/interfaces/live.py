@@ -171,7 +171,14 @@ class LiveServer:
 
 def _annotations(stamp, action: dict | None):
     """The action that led to the image: pick (green), place (red) and the drag; none after a crumple."""
-    from foxglove.messages import CircleAnnotation, Color, ImageAnnotations, Point2, PointsAnnotation, PointsAnnotationType
+    from foxglove.messages import (
+        CircleAnnotation,
+        Color,
+        ImageAnnotations,
+        Point2,
+        PointsAnnotation,
+        PointsAnnotationType,
+    )
 
     if action is None or action.get("pick_px") is None:
         return ImageAnnotations()

@@ -48,7 +48,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
-from collect.camera import CameraInfo
+from collect.cell.camera import CameraInfo
 
 LOG_SCHEMA_VERSION = 2
 READABLE_VERSIONS = ("1", "2")  # every log schema version foldcell has written; read_episode reads them all

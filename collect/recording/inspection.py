@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from collect.collector import CRASHED_DIR, EPISODES_DIR, RUN_FILE
-from collect.log import PART_SUFFIX, LogError, episode_summary, read_episode
+from collect.recording.collector import CRASHED_DIR, EPISODES_DIR, RUN_FILE
+from collect.recording.log import PART_SUFFIX, LogError, episode_summary, read_episode
 
 
 def inspect_run(out: Path) -> dict:

@@ -25,12 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from collect import perception
-from collect.cell import Observation, PrivilegedCell
-from collect.config import ConfigError, param, parse
-from collect.oracle import fit_rigid_xy, place_pixel
-from collect.perception import GarmentPerception
+from collect.cell import Observation, PrivilegedCell, perception
+from collect.cell.config import ConfigError, param, parse
+from collect.cell.perception import GarmentPerception
 from collect.policies import Action, Policy
+from collect.policies.oracle import fit_rigid_xy, place_pixel
 
 FOLD_STEPS = ("left sleeve in", "right sleeve in", "hem onto shoulders")
 
@@ -157,7 +156,7 @@ class FoldDemonstration:
     def record(cls, cell: PrivilegedCell, primitives=None) -> "FoldDemonstration":
         """The fold demonstrator's run on `cell` from the centred flat shirt; the cell is restored
         to its state before."""
-        from collect.rollout import rollout
+        from collect.recording.rollout import rollout
 
         if not isinstance(cell, PrivilegedCell):
             raise FoldError(f"{type(cell).__name__}: a real cell needs a recorded demonstration file (policy.demo=PATH)")

@@ -12,8 +12,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from collect import perception
-from collect.config import PrimitiveConfig
+from collect.cell import perception
+from collect.cell.config import PrimitiveConfig
 
 if TYPE_CHECKING:  # annotations only: Cell.reset runs the crumple primitive, so collect.cell imports this module
     from collect.cell import Cell, Observation

@@ -15,16 +15,26 @@ import cv2
 import numpy as np
 import torch
 
-from collect import perception
-from collect.cell import Observation
-from collect.config import ConfigError, param, parse
-from collect.policies import (
-    Action, EdgePullParams, FlatteningPolicy, Policy, SupervisionParams, edge_pull, edge_pull_place, sample_rand_actions,
+from collect.cell import Observation, perception
+from collect.cell.config import ConfigError, param, parse
+from collect.cell.template import FlatTemplate
+from collect.policies import Action, FlatteningPolicy, Policy, SupervisionParams
+from collect.policies.baselines import (
+    EdgePullParams,
+    edge_pull,
+    edge_pull_place,
+    sample_rand_actions,
 )
-from collect.fold import FOLD_STEPS, ASMParams, ASMPolicy, FoldDemonstration
-from collect.template import FlatTemplate
+from collect.policies.folding import FOLD_STEPS, ASMParams, ASMPolicy, FoldDemonstration
 from datasets.augment import center_crop_origin, transform_points, warp_image
-from datasets.torch_data import HEATMAP_SIGMA_PX, KEYPOINT_CAPS, com_crop_origin, points_to_unit, unit_to_points, view_matrix
+from datasets.torch_data import (
+    HEATMAP_SIGMA_PX,
+    KEYPOINT_CAPS,
+    com_crop_origin,
+    points_to_unit,
+    unit_to_points,
+    view_matrix,
+)
 from train.checkpoints import CheckpointError, load_trained_network  # noqa: F401 - CheckpointError is re-exported here
 
 

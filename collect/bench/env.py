@@ -1,4 +1,4 @@
-"""`python -m collect.bench_env`: env steps/s of foldcell/FoldCellPickPlace-v0 with 1 and 2 async envs.
+"""`python -m collect.bench.env`: env steps/s of foldcell/FoldCellPickPlace-v0 with 1 and 2 async envs.
 
 Both runs use the same seeds: env i is reset with seed + i and steps uniform random actions from
 its own generator ([seed, i]), so env 0 does the same work in both runs. A step is one env's
@@ -45,7 +45,7 @@ def bench_vector(num_envs: int, steps: int, seed: int, env_kwargs: dict) -> dict
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m collect.bench_env", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="python -m collect.bench.env", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=200, help="env steps per run (default 200)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--obs", default="rgb", choices=["rgb", "rgbd", "mask"])

@@ -15,9 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from collect import perception
-from collect.cell import PrivilegedCell
-from collect.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
+from collect.cell import PrivilegedCell, perception
+from collect.cell.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
 
 
 class TemplateError(ValueError):

@@ -11,12 +11,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from collect import primitives
-from collect.cell import Cell
+from collect.cell import Cell, primitives
+from collect.cell.config import PrimitiveConfig, parse
 from collect.compose import make_cell
-from collect.config import PrimitiveConfig, parse
 from collect.policies import Action
-from collect.rollout import Episode
+from collect.recording.rollout import Episode
 
 _FORKED_AFTER_EGL = False  # this process was forked from one with an EGL display open
 
@@ -34,7 +33,7 @@ if hasattr(os, "register_at_fork"):
 def _refuse_forked_renderer(cell) -> None:
     """Mesa's EGL hangs (measured: forever) on the first render in a child forked after its
     parent rendered; an error is better than a hung vector env."""
-    from collect.sim import SimCell
+    from collect.cell.sim import SimCell
 
     if _FORKED_AFTER_EGL and isinstance(cell, SimCell):
         raise RuntimeError(

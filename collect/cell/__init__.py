@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from collect import primitives as P
-from collect.camera import CameraInfo
-from collect.config import PrimitiveConfig
-from collect.perception import FLAT_THRESHOLD, GarmentPerception
+from collect.cell import primitives as P
+from collect.cell.camera import CameraInfo
+from collect.cell.config import PrimitiveConfig
+from collect.cell.perception import FLAT_THRESHOLD, GarmentPerception
 
 START_STATES = ("crumpled", "flat", "flat_pose")  # what an episode may start from (Cell.reset)
 

@@ -7,10 +7,9 @@ range checks, so a bad value fails at construction with the field's name and acc
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
-
-import math
 
 
 class ConfigError(ValueError):
