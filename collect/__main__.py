@@ -107,9 +107,9 @@ def main(argv: list[str] | None = None) -> int:
         cell = instantiate(cfg.cell)
         prim_cfg = PrimitiveConfig(**cfg.primitives)
     except Exception as err:  # a bad cell or primitives value: the root cause names it
-        from collect.recording.collector import _root_cause
+        from collect.recording.workers import root_cause
 
-        parser.exit(1, f"error: {_root_cause(err)}\n")
+        parser.exit(1, f"error: {root_cause(err)}\n")
     try:
         if args.command == "demo":
             from collect.recording.demo import run_demo
@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
 def _spec(args, cfg, n: int, policy_cfg: dict | None = None):
     from omegaconf import OmegaConf
 
-    from collect.recording.collector import RunSpec
+    from collect.recording.run_dir import RunSpec
 
     return RunSpec(
         policy=policy_cfg or OmegaConf.to_container(cfg.policy, resolve=True),
@@ -169,12 +169,9 @@ def _spec(args, cfg, n: int, policy_cfg: dict | None = None):
 def _collect(parser, args, cfg) -> int:
     from omegaconf import OmegaConf
 
-    from collect.recording.collector import (
-        MAX_TRANSITIONS,
-        CollectError,
-        collect,
-        find_resumable,
-    )
+    from collect.recording.collector import MAX_TRANSITIONS, collect
+
+    from collect.recording.run_dir import CollectError, find_resumable
 
     if args.n is None:
         parser.error(f"{args.command}: --n is required (transitions to collect)")

@@ -185,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except Exception as err:  # a collection error inside a DAgger round, with its own message
         from collect.cell.config import ConfigError
-        from collect.recording.collector import CollectError
+        from collect.recording.run_dir import CollectError
 
         if isinstance(err, ConfigError):  # a dataset's logged config refused (collect.compose.logged_cell_config)
             where = getattr(args, "dir", None) or getattr(args, "out", None)

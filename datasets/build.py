@@ -31,10 +31,10 @@ from tqdm import tqdm
 
 from collect.recording.locks import acquire, alive
 from collect.recording.log import PART_SUFFIX, LogError, read_episode
+from collect.recording.run_dir import RUN_FILE
 from collect.recording.splits import UNRECORDED
 from datasets import schema as S
 
-RUN_FILE = "run.json"  # collect.recording.collector.RUN_FILE: the marker of a collection run directory
 # `.NAME.building-PID` (a build, label or DAgger round), `.NAME.exporting-PID` (an export), and
 # `.NAME.old-PID` (the previous version, during the swap of a new one into place).
 STAGING = re.compile(r"\.(?P<name>.+)\.(?P<kind>building|exporting|old)-(?P<pid>\d+)")

@@ -34,7 +34,7 @@ def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None
     from omegaconf import OmegaConf
 
     from collect.compose import compose
-    from collect.recording.collector import RunSpec
+    from collect.recording.run_dir import RunSpec
 
     try:
         cfg = compose([f"policy={policy}", *overrides])

@@ -262,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return err.exit_code
     except OSError as err:  # a write of this process (run.json, the results) failed; the trials' own writes say so themselves
-        from collect.recording.collector import write_problem
+        from collect.recording.run_dir import write_problem
 
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
         print(f"error: {where}{write_problem(err)}; complete trials are kept: fix that and re-run the same command to resume", file=sys.stderr)

@@ -33,10 +33,8 @@ no reported table (`test`) and no training run (`train`) starts from any of them
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -46,6 +44,7 @@ from omegaconf import OmegaConf
 from collect.paths import conf_dir
 from collect.recording.files import write_atomic
 from collect.recording.splits import UNRECORDED, SplitError, check_split, start_rng
+from collect.recording.workers import worker_pool
 from evaluate.settings import MAX_ACTIONS, MAX_TRIALS, UsageError, differences
 
 CRUMPLES_FILE = "crumples.json"
@@ -166,10 +165,7 @@ def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int
     done = _finished_crumples(out, config, split)
     if done is not None and done.get("n") == n and done.get("seed") == seed:
         return done
-    ctx = mp.get_context("spawn")
-    from collect.recording.collector import die_with_parent
-
-    with ProcessPoolExecutor(max(1, min(workers, n)), mp_context=ctx, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+    with worker_pool(max(1, min(workers, n))) as pool:
         rows = list(pool.map(_crumple, [cell_cfg] * n, [primitives] * n, [split] * n, [seed] * n, range(n)))
     cov = np.array([r["coverage"] for r in rows])
     result = {

@@ -29,7 +29,7 @@ from collect.cell.perception import (
     warp_mask,
 )
 from collect.policies.folding import FoldDemonstration, FoldError
-from collect.recording.collector import EPISODES_DIR, episode_name
+from collect.recording.run_dir import EPISODES_DIR, episode_name
 from collect.recording.files import replacing, write_atomic
 from collect.recording.log import LogError, read_episode
 from collect.recording.splits import UNRECORDED, stream_text

@@ -116,7 +116,8 @@ class Pipeline:
         from omegaconf import OmegaConf as OC
 
         from collect.compose import compose
-        from collect.recording.collector import RunSpec, collect
+        from collect.recording.collector import collect
+        from collect.recording.run_dir import RunSpec
 
         cfg = compose([f"policy={policy}", *self.common, *extra])
         policy_cfg = OC.to_container(cfg.policy, resolve=True)

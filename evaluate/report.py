@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from collect.recording.collector import EPISODES_DIR
+from collect.recording.run_dir import EPISODES_DIR
 from collect.recording.files import write_atomic
 from collect.recording.log import LogError, episode_summary
 from collect.recording.splits import stream_text

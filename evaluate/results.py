@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from collect.cell.perception import GarmentPerception
-from collect.recording.collector import EPISODES_DIR, episode_name
+from collect.recording.run_dir import EPISODES_DIR, episode_name
 from collect.recording.files import replacing, write_atomic
 from collect.recording.log import LogError, decode_png, episode_summary, read_rgb_png
 from collect.recording.splits import UNRECORDED

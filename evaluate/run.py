@@ -22,7 +22,9 @@ import sys
 import time
 from pathlib import Path
 
-from collect.recording.collector import CollectError, build_cell_and_policy
+from collect.recording.collector import build_cell_and_policy
+
+from collect.recording.run_dir import CollectError
 from collect.recording.files import temporary_for, write_atomic
 from evaluate.report import write_outputs
 from evaluate.results import RUN_FILE

@@ -20,7 +20,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from collect.recording.collector import RunSpec
+from collect.recording.run_dir import RunSpec
 from collect.recording.splits import UNRECORDED, SplitError, check_split
 from evaluate.protocol import StopRule
 

@@ -1,6 +1,6 @@
 """The trial scheduler: trials 0..T-1 of each algorithm as collection-stage episodes, in parallel.
 
-Trial i of an algorithm is episode i of its collection run (`collect.recording.collector.RunSpec`, run
+Trial i of an algorithm is episode i of its collection run (`collect.recording.run_dir.RunSpec`, run
 directory `DIR/logs/<algorithm>/`), written by `collect.recording.collector.collect_episode` (crash-safe
 MCAP through `.part`), seeded from (seed, i) alone: so trial i of every algorithm starts from the
 same crumple, and no result depends on the number of workers or the order trials finish in. The
@@ -8,7 +8,7 @@ collector counts transitions; an evaluation counts trials, hence this scheduler 
 pool pattern: spawn processes, the main process's pid passed so an orphaned worker stops).
 
 Resume: a trial whose complete `episode-<i>.mcap` exists is not run again; a leftover `.part` is
-moved to `crashed/` (by `collect.recording.collector.Run.prepare`, as the collector does) and its trial run
+moved to `crashed/` (by `collect.recording.run_dir.Run.prepare`, as the collector does) and its trial run
 from scratch. Each finished trial's wall-clock time and the time its policy spent deciding
 (`policy_seconds`, the wall time in policy.act; neither is in the deterministic log) are appended
 to `DIR/logs/<algorithm>/trials.jsonl`.
@@ -23,11 +23,9 @@ from __future__ import annotations
 
 import errno
 import json
-import multiprocessing as mp
 import os
 import shutil
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,18 +33,11 @@ from typing import Any
 
 from tqdm import tqdm
 
-from collect.recording.collector import (
-    CRASHED_DIR,
-    EPISODES_DIR,
-    RUN_FILE,
-    CollectError,
-    Run,
-    RunSpec,
-    build_cell_and_policy,
-    collect_episode,
-    episode_name,
-)
+from collect.recording.collector import build_cell_and_policy, collect_episode
+
+from collect.recording.run_dir import CRASHED_DIR, EPISODES_DIR, RUN_FILE, CollectError, Run, RunSpec, episode_name
 from collect.recording.log import PART_SUFFIX
+from collect.recording.workers import parent_pid, root_cause, run_tasks, worker_pool
 from evaluate.protocol import StopRule, TrialPolicy
 from evaluate.settings import EvaluationError
 
@@ -104,14 +95,6 @@ def read_timings(run_dir: Path) -> dict[int, dict]:
 _worker: dict[str, Any] = {}
 
 
-def _init_worker(parent_pid: int) -> None:
-    from collect.recording.collector import die_with_parent
-
-    die_with_parent(parent_pid)
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    _worker["parent"] = parent_pid
-
-
 def _run_trial(spec_dict: dict, rule: dict, start: str, index: int, max_actions: int, path: str) -> dict:
     """Trial `index` in a worker; the worker keeps the last algorithm's cell and policy."""
     key = json.dumps([spec_dict, rule, start], sort_keys=True)
@@ -122,7 +105,7 @@ def _run_trial(spec_dict: dict, rule: dict, start: str, index: int, max_actions:
             old.close()
         cell, policy = build_cell_and_policy(spec_dict)
         _worker.update(key=key, cell=cell, policy=TrialPolicy(policy, StopRule.from_dict(rule), start))
-    return collect_episode(_worker["cell"], _worker["policy"], spec_dict, index, max_actions, Path(path), progress=None, parent_pid=_worker["parent"])
+    return collect_episode(_worker["cell"], _worker["policy"], spec_dict, index, max_actions, Path(path), progress=None, parent_pid=parent_pid())
 
 
 # ---- main side -----------------------------------------------------------------------------
@@ -135,14 +118,6 @@ def prepare(job: Job) -> set[int]:
         return set(Run(job.run_dir, job.spec).prepare())
     except CollectError as err:
         raise EvaluationError(str(err)) from err
-
-
-def _root_cause(err: BaseException) -> str:
-    """The innermost error's message; a worker's traceback (the pool's `_RemoteTraceback` cause of
-    what `fut.result()` raises) is not a message."""
-    while err.__cause__ is not None and type(err.__cause__).__name__ != "_RemoteTraceback":
-        err = err.__cause__
-    return str(err) or type(err).__name__
 
 
 def prepared(job: Job, trials: list[int]) -> set[int]:
@@ -192,35 +167,36 @@ def run_trials(jobs: list[Job], trials: int, rule: StopRule, workers: int, shard
 
 
 def _schedule(pending, runs, bars, rule: StopRule, workers: int, timings: str = TIMINGS_FILE) -> None:
-    ctx = mp.get_context("spawn")  # no fork after MuJoCo/EGL have started
     queue = list(pending)
-    running: dict[Any, tuple[Job, int]] = {}
     rule_dict = rule.to_dict()
-    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(),))
+
+    def next_task():
+        if not queue:
+            return None
+        job, i = queue.pop(0)
+        return (job, i), _run_trial, job.spec.to_dict(), rule_dict, job.start, i, job.spec.episode_length, str(job.trial_path(i))
+
+    def finished(key, fut) -> None:
+        job, i = key
+        try:
+            result = fut.result()
+        except BrokenProcessPool:
+            raise
+        except OSError as err:
+            what = "the disk is full" if err.errno == errno.ENOSPC else (err.strerror or str(err))
+            raise EvaluationError(
+                f"writing {getattr(err, 'filename', None) or job.run_dir}: {what}. Complete trials are untouched; "
+                "fix it and re-run the same command to resume."
+            ) from err
+        except Exception as err:  # noqa: BLE001 - the trial's own error, named
+            raise EvaluationError(f"{job.name} trial {i}: {root_cause(err)}") from err
+        record_timing(job.run_dir, i, result, timings)
+        runs[job.name].log(f"trial {i}: {result['transitions']} actions, ended: {result['ended']}")
+        bars[job.name].update(1)
+
+    pool = worker_pool(workers)
     try:
-        while queue or running:
-            while queue and len(running) < workers:
-                job, i = queue.pop(0)
-                fut = pool.submit(_run_trial, job.spec.to_dict(), rule_dict, job.start, i, job.spec.episode_length, str(job.trial_path(i)))
-                running[fut] = (job, i)
-            finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
-            for fut in finished:
-                job, i = running.pop(fut)
-                try:
-                    result = fut.result()
-                except BrokenProcessPool:
-                    raise
-                except OSError as err:
-                    what = "the disk is full" if err.errno == errno.ENOSPC else (err.strerror or str(err))
-                    raise EvaluationError(
-                        f"writing {getattr(err, 'filename', None) or job.run_dir}: {what}. Complete trials are untouched; "
-                        "fix it and re-run the same command to resume."
-                    ) from err
-                except Exception as err:  # noqa: BLE001 - the trial's own error, named
-                    raise EvaluationError(f"{job.name} trial {i}: {_root_cause(err)}") from err
-                record_timing(job.run_dir, i, result, timings)
-                runs[job.name].log(f"trial {i}: {result['transitions']} actions, ended: {result['ended']}")
-                bars[job.name].update(1)
+        run_tasks(pool, workers, next_task, finished)
     except BrokenProcessPool as err:
         raise EvaluationError(
             "an evaluation worker died (killed?). Complete trials are safe; re-run the same command to resume "

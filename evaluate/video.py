@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from collect.recording.collector import EPISODES_DIR, episode_name
+from collect.recording.run_dir import EPISODES_DIR, episode_name
 from collect.recording.files import replacing
 from collect.recording.log import LogError, decode_png, read_episode, read_rgb_png
 from evaluate.settings import EvaluationError

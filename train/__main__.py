@@ -33,7 +33,7 @@ def main(cfg: DictConfig) -> float | None:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
     except OSError as err:  # a write of the run (its config, a checkpoint) failed: a full disk, permissions
-        from collect.recording.collector import write_problem
+        from collect.recording.run_dir import write_problem
 
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
         print(f"error: {where}{write_problem(err)}; fix that and re-run the same command (a stopped run resumes from its last.ckpt)",

@@ -10,6 +10,7 @@ from pathlib import Path
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from collect.recording.workers import root_cause
 from datasets.schema import MANIFEST_FILE
 
 
@@ -88,12 +89,6 @@ def model_error(err: BaseException) -> str:
             return str(e).strip().splitlines()[0]
         e = e.__cause__
     return root_cause(err)
-
-
-def root_cause(err: BaseException) -> str:
-    while err.__cause__ is not None:
-        err = err.__cause__
-    return str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
 
 
 def hydra_value(value: str) -> str:

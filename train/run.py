@@ -35,6 +35,7 @@ from torch.utils.data import DataLoader, Sampler, Subset
 
 from collect.paths import conf_dir
 from collect.recording.files import write_atomic
+from collect.recording.workers import root_cause
 from datasets.schema import DatasetError
 from datasets.torch_data import as_float, collate, worker_init_fn
 from train.checkpoints import (
@@ -44,7 +45,7 @@ from train.checkpoints import (
     network_weights,
     weights_sha256,
 )
-from train.config import TrainError, check_config, hydra_value, root_cause
+from train.config import TrainError, check_config, hydra_value
 
 
 def _held_out(episode_id: str, fraction: float) -> bool:

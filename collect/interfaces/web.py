@@ -355,7 +355,7 @@ class TeleopSession:
         """Show `obs` and wait for the person's decision (an end only where `can_end`)."""
         import cv2
 
-        from collect.recording.collector import CollectError
+        from collect.recording.run_dir import CollectError
 
         with self._cv:
             if obs is not self._obs:

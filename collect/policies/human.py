@@ -64,7 +64,7 @@ class HumanPolicy(Policy):
 
     def _serve(self) -> None:
         from collect.interfaces.web import Server, TeleopSession, WebError
-        from collect.recording.collector import CollectError
+        from collect.recording.run_dir import CollectError
 
         session = TeleopSession(self.params.primitive)
         try:

@@ -8,59 +8,42 @@ The run ends with exactly N transitions in complete episodes: episode i may hold
 min(episode_length, N - transitions of episodes 0..i-1), so near the end the scheduler waits for
 earlier episodes before it starts the next one.
 
-Run directory: `run.json` (the run's identity: config, N, seed, schedule), `episodes/*.mcap`,
-`crashed/` (partial files of killed runs, kept, never deleted), `collect.log` (events).
-Re-running the same command on the same directory resumes: complete episodes are kept, each
-`.part` is moved to `crashed/` and its episode re-collected from scratch (same seed, so the same
-content as the lost one would have had).
+The run directory and resuming it: `collect.recording.run_dir`. The worker processes:
+`collect.recording.workers`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import errno
 import json
 import math
 import multiprocessing as mp
 import os
 import queue as queue_mod
-import shutil
 import signal
 import sys
 import threading
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
 from collect.cell.config import PrimitiveConfig
-from collect.compose import current_targets
-from collect.recording.files import temporary_for, write_atomic
 from collect.recording.log import (
-    PART_SUFFIX,
     EpisodeWriter,
-    LogError,
-    episode_summary,
     git_commit,
     git_dirty,
 )
 from collect.recording.rollout import rollout
+from collect.recording.run_dir import CollectError, Run, RunSpec, check_run_out, episode_name, write_problem
 from collect.recording.splits import SplitError, check_split, start_rng
+from collect.recording.workers import parent_pid, root_cause, run_tasks, terminate_workers, worker_pool
 
-RUN_FILE = "run.json"
-EPISODES_DIR = "episodes"
-CRASHED_DIR = "crashed"
 # The most transitions one run collects: far beyond any dataset of this cell (the paper's are thousands),
 # so a larger --n is a typo that would otherwise collect for years.
 MAX_TRANSITIONS = 10_000_000
-
-
-class CollectError(RuntimeError):
-    """A collection run that cannot start or continue; the message says why and what to do."""
 
 
 class Stopped(CollectError):
@@ -69,50 +52,6 @@ class Stopped(CollectError):
     def __init__(self, message: str, exit_code: int):
         super().__init__(message)
         self.exit_code = exit_code
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """Everything that determines a run's episodes (its identity on disk)."""
-
-    policy: dict  # Hydra config of the policy (with _target_)
-    cell: dict  # Hydra config of the cell
-    primitives: dict
-    n: int
-    seed: int
-    episode_length: int
-    stop_at_flat: bool
-    split: str = "train"  # collect.recording.splits: the stream its start states are drawn from
-
-    def to_dict(self) -> dict:
-        from collect.recording.log import LOG_SCHEMA_VERSION
-
-        return {
-            "policy": self.policy,
-            "cell": self.cell,
-            "primitives": self.primitives,
-            "n": self.n,
-            "seed": self.seed,
-            "episode_length": self.episode_length,
-            "stop_at_flat": self.stop_at_flat,
-            "split": self.split,
-            "log_schema_version": LOG_SCHEMA_VERSION,
-        }
-
-
-def episode_name(i: int) -> str:
-    return f"episode-{i:06d}.mcap"
-
-
-def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
-    out = []
-    for k in sorted(set(a) | set(b)):
-        va, vb = a.get(k), b.get(k)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            out += _differences(va, vb, f"{prefix}{k}.")
-        elif va != vb:
-            out.append(f"{prefix}{k}: {va!r} on disk vs {vb!r} now")
-    return out
 
 
 # ---- worker side ---------------------------------------------------------------------------
@@ -129,49 +68,22 @@ def build_cell_and_policy(spec_dict: dict):
         PrimitiveConfig(**spec_dict["primitives"])
         cell = instantiate(spec_dict["cell"])
     except Exception as err:
-        raise CollectError(f"the cell config: {_root_cause(err)}") from err
+        raise CollectError(f"the cell config: {root_cause(err)}") from err
     try:
         policy = instantiate(spec_dict["policy"], cell=cell, primitives=spec_dict["primitives"])
     except Exception as err:
         cell.close()
-        raise CollectError(f"the policy config ({spec_dict['policy'].get('_target_')}): {_root_cause(err)}") from err
+        raise CollectError(f"the policy config ({spec_dict['policy'].get('_target_')}): {root_cause(err)}") from err
     return cell, policy
 
 
-def _root_cause(err: BaseException) -> str:
-    """Hydra wraps a target's own error (which names the field) in an InstantiationException."""
-    while err.__cause__ is not None:
-        err = err.__cause__
-    return str(err)
-
-
-def die_with_parent(parent_pid: int) -> None:
-    """In a pool worker: die with the main process however it ends (kill -9 included) — the
-    kernel's parent-death signal (Linux), then the parent check, for a parent that died before it
-    was set — and leave Ctrl-C to the main process, which stops the run and its workers."""
-    if mp.parent_process() is None or parent_pid == os.getpid():  # not a pool worker (a direct call)
-        return
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # prctl(PR_SET_PDEATHSIG, SIGKILL)
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent_pid:
-        os._exit(1)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _init_worker(spec_dict: dict, progress, parent_pid: int) -> None:
-    die_with_parent(parent_pid)
-    os.environ.setdefault("MUJOCO_GL", "egl")
+def _init_worker(spec_dict: dict, progress) -> None:
     try:
         cell, policy = build_cell_and_policy(spec_dict)
     except Exception as err:  # reported by the worker's first episode: a failing initializer only breaks the pool
-        _worker.update(init_error=f"a collection worker could not start: {_root_cause(err)}")
+        _worker.update(init_error=f"a collection worker could not start: {root_cause(err)}")
         return
-    _worker.update(cell=cell, policy=policy, progress=progress, parent=parent_pid, spec=spec_dict)
+    _worker.update(cell=cell, policy=policy, progress=progress, spec=spec_dict)
 
 
 def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, path: Path, progress=None, parent_pid=None) -> dict:
@@ -254,80 +166,10 @@ def _run_in_worker(index: int, max_transitions: int, path: str) -> dict:
     w = _worker
     if "init_error" in w:
         raise CollectError(w["init_error"])
-    return collect_episode(w["cell"], w["policy"], w["spec"], index, max_transitions, Path(path), w["progress"], w["parent"])
+    return collect_episode(w["cell"], w["policy"], w["spec"], index, max_transitions, Path(path), w["progress"], parent_pid())
 
 
 # ---- main side -----------------------------------------------------------------------------
-
-
-class Run:
-    def __init__(self, out: Path, spec: RunSpec):
-        self.out = Path(out)
-        self.spec = spec
-        self.episodes_dir = self.out / EPISODES_DIR
-        self.log_path = self.out / "collect.log"
-
-    def log(self, message: str) -> None:
-        """Append a line to collect.log; a line that cannot be written (a full disk) is not the run's
-        failure: the error that stops the run says what happened."""
-        line = f"{time.strftime('%Y-%m-%d %H:%M:%S')} {message}"
-        try:
-            with open(self.log_path, "a") as f:
-                f.write(line + "\n")
-        except OSError:
-            pass
-
-    def prepare(self) -> dict[int, int]:
-        """Create or check the run directory; returns {episode index: transitions} already complete."""
-        try:
-            self.episodes_dir.mkdir(parents=True, exist_ok=True)
-            probe = self.out / ".write-probe"
-            probe.write_bytes(b"ok")
-            probe.unlink()
-        except OSError as err:
-            raise CollectError(f"{self.out}: cannot write the run directory ({err.strerror or err}); choose another --out") from err
-        run_file = self.out / RUN_FILE
-        wanted = self.spec.to_dict()
-        if run_file.exists():
-            try:
-                on_disk = json.loads(run_file.read_text())
-            except ValueError as err:
-                raise CollectError(f"{run_file}: unreadable ({err}); this directory is not a foldcell run") from err
-            diff = _differences(current_targets(on_disk), wanted)
-            if diff:
-                raise CollectError(
-                    f"{self.out} holds another run's logs (its {RUN_FILE} differs: " + "; ".join(diff[:8])
-                    + "). Refusing to mix runs: choose another --out, or repeat that run's exact command to resume it."
-                )
-        else:
-            if any(self.episodes_dir.iterdir()):
-                raise CollectError(f"{self.episodes_dir}: holds files but {run_file} is missing; refusing to mix with an unknown run")
-            try:
-                write_atomic(run_file, json.dumps(wanted, indent=1, sort_keys=True))
-            except OSError as err:
-                raise CollectError(f"{run_file}: cannot write it: {write_problem(err)}; fix that and re-run the same command") from err
-            self.log(f"new run: n={self.spec.n} seed={self.spec.seed} policy={self.spec.policy.get('_target_')}")
-        done: dict[int, int] = {}
-        for part in sorted(self.episodes_dir.glob(f"*{PART_SUFFIX}")):
-            # Still ends in .part, so readers treat it as the crashed episode it is.
-            self._set_aside(part, f"{part.name[: -len(PART_SUFFIX)]}-{{time}}{PART_SUFFIX}", "crashed episode")
-        for f in sorted(self.episodes_dir.glob("episode-*.mcap")):
-            try:
-                info = episode_summary(f)
-                done[int(info["metadata"]["episode_index"])] = int(info["summary"]["transitions"])
-            except (LogError, KeyError, ValueError) as err:
-                # Damaged after it was completed (truncated, zeroed): set aside like a crashed one.
-                self._set_aside(f, f"{f.stem}-unreadable-{{time}}.mcap.bad", "unreadable episode", f" ({err})")
-        return done
-
-    def _set_aside(self, path: Path, name: str, what: str, detail: str = "") -> None:
-        """Move an episode file into crashed/ (kept, never deleted); its episode is re-collected."""
-        crashed = self.out / CRASHED_DIR
-        crashed.mkdir(exist_ok=True)
-        dest = crashed / name.format(time=time.strftime("%Y%m%d-%H%M%S"))
-        shutil.move(str(path), dest)
-        self.log(f"{what} {path.name}{detail}: moved to {dest.relative_to(self.out)}; it will be re-collected from scratch")
-        tqdm.write(f"found {what} {path.name}: kept as {dest.relative_to(self.out)}, re-collecting it")
 
 
 def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect", announce=None) -> dict:
@@ -358,7 +200,7 @@ def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect", 
         if stop.signum:
             raise stop.stopped(0, spec.n, None)
         run = Run(out, spec)
-        _check_run_out(run.out)  # before anything is written
+        check_run_out(run.out)  # before anything is written
         if announce is not None:
             announce(run.out)
         try:
@@ -407,30 +249,6 @@ class _StopSignals:
         if run is not None:
             run.log(f"{signal.Signals(self.signum).name}: {message}")
         return Stopped(message, 128 + int(self.signum))
-
-
-def write_problem(err: OSError) -> str:
-    """What a failed write says to a person: a full disk by name, else the system's words."""
-    if err.errno in (errno.ENOSPC, errno.EDQUOT):
-        return "the disk is full (no space left on device)"
-    return err.strerror or str(err)
-
-
-def _check_run_out(out: Path) -> None:
-    """`--out` is new, empty or a run directory (its run.json); anything else is refused as it is."""
-    if not out.exists():
-        return
-    expected = f"expected a new path, an empty directory or a run directory (with {RUN_FILE}); it was left as it is"
-    if not out.is_dir():
-        raise CollectError(f"--out {out}: exists and is not a directory; {expected}")
-    if (out / RUN_FILE).exists():
-        return
-    if (out / "manifest.json").exists():
-        raise CollectError(f"--out {out}: is a dataset (manifest.json), not a run directory; collect writes episode logs: choose another --out")
-    ours = {".lock", ".write-probe", temporary_for(Path(RUN_FILE)).name, EPISODES_DIR}  # what a run stopped before its run.json leaves
-    foreign = sorted(p.name for p in out.iterdir() if p.name not in ours)
-    if foreign:
-        raise CollectError(f"--out {out}: holds files that are not a foldcell run (no {RUN_FILE}; e.g. {foreign[0]}); {expected}")
 
 
 def _check_primitives(primitives: dict) -> None:
@@ -487,34 +305,16 @@ def _worker_count(run: "Run", spec: RunSpec, done: dict[int, int], workers: int)
     return workers
 
 
-def _terminate_workers(pool) -> None:
-    """SIGTERM to each worker of the pool (SIGKILL after 10 s) and wait for them: their partial
-    episodes stay `.part` files, which a re-run moves to crashed/ and collects again."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    for p in procs:
-        if p.is_alive():
-            p.terminate()
-    deadline = time.monotonic() + 10
-    for p in procs:
-        p.join(max(0.0, deadline - time.monotonic()))
-    for p in procs:
-        if p.is_alive():
-            p.kill()
-            p.join(1)
-
-
 def _schedule(run: Run, spec: RunSpec, done: dict[int, int], workers: int, label: str, stop: "_StopSignals | None" = None) -> dict:
     n, length = spec.n, spec.episode_length
     have = sum(done.values())
     if have > n:
         raise CollectError(f"{run.out}: holds {have} transitions, more than --n={n}; not a prefix of this run")
     spec_dict = spec.to_dict()
-    ctx = mp.get_context("spawn")  # no fork after MuJoCo/EGL have started
-    progress = ctx.Queue()
+    progress = mp.get_context("spawn").Queue()  # the workers' transitions, for the progress bar
     bar = tqdm(total=n, initial=have, unit="transition", desc=label, smoothing=0.05)
     known = dict(done)  # episode index -> transitions, of finished episodes
     assigned: dict[int, int] = {}  # running episode index -> its transition budget
-    running: dict[Any, int] = {}  # future -> episode index
     next_index = 0
     empty_in_a_row = 0
     started = time.perf_counter()
@@ -532,40 +332,41 @@ def _schedule(run: Run, spec: RunSpec, done: dict[int, int], workers: int, label
             return None
         return max(0, floor)
 
+    def next_task():
+        nonlocal next_index
+        while next_index in known:
+            next_index += 1
+        b = budget(next_index)
+        if not b:
+            return None  # nothing can start until an earlier episode ends (or nothing is left)
+        i, next_index = next_index, next_index + 1
+        assigned[i] = b
+        return i, _run_in_worker, i, b, str(run.episodes_dir / episode_name(i))
+
+    def finished(i: int, fut) -> None:
+        nonlocal empty_in_a_row
+        del assigned[i]
+        result = fut.result()
+        known[i] = result["transitions"]
+        figures["wall"] += result["wall_seconds"]
+        figures["log"] += result["log_seconds"]
+        figures["new"] += result["transitions"]
+        run.log(f"episode {i}: {result['transitions']} transitions, ended: {result['ended']}")
+        empty_in_a_row = empty_in_a_row + 1 if result["transitions"] == 0 else 0
+        if empty_in_a_row >= 20:
+            raise CollectError(f"20 episodes in a row ended with no transition (last: {result['ended']}); check the policy and cell")
+        bar.n = sum(known.values())
+        bar.refresh()
+
+    def poll() -> None:
+        if stop is not None and stop.signum:
+            terminate_workers(pool)
+            raise stop.stopped(sum(known.values()), n, run)
+        _drain(progress, bar)
+
     try:
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(spec_dict, progress, os.getpid())) as pool:
-            while True:
-                if stop is not None and stop.signum:
-                    _terminate_workers(pool)
-                    raise stop.stopped(sum(known.values()), n, run)
-                while len(running) < workers:
-                    while next_index in known:
-                        next_index += 1
-                    b = budget(next_index)
-                    if not b:
-                        break
-                    path = run.episodes_dir / episode_name(next_index)
-                    running[pool.submit(_run_in_worker, next_index, b, str(path))] = next_index
-                    assigned[next_index] = b
-                    next_index += 1
-                if not running:
-                    break  # nothing left to run: every budget is known and zero
-                finished, _ = wait(list(running), timeout=0.2, return_when=FIRST_COMPLETED)
-                _drain(progress, bar)
-                for fut in finished:
-                    i = running.pop(fut)
-                    del assigned[i]
-                    result = fut.result()
-                    known[i] = result["transitions"]
-                    figures["wall"] += result["wall_seconds"]
-                    figures["log"] += result["log_seconds"]
-                    figures["new"] += result["transitions"]
-                    run.log(f"episode {i}: {result['transitions']} transitions, ended: {result['ended']}")
-                    empty_in_a_row = empty_in_a_row + 1 if result["transitions"] == 0 else 0
-                    if empty_in_a_row >= 20:
-                        raise CollectError(f"20 episodes in a row ended with no transition (last: {result['ended']}); check the policy and cell")
-                    bar.n = sum(known.values())
-                    bar.refresh()
+        with worker_pool(workers, _init_worker, (spec_dict, progress)) as pool:
+            run_tasks(pool, workers, next_task, finished, poll)
     except BrokenProcessPool as err:
         run.log(f"a worker died: {err}")
         raise CollectError(
@@ -608,18 +409,3 @@ def _drain(progress, bar) -> None:
             break
     if n:
         bar.update(n)
-
-
-def find_resumable(root: Path, policy: str, spec: RunSpec) -> Path | None:
-    """The newest unfinished `root/<policy>-*` run of exactly this spec (so a bare re-run resumes)."""
-    wanted = spec.to_dict()
-    for run_dir in sorted(root.glob(f"{policy}-*"), reverse=True):
-        try:
-            if json.loads((run_dir / RUN_FILE).read_text()) != wanted:
-                continue
-        except (OSError, ValueError):
-            continue
-        log = run_dir / "collect.log"
-        if not (log.exists() and "complete:" in log.read_text()):
-            return run_dir
-    return None

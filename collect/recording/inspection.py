@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from collect.recording.collector import CRASHED_DIR, EPISODES_DIR, RUN_FILE
+from collect.recording.run_dir import CRASHED_DIR, EPISODES_DIR, RUN_FILE
 from collect.recording.log import PART_SUFFIX, LogError, episode_summary, read_episode
 
 

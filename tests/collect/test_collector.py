@@ -116,16 +116,12 @@ def test_a_bad_config_value_is_refused_by_name_before_the_run_directory_exists(t
 
 
 def test_a_worker_that_cannot_start_reports_why_with_its_first_episode():
-    from collect.recording.collector import (
-        CollectError,
-        _init_worker,
-        _run_in_worker,
-        _worker,
-    )
+    from collect.recording.collector import _init_worker, _run_in_worker, _worker
+    from collect.recording.run_dir import CollectError
 
     spec = {"cell": {"_target_": "collect.cell.sim.SimCell", "garment": {"color": "purple"}}, "policy": {}, "primitives": {}}
     try:
-        _init_worker(spec, None, os.getpid())
+        _init_worker(spec, None)
         with pytest.raises(CollectError, match="worker could not start: garment.color='purple'"):
             _run_in_worker(0, 3, "unused.mcap")
     finally:

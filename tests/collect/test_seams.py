@@ -13,7 +13,8 @@ from collect.compose import compose, policy_names
 from collect.paths import conf_dir
 from collect.policies import Action, Policy
 from collect.policies.baselines import EdgePullPolicy, RandomPolicy
-from collect.recording.collector import RunSpec, collect
+from collect.recording.collector import collect
+from collect.recording.run_dir import RunSpec
 from collect.recording.log import read_episode
 from collect.recording.rollout import Episode, rollout
 

@@ -117,7 +117,7 @@ def test_collect_out_that_is_a_file_read_only_or_on_a_full_disk_is_one_line_and_
     assert line == f"error: {locked / 'run'}: cannot create the run directory (Permission denied); choose another --out"
     assert not any(locked.iterdir())
 
-    monkeypatch.setattr("collect.recording.collector.write_atomic", disk_full)  # run.json's write, the first file of a run
+    monkeypatch.setattr("collect.recording.run_dir.write_atomic", disk_full)  # run.json's write, the first file of a run
     out = tmp_path / "full"
     line = refusal(collect_main, ["rand", "--n", "1", "--out", out, *QUICK], capsys, 1)
     assert line == f"error: {out / 'run.json'}: cannot write it: the disk is full (no space left on device); fix that and re-run the same command"
