@@ -41,19 +41,51 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("command", choices=sorted(COMMANDS) + policies, metavar="policy|command")
     parser.add_argument("args", nargs="*", help="Hydra overrides key=value (inspect: the run directory)")
     parser.add_argument("--n", type=int, default=None, help="transitions to collect (required for a policy)")
-    parser.add_argument("--out", type=Path, default=None, help="run directory (default: resume the latest unfinished runs/<policy>-* of the same config, else a new runs/<policy>-<time>)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run directory (default: resume the latest unfinished runs/<policy>-* of the same config, else a new runs/<policy>-<time>)",
+    )
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (default: cores)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--split", default="train", help="the start states' split: train (default: what models learn from), val or test")
-    parser.add_argument("--reset-every", type=int, default=100, help="crumple (start a new episode) after this many actions")
+    parser.add_argument(
+        "--split", default="train", help="the start states' split: train (default: what models learn from), val or test"
+    )
+    parser.add_argument(
+        "--reset-every", type=int, default=100, help="crumple (start a new episode) after this many actions"
+    )
     parser.add_argument("--max-actions", type=int, default=None, help="cap on actions per episode")
-    parser.add_argument("--stop-at-flat", action=argparse.BooleanOptionalAction, default=True, help="end an episode when the policy reaches 96%% coverage")
+    parser.add_argument(
+        "--stop-at-flat",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="end an episode when the policy reaches 96%% coverage",
+    )
     parser.add_argument("--ckpt", type=Path, default=None, help="checkpoint of a learned policy")
     parser.add_argument("--crumples", type=int, default=5, help="bench: crumple resets to time")
-    parser.add_argument("--collect", type=int, default=0, metavar="N", help="bench: also time a RAND collection of N transitions with 1 and 2 workers")
+    parser.add_argument(
+        "--collect",
+        type=int,
+        default=0,
+        metavar="N",
+        help="bench: also time a RAND collection of N transitions with 1 and 2 workers",
+    )
     parser.add_argument("--json", action="store_true", help="bench/inspect: print the figures as JSON too")
-    parser.add_argument("--against", metavar="CELL", help="bench: also time cell=CELL (e.g. sim_fast), with the same overrides, in the same run and print the ratios")
-    parser.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT", help="serve the running collection to the Foxglove app on ws://127.0.0.1:PORT (default 8765; 0: a free port): each worker's observation, action and coverage. Give it after the overrides, or as --live=PORT")
+    parser.add_argument(
+        "--against",
+        metavar="CELL",
+        help="bench: also time cell=CELL (e.g. sim_fast), with the same overrides, in the same run and print the ratios",
+    )
+    parser.add_argument(
+        "--live",
+        type=int,
+        nargs="?",
+        const=8765,
+        default=None,
+        metavar="PORT",
+        help="serve the running collection to the Foxglove app on ws://127.0.0.1:PORT (default 8765; 0: a free port): each worker's observation, action and coverage. Give it after the overrides, or as --live=PORT",
+    )
     return parser
 
 
@@ -98,7 +130,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.exit(2, f"error: {_override_error(err)}\n")
     unknown = sorted(set(cfg) - {"cell", "primitives", "policy", "seed"})
     if unknown:
-        parser.exit(2, f"error: +{unknown[0]}: unknown key(s) {unknown}; overrides set keys under cell., primitives. and policy. only\n")
+        parser.exit(
+            2,
+            f"error: +{unknown[0]}: unknown key(s) {unknown}; overrides set keys under cell., primitives. and policy. only\n",
+        )
 
     if args.command in policy_names():
         return _collect(parser, args, cfg)
@@ -133,7 +168,9 @@ def main(argv: list[str] | None = None) -> int:
                 except Exception as err:  # noqa: BLE001 - an unknown cell config: Hydra names it
                     parser.exit(2, f"error: --against {args.against}: {_override_error(err)}\n")
                 with other:
-                    figures["against"] = run_bench(other, PrimitiveConfig(**other_cfg.primitives), crumples=args.crumples)
+                    figures["against"] = run_bench(
+                        other, PrimitiveConfig(**other_cfg.primitives), crumples=args.crumples
+                    )
                 print(f"\nagainst cell={args.against}:")
                 print(format_bench(figures["against"]))
                 print(format_ratios(figures, figures["against"], args.against))
@@ -170,7 +207,6 @@ def _collect(parser, args, cfg) -> int:
     from omegaconf import OmegaConf
 
     from collect.recording.collector import MAX_TRANSITIONS, collect
-
     from collect.recording.run_dir import CollectError, find_resumable
 
     if args.n is None:
@@ -178,23 +214,36 @@ def _collect(parser, args, cfg) -> int:
     if args.n <= 0:
         parser.error(f"--n={args.n}: expected a positive number of transitions")
     if args.n > MAX_TRANSITIONS:
-        parser.error(f"--n={args.n}: expected at most {MAX_TRANSITIONS:,} transitions in one run; collect more in several runs")
+        parser.error(
+            f"--n={args.n}: expected at most {MAX_TRANSITIONS:,} transitions in one run; collect more in several runs"
+        )
     policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
     if args.ckpt is not None:
         if "ckpt" not in policy_cfg:
             parser.error(f"policy {args.command!r} takes no checkpoint (--ckpt is for learned policies)")
         policy_cfg["ckpt"] = str(args.ckpt)
     if policy_cfg.get("ckpt") == "???":
-        parser.error(f"{args.command}: --ckpt PATH is required (the checkpoint of a training run of this policy's model)")
+        parser.error(
+            f"{args.command}: --ckpt PATH is required (the checkpoint of a training run of this policy's model)"
+        )
     from collect.compose import policy_class
 
     if getattr(policy_class(policy_cfg["_target_"]), "interactive", False) and args.workers != 1:  # a person at a page
-        print(f"note: {args.command}: one person at one page: collecting with --workers 1 (not {args.workers})", file=sys.stderr)
+        print(
+            f"note: {args.command}: one person at one page: collecting with --workers 1 (not {args.workers})",
+            file=sys.stderr,
+        )
         args.workers = 1
     spec = _spec(args, cfg, args.n, policy_cfg)
-    out = args.out or find_resumable(Path("runs"), args.command, spec) or Path("runs") / f"{args.command}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = (
+        args.out
+        or find_resumable(Path("runs"), args.command, spec)
+        or Path("runs") / f"{args.command}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
 
-    def announce(run_dir: Path) -> None:  # once the checkpoint and config are accepted: a refusal prints no run directory
+    def announce(
+        run_dir: Path,
+    ) -> None:  # once the checkpoint and config are accepted: a refusal prints no run directory
         print(f"run directory: {run_dir}", flush=True)
         if args.live is not None:
             from collect.interfaces.live import serve

@@ -6,8 +6,9 @@ are collect.cell.config's."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from collect.cell.config import ConfigError, PrimitiveConfig, SimCellConfig, defaults_of
 
@@ -24,7 +25,9 @@ def register_configs(policies: list[str] | tuple[str, ...] = ()) -> None:
     cs.store(group="primitives", name="paper_base", node=dataclasses.asdict(PrimitiveConfig()))
     for name in policies:
         target = policy_target(name)
-        cs.store(group="policy_defaults", name=name, node={"_target_": target, **defaults_of(policy_class(target).Params)})
+        cs.store(
+            group="policy_defaults", name=name, node={"_target_": target, **defaults_of(policy_class(target).Params)}
+        )
 
 
 def policy_names() -> list[str]:
@@ -78,7 +81,9 @@ def compose(overrides: list[str] | None = None, config_name: str = "collect"):
         raise FileNotFoundError(f"{conf_dir}: foldcell's Hydra configs are missing (install from a source checkout)")
     overrides = list(overrides or [])
     chosen = [o.split("=", 1)[1] for o in overrides if o.startswith("policy=")]
-    register_configs(policies=[c for part in chosen for c in part.split(",")] or _default_policy(conf_dir / f"{config_name}.yaml"))
+    register_configs(
+        policies=[c for part in chosen for c in part.split(",")] or _default_policy(conf_dir / f"{config_name}.yaml")
+    )
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
         return hydra_compose(config_name=config_name, overrides=overrides)
@@ -111,7 +116,10 @@ MOVED_TARGETS = {
     "collect.oracle": "collect.policies.oracle",
     "collect.human": "collect.policies.human",
     "collect.fold": "collect.policies.folding",
-    **{f"collect.policies.{c}": f"collect.policies.baselines.{c}" for c in ("RandomPolicy", "EdgePullPolicy", "ComDropPolicy")},
+    **{
+        f"collect.policies.{c}": f"collect.policies.baselines.{c}"
+        for c in ("RandomPolicy", "EdgePullPolicy", "ComDropPolicy")
+    },
     "train.policies": "train.learned_policies",
 }
 
@@ -121,7 +129,7 @@ def current_target(target):
     if isinstance(target, str):
         for old, new in MOVED_TARGETS.items():
             if target == old or target.startswith(old + "."):
-                return new + target[len(old):]
+                return new + target[len(old) :]
     return target
 
 
@@ -154,14 +162,18 @@ def logged_cell_config(cell: Mapping[str, Any]) -> dict:
         raise ConfigError(f"the logged cell config is a {type(cell).__name__}, not a mapping of the cell's settings")
     target = current_target(cell.get("_target_", DEFAULT_CELL_TARGET))
     if target not in LOGGED_CELL_TARGETS:
-        raise ConfigError(f"refused, the logged cell._target_={target!r}: a log does not choose what is built "
-                          f"(a logged cell is one of {', '.join(LOGGED_CELL_TARGETS)})")
+        raise ConfigError(
+            f"refused, the logged cell._target_={target!r}: a log does not choose what is built "
+            f"(a logged cell is one of {', '.join(LOGGED_CELL_TARGETS)})"
+        )
     for where, value in _logged_targets(cell, "cell"):
         raise ConfigError(f"refused, the logged {where}={value!r}: a log does not choose what is built")
     cfg = {k: dict(v) if isinstance(v, Mapping) else v for k, v in dict(cell).items()}
     if "_target_" in cfg:
         cfg["_target_"] = target
-    if cfg.get("_target_", DEFAULT_CELL_TARGET) != DEFAULT_CELL_TARGET or not all(f.name in cfg for f in dataclasses.fields(SimCellConfig)):
+    if cfg.get("_target_", DEFAULT_CELL_TARGET) != DEFAULT_CELL_TARGET or not all(
+        f.name in cfg for f in dataclasses.fields(SimCellConfig)
+    ):
         return cfg
     for (section, key), before in ADDED_CELL_KEYS.items():
         cfg[section].setdefault(key, before)

@@ -28,54 +28,91 @@ class _Parser(argparse.ArgumentParser):
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser = _Parser(prog="python -m datasets", description="foldcell datasets: episode logs -> Parquet datasets, labels, export")
+    parser = _Parser(
+        prog="python -m datasets", description="foldcell datasets: episode logs -> Parquet datasets, labels, export"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     b = sub.add_parser("build", help="turn episode logs (files or run directories) into a dataset, incrementally")
     b.add_argument("sources", nargs="+", type=Path)
     b.add_argument("--out", type=Path, required=True)
     b.add_argument("--strict", action="store_true", help="refuse crashed (.part) logs instead of skipping them")
-    for name, text, aliases in (("info", "summarise a dataset: counts, splits, labels and their census", ["inspect"]),
-                                ("validate", "check schema, hashes, images, labels, keys", [])):
+    for name, text, aliases in (
+        ("info", "summarise a dataset: counts, splits, labels and their census", ["inspect"]),
+        ("validate", "check schema, hashes, images, labels, keys", []),
+    ):
         p = sub.add_parser(name, help=text, aliases=aliases)
         p.add_argument("dir", type=Path)
         p.add_argument("--json", action="store_true")
-    lab = sub.add_parser("label", help="label every unlabelled observation (oracle: from the privileged sim state; actions: with the demonstration's own actions)")
+    lab = sub.add_parser(
+        "label",
+        help="label every unlabelled observation (oracle: from the privileged sim state; actions: with the demonstration's own actions)",
+    )
     lab.add_argument("dir", type=Path)
-    lab.add_argument("--labeler", choices=["oracle", "oracle_aep", "actions", "human"], required=True,
-                     help="oracle: ORACLE's own pick; oracle_aep: every pick about as good as the best under AEP's place (LP0AP1's labels); "
-                          "human: a person labels in the browser (datasets/label_web.py)")
-    lab.add_argument("--kind", choices=["fold", "pick", "keypoint"], default=None, help="actions: which transitions become labels (fold pairs or picks; default fold); human: what the person labels (required)")
+    lab.add_argument(
+        "--labeler",
+        choices=["oracle", "oracle_aep", "actions", "human"],
+        required=True,
+        help="oracle: ORACLE's own pick; oracle_aep: every pick about as good as the best under AEP's place (LP0AP1's labels); "
+        "human: a person labels in the browser (datasets/label_web.py)",
+    )
+    lab.add_argument(
+        "--kind",
+        choices=["fold", "pick", "keypoint"],
+        default=None,
+        help="actions: which transitions become labels (fold pairs or picks; default fold); human: what the person labels (required)",
+    )
     lab.add_argument("--round", type=int, default=0)
     _human_args(lab)
     dag = sub.add_parser("dagger", help="one DAgger round (--parent/--round/--policy/--n) or a whole recipe (--recipe)")
-    dag.add_argument("--out", type=Path, required=True, help="the new dataset version (a recipe writes OUT-r0, OUT-r1, ...)")
+    dag.add_argument(
+        "--out", type=Path, required=True, help="the new dataset version (a recipe writes OUT-r0, OUT-r1, ...)"
+    )
     dag.add_argument("--recipe", default=None, help="conf/dagger/<name>.yaml or a path, e.g. lp0ap1")
     dag.add_argument("--parent", type=Path, default=None, help="the dataset version this round adds to")
     dag.add_argument("--round", type=int, default=None)
     dag.add_argument("--policy", default=None, help="policy to roll out (conf/policy/*.yaml)")
     dag.add_argument("--ckpt", default=None, help="its checkpoint, for a learned policy")
     dag.add_argument("--n", type=int, default=None, help="on-policy transitions to collect")
-    dag.add_argument("--labeler", default="oracle_aep",
-                     help="oracle_aep (default: picks best under AEP's place, LP0AP1's labels), oracle (ORACLE's own pick), "
-                          "or human: the round pauses at its labelling step and serves the labelling page")
-    dag.add_argument("--kind", choices=["pick", "keypoint", "fold"], default="pick", help="human: what the person labels (default pick)")
+    dag.add_argument(
+        "--labeler",
+        default="oracle_aep",
+        help="oracle_aep (default: picks best under AEP's place, LP0AP1's labels), oracle (ORACLE's own pick), "
+        "or human: the round pauses at its labelling step and serves the labelling page",
+    )
+    dag.add_argument(
+        "--kind",
+        choices=["pick", "keypoint", "fold"],
+        default="pick",
+        help="human: what the person labels (default pick)",
+    )
     _human_args(dag)
     dag.add_argument("--seed", type=int, default=None)
-    dag.add_argument("--split", default="train", help="the rollouts' start states' split (default train: what models learn from)")
+    dag.add_argument(
+        "--split", default="train", help="the rollouts' start states' split (default train: what models learn from)"
+    )
     dag.add_argument("--workers", type=int, default=1)
     dag.add_argument("--runs", type=Path, default=Path("runs/dagger"), help="where the rollouts' episode logs go")
-    dag.add_argument("--train-override", action="append", default=[], metavar="KEY=VALUE",
-                     help="recipe: a Hydra override for its train step, e.g. model.net.backbone=resnet18 (repeatable)")
+    dag.add_argument(
+        "--train-override",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="recipe: a Hydra override for its train step, e.g. model.net.backbone=resnet18 (repeatable)",
+    )
     exp = sub.add_parser("export", help="write a dataset in another format (LeRobot v3.0) into a new directory")
     exp.add_argument("dir", type=Path)
     exp.add_argument("--format", choices=["lerobot"], required=True)
     exp.add_argument("--out", type=Path, required=True, help="a new or empty directory")
-    exp.add_argument("--fps", type=int, default=1, help="nominal frames (actions) per second for the timestamps (default 1)")
+    exp.add_argument(
+        "--fps", type=int, default=1, help="nominal frames (actions) per second for the timestamps (default 1)"
+    )
     exp.add_argument("--depth", action="store_true", help="add observation.images.depth (uint16 mm)")
     args, extra = parser.parse_known_args(argv)
     args.overrides = [e for e in extra if "=" in e and not e.startswith("-")]  # Hydra key=value for dagger rollouts
     if len(args.overrides) != len(extra) or (extra and args.command != "dagger"):
-        parser.error(f"unrecognized arguments: {' '.join(e for e in extra if e not in args.overrides) or ' '.join(extra)}")
+        parser.error(
+            f"unrecognized arguments: {' '.join(e for e in extra if e not in args.overrides) or ' '.join(extra)}"
+        )
     if getattr(args, "round", None) is not None and args.round < 0:
         parser.error(f"--round={args.round}: expected a non-negative integer (0 for the first)")
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
@@ -84,7 +121,9 @@ def main(argv: list[str] | None = None) -> int:
             from datasets.build import build
 
             r = build(args.sources, args.out, ["python", "-m", "datasets", *argv], strict=args.strict)
-            print(f"{args.out}: added {r['added']} episodes ({r['already_present']} already present, {r['skipped_partial']} partial skipped); now {r['episodes']} episodes, {r['transitions']} transitions, {r['labels']} labels")
+            print(
+                f"{args.out}: added {r['added']} episodes ({r['already_present']} already present, {r['skipped_partial']} partial skipped); now {r['episodes']} episodes, {r['transitions']} transitions, {r['labels']} labels"
+            )
         elif args.command in ("info", "inspect"):
             from datasets.validate import format_info, info
 
@@ -109,7 +148,9 @@ def main(argv: list[str] | None = None) -> int:
             from datasets.export_lerobot import export_lerobot
 
             r = export_lerobot(args.dir, args.out, fps=args.fps, depth=args.depth)
-            print(f"{args.out}: LeRobot v3.0 dataset, {r['episodes']} episodes, {r['frames']} frames, {r['tasks']} task(s), {r['data_files']} data file(s)")
+            print(
+                f"{args.out}: LeRobot v3.0 dataset, {r['episodes']} episodes, {r['frames']} frames, {r['tasks']} task(s), {r['data_files']} data file(s)"
+            )
         elif args.command == "label" and args.labeler == "human":
             from datasets.label_web import serve_labelling
 
@@ -118,9 +159,14 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 r = serve_labelling(args.dir, args.kind, args.name, args.round, args.host, args.port)
             except KeyboardInterrupt:
-                print("stopped (SIGINT): the labels of every observation you moved on from are written; re-run the same command to resume", file=sys.stderr)
+                print(
+                    "stopped (SIGINT): the labels of every observation you moved on from are written; re-run the same command to resume",
+                    file=sys.stderr,
+                )
                 return 130
-            print(f"{args.dir}: {r['labels']} human {args.kind} labels on {r['labelled']} observations ({r['skipped']} skipped, {r['remaining']} not reached) by {r['annotator']!r}")
+            print(
+                f"{args.dir}: {r['labels']} human {args.kind} labels on {r['labelled']} observations ({r['skipped']} skipped, {r['remaining']} not reached) by {r['annotator']!r}"
+            )
         elif args.command == "label" and args.labeler == "actions":
             from datasets.labels import label_with_actions
 
@@ -133,7 +179,9 @@ def main(argv: list[str] | None = None) -> int:
             r = label_with_oracle(args.dir, round_=args.round, labeler=args.labeler)
             from datasets.validate import format_census
 
-            print(f"{args.dir}: {r['labels']} labels on {r['observations']} observations ({r['skipped_no_privileged_state']} without privileged state) -> {r['file']}")
+            print(
+                f"{args.dir}: {r['labels']} labels on {r['observations']} observations ({r['skipped_no_privileged_state']} without privileged state) -> {r['file']}"
+            )
             print(f"  census: {format_census(r['census'])}")
         elif args.command == "dagger":
             from collect.recording.splits import SplitError, check_split
@@ -154,7 +202,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"recipe {args.recipe}: {dagger.describe(recipe)}")
                 for r in dagger.run_recipe(recipe, args.out, runs=args.runs, workers=args.workers, split=args.split):
                     kept = " (kept from an earlier run)" if r.get("kept") else ""
-                    print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions, +{r['labels']} labels{kept}")
+                    print(
+                        f"round {r['round']}: {r['out']}: +{r['transitions']} transitions, +{r['labels']} labels{kept}"
+                    )
                     if r.get("label_census"):
                         print(f"  census: {format_census(r['label_census'])}")
             else:
@@ -164,11 +214,28 @@ def main(argv: list[str] | None = None) -> int:
                 from collect.recording.collector import MAX_TRANSITIONS
 
                 if not 0 < args.n <= MAX_TRANSITIONS:
-                    parser.error(f"--n={args.n}: expected a positive number of transitions, at most {MAX_TRANSITIONS:,}")
+                    parser.error(
+                        f"--n={args.n}: expected a positive number of transitions, at most {MAX_TRANSITIONS:,}"
+                    )
                 human = {"kind": args.kind, "name": args.name, "host": args.host, "port": args.port}
-                r = dagger.dagger_round(args.parent, args.out, args.round, args.policy, args.n, args.labeler, args.seed, args.runs, args.ckpt, args.overrides, args.workers, human=human,
-                                       split=args.split)
-                print(f"round {r['round']}: {r['out']}: +{r['transitions']} transitions in {r['episodes']} episodes, +{r['labels']} labels")
+                r = dagger.dagger_round(
+                    args.parent,
+                    args.out,
+                    args.round,
+                    args.policy,
+                    args.n,
+                    args.labeler,
+                    args.seed,
+                    args.runs,
+                    args.ckpt,
+                    args.overrides,
+                    args.workers,
+                    human=human,
+                    split=args.split,
+                )
+                print(
+                    f"round {r['round']}: {r['out']}: +{r['transitions']} transitions in {r['episodes']} episodes, +{r['labels']} labels"
+                )
                 if r.get("label_census"):
                     print(f"  census: {format_census(r['label_census'])}")
     except DatasetError as err:
@@ -176,8 +243,11 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except (KeyboardInterrupt, _Terminated) as err:
         code = 130 if isinstance(err, KeyboardInterrupt) else 143
-        print(f"stopped ({'SIGINT' if code == 130 else 'SIGTERM'}): {args.command} did not finish; what was there before is unchanged, "
-              "and what it had staged is removed (now, or by the next run)", file=sys.stderr)
+        print(
+            f"stopped ({'SIGINT' if code == 130 else 'SIGTERM'}): {args.command} did not finish; what was there before is unchanged, "
+            "and what it had staged is removed (now, or by the next run)",
+            file=sys.stderr,
+        )
         return code
     except OSError as err:  # a read or write outside the dataset writers' own handling
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
@@ -203,8 +273,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _human_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--name", default=None, help="human: the annotator's name, each label's labeler (default: the login name)")
-    p.add_argument("--host", default="127.0.0.1", help="human: the page's address (default 127.0.0.1); any other needs the token the URL carries")
+    p.add_argument(
+        "--name", default=None, help="human: the annotator's name, each label's labeler (default: the login name)"
+    )
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="human: the page's address (default 127.0.0.1); any other needs the token the URL carries",
+    )
     p.add_argument("--port", type=int, default=8000, help="human: the page's port (default 8000; 0: a free one)")
 
 

@@ -114,7 +114,13 @@ def transform_points(m: np.ndarray, points, size: tuple[int, int]) -> tuple[np.n
     return q, inside
 
 
-def warp_image(image: np.ndarray, m: np.ndarray, size: tuple[int, int], interpolation: int = cv2.INTER_LINEAR, border: int = cv2.BORDER_REPLICATE) -> np.ndarray:
+def warp_image(
+    image: np.ndarray,
+    m: np.ndarray,
+    size: tuple[int, int],
+    interpolation: int = cv2.INTER_LINEAR,
+    border: int = cv2.BORDER_REPLICATE,
+) -> np.ndarray:
     """`image` warped by `m` into a (width, height) output.
 
     When `m` shrinks the image by 2x or more (a small training resolution), the part of the source
@@ -127,7 +133,12 @@ def warp_image(image: np.ndarray, m: np.ndarray, size: tuple[int, int], interpol
     if n >= 2:
         h, w = image.shape[:2]
         inv = np.linalg.inv(m)
-        corners = np.array([[-0.5, -0.5, 1], [size[0] - 0.5, -0.5, 1], [-0.5, size[1] - 0.5, 1], [size[0] - 0.5, size[1] - 0.5, 1]]) @ inv[:2].T
+        corners = (
+            np.array(
+                [[-0.5, -0.5, 1], [size[0] - 0.5, -0.5, 1], [-0.5, size[1] - 0.5, 1], [size[0] - 0.5, size[1] - 0.5, 1]]
+            )
+            @ inv[:2].T
+        )
         # The part starts on the n-pixel grid through the source pixel at the output's first edge, so
         # that a plain crop-and-shrink averages exactly the blocks that make each output pixel; two
         # blocks of margin keep every bilinear tap inside the part.
@@ -200,7 +211,24 @@ class Augmentation:
 
 
 NONE = Augmentation("none", random_order=False)
-LP0AP1 = Augmentation("lp0ap1", flip_lr_p=0.5, flip_ud_p=0.5, rot90=True, rotate_deg=90.0, scale_x=(0.9, 1.1), scale_y=(0.9, 1.1), translate_frac=0.05)
-LP0LP1 = Augmentation("lp0lp1", rot90=True, rotate_deg=45.0, scale_x=(0.95, 1.05), scale_y=(0.95, 1.05), translate_frac=0.05, affine_as_one=False)
+LP0AP1 = Augmentation(
+    "lp0ap1",
+    flip_lr_p=0.5,
+    flip_ud_p=0.5,
+    rot90=True,
+    rotate_deg=90.0,
+    scale_x=(0.9, 1.1),
+    scale_y=(0.9, 1.1),
+    translate_frac=0.05,
+)
+LP0LP1 = Augmentation(
+    "lp0lp1",
+    rot90=True,
+    rotate_deg=45.0,
+    scale_x=(0.95, 1.05),
+    scale_y=(0.95, 1.05),
+    translate_frac=0.05,
+    affine_as_one=False,
+)
 DYNAMICS = Augmentation("dynamics", rotate_deg=2.0, scale_x=(0.98, 1.02), scale_y=(0.98, 1.02), translate_frac=0.02)
 EXACT = Augmentation("exact", flip_lr_p=0.5, flip_ud_p=0.5, rot90=True)  # the pixel-exact subset of LP0AP1

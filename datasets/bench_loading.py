@@ -42,12 +42,25 @@ def action_pick_labels(root: Path) -> pa.Table:
     for f in sorted((Path(root) / S.TRANSITIONS_DIR).glob("*.parquet")):
         for r in pq.read_table(f, columns=["episode_id", "step", "pick_u", "pick_v"]).to_pylist():
             if r["pick_u"] is not None and r["pick_v"] is not None:
-                rows.append({"episode_id": r["episode_id"], "obs_index": r["step"], "kind": "pick", "u": r["pick_u"], "v": r["pick_v"],
-                             "visible": True, "source": "policy", "labeler": "bench", "round": 0})
+                rows.append(
+                    {
+                        "episode_id": r["episode_id"],
+                        "obs_index": r["step"],
+                        "kind": "pick",
+                        "u": r["pick_u"],
+                        "v": r["pick_v"],
+                        "visible": True,
+                        "source": "policy",
+                        "labeler": "bench",
+                        "round": 0,
+                    }
+                )
     return pa.Table.from_pylist(rows, schema=S.LABELS)
 
 
-def make_dataset(root: Path, resolution: int | None = None, seed: int = 0, decoded_cache_mb: float = 0.0) -> tuple[PickHeatmapDataset, str]:
+def make_dataset(
+    root: Path, resolution: int | None = None, seed: int = 0, decoded_cache_mb: float = 0.0
+) -> tuple[PickHeatmapDataset, str]:
     kw = dict(augment=True, seed=seed, resolution=resolution, decoded_cache_mb=decoded_cache_mb)
     try:
         return PickHeatmapDataset(root, **kw), "its pick labels"
@@ -58,13 +71,28 @@ def make_dataset(root: Path, resolution: int | None = None, seed: int = 0, decod
         return PickHeatmapDataset(root, labels=labels, **kw), "the executed pick points (no pick labels in it)"
 
 
-def rate(root: Path, workers: int, samples: int = 2000, batch_size: int = 8, resolution: int | None = None, seed: int = 0, decoded_cache_mb: float = 0.0) -> dict:
+def rate(
+    root: Path,
+    workers: int,
+    samples: int = 2000,
+    batch_size: int = 8,
+    resolution: int | None = None,
+    seed: int = 0,
+    decoded_cache_mb: float = 0.0,
+) -> dict:
     """Samples/s through a DataLoader with `workers` processes (a fresh dataset object: cold caches)."""
     ds, _ = make_dataset(root, resolution, seed, decoded_cache_mb)
     torch.manual_seed(seed)
     sampler = RandomSampler(ds, replacement=True, num_samples=samples)
-    loader = DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=workers, collate_fn=collate, worker_init_fn=worker_init_fn if workers else None,
-                        prefetch_factor=4 if workers else None)
+    loader = DataLoader(
+        ds,
+        batch_size=batch_size,
+        sampler=sampler,
+        num_workers=workers,
+        collate_fn=collate,
+        worker_init_fn=worker_init_fn if workers else None,
+        prefetch_factor=4 if workers else None,
+    )
     n = 0
     cpu0 = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
     t0 = time.perf_counter()
@@ -79,8 +107,16 @@ def rate(root: Path, workers: int, samples: int = 2000, batch_size: int = 8, res
     cpu1 = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
     cpu = [(b.ru_utime + b.ru_stime - a.ru_utime - a.ru_stime) * 1e3 / n for a, b in zip(cpu0, cpu1)]
     steady = (n - n_first) / (t1 - first) if t1 > first else float("nan")
-    return {"workers": workers, "samples": n, "seconds": t1 - t0, "overall": n / (t1 - t0), "steady": steady, "startup_s": first - t0,
-            "main_cpu_ms": cpu[0], "worker_cpu_ms": cpu[1]}
+    return {
+        "workers": workers,
+        "samples": n,
+        "seconds": t1 - t0,
+        "overall": n / (t1 - t0),
+        "steady": steady,
+        "startup_s": first - t0,
+        "main_cpu_ms": cpu[0],
+        "worker_cpu_ms": cpu[1],
+    }
 
 
 def profile(root: Path, n: int = 200, resolution: int | None = None, seed: int = 0) -> dict[str, float]:
@@ -90,7 +126,7 @@ def profile(root: Path, n: int = 200, resolution: int | None = None, seed: int =
     ms = dict.fromkeys(["read", "decode", "warp", "heatmap", "tensor"], 0.0)
     rng = np.random.default_rng(seed)
     ds[0]  # warm the file cache
-    for i in range(n):
+    for _ in range(n):
         eid, k, ch, xy = ds.samples[int(rng.integers(len(ds.samples)))]
         t = [time.perf_counter()]
         png = ds._store.png(ds.index.files[eid], ds.index.rows[eid], k)
@@ -119,25 +155,38 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, nargs="+", default=[0, 2])
     p.add_argument("--resolution", type=int, default=None, help="output side (default: the 320 px crop)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--decoded-cache-mb", type=float, default=0.0, help="also run with this per-process cache of decoded images")
+    p.add_argument(
+        "--decoded-cache-mb", type=float, default=0.0, help="also run with this per-process cache of decoded images"
+    )
     args = p.parse_args(argv)
     try:
         ds, what = make_dataset(args.dir, args.resolution, args.seed)
     except S.DatasetError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(f"{args.dir}: PickHeatmapDataset(augment=True), {len(ds)} observations labelled by {what}; {ds.resolution}x{ds.resolution} output, "
-          f"batch {args.batch_size}, {args.samples} samples per run, {os.cpu_count()} CPU(s)")
+    print(
+        f"{args.dir}: PickHeatmapDataset(augment=True), {len(ds)} observations labelled by {what}; {ds.resolution}x{ds.resolution} output, "
+        f"batch {args.batch_size}, {args.samples} samples per run, {os.cpu_count()} CPU(s)"
+    )
     results = [rate(args.dir, w, args.samples, args.batch_size, args.resolution, args.seed) for w in args.workers]
     print(f"{'decoding every sample':>30}" + "".join(f"{'num_workers=' + str(r['workers']):>16}" for r in results))
     print(f"{'steady samples/s':>30}" + "".join(f"{r['steady']:>16.0f}" for r in results))
     print(f"{'overall samples/s':>30}" + "".join(f"{r['overall']:>16.0f}" for r in results))
     print(f"{'first batch (s)':>30}" + "".join(f"{r['startup_s']:>16.2f}" for r in results))
-    print(f"{'CPU ms/sample main+workers':>30}" + "".join(f"{r['main_cpu_ms']:>9.2f}+{r['worker_cpu_ms']:<6.2f}" for r in results))
+    print(
+        f"{'CPU ms/sample main+workers':>30}"
+        + "".join(f"{r['main_cpu_ms']:>9.2f}+{r['worker_cpu_ms']:<6.2f}" for r in results)
+    )
     print(f"{'load average (1 min)':>30}{os.getloadavg()[0]:>16.2f}")
     if args.decoded_cache_mb > 0:
-        cached = [rate(args.dir, w, args.samples, args.batch_size, args.resolution, args.seed, args.decoded_cache_mb) for w in args.workers]
-        print(f"{f'decoded cache {args.decoded_cache_mb:g} MB: steady/s':>30}" + "".join(f"{r['steady']:>16.0f}" for r in cached))
+        cached = [
+            rate(args.dir, w, args.samples, args.batch_size, args.resolution, args.seed, args.decoded_cache_mb)
+            for w in args.workers
+        ]
+        print(
+            f"{f'decoded cache {args.decoded_cache_mb:g} MB: steady/s':>30}"
+            + "".join(f"{r['steady']:>16.0f}" for r in cached)
+        )
     prof = profile(args.dir, resolution=args.resolution, seed=args.seed)
     print("per sample, one process (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in prof.items()))
     return 0

@@ -40,7 +40,10 @@ from datasets import schema as S
 STAGING = re.compile(r"\.(?P<name>.+)\.(?P<kind>building|exporting|old)-(?P<pid>\d+)")
 
 PARQUET_OPTIONS = dict(
-    compression={**{c: "NONE" for c in S.UNCOMPRESSED_COLUMNS}, **{c: "ZSTD" for c in S.TRANSITIONS.names if c not in S.UNCOMPRESSED_COLUMNS}},
+    compression={
+        **{c: "NONE" for c in S.UNCOMPRESSED_COLUMNS},
+        **{c: "ZSTD" for c in S.TRANSITIONS.names if c not in S.UNCOMPRESSED_COLUMNS},
+    },
     use_dictionary=["episode_id", "policy", "primitive"],
     write_statistics=["episode_id", "step"],
 )
@@ -119,7 +122,9 @@ def content_problems(out: Path, manifest: dict) -> tuple[list[str], list[str], s
         if rel not in on_disk:
             problems.append(f"{f}: listed in {S.MANIFEST_FILE} but missing")
         elif sha256(f) != digest:
-            problems.append(f"{f}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified after it was written)")
+            problems.append(
+                f"{f}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified after it was written)"
+            )
             corrupted.add(f)
     for rel, f in on_disk.items():
         if rel not in files:
@@ -136,8 +141,10 @@ def require_intact(root: Path) -> None:
     problems = content_problems(root, manifest)[0]
     if problems:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-        raise S.DatasetError(f"{problems[0]}{more}; nothing was written: rebuild {root} from its logs into a new directory "
-                             f"(`python -m datasets validate {root}` lists every problem)")
+        raise S.DatasetError(
+            f"{problems[0]}{more}; nothing was written: rebuild {root} from its logs into a new directory "
+            f"(`python -m datasets validate {root}` lists every problem)"
+        )
 
 
 def manifest_text(manifest: dict) -> str:
@@ -146,7 +153,9 @@ def manifest_text(manifest: dict) -> str:
 
 def manifest_digest(manifest: dict) -> str:
     """The sha256 of the manifest's text without its own `manifest_sha256`."""
-    return hashlib.sha256(manifest_text({k: v for k, v in manifest.items() if k != S.MANIFEST_SHA256}).encode()).hexdigest()
+    return hashlib.sha256(
+        manifest_text({k: v for k, v in manifest.items() if k != S.MANIFEST_SHA256}).encode()
+    ).hexdigest()
 
 
 # ---- output paths, locks, stale staging --------------------------------------------------------
@@ -164,7 +173,11 @@ def lock_dataset(out: Path, shared: bool = False):
             out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise S.DatasetError(f"{out}: cannot create its directory {out.parent} ({err.strerror or err})") from None
-    subject = f"{out}: another process is writing this dataset" if shared else f"{out}: another process is writing or reading this dataset"
+    subject = (
+        f"{out}: another process is writing this dataset"
+        if shared
+        else f"{out}: another process is writing or reading this dataset"
+    )
     return acquire(lock_path(out), subject, shared=shared, error=S.DatasetError)
 
 
@@ -227,10 +240,14 @@ def clean_stale(out: Path) -> list[str]:
     for _, _, p, kind, pid in sorted(found):  # an old version first: it may have to be put back
         if kind == "old" and not out.exists():
             os.replace(p, out)
-            done.append(f"restored {out} from {p.name}: a write (pid {pid}) was stopped while swapping in a new version")
+            done.append(
+                f"restored {out} from {p.name}: a write (pid {pid}) was stopped while swapping in a new version"
+            )
         elif kind == "old":
             shutil.rmtree(p)
-            done.append(f"removed {p}: the previous version of {out.name}, left by a write (pid {pid}) stopped after its swap")
+            done.append(
+                f"removed {p}: the previous version of {out.name}, left by a write (pid {pid}) stopped after its swap"
+            )
         else:
             shutil.rmtree(p)
             what = "an export" if kind == "exporting" else "a build, label or DAgger round"
@@ -355,7 +372,9 @@ def build(sources: list[Path], out: Path, command: list[str], strict: bool = Fal
     out = Path(out)
     complete, partial = find_logs(sources)
     if partial and strict:
-        raise S.DatasetError("crashed (partial) logs: " + ", ".join(map(str, partial)) + "; complete their runs first (re-run collect)")
+        raise S.DatasetError(
+            "crashed (partial) logs: " + ", ".join(map(str, partial)) + "; complete their runs first (re-run collect)"
+        )
     if own_staging(out):  # a DAgger round's build into its own staging directory: already held, never swapped
         return _build(complete, partial, out, command)
     out = output_path(out)
@@ -396,8 +415,15 @@ def _build(complete: list[Path], partial: list[Path], out: Path, command: list[s
                     raise S.DatasetError(str(err)) from err
                 pq.write_table(table, tmp / S.TRANSITIONS_DIR / f"{episode['episode_id']}.parquet", **PARQUET_OPTIONS)
                 episodes.append(episode)
-                manifest["sources"].append({"path": str(path), "sha256": digest, "episode_id": episode["episode_id"],
-                                            "transitions": episode["transitions"], "split": episode["split"]})
+                manifest["sources"].append(
+                    {
+                        "path": str(path),
+                        "sha256": digest,
+                        "episode_id": episode["episode_id"],
+                        "transitions": episode["transitions"],
+                        "split": episode["split"],
+                    }
+                )
                 added += 1
             episodes.sort(key=lambda e: e["episode_id"])
             manifest["sources"].sort(key=lambda s: s["episode_id"])
@@ -465,7 +491,11 @@ def write_manifest(root: Path, manifest: dict, changed=()) -> None:
 
 
 def parquet_files(root: Path) -> list[Path]:
-    return sorted(root.glob(f"{S.TRANSITIONS_DIR}/*.parquet")) + sorted(root.glob("*.parquet")) + sorted(root.glob(f"{S.LABELS_DIR}/*.parquet"))
+    return (
+        sorted(root.glob(f"{S.TRANSITIONS_DIR}/*.parquet"))
+        + sorted(root.glob("*.parquet"))
+        + sorted(root.glob(f"{S.LABELS_DIR}/*.parquet"))
+    )
 
 
 def parquet_hashes(root: Path, recorded: dict, changed: set[str]) -> dict[str, str]:
@@ -482,7 +512,9 @@ def count_labels(root: Path) -> int:
         try:
             total += pq.ParquetFile(f).metadata.num_rows
         except (OSError, ValueError, pa.ArrowException) as err:
-            raise S.DatasetError(f"{f}: unreadable as Parquet ({str(err).strip().splitlines()[0] if str(err).strip() else err!r})") from None
+            raise S.DatasetError(
+                f"{f}: unreadable as Parquet ({str(err).strip().splitlines()[0] if str(err).strip() else err!r})"
+            ) from None
     return total
 
 

@@ -30,7 +30,9 @@ from datasets.labels import ORACLE_LABELERS, label_with_oracle
 LABELERS = (*ORACLE_LABELERS, "human")  # human: a person at the labelling page (datasets.label_web.serve_labelling)
 
 
-def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None, episode_length: int, split: str = "train"):
+def _spec(
+    policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None, episode_length: int, split: str = "train"
+):
     from omegaconf import OmegaConf
 
     from collect.compose import compose
@@ -39,11 +41,19 @@ def _spec(policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None
     try:
         cfg = compose([f"policy={policy}", *overrides])
     except Exception as err:  # Hydra's refusal of an override (an unknown key or config), as one line
-        lines = [ln.strip() for ln in str(err).splitlines() if ln.strip() and not ln.strip().startswith(("full_key:", "object_type=", "To append"))]
-        raise S.DatasetError(f"policy={policy} {' '.join(overrides)}: {'; '.join(lines[:2]) or type(err).__name__}") from None
+        lines = [
+            ln.strip()
+            for ln in str(err).splitlines()
+            if ln.strip() and not ln.strip().startswith(("full_key:", "object_type=", "To append"))
+        ]
+        raise S.DatasetError(
+            f"policy={policy} {' '.join(overrides)}: {'; '.join(lines[:2]) or type(err).__name__}"
+        ) from None
     unknown = sorted(set(cfg) - {"cell", "primitives", "policy", "seed"})
     if unknown:
-        raise S.DatasetError(f"+{unknown[0]}: unknown key(s) {unknown}; overrides set keys under cell., primitives. and policy. only")
+        raise S.DatasetError(
+            f"+{unknown[0]}: unknown key(s) {unknown}; overrides set keys under cell., primitives. and policy. only"
+        )
     policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
     if ckpt is not None:
         if "ckpt" not in policy_cfg:
@@ -83,7 +93,9 @@ def dagger_round(
     one), and its parent's for reading (no writer changes the parent under it)."""
     out, runs = Path(out), Path(runs)
     if labeler not in LABELERS:
-        raise S.DatasetError(f"--labeler={labeler!r}: expected one of {LABELERS} (other labels arrive through datasets.labels.add_labels)")
+        raise S.DatasetError(
+            f"--labeler={labeler!r}: expected one of {LABELERS} (other labels arrive through datasets.labels.add_labels)"
+        )
     given = out
     out = output_path(out)
     if out.exists() or out.is_symlink():
@@ -95,10 +107,40 @@ def dagger_round(
         if out.exists():  # a stopped round's version, put back by clean_stale
             raise S.DatasetError(f"{given}: exists; a DAgger round writes a new dataset version, never over another")
         with _reading(parent):
-            return _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length, human, split)
+            return _round(
+                parent,
+                out,
+                round_,
+                policy,
+                n,
+                labeler,
+                seed,
+                runs,
+                ckpt,
+                overrides,
+                workers,
+                episode_length,
+                human,
+                split,
+            )
 
 
-def _round(parent, out, round_, policy, n, labeler, seed, runs, ckpt, overrides, workers, episode_length, human=None, split="train") -> dict:
+def _round(
+    parent,
+    out,
+    round_,
+    policy,
+    n,
+    labeler,
+    seed,
+    runs,
+    ckpt,
+    overrides,
+    workers,
+    episode_length,
+    human=None,
+    split="train",
+) -> dict:
     from collect.recording.collector import collect
 
     parent_manifest = None
@@ -126,16 +168,22 @@ def _reading(parent):
     return lock_dataset(Path(parent).resolve(), shared=True) if parent is not None else contextlib.nullcontext()
 
 
-def _aggregate(tmp: Path, parent, round_: int, labeler: str, spec, run_dir: Path, figures: dict, human: dict | None = None) -> dict:
+def _aggregate(
+    tmp: Path, parent, round_: int, labeler: str, spec, run_dir: Path, figures: dict, human: dict | None = None
+) -> dict:
     parent_manifest = load_manifest(Path(parent)) if parent is not None else None
     before = {s["episode_id"] for s in (parent_manifest or {}).get("sources", [])}
     build([run_dir], tmp, ["dagger", str(round_)])
     manifest = load_manifest(tmp)
     new_ids = sorted({s["episode_id"] for s in manifest["sources"]} - before)
-    if labeler == "human":  # the round pauses here: a person labels the new observations; each is kept in run_dir too, for a re-run
+    if (
+        labeler == "human"
+    ):  # the round pauses here: a person labels the new observations; each is kept in run_dir too, for a re-run
         from datasets.label_web import serve_labelling
 
-        labels = serve_labelling(tmp, round_=round_, episode_ids=new_ids, journal=run_dir / "human-labels", **(human or {}))
+        labels = serve_labelling(
+            tmp, round_=round_, episode_ids=new_ids, journal=run_dir / "human-labels", **(human or {})
+        )
     else:
         labels = label_with_oracle(tmp, round_=round_, labeler=labeler, episode_ids=new_ids)
     manifest = load_manifest(tmp)
@@ -158,8 +206,13 @@ def _aggregate(tmp: Path, parent, round_: int, labeler: str, spec, run_dir: Path
     )
     manifest["aggregates_rounds"] = sorted(r["round"] for r in manifest["rounds"])
     write_manifest(tmp, manifest)
-    return {"round": round_, "episodes": len(new_ids), "transitions": figures["transitions"], "labels": labels["labels"],
-            "label_census": labels.get("census")}
+    return {
+        "round": round_,
+        "episodes": len(new_ids),
+        "transitions": figures["transitions"],
+        "labels": labels["labels"],
+        "label_census": labels.get("census"),
+    }
 
 
 def load_recipe(name_or_path: str) -> dict:
@@ -179,7 +232,9 @@ def load_recipe(name_or_path: str) -> dict:
     return recipe
 
 
-def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), workers: int = 1, train_fn=None, split: str = "train") -> list[dict]:
+def run_recipe(
+    recipe: dict, out: Path, runs: Path = Path("runs/dagger"), workers: int = 1, train_fn=None, split: str = "train"
+) -> list[dict]:
     """Demonstrations (round 0) then each round, as dataset versions `out-r0`, `out-r1`, ..., every
     rollout's start states drawn from `split` (collect.recording.splits).
 
@@ -192,8 +247,21 @@ def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), worker
     results = []
     demo = recipe["demonstrations"]
     version = out.with_name(f"{out.name}-r0")
-    results.append(_done(version, 0) or dagger_round(None, version, 0, demo["policy"], int(demo["n"]), demo.get("labeler", "oracle_aep"), runs=runs,
-                                                     workers=workers, overrides=demo.get("overrides", []), split=split))
+    results.append(
+        _done(version, 0)
+        or dagger_round(
+            None,
+            version,
+            0,
+            demo["policy"],
+            int(demo["n"]),
+            demo.get("labeler", "oracle_aep"),
+            runs=runs,
+            workers=workers,
+            overrides=demo.get("overrides", []),
+            split=split,
+        )
+    )
     if train_fn is None and recipe.get("train"):
         train_fn = instantiate(recipe["train"], _partial_=True)
     for k, rd in enumerate(recipe["rounds"], start=1):
@@ -201,8 +269,19 @@ def run_recipe(recipe: dict, out: Path, runs: Path = Path("runs/dagger"), worker
         done = _done(nxt, k)
         if done is None:
             ckpt = train_fn(version) if train_fn is not None else None
-            done = dagger_round(version, nxt, k, rd["policy"], int(rd["n"]), rd.get("labeler", "oracle_aep"), runs=runs, ckpt=ckpt,
-                                workers=workers, overrides=rd.get("overrides", []), split=split)
+            done = dagger_round(
+                version,
+                nxt,
+                k,
+                rd["policy"],
+                int(rd["n"]),
+                rd.get("labeler", "oracle_aep"),
+                runs=runs,
+                ckpt=ckpt,
+                workers=workers,
+                overrides=rd.get("overrides", []),
+                split=split,
+            )
         results.append(done)
         version = nxt
     return results
@@ -214,8 +293,15 @@ def _done(version: Path, round_: int) -> dict | None:
     rec = next((r for r in (manifest or {}).get("rounds", []) if r["round"] == round_), None)
     if rec is None:
         return None
-    return {"out": str(version), "round": round_, "episodes": len(rec["episodes"]), "transitions": rec["transitions"], "labels": rec["labels"],
-            "label_census": rec.get("label_census"), "kept": True}
+    return {
+        "out": str(version),
+        "round": round_,
+        "episodes": len(rec["episodes"]),
+        "transitions": rec["transitions"],
+        "labels": rec["labels"],
+        "label_census": rec.get("label_census"),
+        "kept": True,
+    }
 
 
 def recipe_totals(recipe: dict) -> dict[str, Any]:

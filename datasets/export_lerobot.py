@@ -219,7 +219,13 @@ def _episode_rows(ep: dict, rows: list[dict], ep_index: int, start: int, fps: in
             nbytes += len(tiff)
         if r["primitive"] not in PRIMITIVES:
             raise S.DatasetError(f"{where}: unknown primitive {r['primitive']!r}; expected one of {list(PRIMITIVES)}")
-        action = [_px(r["pick_u"]), _px(r["pick_v"]), _px(r["place_u"]), _px(r["place_v"]), float(primitive_index(r["primitive"]))]
+        action = [
+            _px(r["pick_u"]),
+            _px(r["pick_v"]),
+            _px(r["place_u"]),
+            _px(r["place_v"]),
+            float(primitive_index(r["primitive"])),
+        ]
         cols["state"].append([float(r["coverage_before"]), *prev])
         cols["action"].append(action)
         cols["reward"].append(float(r["coverage_after"] - r["coverage_before"]))
@@ -254,7 +260,9 @@ def _table(data: dict, schema: pa.Schema) -> pa.Table:
     for field in schema:
         v = data[field.name]
         if pa.types.is_fixed_size_list(field.type):
-            arrays.append(pa.FixedSizeListArray.from_arrays(pa.array(v.ravel(), field.type.value_type), field.type.list_size))
+            arrays.append(
+                pa.FixedSizeListArray.from_arrays(pa.array(v.ravel(), field.type.value_type), field.type.list_size)
+            )
         else:
             arrays.append(pa.array(v, field.type))
     return pa.Table.from_arrays(arrays, schema=schema)
@@ -264,13 +272,27 @@ def _table(data: dict, schema: pa.Schema) -> pa.Table:
 
 
 def _columns(depth: bool) -> list[str]:
-    cols = ["step", "primitive", "obs_rgb", "height", "width", "pick_u", "pick_v", "place_u", "place_v", "coverage_before", "coverage_after"]
+    cols = [
+        "step",
+        "primitive",
+        "obs_rgb",
+        "height",
+        "width",
+        "pick_u",
+        "pick_v",
+        "place_u",
+        "place_v",
+        "coverage_before",
+        "coverage_after",
+    ]
     return cols + ["obs_depth"] if depth else cols
 
 
 def _check_out(out: Path) -> None:
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise S.DatasetError(f"{out}: already exists and is not empty; refusing to overwrite it (remove it, or choose another --out)")
+        raise S.DatasetError(
+            f"{out}: already exists and is not empty; refusing to overwrite it (remove it, or choose another --out)"
+        )
     parent = next((p for p in out.parents if p.exists()), None)
     if parent is not None and not parent.is_dir():
         raise S.DatasetError(f"--out {out}: cannot be created: {parent} is not a directory")
@@ -285,12 +307,16 @@ def verify_files(dataset_dir: Path, manifest: dict, files: list[str]) -> None:
     for rel in files:
         path = dataset_dir / rel
         if rel not in recorded:
-            raise S.DatasetError(f"{path}: not listed in {dataset_dir / S.MANIFEST_FILE}; check the dataset with `python -m datasets validate {dataset_dir}`")
+            raise S.DatasetError(
+                f"{path}: not listed in {dataset_dir / S.MANIFEST_FILE}; check the dataset with `python -m datasets validate {dataset_dir}`"
+            )
         if not path.is_file():
             raise S.DatasetError(f"{path}: missing; check the dataset with `python -m datasets validate {dataset_dir}`")
         if sha256(path) != recorded[rel]:
-            raise S.DatasetError(f"{path}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified); "
-                                 f"check the dataset with `python -m datasets validate {dataset_dir}`")
+            raise S.DatasetError(
+                f"{path}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified); "
+                f"check the dataset with `python -m datasets validate {dataset_dir}`"
+            )
 
 
 def export_lerobot(
@@ -336,8 +362,10 @@ def _export(dataset_dir: Path, out: Path, fps: int, depth: bool, repo_id: str, d
         raise S.DatasetError(f"{dataset_dir}: no transitions to export")
     sizes = {(e["height"], e["width"]) for e in episodes}
     if len(sizes) != 1:
-        raise S.DatasetError(f"{dataset_dir}: episodes have different image sizes {sorted(sizes)}; LeRobot needs one shape per feature")
-    (height, width), = sizes
+        raise S.DatasetError(
+            f"{dataset_dir}: episodes have different image sizes {sorted(sizes)}; LeRobot needs one shape per feature"
+        )
+    ((height, width),) = sizes
 
     feats = features(height, width, depth)
     schema = arrow_schema(feats)
@@ -354,9 +382,13 @@ def _export(dataset_dir: Path, out: Path, fps: int, depth: bool, repo_id: str, d
         frames = 0
         limit = data_files_size_in_mb * 1024 * 1024
         for i, ep in enumerate(episodes):
-            rows = S.read_table(dataset_dir / S.TRANSITIONS_DIR / f"{ep['episode_id']}.parquet", columns=_columns(depth)).to_pylist()
+            rows = S.read_table(
+                dataset_dir / S.TRANSITIONS_DIR / f"{ep['episode_id']}.parquet", columns=_columns(depth)
+            ).to_pylist()
             if len(rows) != ep["transitions"]:
-                raise S.DatasetError(f"{dataset_dir}: episode {ep['episode_id']} has {len(rows)} rows, episodes.parquet says {ep['transitions']}")
+                raise S.DatasetError(
+                    f"{dataset_dir}: episode {ep['episode_id']} has {len(rows)} rows, episodes.parquet says {ep['transitions']}"
+                )
             data, stats, h, tasks, nbytes = _episode_rows(ep, rows, i, frames, fps, task_index, depth)
             if writer is not None and file_bytes + nbytes > limit:
                 writer.close()
@@ -426,7 +458,9 @@ def _export(dataset_dir: Path, out: Path, fps: int, depth: bool, repo_id: str, d
             "splits": {"train": f"0:{len(episodes)}"},
         }
         (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4))
-        (tmp / "README.md").write_text(dataset_card(dataset_dir, manifest, episodes, info, task_index, skipped, repo_id))
+        (tmp / "README.md").write_text(
+            dataset_card(dataset_dir, manifest, episodes, info, task_index, skipped, repo_id)
+        )
         _check_out(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         os.replace(tmp, out)  # rename(2) replaces an empty directory at `out` atomically
@@ -448,16 +482,32 @@ def _write_tasks(root: Path, task_index: dict[str, int]) -> None:
     tasks = sorted(task_index, key=task_index.get)
     pandas_meta = {
         "index_columns": ["task"],
-        "column_indexes": [{"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
             {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
         ],
         "attributes": {},
         "creator": {"library": "pyarrow", "version": pa.__version__},
         "pandas_version": "2.2.0",
     }
-    schema = pa.schema([("task_index", pa.int64()), ("task", pa.string())], metadata={"pandas": json.dumps(pandas_meta)})
+    schema = pa.schema(
+        [("task_index", pa.int64()), ("task", pa.string())], metadata={"pandas": json.dumps(pandas_meta)}
+    )
     table = pa.table({"task_index": [task_index[t] for t in tasks], "task": tasks}, schema=schema)
     pq.write_table(table, root / "meta" / "tasks.parquet")
 
@@ -538,7 +588,15 @@ def _logged_cells(episodes: list[dict]) -> list[dict]:
     return cells
 
 
-def dataset_card(dataset_dir: Path, manifest: dict, episodes: list[dict], info: dict, task_index: dict, skipped: list[str], repo_id: str) -> str:
+def dataset_card(
+    dataset_dir: Path,
+    manifest: dict,
+    episodes: list[dict],
+    info: dict,
+    task_index: dict,
+    skipped: list[str],
+    repo_id: str,
+) -> str:
     from collect import __version__
 
     by = {}
@@ -570,8 +628,8 @@ def dataset_card(dataset_dir: Path, manifest: dict, episodes: list[dict], info: 
         "# foldcell: simulated T-shirt flattening (LeRobot v3.0)",
         "",
         "Top-down pick-and-place flattening of a crumpled T-shirt by one arm, in foldcell's MuJoCo workcell: a",
-        "simulated reproduction of the cell of Hoque et al., \"Learning to Fold Real Garments with One Arm: A Case",
-        "Study in Cloud-Based Robotics Research\" (IROS 2022). Everything here is simulated: the images are",
+        'simulated reproduction of the cell of Hoque et al., "Learning to Fold Real Garments with One Arm: A Case',
+        'Study in Cloud-Based Robotics Research" (IROS 2022). Everything here is simulated: the images are',
         "rendered, not photographs. Each episode starts from a crumple reset (the shirt grabbed near the centre,",
         "lifted and dropped); each frame is the overhead observation before one primitive (a pick-and-place",
         "given as a pick pixel and a place pixel) and that primitive.",
@@ -582,7 +640,8 @@ def dataset_card(dataset_dir: Path, manifest: dict, episodes: list[dict], info: 
         "## Counts",
         "",
         f"- {info['total_episodes']} episodes, {info['total_frames']} frames (one per executed action), fps {info['fps']}",
-        f"- {info['total_tasks']} task(s): " + ", ".join(f"{i} = \"{t}\"" for t, i in sorted(task_index.items(), key=lambda kv: kv[1])),
+        f"- {info['total_tasks']} task(s): "
+        + ", ".join(f'{i} = "{t}"' for t, i in sorted(task_index.items(), key=lambda kv: kv[1])),
     ]
     if skipped:
         L.append(f"- {len(skipped)} episode(s) with no action left out: {', '.join(skipped)}")
@@ -604,12 +663,16 @@ def dataset_card(dataset_dir: Path, manifest: dict, episodes: list[dict], info: 
         for run in runs:
             L += _run_lines(run)
     else:
-        L.append("- The runs' `run.json` files were not found next to the source logs; the per-episode policy and seed are above.")
+        L.append(
+            "- The runs' `run.json` files were not found next to the source logs; the per-episode policy and seed are above."
+        )
         L += [f"- {_cell_line(c)}" for c in _logged_cells(episodes)]
     for rd in manifest.get("rounds") or []:
         L.append(f"- DAgger round {rd.get('round')}: {json.dumps(rd, sort_keys=True)}")
     if manifest.get("counts", {}).get("labels"):
-        L.append(f"- The foldcell dataset's {manifest['counts']['labels']} labels (pick points, keypoints, folds) are not part of this export.")
+        L.append(
+            f"- The foldcell dataset's {manifest['counts']['labels']} labels (pick points, keypoints, folds) are not part of this export."
+        )
     L += [
         "",
         "## Features",
@@ -618,7 +681,9 @@ def dataset_card(dataset_dir: Path, manifest: dict, episodes: list[dict], info: 
         "| --- | --- | --- | --- |",
     ]
     for k, ft in info["features"].items():
-        names = f" names: {', '.join(ft['names'])}." if isinstance(ft.get("names"), list) and ft["dtype"] != "image" else ""
+        names = (
+            f" names: {', '.join(ft['names'])}." if isinstance(ft.get("names"), list) and ft["dtype"] != "image" else ""
+        )
         L.append(f"| `{k}` | {ft['dtype']} | {tuple(ft['shape'])} | {FEATURE_TEXT.get(k, '')}.{names} |")
     L += [
         "",
@@ -636,8 +701,10 @@ def dataset_card(dataset_dir: Path, manifest: dict, episodes: list[dict], info: 
         "  log's sha256, policy, seed, the log's episode index, how it ended, coverage at start and end).",
     ]
     if len(cams) == 1:
-        (K, T), = cams
-        L.append(f"- Camera (all episodes): intrinsics K = {list(K)} (3x3 row-major), world_from_camera = {list(T)} (4x4 row-major).")
+        ((K, T),) = cams
+        L.append(
+            f"- Camera (all episodes): intrinsics K = {list(K)} (3x3 row-major), world_from_camera = {list(T)} (4x4 row-major)."
+        )
     L += [
         "",
         "The foldcell dataset this came from also holds o_t+1, the world-frame pick and place points and the",
@@ -648,7 +715,7 @@ def dataset_card(dataset_dir: Path, manifest: dict, episodes: list[dict], info: 
         "```python",
         "from lerobot.datasets.lerobot_dataset import LeRobotDataset",
         "",
-        f"ds = LeRobotDataset(\"{repo_id}\", root=\"path/to/this/directory\")",
+        f'ds = LeRobotDataset("{repo_id}", root="path/to/this/directory")',
         "frame = ds[0]  # observation.images.overhead: float32 (3, 360, 640) in [0, 1]; task: the task string",
         "```",
         "",

@@ -37,9 +37,11 @@ def _label_point(obj: dict, a: str, b: str, where: str, width: int, height: int)
     """A label point, by the dataset's rule (`datasets.schema.point_in_image`: pixel k covers [k - 0.5, k + 0.5))."""
     u, v = number(obj[a], f"{where}.{a}"), number(obj[b], f"{where}.{b}")
     if not S.point_in_image(u, v, width, height):
-        raise WebError(f"{where}: point {a},{b}=({u:g}, {v:g}) outside the {width}x{height} image; expected {S.image_range(width, height)}", 422)
+        raise WebError(
+            f"{where}: point {a},{b}=({u:g}, {v:g}) outside the {width}x{height} image; expected {S.image_range(width, height)}",
+            422,
+        )
     return u, v
-
 
 
 def check_annotator(name: str | None) -> str:
@@ -70,7 +72,9 @@ class LabelSession:
         self.out, self.kind, self.name, self.round = Path(out), kind, check_annotator(name), round_
         self.file_name = f"human-{re.sub(r'[^A-Za-z0-9_.-]', '_', self.name)}-r{round_}"
         cols = ["episode_id", "width", "height", "perception", "cell"]
-        self._episodes = {e["episode_id"]: e for e in S.read_table(self.out / S.EPISODES_FILE, columns=cols).to_pylist()}
+        self._episodes = {
+            e["episode_id"]: e for e in S.read_table(self.out / S.EPISODES_FILE, columns=cols).to_pylist()
+        }
         self.journal = Path(journal) if journal is not None else None
         self._lock = threading.RLock()
         self.replayed = self._replay(episode_ids) if self.journal is not None else 0
@@ -89,7 +93,14 @@ class LabelSession:
     def describe(self) -> dict:
         from collect.cell.garment import KEYPOINT_NAMES
 
-        return {"mode": "label", "kind": self.kind, "annotator": self.name, "round": self.round, "keypoints": list(KEYPOINT_NAMES), "total": len(self.queue)}
+        return {
+            "mode": "label",
+            "kind": self.kind,
+            "annotator": self.name,
+            "round": self.round,
+            "keypoints": list(KEYPOINT_NAMES),
+            "total": len(self.queue),
+        }
 
     def add_routes(self, app) -> None:
         """The labelling API: the observation on screen and its image, AEP's place for a pick, submit and skip."""
@@ -128,9 +139,24 @@ class LabelSession:
         if self.position < len(self.queue):
             eid, k = self.queue[self.position]
             e = self._episodes[eid]
-            current = {"item": self.position, "episode_id": eid, "obs_index": k, "width": e["width"], "height": e["height"]}
-        return {"kind": self.kind, "annotator": self.name, "round": self.round, "total": len(self.queue), "position": self.position,
-                "labelled": self.labelled, "skipped": self.skipped, "labels": self.rows, "current": current}
+            current = {
+                "item": self.position,
+                "episode_id": eid,
+                "obs_index": k,
+                "width": e["width"],
+                "height": e["height"],
+            }
+        return {
+            "kind": self.kind,
+            "annotator": self.name,
+            "round": self.round,
+            "total": len(self.queue),
+            "position": self.position,
+            "labelled": self.labelled,
+            "skipped": self.skipped,
+            "labels": self.rows,
+            "current": current,
+        }
 
     def image(self, item: str) -> bytes:
         """The log's own PNG bytes of queue item `item`."""
@@ -142,7 +168,9 @@ class LabelSession:
     def _image(self, eid: str, k: int) -> bytes:
         cached, rows = self._rows_cache
         if cached != eid:
-            table = S.read_table(self.out / S.TRANSITIONS_DIR / f"{eid}.parquet", columns=["step", "obs_rgb", "next_rgb"]).to_pylist()
+            table = S.read_table(
+                self.out / S.TRANSITIONS_DIR / f"{eid}.parquet", columns=["step", "obs_rgb", "next_rgb"]
+            ).to_pylist()
             rows = {r["step"]: r["obs_rgb"] for r in table}
             if table:
                 rows[table[-1]["step"] + 1] = table[-1]["next_rgb"]
@@ -208,7 +236,14 @@ class LabelSession:
             raise WebError("labels: empty; mark at least one point, or skip the observation", 422)
         if len(labels) > MAX_LABELS:
             raise WebError(f"labels: {len(labels)} of them; at most {MAX_LABELS} per observation", 422)
-        base = {"episode_id": eid, "obs_index": k, "kind": self.kind, "source": "human", "labeler": self.name, "round": self.round}
+        base = {
+            "episode_id": eid,
+            "obs_index": k,
+            "kind": self.kind,
+            "source": "human",
+            "labeler": self.name,
+            "round": self.round,
+        }
         rows, names = [], set()
         for j, lab in enumerate(labels):
             where = f"labels[{j}]"
@@ -232,7 +267,16 @@ class LabelSession:
                 if not isinstance(lab["visible"], bool):
                     raise WebError(f"{where}.visible={json.dumps(lab['visible'])[:20]}: expected true or false", 422)
                 u, v = _label_point(lab, "u", "v", where, w, h)
-                rows.append({**base, "u": u, "v": v, "keypoint_class": KEYPOINT_CLASSES[name], "keypoint_name": name, "visible": lab["visible"]})
+                rows.append(
+                    {
+                        **base,
+                        "u": u,
+                        "v": v,
+                        "keypoint_class": KEYPOINT_CLASSES[name],
+                        "keypoint_name": name,
+                        "visible": lab["visible"],
+                    }
+                )
         return rows
 
     def _current(self, body: dict) -> tuple[str, int]:
@@ -294,7 +338,9 @@ class LabelSession:
             try:
                 got = json.loads(f.read_text())["rows"]
             except (OSError, ValueError, KeyError, TypeError) as err:
-                raise S.DatasetError(f"{f}: an unreadable label journal entry ({err}); move it away to go on without it") from None
+                raise S.DatasetError(
+                    f"{f}: an unreadable label journal entry ({err}); move it away to go on without it"
+                ) from None
             if got and (got[0].get("episode_id"), got[0].get("obs_index")) in todo:
                 rows += got
         if rows:
@@ -303,12 +349,29 @@ class LabelSession:
 
     def summary(self) -> dict:
         with self._lock:
-            return {"kind": self.kind, "annotator": self.name, "round": self.round, "observations": len(self.queue), "labelled": self.labelled,
-                    "skipped": self.skipped, "remaining": len(self.queue) - self.position, "labels": self.rows + self.replayed, "replayed": self.replayed}
+            return {
+                "kind": self.kind,
+                "annotator": self.name,
+                "round": self.round,
+                "observations": len(self.queue),
+                "labelled": self.labelled,
+                "skipped": self.skipped,
+                "remaining": len(self.queue) - self.position,
+                "labels": self.rows + self.replayed,
+                "replayed": self.replayed,
+            }
 
 
-def serve_labelling(out: Path, kind: str = "pick", name: str | None = None, round_: int = 0, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-                    episode_ids=None, journal: Path | None = None) -> dict:
+def serve_labelling(
+    out: Path,
+    kind: str = "pick",
+    name: str | None = None,
+    round_: int = 0,
+    host: str = DEFAULT_HOST,
+    port: int = DEFAULT_PORT,
+    episode_ids=None,
+    journal: Path | None = None,
+) -> dict:
     """Serve the labelling page for dataset `out` until its queue is done (each observation labelled
     or skipped); returns the session's figures. Holds the dataset for writing throughout. Ctrl-C
     ends it early (KeyboardInterrupt): what the person moved on from is written."""
@@ -321,7 +384,10 @@ def serve_labelling(out: Path, kind: str = "pick", name: str | None = None, roun
                 return session.summary()
             server = Server(session, host, port).start()
             try:
-                print(f"label: {len(session.queue)} observations of {out} to label ({kind}, as {name!r}, round {round_}); open {server.url}", flush=True)
+                print(
+                    f"label: {len(session.queue)} observations of {out} to label ({kind}, as {name!r}, round {round_}); open {server.url}",
+                    flush=True,
+                )
                 while not session.finished.wait(0.5):  # Ctrl-C and SIGTERM reach this thread
                     pass
             finally:
@@ -329,4 +395,3 @@ def serve_labelling(out: Path, kind: str = "pick", name: str | None = None, roun
             return session.summary()
     except WebError as err:
         raise S.DatasetError(str(err)) from None
-

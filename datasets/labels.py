@@ -11,8 +11,8 @@ from __future__ import annotations
 import collections
 import hashlib
 import json
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 import pyarrow as pa
@@ -54,9 +54,13 @@ def check_rows(out: Path, rows: list[dict]) -> pa.Table:
         for a, b in points:
             u, v = r.get(a), r.get(b)
             if not S.point_in_image(u, v, w, h):
-                raise S.DatasetError(f"{where}: point {a},{b}=({u}, {v}) outside the {w}x{h} image; expected {S.image_range(w, h)}")
+                raise S.DatasetError(
+                    f"{where}: point {a},{b}=({u}, {v}) outside the {w}x{h} image; expected {S.image_range(w, h)}"
+                )
         if r["kind"] == "keypoint" and r.get("keypoint_name") not in KEYPOINT_CLASSES:
-            raise S.DatasetError(f"{where}: keypoint_name={r.get('keypoint_name')!r}; expected one of {list(KEYPOINT_NAMES)}")
+            raise S.DatasetError(
+                f"{where}: keypoint_name={r.get('keypoint_name')!r}; expected one of {list(KEYPOINT_NAMES)}"
+            )
     return pa.Table.from_pylist(rows, schema=S.LABELS)
 
 
@@ -118,7 +122,9 @@ def labelled(out: Path, source: str, labeler: str) -> set[tuple[str, int]]:
     return done
 
 
-def label_queue(out: Path, kind: str, source: str = "human", episode_ids: Iterable[str] | None = None) -> list[tuple[str, int]]:
+def label_queue(
+    out: Path, kind: str, source: str = "human", episode_ids: Iterable[str] | None = None
+) -> list[tuple[str, int]]:
     """(episode_id, obs_index) of every observation, in `iter_observations`' order, that has no
     label of `kind` from `source` (by any labeller): what a labelling session serves, and where a
     re-run resumes. Reads no images; an episode with no transition has no observation to label."""
@@ -145,10 +151,26 @@ def iter_observations(out: Path, episode_ids: Iterable[str] | None = None):
             continue
         t = S.read_table(out / S.TRANSITIONS_DIR / f"{e['episode_id']}.parquet").to_pylist()
         for row in t:
-            yield e, row["step"], row["obs_rgb"], row["obs_depth"], row["obs_vertices"], row["obs_keypoints_px"], row["obs_keypoints_visible"]
+            yield (
+                e,
+                row["step"],
+                row["obs_rgb"],
+                row["obs_depth"],
+                row["obs_vertices"],
+                row["obs_keypoints_px"],
+                row["obs_keypoints_visible"],
+            )
         if t:
             last = t[-1]
-            yield e, last["step"] + 1, last["next_rgb"], last["next_depth"], last["next_vertices"], last["next_keypoints_px"], last["next_keypoints_visible"]
+            yield (
+                e,
+                last["step"] + 1,
+                last["next_rgb"],
+                last["next_depth"],
+                last["next_vertices"],
+                last["next_keypoints_px"],
+                last["next_keypoints_visible"],
+            )
 
 
 def keypoint_rows(episode_id: str, k: int, kp_px, kp_visible, round_: int, labeler: str) -> list[dict]:
@@ -158,13 +180,26 @@ def keypoint_rows(episode_id: str, k: int, kp_px, kp_visible, round_: int, label
         u, v = kp_px[2 * j], kp_px[2 * j + 1]
         if kp_visible[j]:
             rows.append(
-                {"episode_id": episode_id, "obs_index": k, "kind": "keypoint", "u": u, "v": v, "keypoint_class": KEYPOINT_CLASSES[name],
-                 "keypoint_name": name, "visible": True, "source": "oracle", "labeler": labeler, "round": round_}
+                {
+                    "episode_id": episode_id,
+                    "obs_index": k,
+                    "kind": "keypoint",
+                    "u": u,
+                    "v": v,
+                    "keypoint_class": KEYPOINT_CLASSES[name],
+                    "keypoint_name": name,
+                    "visible": True,
+                    "source": "oracle",
+                    "labeler": labeler,
+                    "round": round_,
+                }
             )
     return rows
 
 
-def label_with_actions(out: Path, kind: str = "fold", round_: int = 0, labeler: str | None = None, episode_ids=None) -> dict:
+def label_with_actions(
+    out: Path, kind: str = "fold", round_: int = 0, labeler: str | None = None, episode_ids=None
+) -> dict:
     """Label each observation with the action a demonstration took from it: every `fold`
     transition gives a fold pick/place pair (`kind="fold"`, LP0LP1's labels from fold
     demonstrations), every flattening one a pick (`kind="pick"`). The source is the demonstrator:
@@ -178,12 +213,27 @@ def label_with_actions(out: Path, kind: str = "fold", round_: int = 0, labeler: 
     done = {(e, k) for src in S.LABEL_SOURCES for e, k in labelled(out, src, labeler)}
     wanted = None if episode_ids is None else set(episode_ids)
     for f in sorted((out / S.TRANSITIONS_DIR).glob("*.parquet")):
-        for r in pq.read_table(f, columns=["episode_id", "step", "primitive", "policy", "pick_u", "pick_v", "place_u", "place_v"]).to_pylist():
-            if r["primitive"] != primitive or (r["episode_id"], r["step"]) in done or (wanted is not None and r["episode_id"] not in wanted):
+        for r in pq.read_table(
+            f, columns=["episode_id", "step", "primitive", "policy", "pick_u", "pick_v", "place_u", "place_v"]
+        ).to_pylist():
+            if (
+                r["primitive"] != primitive
+                or (r["episode_id"], r["step"]) in done
+                or (wanted is not None and r["episode_id"] not in wanted)
+            ):
                 continue
             source = "oracle" if "oracle" in r["policy"] else "human" if "human" in r["policy"] else "policy"
-            row = {"episode_id": r["episode_id"], "obs_index": r["step"], "kind": kind, "u": r["pick_u"], "v": r["pick_v"],
-                   "source": source, "labeler": labeler, "round": round_, "visible": True}
+            row = {
+                "episode_id": r["episode_id"],
+                "obs_index": r["step"],
+                "kind": kind,
+                "u": r["pick_u"],
+                "v": r["pick_v"],
+                "source": source,
+                "labeler": labeler,
+                "round": round_,
+                "visible": True,
+            }
             if kind == "fold":
                 row.update(u2=r["place_u"], v2=r["place_v"])
             rows.append(row)
@@ -231,16 +281,29 @@ def _label_with_oracle(out: Path, round_: int, labeler: str, episode_ids) -> dic
             continue
         cell_cfg = e["cell"]
         if cell_cfg not in teachers:
-            cell = make_cell(logged_cell_config(json.loads(cell_cfg)) if cell_cfg else {})  # rebuilds the logged garment: the template the oracle needs
+            cell = make_cell(
+                logged_cell_config(json.loads(cell_cfg)) if cell_cfg else {}
+            )  # rebuilds the logged garment: the template the oracle needs
             teachers[cell_cfg] = Teacher.for_cell(cell)
-            cell.perception  # measured while the renderer is open
+            _ = cell.perception  # measured while the renderer is open
             cell.close()
         teacher = teachers[cell_cfg]
-        cam = CameraInfo(e["width"], e["height"], np.array(e["camera_K"]).reshape(3, 3), np.array(e["world_from_camera"]).reshape(4, 4))
+        cam = CameraInfo(
+            e["width"],
+            e["height"],
+            np.array(e["camera_K"]).reshape(3, 3),
+            np.array(e["world_from_camera"]).reshape(4, 4),
+        )
         perception = (teacher.oracle if labeler == "oracle_aep" else teacher).cell.perception
         obs = Observation(
-            rgb=decode_png(png), depth=decode_depth(depth_raw, e["height"], e["width"]), camera=cam, perception=perception,
-            tool_position=np.zeros(3), tool_quaternion=np.array([0.0, 1.0, 0.0, 0.0]), gripper_closed=False, time=0.0,
+            rgb=decode_png(png),
+            depth=decode_depth(depth_raw, e["height"], e["width"]),
+            camera=cam,
+            perception=perception,
+            tool_position=np.zeros(3),
+            tool_quaternion=np.array([0.0, 1.0, 0.0, 0.0]),
+            gripper_closed=False,
+            time=0.0,
         )
         vertices = np.frombuffer(verts_raw, "<f8").reshape(-1, 3)
         ids = dict(zip(KEYPOINT_NAMES, e["keypoint_vertex_ids"]))
@@ -255,7 +318,14 @@ def _label_with_oracle(out: Path, round_: int, labeler: str, episode_ids) -> dic
         if reason:
             no_pick[reason] += 1
         picks_per_obs[len(points)] += 1
-        base = {"episode_id": e["episode_id"], "obs_index": k, "source": "oracle", "labeler": labeler, "round": round_, "visible": True}
+        base = {
+            "episode_id": e["episode_id"],
+            "obs_index": k,
+            "source": "oracle",
+            "labeler": labeler,
+            "round": round_,
+            "visible": True,
+        }
         rows += [{**base, "kind": "pick", "u": float(u), "v": float(v)} for u, v in points]
         rows += keypoint_rows(e["episode_id"], k, kp_px, kp_vis, round_, labeler)
     census = {
@@ -268,5 +338,10 @@ def _label_with_oracle(out: Path, round_: int, labeler: str, episode_ids) -> dic
     }
     path = add_labels(out, rows, f"{labeler}-r{round_}", census=census) if todo else None
     skipped = no_pick[NO_PRIVILEGED_STATE]
-    return {"observations": len(todo) - skipped, "labels": len(rows), "skipped_no_privileged_state": skipped, "census": census,
-            "file": str(path) if path else None}
+    return {
+        "observations": len(todo) - skipped,
+        "labels": len(rows),
+        "skipped_no_privileged_state": skipped,
+        "census": census,
+        "file": str(path) if path else None,
+    }

@@ -25,8 +25,14 @@ MANIFEST_FILES = "files"  # manifest key: {path of every Parquet file, relative 
 MANIFEST_SHA256 = "manifest_sha256"  # manifest key: sha256 of the manifest's own text without this key
 
 # Value ranges `validate` checks (besides the schema, and every point on its image).
-COVERAGE_RANGE = (0.0, 1.2)  # coverage as a fraction of the flat shirt's pixels (a crumpled or tilted shirt stays well below 1.2)
-DEPTH_RANGE_MM = (50, 10_000)  # the depth sensor's range in millimetres (RealSense D415: up to 10 m); 0 means "no reading"
+COVERAGE_RANGE = (
+    0.0,
+    1.2,
+)  # coverage as a fraction of the flat shirt's pixels (a crumpled or tilted shirt stays well below 1.2)
+DEPTH_RANGE_MM = (
+    50,
+    10_000,
+)  # the depth sensor's range in millimetres (RealSense D415: up to 10 m); 0 means "no reading"
 
 _f64, _i32, _str, _bin, _bool = pa.float64(), pa.int32(), pa.string(), pa.binary(), pa.bool_()
 
@@ -91,7 +97,10 @@ EPISODES = pa.schema(
         ("height", _i32),
         ("keypoint_vertex_ids", pa.list_(_i32)),
         ("cell", _str),  # the cell's config (JSON) as logged: rebuilds the garment for labelling
-        ("perception", _str),  # how that cell's camera saw the garment (JSON GarmentPerception); "" before foldcell logged it
+        (
+            "perception",
+            _str,
+        ),  # how that cell's camera saw the garment (JSON GarmentPerception); "" before foldcell logged it
     ]
 )
 
@@ -119,7 +128,13 @@ LABELS = pa.schema(
 def point_in_image(u, v, width: int, height: int) -> bool:
     """A label point (continuous pixel coordinates, pixel centres at integers) lies on the image:
     -0.5 <= u < width - 0.5 and the same for v (pixel k covers [k - 0.5, k + 0.5))."""
-    return u is not None and v is not None and bool(np.isfinite(u) and np.isfinite(v)) and -0.5 <= u < width - 0.5 and -0.5 <= v < height - 0.5
+    return (
+        u is not None
+        and v is not None
+        and bool(np.isfinite(u) and np.isfinite(v))
+        and -0.5 <= u < width - 0.5
+        and -0.5 <= v < height - 0.5
+    )
 
 
 def image_range(width: int, height: int) -> str:
@@ -135,7 +150,7 @@ def read_table(path, **kwargs) -> pa.Table:
     return _parquet(pq.read_table, path, **kwargs)
 
 
-def read_metadata(path) -> "pq.FileMetaData":
+def read_metadata(path) -> pq.FileMetaData:
     """A Parquet file's footer alone (its row count and schema: cheap), with the errors of read_table."""
     return _parquet(pq.read_metadata, path)
 
@@ -147,5 +162,9 @@ def _parquet(read, path, **kwargs):
         raise DatasetError(f"{path}: missing") from None
     except (OSError, ValueError, pa.ArrowException) as err:
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        reason = reason.split(f"'{path}': ", 1)[-1]  # Arrow's "Could not open Parquet input source '<path>': " names it twice
-        raise DatasetError(f"{path}: unreadable as Parquet ({reason}); check the dataset with `python -m datasets validate`") from None
+        reason = reason.split(f"'{path}': ", 1)[
+            -1
+        ]  # Arrow's "Could not open Parquet input source '<path>': " names it twice
+        raise DatasetError(
+            f"{path}: unreadable as Parquet ({reason}); check the dataset with `python -m datasets validate`"
+        ) from None

@@ -72,8 +72,20 @@ KEYPOINT_CAPS = (1, 2, 2)  # collar, sleeves, base corners: at most this many po
 PAPER_CODE_COVERAGE_SCALE_PX = 50_000.0
 MAX_AUGMENT_TRIES = 20
 
-_META_COLUMNS = ["episode_id", "step", "height", "width", "pick_u", "pick_v", "place_u", "place_v",
-                 "coverage_before", "coverage_after", "coverage_before_px", "coverage_after_px"]
+_META_COLUMNS = [
+    "episode_id",
+    "step",
+    "height",
+    "width",
+    "pick_u",
+    "pick_v",
+    "place_u",
+    "place_v",
+    "coverage_before",
+    "coverage_after",
+    "coverage_before_px",
+    "coverage_after_px",
+]
 _cv2_threads_set = False
 
 
@@ -102,7 +114,9 @@ class _Index:
         self.root = Path(root)
         tdir = self.root / S.TRANSITIONS_DIR
         if not tdir.is_dir():
-            raise S.DatasetError(f"{self.root}: not a dataset (no {S.TRANSITIONS_DIR}/ directory); build one with `python -m datasets build`")
+            raise S.DatasetError(
+                f"{self.root}: not a dataset (no {S.TRANSITIONS_DIR}/ directory); build one with `python -m datasets build`"
+            )
         self.files: dict[str, Path] = {}
         self.rows: dict[str, int] = {}
         self.meta: dict[str, dict[str, list]] = {}
@@ -123,11 +137,15 @@ class _Index:
         cell config (once per config)."""
         if self._perception is None:
             names = pq.read_schema(self.root / S.EPISODES_FILE).names
-            t = pq.read_table(self.root / S.EPISODES_FILE, columns=[c for c in ("episode_id", "cell", "perception") if c in names])
+            t = pq.read_table(
+                self.root / S.EPISODES_FILE, columns=[c for c in ("episode_id", "cell", "perception") if c in names]
+            )
             self._perception, measured = {}, {}
             for r in t.to_pylist():
                 if r.get("perception"):
-                    self._perception[r["episode_id"]] = perception.GarmentPerception.from_dict(json.loads(r["perception"]))
+                    self._perception[r["episode_id"]] = perception.GarmentPerception.from_dict(
+                        json.loads(r["perception"])
+                    )
                 elif r.get("cell"):
                     if r["cell"] not in measured:
                         from collect.cell.config import ConfigError
@@ -136,12 +154,16 @@ class _Index:
                         try:
                             config = logged_cell_config(json.loads(r["cell"]))
                         except ConfigError as err:  # a cell config that names another class: refused, not built
-                            raise S.DatasetError(f"{self.root / S.EPISODES_FILE}: episode {r['episode_id']}: {err}") from None
+                            raise S.DatasetError(
+                                f"{self.root / S.EPISODES_FILE}: episode {r['episode_id']}: {err}"
+                            ) from None
                         with make_cell(config) as cell:
                             measured[r["cell"]] = cell.perception
                     self._perception[r["episode_id"]] = measured[r["cell"]]
         if eid not in self._perception:
-            raise S.DatasetError(f"{self.root}: episode {eid} has neither a recorded perception nor a cell config to measure one on")
+            raise S.DatasetError(
+                f"{self.root}: episode {eid} has neither a recorded perception nor a cell config to measure one on"
+            )
         return self._perception[eid]
 
     def observations(self, eid: str) -> int:
@@ -276,7 +298,9 @@ def gaussian_heatmap(points: np.ndarray, side: int, sigma: float) -> np.ndarray:
     return out
 
 
-def read_labels(root: Path, kind: str, labels: pa.Table | list[dict] | None = None, sources=None, max_round: int | None = None) -> pa.Table:
+def read_labels(
+    root: Path, kind: str, labels: pa.Table | list[dict] | None = None, sources=None, max_round: int | None = None
+) -> pa.Table:
     """The rows of `kind` from `root/labels/*.parquet` (or from `labels` if given), filtered."""
     root = Path(root)
     if labels is not None:
@@ -325,8 +349,16 @@ class _Base(Dataset):
     crop_side = HEATMAP_CROP
     default_augmentation = A.LP0AP1
 
-    def __init__(self, root, augment: bool = False, seed: int = 0, resolution: int | None = None, augmentation: A.Augmentation | None = None,
-                 cache_mb: float = 512.0, decoded_cache_mb: float = 0.0):
+    def __init__(
+        self,
+        root,
+        augment: bool = False,
+        seed: int = 0,
+        resolution: int | None = None,
+        augmentation: A.Augmentation | None = None,
+        cache_mb: float = 512.0,
+        decoded_cache_mb: float = 0.0,
+    ):
         single_threaded_opencv()
         self.root = Path(root)
         self.index = _Index(self.root)
@@ -374,9 +406,20 @@ class _HeatmapDataset(_Base):
     kind = "pick"
     channels = 1
 
-    def __init__(self, root, augment: bool = False, seed: int = 0, resolution: int | None = None, sigma: float = HEATMAP_SIGMA_PX,
-                 labels: pa.Table | list[dict] | None = None, sources=None, max_round: int | None = None, augmentation: A.Augmentation | None = None,
-                 cache_mb: float = 512.0, decoded_cache_mb: float = 0.0):
+    def __init__(
+        self,
+        root,
+        augment: bool = False,
+        seed: int = 0,
+        resolution: int | None = None,
+        sigma: float = HEATMAP_SIGMA_PX,
+        labels: pa.Table | list[dict] | None = None,
+        sources=None,
+        max_round: int | None = None,
+        augmentation: A.Augmentation | None = None,
+        cache_mb: float = 512.0,
+        decoded_cache_mb: float = 0.0,
+    ):
         super().__init__(root, augment, seed, resolution, augmentation, cache_mb, decoded_cache_mb)
         self.sigma = float(sigma) * self.factor
         table = read_labels(self.root, self.kind, labels, sources, max_round)
@@ -384,7 +427,9 @@ class _HeatmapDataset(_Base):
         for r in table.to_pylist():
             eid, k = r["episode_id"], int(r["obs_index"])
             if eid not in self.index.files or not 0 <= k < self.index.observations(eid):
-                raise S.DatasetError(f"{self.root}: a kind='{self.kind}' label names observation {k} of episode {eid!r}, which the dataset does not hold")
+                raise S.DatasetError(
+                    f"{self.root}: a kind='{self.kind}' label names observation {k} of episode {eid!r}, which the dataset does not hold"
+                )
             group = groups[(eid, k)]  # an observation with only hidden keypoints is a sample too (empty heatmaps)
             group.extend(self._label_points(r))
         self.samples = []  # (episode_id, obs_index, channels (N,), points (N, 2))
@@ -395,7 +440,9 @@ class _HeatmapDataset(_Base):
             self.samples.append((eid, k, ch, xy))
         self.stats.update(observations=len(self.samples), points=int(sum(len(s[3]) for s in self.samples)))
         if self.stats["points"] == 0:
-            raise S.DatasetError(f"{self.root}: kind='{self.kind}' labels are there but none is visible; this model needs visible ones")
+            raise S.DatasetError(
+                f"{self.root}: kind='{self.kind}' labels are there but none is visible; this model needs visible ones"
+            )
 
     def _label_points(self, r: dict):
         yield 0, float(r["u"]), float(r["v"])
@@ -421,7 +468,9 @@ class _HeatmapDataset(_Base):
         aug = None if rng is None else self.augmentation.sample(rng, (self.crop_side, self.crop_side))
         m = self.matrix(self._crop_origin(eid, bgr), aug)
         q, inside = A.transform_points(m, xy, (self.resolution, self.resolution))
-        heat = np.stack([gaussian_heatmap(q[inside & (ch == c)], self.resolution, self.sigma) for c in range(self.channels)])
+        heat = np.stack(
+            [gaussian_heatmap(q[inside & (ch == c)], self.resolution, self.sigma) for c in range(self.channels)]
+        )
         return {"image": self.warp(bgr, m), "heatmap": torch.from_numpy(heat)}
 
     def key(self, i: int) -> tuple[str, int]:
@@ -453,7 +502,9 @@ class KeypointHeatmapDataset(_HeatmapDataset):
         if c is None:
             c = KEYPOINT_CLASSES.get(r["keypoint_name"])
         if c is None or not 0 <= int(c) < 3:
-            raise S.DatasetError(f"{self.root}: keypoint label of ({r['episode_id']}, obs {r['obs_index']}) has no class (keypoint_class={r['keypoint_class']}, name={r['keypoint_name']!r})")
+            raise S.DatasetError(
+                f"{self.root}: keypoint label of ({r['episode_id']}, obs {r['obs_index']}) has no class (keypoint_class={r['keypoint_class']}, name={r['keypoint_name']!r})"
+            )
         yield int(c), float(r["u"]), float(r["v"])
 
     def _cap(self, pts):
@@ -483,13 +534,17 @@ class FoldHeatmapDataset(_HeatmapDataset):
             raise ValueError(f"crop={crop!r}: expected 'com' or 'center'")
         self.copies, self.crop = int(copies), crop
         super().__init__(*args, **kwargs)
-        if crop == "com":  # every episode's perception now: a refused logged cell stops the run here, not in a loader worker
+        if (
+            crop == "com"
+        ):  # every episode's perception now: a refused logged cell stops the run here, not in a loader worker
             for eid, *_ in self.samples[:1]:
                 self.index.perception(eid)
 
     def _label_points(self, r: dict):
         if r["u2"] is None or r["v2"] is None:
-            raise S.DatasetError(f"{self.root}: fold label of ({r['episode_id']}, obs {r['obs_index']}) has no place point (u2, v2)")
+            raise S.DatasetError(
+                f"{self.root}: fold label of ({r['episode_id']}, obs {r['obs_index']}) has no place point (u2, v2)"
+            )
         yield 0, float(r["u"]), float(r["v"])
         yield 1, float(r["u2"]), float(r["v2"])
 
@@ -518,9 +573,18 @@ class _TransitionDataset(_Base):
     default_augmentation = A.DYNAMICS
     default_outside = "skip"
 
-    def __init__(self, root, augment: bool = False, seed: int = 0, resolution: int | None = None, outside: str | None = None,
-                 augmentation: A.Augmentation | None = None, cache_mb: float = 512.0, decoded_cache_mb: float = 0.0,
-                 coverage_scale_px: float | None = None):
+    def __init__(
+        self,
+        root,
+        augment: bool = False,
+        seed: int = 0,
+        resolution: int | None = None,
+        outside: str | None = None,
+        augmentation: A.Augmentation | None = None,
+        cache_mb: float = 512.0,
+        decoded_cache_mb: float = 0.0,
+        coverage_scale_px: float | None = None,
+    ):
         self.coverage_scale_px = coverage_scale_px
         super().__init__(root, augment, seed, resolution, augmentation, cache_mb, decoded_cache_mb)
         self.outside = outside or self.default_outside
@@ -549,9 +613,17 @@ class _TransitionDataset(_Base):
                 else:
                     delta = m["coverage_after"][j] - m["coverage_before"][j]
                 self.samples.append((eid, int(m["step"][j]), xy, float(np.clip(delta, -1.0, 1.0))))
-        self.stats.update(rows=rows, used=len(self.samples), skipped_no_action=no_action, skipped_outside_crop=out_of_crop, clipped_to_crop=clipped)
+        self.stats.update(
+            rows=rows,
+            used=len(self.samples),
+            skipped_no_action=no_action,
+            skipped_outside_crop=out_of_crop,
+            clipped_to_crop=clipped,
+        )
         if not self.samples:
-            raise S.DatasetError(f"{self.root}: no transition with a pick and a place point inside the {self.crop_side}x{self.crop_side} centre crop ({self.stats})")
+            raise S.DatasetError(
+                f"{self.root}: no transition with a pick and a place point inside the {self.crop_side}x{self.crop_side} centre crop ({self.stats})"
+            )
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -588,7 +660,11 @@ class InverseDynamicsDataset(_TransitionDataset):
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         eid, t, xy, _ = self.samples[i]
         m, action = self._geometry(i, eid, xy)
-        return {"obs": self.warp(self._bgr(eid, t), m), "next": self.warp(self._bgr(eid, t + 1), m), "action": torch.from_numpy(action)}
+        return {
+            "obs": self.warp(self._bgr(eid, t), m),
+            "next": self.warp(self._bgr(eid, t + 1), m),
+            "action": torch.from_numpy(action),
+        }
 
 
 class CoverageDynamicsDataset(_TransitionDataset):
@@ -608,4 +684,8 @@ class CoverageDynamicsDataset(_TransitionDataset):
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         eid, t, xy, delta = self.samples[i]
         m, action = self._geometry(i, eid, xy)
-        return {"obs": self.warp(self._bgr(eid, t), m), "action": torch.from_numpy(action), "delta": torch.tensor([delta], dtype=torch.float32)}
+        return {
+            "obs": self.warp(self._bgr(eid, t), m),
+            "action": torch.from_numpy(action),
+            "delta": torch.tensor([delta], dtype=torch.float32),
+        }

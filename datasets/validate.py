@@ -72,13 +72,17 @@ def format_census(c: dict) -> str:
     """One labelling pass's census (datasets.labels.label_with_oracle), as one line."""
     per = ", ".join(f"{n}: {k}" for n, k in c["pick_labels_per_observation"].items())
     why = "; ".join(f"{reason}: {k}" for reason, k in c["no_pick"].items()) or "none"
-    return (f"{c['labeler']} round {c['round']}: {c['observations']} observations, {c['pick_labels']} pick labels "
-            f"(observations by pick labels, {per}); no pick: {why}")
+    return (
+        f"{c['labeler']} round {c['round']}: {c['observations']} observations, {c['pick_labels']} pick labels "
+        f"(observations by pick labels, {per}); no pick: {why}"
+    )
 
 
 def format_info(r: dict) -> str:
     c = r["counts"]
-    lines = [f"dataset {r['dir']} (schema v{r['schema_version']}): {c['episodes']} episodes, {c['transitions']} transitions, {c['labels']} labels, {r['sources']} source logs"]
+    lines = [
+        f"dataset {r['dir']} (schema v{r['schema_version']}): {c['episodes']} episodes, {c['transitions']} transitions, {c['labels']} labels, {r['sources']} source logs"
+    ]
     lines.append(f"  start-state splits of its logs: {', '.join(r['splits']) or 'none'}")
     for p, n in sorted(r["transitions_per_policy"].items()):
         lines.append(f"  policy {p}: {n} transitions")
@@ -87,8 +91,10 @@ def format_info(r: dict) -> str:
     t = r["pick_targets"]
     if t["with_pick"]:
         sources = ", ".join(f"{s} {n}" for s, n in t["by_source"].items())
-        lines.append(f"  pick targets: {t['with_pick']} of {t['observations']} observations carry a pick label ({t['empty']} empty), "
-                     f"{t['labels_per_labelled_observation']} labels each on average, at most {t['most_on_one_observation']}; by source: {sources}")
+        lines.append(
+            f"  pick targets: {t['with_pick']} of {t['observations']} observations carry a pick label ({t['empty']} empty), "
+            f"{t['labels_per_labelled_observation']} labels each on average, at most {t['most_on_one_observation']}; by source: {sources}"
+        )
     for c in r["label_census"]:
         lines.append(f"  labelled {format_census(c)}")
     for rd in r["rounds"]:
@@ -118,7 +124,19 @@ def _in(lo, hi):
     return lambda v: _finite(v) and lo <= v <= hi
 
 
-FLOAT_COLUMNS = ("pick_u", "pick_v", "place_u", "place_v", "pick_x", "pick_y", "pick_z", "place_x", "place_y", "place_z", "sim_seconds")
+FLOAT_COLUMNS = (
+    "pick_u",
+    "pick_v",
+    "place_u",
+    "place_v",
+    "pick_x",
+    "pick_y",
+    "pick_z",
+    "place_x",
+    "place_y",
+    "place_z",
+    "sim_seconds",
+)
 
 
 def range_problems(f: Path, t, w: int, h: int) -> list[str]:
@@ -136,7 +154,9 @@ def range_problems(f: Path, t, w: int, h: int) -> list[str]:
         problems += _out_of_range(f, name, col(name), _finite, "not finite")
     problems += _out_of_range(f, "sim_seconds", col("sim_seconds"), lambda v: not _finite(v) or v >= 0, "negative")
     for name in ("height", "width"):
-        problems += _out_of_range(f, name, col(name), lambda v, want={"height": h, "width": w}[name]: v == want, f"not the image's {w}x{h}")
+        problems += _out_of_range(
+            f, name, col(name), lambda v, want={"height": h, "width": w}[name]: v == want, f"not the image's {w}x{h}"
+        )
     dlo, dhi = S.DEPTH_RANGE_MM
     for name in ("obs_depth", "next_depth"):
         worst = []
@@ -149,13 +169,19 @@ def range_problems(f: Path, t, w: int, h: int) -> list[str]:
                 worst.append((i, int(d[bad][0]), int(bad.sum())))
         if worst:
             i, v, n = worst[0]
-            problems.append(f"{f}: {name}: {len(worst)} row(s) with depths outside the sensor's {dlo}..{dhi} mm (or 0, no reading), first row {i}: {n} pixel(s), e.g. {v} mm")
+            problems.append(
+                f"{f}: {name}: {len(worst)} row(s) with depths outside the sensor's {dlo}..{dhi} mm (or 0, no reading), first row {i}: {n} pixel(s), e.g. {v} mm"
+            )
     for name in ("obs_vertices", "next_vertices"):
+
         def ok(raw):
             return len(raw) % 24 == 0 and bool(np.isfinite(np.frombuffer(raw, "<f8")).all())
+
         problems += _out_of_range(f, name, col(name), ok, "not finite float64 (n, 3) vertices")
     for name in ("obs_keypoints_px", "next_keypoints_px"):
-        problems += _out_of_range(f, name, col(name), lambda v: len(v) == 10 and all(_finite(x) for x in v), "not 5 finite (u, v) pairs")
+        problems += _out_of_range(
+            f, name, col(name), lambda v: len(v) == 10 and all(_finite(x) for x in v), "not 5 finite (u, v) pairs"
+        )
     for name in ("obs_keypoints_visible", "next_keypoints_visible"):
         problems += _out_of_range(f, name, col(name), lambda v: len(v) == 5 and None not in v, "not 5 flags")
     return problems
@@ -168,9 +194,17 @@ def episode_range_problems(f: Path, rows: list[dict]) -> list[str]:
         problems += _out_of_range(f, name, [r[name] for r in rows], _in(lo, hi), f"outside [{lo}, {hi}]")
     problems += _out_of_range(f, "transitions", [r["transitions"] for r in rows], lambda v: v >= 0, "negative")
     for name, n in (("camera_K", 9), ("world_from_camera", 16)):
-        problems += _out_of_range(f, name, [r[name] for r in rows], lambda v, n=n: len(v) == n and all(_finite(x) for x in v), f"not {n} finite numbers")
+        problems += _out_of_range(
+            f,
+            name,
+            [r[name] for r in rows],
+            lambda v, n=n: len(v) == n and all(_finite(x) for x in v),
+            f"not {n} finite numbers",
+        )
     for name in ("width", "height"):
-        problems += _out_of_range(f, name, [r[name] for r in rows], lambda v: 0 < v <= 1 << 16, "not a positive image size")
+        problems += _out_of_range(
+            f, name, [r[name] for r in rows], lambda v: 0 < v <= 1 << 16, "not a positive image size"
+        )
     for name in ("cell", "perception"):
         problems += _out_of_range(f, name, [r[name] for r in rows], _json_or_empty, "not JSON")
     return problems
@@ -217,7 +251,9 @@ def _first_line(err: BaseException) -> str:
     return text.splitlines()[0] if text else type(err).__name__
 
 
-def _check_tables(out: Path, manifest: dict, episodes: list[dict], check_sources: bool, corrupted: set[Path]) -> list[str]:
+def _check_tables(
+    out: Path, manifest: dict, episodes: list[dict], check_sources: bool, corrupted: set[Path]
+) -> list[str]:
     """The tables against each other and their own contents; a file reported as corrupted (its
     content hash) is not read again (its one line says what is wrong with it)."""
     problems: list[str] = []
@@ -232,7 +268,9 @@ def _check_tables(out: Path, manifest: dict, episodes: list[dict], check_sources
     total = 0
     files = sorted((out / S.TRANSITIONS_DIR).glob("*.parquet"))
     if {f.stem for f in files} != set(ep_rows):
-        problems.append(f"{out / S.TRANSITIONS_DIR}: files {sorted({f.stem for f in files} ^ set(ep_rows))} do not match {S.EPISODES_FILE}")
+        problems.append(
+            f"{out / S.TRANSITIONS_DIR}: files {sorted({f.stem for f in files} ^ set(ep_rows))} do not match {S.EPISODES_FILE}"
+        )
     for f in files:
         if f in corrupted:
             n = (ep_rows.get(f.stem) or {}).get("transitions") or 0
@@ -248,7 +286,9 @@ def _check_tables(out: Path, manifest: dict, episodes: list[dict], check_sources
             observations[f.stem] = n + 1  # o_0 .. o_T
             total += n
     if total != manifest["counts"]["transitions"]:
-        problems.append(f"{out / S.MANIFEST_FILE}: counts {manifest['counts']['transitions']} transitions, the tables hold {total}")
+        problems.append(
+            f"{out / S.MANIFEST_FILE}: counts {manifest['counts']['transitions']} transitions, the tables hold {total}"
+        )
     for f in sorted((out / S.LABELS_DIR).glob("*.parquet")):
         if f not in corrupted:
             problems += validate_labels(f, observations, ep_rows)
@@ -257,7 +297,9 @@ def _check_tables(out: Path, manifest: dict, episodes: list[dict], check_sources
     except S.DatasetError:
         labels = None  # an unreadable label file, reported above
     if labels is not None and labels != manifest["counts"]["labels"]:
-        problems.append(f"{out / S.MANIFEST_FILE}: counts {manifest['counts']['labels']} labels, the tables hold {labels}")
+        problems.append(
+            f"{out / S.MANIFEST_FILE}: counts {manifest['counts']['labels']} labels, the tables hold {labels}"
+        )
     return problems
 
 
@@ -309,16 +351,32 @@ def _validate_labels(f: Path, observations: dict[str, int], episodes: dict[str, 
     for i, r in enumerate(t.to_pylist()):
         e = episodes.get(r["episode_id"])
         if e is None or not 0 <= r["obs_index"] < observations.get(r["episode_id"], 0):
-            problems.append(f"{f}: row {i} points at observation {r['obs_index']} of episode {r['episode_id']}, which the dataset does not hold")
+            problems.append(
+                f"{f}: row {i} points at observation {r['obs_index']} of episode {r['episode_id']}, which the dataset does not hold"
+            )
             continue
         w, h = e["width"], e["height"]
         # The label's point always; the second point (u2, v2) where either coordinate is given.
         for j, (u, v) in enumerate(((r["u"], r["v"]), (r["u2"], r["v2"]))):
             if (j == 0 or u is not None or v is not None) and not S.point_in_image(u, v, w, h):
-                problems.append(f"{f}: row {i} label point ({u}, {v}) lies outside the {w}x{h} image ({S.image_range(w, h)})")
+                problems.append(
+                    f"{f}: row {i} label point ({u}, {v}) lies outside the {w}x{h} image ({S.image_range(w, h)})"
+                )
         if r["kind"] not in S.LABEL_KINDS or r["source"] not in S.LABEL_SOURCES:
-            problems.append(f"{f}: row {i} kind {r['kind']!r} / source {r['source']!r}: expected {S.LABEL_KINDS} / {S.LABEL_SOURCES}")
-        key = (r["episode_id"], r["obs_index"], r["kind"], r["keypoint_name"], r["source"], r["labeler"], r["round"], r["u"], r["v"])
+            problems.append(
+                f"{f}: row {i} kind {r['kind']!r} / source {r['source']!r}: expected {S.LABEL_KINDS} / {S.LABEL_SOURCES}"
+            )
+        key = (
+            r["episode_id"],
+            r["obs_index"],
+            r["kind"],
+            r["keypoint_name"],
+            r["source"],
+            r["labeler"],
+            r["round"],
+            r["u"],
+            r["v"],
+        )
         if key in seen:
             problems.append(f"{f}: row {i} duplicates an earlier label")
         seen.add(key)

@@ -64,18 +64,27 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    f.add_argument("--policies", required=True, help="comma-separated policies (conf/policy/*.yaml), e.g. rand,aep,oracle")
+    f.add_argument(
+        "--policies", required=True, help="comma-separated policies (conf/policy/*.yaml), e.g. rand,aep,oracle"
+    )
     _trial_options(f, "flatten-<policies>")
-    f.add_argument("--reference", default=None, metavar="NAME",
-                   help="the algorithm every other is compared with, trial by trial, in table.md (default: the first listed; kept on re-runs)")
+    f.add_argument(
+        "--reference",
+        default=None,
+        metavar="NAME",
+        help="the algorithm every other is compared with, trial by trial, in table.md (default: the first listed; kept on re-runs)",
+    )
     a = sub.add_parser(
         "ablations",
         help="the paper's ablations (Table 3): a policy in full, without recovery, recentering and shrinking",
         epilog=ABLATIONS_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    a.add_argument("--policy", default="lp0ap1",
-                   help="the policy to ablate (default: lp0ap1, which needs ckpt.lp0ap1=PATH; --policy aep needs no checkpoint)")
+    a.add_argument(
+        "--policy",
+        default="lp0ap1",
+        help="the policy to ablate (default: lp0ap1, which needs ckpt.lp0ap1=PATH; --policy aep needs no checkpoint)",
+    )
     _trial_options(a, "ablations-<policy>")
     s = sub.add_parser(
         "sweep",
@@ -83,7 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=SWEEP_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    s.add_argument("multirun", type=Path, metavar="MULTIRUN_DIR", help="the sweep's directory (MULTIRUN_DIR/<job>/checkpoints/best.ckpt)")
+    s.add_argument(
+        "multirun",
+        type=Path,
+        metavar="MULTIRUN_DIR",
+        help="the sweep's directory (MULTIRUN_DIR/<job>/checkpoints/best.ckpt)",
+    )
     s.add_argument("--policy", required=True, help="the learned policy the sweep trained a model for, e.g. lp0ap1")
     _trial_options(s, "sweep-<policy>-<sweep>")
     fo = sub.add_parser(
@@ -92,17 +106,38 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=FOLD_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    fo.add_argument("--policies", required=True, help="comma-separated folding policies, e.g. fold_oracle,asm,lp0lp1,a_asm")
+    fo.add_argument(
+        "--policies", required=True, help="comma-separated folding policies, e.g. fold_oracle,asm,lp0lp1,a_asm"
+    )
     _trial_options(fo, "fold-<policies>", trials=5, threshold=False)
-    fo.add_argument("--demo", type=Path, default=None, help="a recorded fold demonstration (.npz) as the GOAL (default: the sim cell records one)")
-    d = sub.add_parser("drop-fit", help="fit DROP's drop threshold by Q-iteration from logged pick-and-places and drops")
-    d.add_argument("logs", nargs="+", type=Path, help="episode logs or directories of them (e.g. an evaluation's logs/lp0ap1 and logs/com_drop)")
-    d.add_argument("--pnp-policy", default="lp0ap1", help="whose pick-and-places model the pick-and-place action (default: lp0ap1)")
+    fo.add_argument(
+        "--demo",
+        type=Path,
+        default=None,
+        help="a recorded fold demonstration (.npz) as the GOAL (default: the sim cell records one)",
+    )
+    d = sub.add_parser(
+        "drop-fit", help="fit DROP's drop threshold by Q-iteration from logged pick-and-places and drops"
+    )
+    d.add_argument(
+        "logs",
+        nargs="+",
+        type=Path,
+        help="episode logs or directories of them (e.g. an evaluation's logs/lp0ap1 and logs/com_drop)",
+    )
+    d.add_argument(
+        "--pnp-policy", default="lp0ap1", help="whose pick-and-places model the pick-and-place action (default: lp0ap1)"
+    )
     d.add_argument("--goal", type=float, default=0.96, help="the coverage threshold C (default: 0.96)")
-    d.add_argument("--out", type=Path, default=Path("runs/evaluate/drop-fit"), help="where drop_fit.json and drop_fit.png go")
-    c = sub.add_parser("calibrate", help="measure candidate cell configurations on the paper's baseline rows (crumple, RAND, AEP, ORACLE)",
-                       description="cell.*/primitives.* overrides after the options (key=a,b sweeps) lay a grid over each configuration: "
-                                   "one candidate per point, named <config>+<key>=<value>...")
+    d.add_argument(
+        "--out", type=Path, default=Path("runs/evaluate/drop-fit"), help="where drop_fit.json and drop_fit.png go"
+    )
+    c = sub.add_parser(
+        "calibrate",
+        help="measure candidate cell configurations on the paper's baseline rows (crumple, RAND, AEP, ORACLE)",
+        description="cell.*/primitives.* overrides after the options (key=a,b sweeps) lay a grid over each configuration: "
+        "one candidate per point, named <config>+<key>=<value>...",
+    )
     c.add_argument("--configs", default=None, help="comma-separated names from conf/calibration/*.yaml (default: all)")
     c.add_argument("--crumples", type=int, default=30, help="seeded crumples for the crumple statistics (default 30)")
     c.add_argument("--trials", type=int, default=10, help="flattening trials per baseline (default 10)")
@@ -112,43 +147,95 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     c.add_argument("--out", type=Path, default=Path("runs/evaluate/calibration"))
     c.add_argument("--crumples-only", action="store_true", help="the crumple statistics alone, no flattening rows")
-    c.add_argument("--against", type=Path, default=None, metavar="REF",
-                   help="a candidate's directory from an earlier run (DIR/<config>): report each candidate's paired differences from it")
-    pp = sub.add_parser("paper", help="the paper's experiments from nothing: data, labels, DAgger, every model, DROP, Tables 1-3 (resumable by stage)")
-    pp.add_argument("--profile", default="smoke", help="conf/paper/<profile>.yaml: smoke (minutes, tests the chain), cpu, paper (GPU)")
+    c.add_argument(
+        "--against",
+        type=Path,
+        default=None,
+        metavar="REF",
+        help="a candidate's directory from an earlier run (DIR/<config>): report each candidate's paired differences from it",
+    )
+    pp = sub.add_parser(
+        "paper",
+        help="the paper's experiments from nothing: data, labels, DAgger, every model, DROP, Tables 1-3 (resumable by stage)",
+    )
+    pp.add_argument(
+        "--profile",
+        default="smoke",
+        help="conf/paper/<profile>.yaml: smoke (minutes, tests the chain), cpu, paper (GPU)",
+    )
     pp.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     _split_options(pp, "test", "its tables; data and models always come from train", overlap=False)
     pp.add_argument("--out", type=Path, default=None, help="default: runs/paper-<profile>")
-    r = sub.add_parser("report", help="rebuild DIR's results.csv/.parquet, table.md/.csv, summary.json and plots from its logs")
+    r = sub.add_parser(
+        "report", help="rebuild DIR's results.csv/.parquet, table.md/.csv, summary.json and plots from its logs"
+    )
     r.add_argument("dir", type=Path)
-    r.add_argument("--video", action="store_true", help="also write DIR/videos/<algorithm>/trial-<i>.mp4 of each trial missing one")
+    r.add_argument(
+        "--video", action="store_true", help="also write DIR/videos/<algorithm>/trial-<i>.mp4 of each trial missing one"
+    )
     return parser
 
 
 def _split_options(p: argparse.ArgumentParser, default: str, what: str, overlap: bool = True) -> None:
-    p.add_argument("--split", default=default, help=f"the trials' start states: train, val or test (default {default}: {what})")
+    p.add_argument(
+        "--split", default=default, help=f"the trials' start states: train, val or test (default {default}: {what})"
+    )
     if overlap:
-        p.add_argument("--allow-overlap", action="store_true",
-                       help="evaluate a checkpoint on the split it was trained on (a deliberate experiment: its rows are marked)")
+        p.add_argument(
+            "--allow-overlap",
+            action="store_true",
+            help="evaluate a checkpoint on the split it was trained on (a deliberate experiment: its rows are marked)",
+        )
 
 
 def _scale_out(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--video", action="store_true", help="write DIR/videos/<algorithm>/trial-<i>.mp4 of each trial (2 fps, action and coverage drawn)")
-    p.add_argument("--shards", type=int, default=None, metavar="K",
-                   help="run the trials as K Hydra launcher jobs (trial i in shard i %% K) into DIR; with hydra/launcher=submitit_slurm on SLURM")
+    p.add_argument(
+        "--video",
+        action="store_true",
+        help="write DIR/videos/<algorithm>/trial-<i>.mp4 of each trial (2 fps, action and coverage drawn)",
+    )
+    p.add_argument(
+        "--shards",
+        type=int,
+        default=None,
+        metavar="K",
+        help="run the trials as K Hydra launcher jobs (trial i in shard i %% K) into DIR; with hydra/launcher=submitit_slurm on SLURM",
+    )
 
 
 def _trial_options(p: argparse.ArgumentParser, out: str, trials: int = 10, threshold: bool = True) -> None:
     """The options every evaluation shares (folding: no coverage threshold, its policies end it)."""
     p.add_argument("--trials", type=int, default=trials, help=f"trials per policy or variant (the paper: {trials})")
-    p.add_argument("--max-actions", type=int, default=100, help="actions per trial at most (the paper: 100; folding policies stop after their folds)")
+    p.add_argument(
+        "--max-actions",
+        type=int,
+        default=100,
+        help="actions per trial at most (the paper: 100; folding policies stop after their folds)",
+    )
     if threshold:
-        p.add_argument("--threshold-px", type=int, default=None, metavar="N",
-                       help="stop at coverage_px >= N mask pixels (the paper's code: 45000) instead of 96%% of the flat shirt")
-    p.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple (folding: the flat pose) of (split, seed, i)")
+        p.add_argument(
+            "--threshold-px",
+            type=int,
+            default=None,
+            metavar="N",
+            help="stop at coverage_px >= N mask pixels (the paper's code: 45000) instead of 96%% of the flat shirt",
+        )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="trial i starts from the crumple (folding: the flat pose) of (split, seed, i)",
+    )
     _split_options(p, "test", "the reported tables")
-    p.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores; with --shards, per shard)")
-    p.add_argument("--out", type=Path, default=None, help=f"evaluation directory (default: runs/evaluate/{out}-<hash of the settings>)")
+    p.add_argument(
+        "--workers", type=int, default=None, help="parallel processes (default: cores; with --shards, per shard)"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help=f"evaluation directory (default: runs/evaluate/{out}-<hash of the settings>)",
+    )
     _scale_out(p)
 
 
@@ -192,8 +279,10 @@ def main(argv: list[str] | None = None) -> int:
             except ValueError as err:
                 print(f"error: {err}", file=sys.stderr)
                 return 1
-            print(f"DROP: drop below {r['threshold']:.1%}, {r['pnp_policy']} above ({r['pnp_transitions']} pick-and-places, "
-                  f"{r['drops']} drops from {len(r['logs'])} logs; the paper: 45 %) -> {args.out / 'drop_fit.json'}, drop_fit.png")
+            print(
+                f"DROP: drop below {r['threshold']:.1%}, {r['pnp_policy']} above ({r['pnp_transitions']} pick-and-places, "
+                f"{r['drops']} drops from {len(r['logs'])} logs; the paper: 45 %) -> {args.out / 'drop_fit.json'}, drop_fit.png"
+            )
             print(f"run it: python -m evaluate flatten --policies drop {r['override']} ckpt.drop=PATH")
             return 0
         if args.command == "paper":
@@ -210,8 +299,19 @@ def main(argv: list[str] | None = None) -> int:
             from evaluate.calibrate import calibrate
 
             names = [n.strip() for n in args.configs.split(",")] if args.configs else None
-            r = calibrate(args.out, names, args.crumples, args.trials, args.max_actions, args.seed, args.workers, extra, args.crumples_only,
-                          args.against, args.split)
+            r = calibrate(
+                args.out,
+                names,
+                args.crumples,
+                args.trials,
+                args.max_actions,
+                args.seed,
+                args.workers,
+                extra,
+                args.crumples_only,
+                args.against,
+                args.split,
+            )
             print(r["table"], end="")
             print(f"{args.out}: calibration.md, calibration.json, crumples.png")
             return 0
@@ -223,8 +323,10 @@ def main(argv: list[str] | None = None) -> int:
             figures = write_outputs(args.dir, video=args.video)
             print(figures["table"], end="")
             _print_end(figures)
-            print(f"{args.dir}: {figures['rows']} trials -> {OUTPUTS}; plots: {figures['plot']}"
-                  + (f"; videos: {figures['videos']}" if "videos" in figures else ""))
+            print(
+                f"{args.dir}: {figures['rows']} trials -> {OUTPUTS}; plots: {figures['plot']}"
+                + (f"; videos: {figures['videos']}" if "videos" in figures else "")
+            )
             return 0
 
         _refuse_non_overrides(parser, args.command, extra, "Hydra key=value overrides")
@@ -237,35 +339,67 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "ablations":
             from evaluate.ablations import ablation_settings
 
-            settings = ablation_settings(args.policy, args.trials, args.max_actions, args.seed, threshold, extra, args.split, args.allow_overlap)
+            settings = ablation_settings(
+                args.policy, args.trials, args.max_actions, args.seed, threshold, extra, args.split, args.allow_overlap
+            )
         elif args.command == "sweep":
             from evaluate.sweep import sweep_settings
 
-            settings = sweep_settings(args.multirun, args.policy, args.trials, args.max_actions, args.seed, threshold, extra, args.split,
-                                      args.allow_overlap)
+            settings = sweep_settings(
+                args.multirun,
+                args.policy,
+                args.trials,
+                args.max_actions,
+                args.seed,
+                threshold,
+                extra,
+                args.split,
+                args.allow_overlap,
+            )
         else:
-            settings = parse_settings(args.policies, args.trials, args.max_actions, args.seed, threshold, extra, task=args.command, split=args.split,
-                                      allow_overlap=args.allow_overlap)
+            settings = parse_settings(
+                args.policies,
+                args.trials,
+                args.max_actions,
+                args.seed,
+                threshold,
+                extra,
+                task=args.command,
+                split=args.split,
+                allow_overlap=args.allow_overlap,
+            )
             settings.reference = getattr(args, "reference", None)
-        figures = run_evaluation(settings, args.out, args.workers, ["python", "-m", "evaluate", *argv], getattr(args, "demo", None),
-                                 video=args.video, shards=args.shards, launcher=launcher)
+        figures = run_evaluation(
+            settings,
+            args.out,
+            args.workers,
+            ["python", "-m", "evaluate", *argv],
+            getattr(args, "demo", None),
+            video=args.video,
+            shards=args.shards,
+            launcher=launcher,
+        )
         print(figures["table"], end="")
         _print_end(figures)
         out = figures["out"]
         print(
             f"{out}: {figures['rows']} trials ({figures['new']} run now, in {figures['seconds']:.1f} s) -> "
-            f"{OUTPUTS}; plots: {figures['plot']}"
-            + (f"; videos: {figures['videos']}" if "videos" in figures else "")
+            f"{OUTPUTS}; plots: {figures['plot']}" + (f"; videos: {figures['videos']}" if "videos" in figures else "")
         )
         return 0
     except EvaluationError as err:
         print(f"error: {err}", file=sys.stderr)
         return err.exit_code
-    except OSError as err:  # a write of this process (run.json, the results) failed; the trials' own writes say so themselves
+    except (
+        OSError
+    ) as err:  # a write of this process (run.json, the results) failed; the trials' own writes say so themselves
         from collect.recording.run_dir import write_problem
 
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
-        print(f"error: {where}{write_problem(err)}; complete trials are kept: fix that and re-run the same command to resume", file=sys.stderr)
+        print(
+            f"error: {where}{write_problem(err)}; complete trials are kept: fix that and re-run the same command to resume",
+            file=sys.stderr,
+        )
         return 1
 
 

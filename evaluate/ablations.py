@@ -46,13 +46,26 @@ SWITCHES = [_override_key(o) for _, o, _ in ABLATIONS if o]  # policy.recovery, 
 
 def variants(policy: str) -> list[Variant]:
     return [
-        Variant(policy if o is None else f"{policy}-{name}", policy, () if o is None else (o,), info={"ablation": name, "paper_row": row})
+        Variant(
+            policy if o is None else f"{policy}-{name}",
+            policy,
+            () if o is None else (o,),
+            info={"ablation": name, "paper_row": row},
+        )
         for name, o, row in ABLATIONS
     ]
 
 
-def ablation_settings(policy: str, trials: int, max_actions: int, seed: int, threshold_px: int | None, overrides: list[str],
-                      split: str = "test", allow_overlap: bool = False) -> Settings:
+def ablation_settings(
+    policy: str,
+    trials: int,
+    max_actions: int,
+    seed: int,
+    threshold_px: int | None,
+    overrides: list[str],
+    split: str = "test",
+    allow_overlap: bool = False,
+) -> Settings:
     """The ablation evaluation of `policy`; UsageError naming a bad value."""
     from omegaconf import OmegaConf
 
@@ -60,18 +73,35 @@ def ablation_settings(policy: str, trials: int, max_actions: int, seed: int, thr
 
     known = policy_names()
     if policy not in known:
-        raise UsageError(f"--policy={policy!r}: not a policy; expected one with recovery, recentering and shrinking (lp0ap1, aep, ...)")
+        raise UsageError(
+            f"--policy={policy!r}: not a policy; expected one with recovery, recentering and shrinking (lp0ap1, aep, ...)"
+        )
     if getattr(policy_class(policy_target(policy)), "task", "flatten") != "flatten":
-        raise UsageError(f"--policy={policy}: a folding policy; ablations switch off a flattening policy's recovery, recentering and shrinking")
+        raise UsageError(
+            f"--policy={policy}: a folding policy; ablations switch off a flattening policy's recovery, recentering and shrinking"
+        )
     base = OmegaConf.to_container(compose([f"policy={policy}"]).policy, resolve=False)
     lacking = [k.split(".", 1)[1] for k in SWITCHES if k.split(".", 1)[1] not in base]
     if lacking:
-        raise UsageError(f"--policy={policy}: has no {', '.join(repr(k) for k in lacking)} parameter; ablations switch off "
-                         "recovery, recentering and shrinking (e.g. lp0ap1, aep)")
+        raise UsageError(
+            f"--policy={policy}: has no {', '.join(repr(k) for k in lacking)} parameter; ablations switch off "
+            "recovery, recentering and shrinking (e.g. lp0ap1, aep)"
+        )
     for o in overrides:
         if _override_key(o) in SWITCHES:
             raise UsageError(f"{o}: ablations set {_override_key(o)} themselves (one variant each); leave it out")
-    settings = parse_settings(variants(policy), trials, max_actions, seed, threshold_px, overrides, "flatten", "ablations", split, allow_overlap)
+    settings = parse_settings(
+        variants(policy),
+        trials,
+        max_actions,
+        seed,
+        threshold_px,
+        overrides,
+        "flatten",
+        "ablations",
+        split,
+        allow_overlap,
+    )
     settings.label = policy
     settings.extra = {"ablations": {"policy": policy, "reference": policy}}
     return settings
@@ -114,24 +144,30 @@ def format_ablation_table(run: dict, rows: list[dict]) -> str:
         walls = [r for r in acted if r["wall_seconds"] is not None]
         own = variant.get("overrides", [])
         is_ref = name == ref
-        L.append("| " + " | ".join([
-            shown,
-            f"`{name}`" + checkpoint_mark(alg),
-            " ".join(own) if own else "none (full)",
-            f"{len(mine)}/{trials}",
-            mean_sd([r["max_coverage"] for r in mine], 100),
-            paper_pm(p.coverage) if p else "—",
-            mean_sd([r["actions"] for r in mine]),
-            paper_pm(p.actions) if p else "—",
-            f"{sum(r['reached'] for r in mine)}/{len(mine)}" if mine else "—",
-            mean_sd([r["actions_to_threshold"] for r in mine if r["reached"]]),
-            "reference" if is_ref else paired(rows, name, ref, "actions"),
-            "reference" if is_ref else paired(rows, name, ref, "max_coverage", 100),
-            mean_sd([r["sim_seconds"] / r["actions"] for r in acted]),
-            paper_pm(p.time_per_action) if p else "—",
-            mean_sd([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
-            str(p.dataset) if p and p.dataset is not None else "—",
-        ]) + " |")
+        L.append(
+            "| "
+            + " | ".join(
+                [
+                    shown,
+                    f"`{name}`" + checkpoint_mark(alg),
+                    " ".join(own) if own else "none (full)",
+                    f"{len(mine)}/{trials}",
+                    mean_sd([r["max_coverage"] for r in mine], 100),
+                    paper_pm(p.coverage) if p else "—",
+                    mean_sd([r["actions"] for r in mine]),
+                    paper_pm(p.actions) if p else "—",
+                    f"{sum(r['reached'] for r in mine)}/{len(mine)}" if mine else "—",
+                    mean_sd([r["actions_to_threshold"] for r in mine if r["reached"]]),
+                    "reference" if is_ref else paired(rows, name, ref, "actions"),
+                    "reference" if is_ref else paired(rows, name, ref, "max_coverage", 100),
+                    mean_sd([r["sim_seconds"] / r["actions"] for r in acted]),
+                    paper_pm(p.time_per_action) if p else "—",
+                    mean_sd([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
+                    str(p.dataset) if p and p.dataset is not None else "—",
+                ]
+            )
+            + " |"
+        )
     L += [
         "",
         "Mean ± standard deviation (population) over the trials. % Coverage is the maximum coverage of a trial as a "

@@ -73,7 +73,9 @@ def load_configs(names: list[str] | None) -> dict[str, list[str]]:
     if names:
         unknown = [n for n in names if n not in configs]
         if unknown:
-            raise UsageError(f"--configs: {', '.join(unknown)} not in conf/calibration/*.yaml; expected some of {', '.join(configs)}")
+            raise UsageError(
+                f"--configs: {', '.join(unknown)} not in conf/calibration/*.yaml; expected some of {', '.join(configs)}"
+            )
         configs = {n: configs[n] for n in names}
     return configs
 
@@ -92,7 +94,9 @@ def expand_grid(configs: dict[str, list[str]], grid: list[str]) -> dict[str, lis
             raise UsageError(f"calibrate: {text}: {str(err).strip().splitlines()[0]}") from None
         key = o.get_key_element()
         if key.split(".")[0] not in ("cell", "primitives") or o.is_hydra_override():
-            raise UsageError(f"calibrate: {text}: expected a cell.* or primitives.* override (a candidate is a cell configuration)")
+            raise UsageError(
+                f"calibrate: {text}: expected a cell.* or primitives.* override (a candidate is a cell configuration)"
+            )
         values = list(o.sweep_string_iterator()) if o.is_sweep_override() else [text.split("=", 1)[1]]
         axes.append([f"{key}={v}" for v in values])
     points = [[]]
@@ -111,7 +115,10 @@ def _cell_config(overrides: list[str]) -> tuple[dict, dict]:
         cfg = compose(list(overrides))
     except Exception as err:  # noqa: BLE001 - Hydra names the bad override
         raise UsageError(f"overrides {' '.join(overrides)}: {str(err).splitlines()[0]}") from None
-    cell, primitives = OmegaConf.to_container(cfg.cell, resolve=True), OmegaConf.to_container(cfg.primitives, resolve=True)
+    cell, primitives = (
+        OmegaConf.to_container(cfg.cell, resolve=True),
+        OmegaConf.to_container(cfg.primitives, resolve=True),
+    )
     try:
         SimCellConfig.from_dict(cell)
         PrimitiveConfig(**primitives)
@@ -136,8 +143,13 @@ def _crumple(cell_cfg: dict, primitives: dict, split: str, seed: int, i: int) ->
     seconds = time.perf_counter() - t
     obs = cell.observe()
     small = cv2.resize(obs.rgb, (obs.rgb.shape[1] // 4, obs.rgb.shape[0] // 4), interpolation=cv2.INTER_AREA)
-    return {"i": i, "coverage": obs.coverage, "self_intersections": cell.self_intersections(), "seconds": seconds,
-            "image": cv2.imencode(".png", small[..., ::-1])[1].tobytes().hex() if i < 4 else None}
+    return {
+        "i": i,
+        "coverage": obs.coverage,
+        "self_intersections": cell.self_intersections(),
+        "seconds": seconds,
+        "image": cv2.imencode(".png", small[..., ::-1])[1].tobytes().hex() if i < 4 else None,
+    }
 
 
 _cached: dict = {}
@@ -151,15 +163,21 @@ def _finished_crumples(out: Path, config: dict, split: str) -> dict | None:
         return None
     done = json.loads(path.read_text())
     if done.get("split", UNRECORDED) != split:
-        raise UsageError(f"{path}: crumples of the {done.get('split', UNRECORDED)!r} split, this run draws from {split!r}; "
-                         "choose another --out, or remove that directory to measure these crumples")
+        raise UsageError(
+            f"{path}: crumples of the {done.get('split', UNRECORDED)!r} split, this run draws from {split!r}; "
+            "choose another --out, or remove that directory to measure these crumples"
+        )
     if "config" in done and done["config"] != config:  # files from before it was recorded resume as they did
-        raise UsageError(f"{path}: crumples of another configuration ({'; '.join(differences(done['config'], config)[:6])}); "
-                         "choose another --out, or remove that directory to measure this configuration")
+        raise UsageError(
+            f"{path}: crumples of another configuration ({'; '.join(differences(done['config'], config)[:6])}); "
+            "choose another --out, or remove that directory to measure this configuration"
+        )
     return done
 
 
-def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int, workers: int, split: str = "val") -> dict:
+def crumple_stats(
+    out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int, workers: int, split: str = "val"
+) -> dict:
     path = out / CRUMPLES_FILE
     config = {"cell": cell_cfg, "primitives": primitives}
     done = _finished_crumples(out, config, split)
@@ -169,23 +187,33 @@ def crumple_stats(out: Path, cell_cfg: dict, primitives: dict, n: int, seed: int
         rows = list(pool.map(_crumple, [cell_cfg] * n, [primitives] * n, [split] * n, [seed] * n, range(n)))
     cov = np.array([r["coverage"] for r in rows])
     result = {
-        "n": n, "seed": seed, "split": split, "config": config, "crumple_mean": float(cov.mean()), "crumple_sd": float(cov.std()),
-        "clean_crumples": int(sum(r["self_intersections"] == 0 for r in rows)), "seconds_per_crumple": float(np.median([r["seconds"] for r in rows])),
-        "coverage": cov.tolist(), "images": [r["image"] for r in rows if r["image"]],
+        "n": n,
+        "seed": seed,
+        "split": split,
+        "config": config,
+        "crumple_mean": float(cov.mean()),
+        "crumple_sd": float(cov.std()),
+        "clean_crumples": int(sum(r["self_intersections"] == 0 for r in rows)),
+        "seconds_per_crumple": float(np.median([r["seconds"] for r in rows])),
+        "coverage": cov.tolist(),
+        "images": [r["image"] for r in rows if r["image"]],
     }
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(path, json.dumps(result))
     return result
 
 
-def flatten_rows(out: Path, overrides: list[str], trials: int, max_actions: int, seed: int, workers: int,
-                 split: str = "val") -> tuple[dict, list[dict]]:
+def flatten_rows(
+    out: Path, overrides: list[str], trials: int, max_actions: int, seed: int, workers: int, split: str = "val"
+) -> tuple[dict, list[dict]]:
     """The flattening figures of a candidate, and its trials (results.csv's rows)."""
     from evaluate.results import read_csv
     from evaluate.run import run_evaluation
     from evaluate.settings import parse_settings
 
-    settings = parse_settings("rand,aep,oracle", trials, max_actions, seed, None, [*overrides, *ORACLE_OVERRIDES], split=split)
+    settings = parse_settings(
+        "rand,aep,oracle", trials, max_actions, seed, None, [*overrides, *ORACLE_OVERRIDES], split=split
+    )
     run_evaluation(settings, out, workers, ["python", "-m", "evaluate", "calibrate"])
     rows = read_csv(out / "results.csv")
     fig = {}
@@ -204,8 +232,12 @@ def flatten_rows(out: Path, overrides: list[str], trials: int, max_actions: int,
 
 
 # (figure, what is compared, scale): the paired differences `--against` reports.
-PAIRED = [("crumple coverage (points)", None, 100), ("RAND max coverage (points)", ("rand", "max_coverage"), 100),
-          ("AEP max coverage (points)", ("aep", "max_coverage"), 100), ("ORACLE actions", ("oracle", "actions"), 1)]
+PAIRED = [
+    ("crumple coverage (points)", None, 100),
+    ("RAND max coverage (points)", ("rand", "max_coverage"), 100),
+    ("AEP max coverage (points)", ("aep", "max_coverage"), 100),
+    ("ORACLE actions", ("oracle", "actions"), 1),
+]
 
 
 def load_reference(path: Path, seed: int, max_actions: int, split: str = "val") -> dict:
@@ -216,26 +248,36 @@ def load_reference(path: Path, seed: int, max_actions: int, split: str = "val") 
     path = Path(path)
     crumples, results = path / CRUMPLES_FILE, path / "flatten" / "results.csv"
     if not crumples.is_file() and not results.is_file():
-        raise UsageError(f"--against {path}: no {CRUMPLES_FILE} or flatten/results.csv there; expected a candidate's "
-                         "directory of an earlier `evaluate calibrate` run (its DIR/<config>)")
+        raise UsageError(
+            f"--against {path}: no {CRUMPLES_FILE} or flatten/results.csv there; expected a candidate's "
+            "directory of an earlier `evaluate calibrate` run (its DIR/<config>)"
+        )
     ref = {"path": str(path), "coverage": None, "rows": []}
     if crumples.is_file():
         done = json.loads(crumples.read_text())
         if done.get("seed") != seed:
-            raise UsageError(f"--against {crumples}: crumpled with seed {done.get('seed')}; this run's --seed is {seed} (paired trials need the same seeds)")
+            raise UsageError(
+                f"--against {crumples}: crumpled with seed {done.get('seed')}; this run's --seed is {seed} (paired trials need the same seeds)"
+            )
         if done.get("split", UNRECORDED) != split:
-            raise UsageError(f"--against {crumples}: crumples of the {done.get('split', UNRECORDED)!r} split; this run draws from {split!r} "
-                             "(paired trials need the same starts)")
+            raise UsageError(
+                f"--against {crumples}: crumples of the {done.get('split', UNRECORDED)!r} split; this run draws from {split!r} "
+                "(paired trials need the same starts)"
+            )
         ref["coverage"] = done["coverage"]
     if results.is_file():
         run = json.loads((results.parent / "run.json").read_text()) if (results.parent / "run.json").is_file() else {}
         if run.get("seed", seed) != seed or run.get("max_actions", max_actions) != max_actions:
-            raise UsageError(f"--against {results.parent}: run with seed {run.get('seed')} and at most {run.get('max_actions')} actions; "
-                             f"this run has --seed {seed} and --max-actions {max_actions} (paired trials need the same protocol)")
+            raise UsageError(
+                f"--against {results.parent}: run with seed {run.get('seed')} and at most {run.get('max_actions')} actions; "
+                f"this run has --seed {seed} and --max-actions {max_actions} (paired trials need the same protocol)"
+            )
         ref_split = run.get("protocol", {}).get("split", UNRECORDED)
         if ref_split != split:
-            raise UsageError(f"--against {results.parent}: trials of the {ref_split!r} split; this run draws from {split!r} "
-                             "(paired trials need the same starts)")
+            raise UsageError(
+                f"--against {results.parent}: trials of the {ref_split!r} split; this run draws from {split!r} "
+                "(paired trials need the same starts)"
+            )
         ref["rows"] = read_csv(results)
     return ref
 
@@ -278,15 +320,29 @@ def _fmt(figure: str, v) -> str:
     return f"{v:.1f}" if isinstance(v, float) else str(v)
 
 
-def report(out: Path, results: dict[str, dict], configs: dict[str, list[str]], crumples: int, reference: dict | None = None) -> str:
+def report(
+    out: Path, results: dict[str, dict], configs: dict[str, list[str]], crumples: int, reference: dict | None = None
+) -> str:
     names = list(results)
     best = max(names, key=lambda n: score(results[n], crumples)[0]) if names else None
-    L = ["# Calibration of the simulated cell against the paper's baseline rows", "",
-         "Only the baseline rows are used (crumple, RAND, AEP, ORACLE for HUMAN); the learned rows and ablations are held out.", "",
-         "| figure | target | paper | " + " | ".join(f"`{n}`" for n in names) + " |",
-         "| --- | --- | --- | " + " | ".join("---" for _ in names) + " |"]
+    L = [
+        "# Calibration of the simulated cell against the paper's baseline rows",
+        "",
+        "Only the baseline rows are used (crumple, RAND, AEP, ORACLE for HUMAN); the learned rows and ablations are held out.",
+        "",
+        "| figure | target | paper | " + " | ".join(f"`{n}`" for n in names) + " |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in names) + " |",
+    ]
     for f, lo, hi, paper in TARGETS:
-        band = ("≥ " + _fmt(f, lo)) if hi is None and lo is not None else ("≤ " + _fmt(f, hi)) if lo is None and hi is not None else f"{_fmt(f, lo)}–{_fmt(f, hi)}" if lo is not None else f"≥ {crumples - max(1, crumples // 30)} of {crumples}"
+        band = (
+            ("≥ " + _fmt(f, lo))
+            if hi is None and lo is not None
+            else ("≤ " + _fmt(f, hi))
+            if lo is None and hi is not None
+            else f"{_fmt(f, lo)}–{_fmt(f, hi)}"
+            if lo is not None
+            else f"≥ {crumples - max(1, crumples // 30)} of {crumples}"
+        )
         cells = []
         for n in names:
             v = results[n].get(f)
@@ -302,9 +358,14 @@ def report(out: Path, results: dict[str, dict], configs: dict[str, list[str]], c
     if reference is not None:
         from evaluate.summary import pm
 
-        L += ["", f"Paired against `{reference['path']}` (candidate minus reference, mean ± sd over the crumples and trials "
-              "both have; the same seeds, so crumple i and trial i start from the same seeded procedure):", "",
-              "| difference | " + " | ".join(f"`{n}`" for n in names) + " |", "| --- | " + " | ".join("---" for _ in names) + " |"]
+        L += [
+            "",
+            f"Paired against `{reference['path']}` (candidate minus reference, mean ± sd over the crumples and trials "
+            "both have; the same seeds, so crumple i and trial i start from the same seeded procedure):",
+            "",
+            "| difference | " + " | ".join(f"`{n}`" for n in names) + " |",
+            "| --- | " + " | ".join("---" for _ in names) + " |",
+        ]
         diffs = {n: results[n]["paired"] for n in names}
         for label, _, _ in PAIRED:
             L.append(f"| {label} | " + " | ".join(pm(diffs[n][label], sign=True, pairs=True) for n in names) + " |")
@@ -328,11 +389,28 @@ def _montage(path: Path, results: dict[str, dict]) -> None:
         cv2.imwrite(str(path), np.concatenate(rows, axis=0))
 
 
-def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, max_actions: int, seed: int, workers: int,
-              grid: list[str] | None = None, crumples_only: bool = False, against: Path | None = None, split: str = "val") -> dict:
+def calibrate(
+    out: Path,
+    names: list[str] | None,
+    crumples: int,
+    trials: int,
+    max_actions: int,
+    seed: int,
+    workers: int,
+    grid: list[str] | None = None,
+    crumples_only: bool = False,
+    against: Path | None = None,
+    split: str = "val",
+) -> dict:
     if crumples <= 0 or trials <= 0 or max_actions <= 0:
-        raise UsageError(f"--crumples={crumples}, --trials={trials}, --max-actions={max_actions}: expected positive numbers")
-    for flag, value, most in (("--crumples", crumples, MAX_TRIALS), ("--trials", trials, MAX_TRIALS), ("--max-actions", max_actions, MAX_ACTIONS)):
+        raise UsageError(
+            f"--crumples={crumples}, --trials={trials}, --max-actions={max_actions}: expected positive numbers"
+        )
+    for flag, value, most in (
+        ("--crumples", crumples, MAX_TRIALS),
+        ("--trials", trials, MAX_TRIALS),
+        ("--max-actions", max_actions, MAX_ACTIONS),
+    ):
         if value > most:
             raise UsageError(f"{flag}={value}: expected at most {most:,}")
     if seed < 0:
@@ -347,9 +425,11 @@ def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, ma
         raise UsageError("no calibration configurations (conf/calibration/*.yaml)")
     for name in configs:
         if len(name.encode()) > NAME_BYTES_MAX:
-            raise UsageError(f"calibrate: candidate {name[:80]}... is {len(name.encode())} bytes, longer than its directory's name "
-                             f"may be ({NAME_BYTES_MAX}): name the fixed overrides as a configuration in conf/calibration/*.yaml "
-                             "and sweep only what varies after the options")
+            raise UsageError(
+                f"calibrate: candidate {name[:80]}... is {len(name.encode())} bytes, longer than its directory's name "
+                f"may be ({NAME_BYTES_MAX}): name the fixed overrides as a configuration in conf/calibration/*.yaml "
+                "and sweep only what varies after the options"
+            )
     cells = {name: _cell_config(overrides) for name, overrides in configs.items()}  # every bad override before any run
     out = Path(out)
     for name, (cell_cfg, primitives) in cells.items():  # and every stale directory
@@ -367,5 +447,8 @@ def calibrate(out: Path, names: list[str] | None, crumples: int, trials: int, ma
             fig["paired"] = paired_differences(fig, rows, reference)
         results[name] = fig
         write_atomic(out / "calibration.md", report(out, results, configs, crumples, reference))
-    write_atomic(out / "calibration.json", json.dumps({n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()}, indent=1))
+    write_atomic(
+        out / "calibration.json",
+        json.dumps({n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()}, indent=1),
+    )
     return {"out": out, "table": (out / "calibration.md").read_text(), "results": results}

@@ -41,7 +41,9 @@ def transitions(pnp: list[tuple[float, float]], drop_after: list[float], bins: i
     return p / p.sum(axis=2, keepdims=True)
 
 
-def q_iteration(p: np.ndarray, goal: np.ndarray, tol: float = 1e-9, max_iter: int = 100_000) -> tuple[np.ndarray, np.ndarray]:
+def q_iteration(
+    p: np.ndarray, goal: np.ndarray, tol: float = 1e-9, max_iter: int = 100_000
+) -> tuple[np.ndarray, np.ndarray]:
     """Undiscounted Q-iteration: Q[a, s] = r(s) + sum_s' P[a, s, s'] V[s'], V = max_a Q, with
     r = -1 off the goal and goal states absorbing at value 0. Returns (Q (A, S), V (S)): -V is the
     expected number of actions to reach the goal."""
@@ -65,11 +67,17 @@ class DropFit:
     p: np.ndarray
 
     def to_dict(self) -> dict:
-        return {"threshold": self.threshold, "bins": len(self.policy), "policy": [ACTIONS[a] for a in self.policy],
-                "expected_actions": (-self.values).tolist()}
+        return {
+            "threshold": self.threshold,
+            "bins": len(self.policy),
+            "policy": [ACTIONS[a] for a in self.policy],
+            "expected_actions": (-self.values).tolist(),
+        }
 
 
-def fit(pnp: list[tuple[float, float]], drop_after: list[float], goal_coverage: float = 0.96, bins: int = BINS) -> DropFit:
+def fit(
+    pnp: list[tuple[float, float]], drop_after: list[float], goal_coverage: float = 0.96, bins: int = BINS
+) -> DropFit:
     p = transitions(pnp, drop_after, bins)
     goal = np.arange(bins) >= to_bin(goal_coverage, bins)
     q, v = q_iteration(p, goal)
@@ -87,7 +95,9 @@ FIT_FILE = "drop_fit.json"
 PLOT_FILE = "drop_fit.png"
 
 
-def transitions_from_logs(sources: list[Path], pnp_policy: str = "lp0ap1") -> tuple[list[tuple[float, float]], list[float], list[str]]:
+def transitions_from_logs(
+    sources: list[Path], pnp_policy: str = "lp0ap1"
+) -> tuple[list[tuple[float, float]], list[float], list[str]]:
     """(before, after) coverage of every flattening pick-and-place that `pnp_policy` chose and the
     coverage after every drop, from complete episode logs (files, or directories searched for
     `*.mcap`), and the logs read."""
@@ -107,7 +117,9 @@ def transitions_from_logs(sources: list[Path], pnp_policy: str = "lp0ap1") -> tu
         try:
             ep = read_episode(f, salvage=False)
         except (LogError, OSError, ValueError) as err:  # a LogError names the file and what is wrong with it
-            raise ValueError(str(err) if isinstance(err, LogError) else f"{f}: not a readable complete episode log ({err})") from None
+            raise ValueError(
+                str(err) if isinstance(err, LogError) else f"{f}: not a readable complete episode log ({err})"
+            ) from None
         for st in ep.steps:
             a, r = st.action, st.record
             if a.get("primitive") == "drop":
@@ -117,7 +129,9 @@ def transitions_from_logs(sources: list[Path], pnp_policy: str = "lp0ap1") -> tu
     return pnp, drops, [str(f) for f in files]
 
 
-def write_fit(out: Path, sources: list[Path], pnp_policy: str = "lp0ap1", goal_coverage: float = 0.96, bins: int = BINS) -> dict:
+def write_fit(
+    out: Path, sources: list[Path], pnp_policy: str = "lp0ap1", goal_coverage: float = 0.96, bins: int = BINS
+) -> dict:
     """Fit DROP from the logs under `sources` into `out`: drop_fit.json (the threshold, the policy
     and expected actions per bin, the counts and the logs used) and drop_fit.png (expected actions
     to C of each action by coverage, and the two measured distributions)."""
@@ -152,7 +166,11 @@ def _plot(path: Path, q: np.ndarray, pnp, drops, threshold: float, goal: float, 
     W, H, pad = 1200, 360, 50
     img = np.full((H, W, 3), 255, np.uint8)
     font, black = cv2.FONT_HERSHEY_SIMPLEX, (0, 0, 0)
-    panels = [(pad, "expected actions to C vs coverage"), (pad + 400, "pick-and-place: coverage change"), (pad + 800, "coverage after a drop")]
+    panels = [
+        (pad, "expected actions to C vs coverage"),
+        (pad + 400, "pick-and-place: coverage change"),
+        (pad + 800, "coverage after a drop"),
+    ]
     pw, ph, top = 320, 250, 50
 
     def frame(x0, title):

@@ -68,7 +68,11 @@ def write_filmstrip(path: Path, log: Path) -> str:
     for t in shown(len(frames)):
         f = frames[t]
         small = cv2.resize(f, (f.shape[1] // 2, f.shape[0] // 2), interpolation=cv2.INTER_AREA)[..., ::-1]  # BGR
-        tiles.append(_caption(np.ascontiguousarray(small), f"o_{t}" + ("" if coverage[t] is None else f"  {100 * coverage[t]:.1f} %")))
+        tiles.append(
+            _caption(
+                np.ascontiguousarray(small), f"o_{t}" + ("" if coverage[t] is None else f"  {100 * coverage[t]:.1f} %")
+            )
+        )
     gap = np.full((tiles[0].shape[0], GAP_PX, 3), 255, np.uint8)
     ok, png = cv2.imencode(".png", np.concatenate([x for t in tiles for x in (t, gap)][:-1], axis=1))
     if not ok:

@@ -29,9 +29,9 @@ from collect.cell.perception import (
     warp_mask,
 )
 from collect.policies.folding import FoldDemonstration, FoldError
-from collect.recording.run_dir import EPISODES_DIR, episode_name
 from collect.recording.files import replacing, write_atomic
 from collect.recording.log import LogError, read_episode
+from collect.recording.run_dir import EPISODES_DIR, episode_name
 from collect.recording.splits import UNRECORDED, stream_text
 from evaluate import paper_numbers
 from evaluate import summary as S
@@ -110,7 +110,9 @@ def _trial(out: Path, algorithm: str, start: str, path: Path, goal: np.ndarray, 
     try:
         ep = read_episode(path, salvage=False)
     except (LogError, OSError, ValueError) as err:
-        raise UnreadableLog(f"{path}: a complete-looking trial log that does not read ({err}); move it away and re-run") from err
+        raise UnreadableLog(
+            f"{path}: a complete-looking trial log that does not read ({err}); move it away and re-run"
+        ) from err
     meta = ep.config
     perception = GarmentPerception.from_dict(meta["perception"])
     frames = ([ep.steps[0].observation.rgb] + [s.next_observation.rgb for s in ep.steps]) if ep.steps else []
@@ -175,14 +177,26 @@ def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
         def pm(pair, d=2):
             return f"{pair[0]:.{d}f} ± {pair[1]:.{d}f}" if pair else "—"
 
-        L.append("| " + " | ".join([
-            f"`{name}`" + checkpoint_mark(run["algorithms"][name]), shown, f"{len(mine)}/{trials}",
-            S.mean_sd([r["iou"] for r in mine], digits=2), pm(p.iou) if p else "—",
-            S.mean_sd([r["wrinkle"] for r in mine], digits=3), pm(p.wrinkle, 3) if p else "—",
-            S.mean_sd([r["actions"] for r in mine]), pm(p.actions, 1) if p else "—",
-            S.mean_sd([r["sim_seconds"] / r["actions"] for r in acted]), pm(p.time_per_action, 1) if p else "—",
-            S.mean_sd([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
-        ]) + " |")
+        L.append(
+            "| "
+            + " | ".join(
+                [
+                    f"`{name}`" + checkpoint_mark(run["algorithms"][name]),
+                    shown,
+                    f"{len(mine)}/{trials}",
+                    S.mean_sd([r["iou"] for r in mine], digits=2),
+                    pm(p.iou) if p else "—",
+                    S.mean_sd([r["wrinkle"] for r in mine], digits=3),
+                    pm(p.wrinkle, 3) if p else "—",
+                    S.mean_sd([r["actions"] for r in mine]),
+                    pm(p.actions, 1) if p else "—",
+                    S.mean_sd([r["sim_seconds"] / r["actions"] for r in acted]),
+                    pm(p.time_per_action, 1) if p else "—",
+                    S.mean_sd([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
+                ]
+            )
+            + " |"
+        )
     L += [
         "",
         "Mean ± standard deviation (population) over the trials. IoU: of the final garment mask and the GOAL mask after "
@@ -233,8 +247,19 @@ def write_fold_outputs(out: Path) -> dict:
     table = format_fold_table(run, rows, goal) + S.unreadable_note(unreadable)
     write_atomic(out / TABLE_MD, table)
     stats = S.fold_stats(run, rows, unreadable, goal)
-    files = {"results": [RESULTS_CSV, RESULTS_PARQUET], "table": [TABLE_MD, S.TABLE_CSV], "goal": GOAL_FILE, "filmstrips": strips}
+    files = {
+        "results": [RESULTS_CSV, RESULTS_PARQUET],
+        "table": [TABLE_MD, S.TABLE_CSV],
+        "goal": GOAL_FILE,
+        "filmstrips": strips,
+    }
     S.write_table_csv(out, stats, S.FOLD_TABLE)
     S.write_summary(out, run, stats, rows, unreadable, files, commits, {"goal": {k: float(v) for k, v in goal.items()}})
-    return {"rows": len(rows), "table": table, "plot": ", ".join(strips.values()) or "none", "stats": stats, "unreadable": unreadable,
-            "notes": notes}
+    return {
+        "rows": len(rows),
+        "table": table,
+        "plot": ", ".join(strips.values()) or "none",
+        "stats": stats,
+        "unreadable": unreadable,
+        "notes": notes,
+    }

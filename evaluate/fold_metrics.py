@@ -40,7 +40,9 @@ def fold_iou(mask: np.ndarray, goal: np.ndarray, step_deg: float = 1.0, refine_p
     coarse = [score(t, (0.0, 0.0)) for t in thetas]
     theta, shift, best = float(thetas[int(np.argmax(coarse))]), np.zeros(2), max(coarse)
     # Coordinate ascent on (theta, dx, dy): small steps until none improves.
-    moves = [(d, 0, 0) for d in (-0.25, 0.25, -0.5, 0.5)] + [(0, dx, dy) for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1), (2, 0), (-2, 0), (0, 2), (0, -2))]
+    moves = [(d, 0, 0) for d in (-0.25, 0.25, -0.5, 0.5)] + [
+        (0, dx, dy) for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1), (2, 0), (-2, 0), (0, 2), (0, -2))
+    ]
     improved = True
     while improved:
         improved = False

@@ -47,7 +47,11 @@ TABLE3: dict[str, PaperRow] = {
     "No Shrinking": PaperRow((94.8, 6.6), (61.2, 28.9), 524, (25.5, 0.8)),
 }
 # The override of ours that each Table 3 row corresponds to (for an ablation evaluation).
-TABLE3_OVERRIDES = {"No Recovery": "policy.recovery=false", "No Recentering": "policy.recenter=false", "No Shrinking": "policy.shrink=false"}
+TABLE3_OVERRIDES = {
+    "No Recovery": "policy.recovery=false",
+    "No Recentering": "policy.recenter=false",
+    "No Shrinking": "policy.shrink=false",
+}
 
 # Our policy (conf/policy/<name>.yaml) -> its Table 1 row.
 PAPER_ROW = {
@@ -87,7 +91,9 @@ TABLE2: dict[str, FoldRow] = {
     "A-ASM": FoldRow((0.62, 0.12), (0.112, 0.038), (4.0, 0.0), (35.5, 1.7)),
 }
 FOLD_ROW = {"fold_oracle": "HUMAN", "asm": "ASM", "lp0lp1": "LP0LP1", "a_asm": "A-ASM"}
-FOLD_NOTES = {"fold_oracle": "stands in for HUMAN (teleoperation): the sim's fold demonstrator on the privileged cloth state"}
+FOLD_NOTES = {
+    "fold_oracle": "stands in for HUMAN (teleoperation): the sim's fold demonstrator on the privileged cloth state"
+}
 
 
 def row_for(policy: str) -> tuple[str | None, PaperRow | None]:

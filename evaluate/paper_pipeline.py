@@ -42,7 +42,21 @@ from collect.paths import conf_dir
 from collect.recording.files import write_atomic
 from evaluate.settings import UsageError
 
-STAGES = ("rand", "rand_data", "idyn", "kp", "crl", "lp0ap1", "lp0lp1", "drop", "pick_rule", "flatten", "ablations", "fold", "tables")
+STAGES = (
+    "rand",
+    "rand_data",
+    "idyn",
+    "kp",
+    "crl",
+    "lp0ap1",
+    "lp0lp1",
+    "drop",
+    "pick_rule",
+    "flatten",
+    "ablations",
+    "fold",
+    "tables",
+)
 PICK_RULE_POLICIES = ("lp0ap1", "drop", "a_asm")  # the rows that pick with LP0AP1's rule
 PROFILES_DIR = "paper"
 
@@ -85,7 +99,10 @@ class Pipeline:
         running = self.stages_dir / f"{name}.running.json"
         earlier = json.loads(running.read_text()) if running.is_file() else {"seconds": 0.0, "attempts": 0}
         attempts = int(earlier["attempts"]) + 1
-        print(f"[{name}] ..." + (f" (attempt {attempts}, {earlier['seconds']:.0f} s before)" if attempts > 1 else ""), flush=True)
+        print(
+            f"[{name}] ..." + (f" (attempt {attempts}, {earlier['seconds']:.0f} s before)" if attempts > 1 else ""),
+            flush=True,
+        )
         t = time.perf_counter()
 
         def so_far() -> dict:
@@ -112,7 +129,16 @@ class Pipeline:
         print(f"[{name}] done in {result['seconds']:.0f} s", flush=True)
         return result
 
-    def _collect(self, policy: str, n: int, reset_every: int, out: Path, extra: list[str] = (), stop_at_flat: bool = True, ckpt: str | None = None) -> None:
+    def _collect(
+        self,
+        policy: str,
+        n: int,
+        reset_every: int,
+        out: Path,
+        extra: list[str] = (),
+        stop_at_flat: bool = True,
+        ckpt: str | None = None,
+    ) -> None:
         from omegaconf import OmegaConf as OC
 
         from collect.compose import compose
@@ -123,15 +149,27 @@ class Pipeline:
         policy_cfg = OC.to_container(cfg.policy, resolve=True)
         if ckpt:
             policy_cfg["ckpt"] = ckpt
-        spec = RunSpec(policy_cfg, OC.to_container(cfg.cell, resolve=True), OC.to_container(cfg.primitives, resolve=True),
-                       n, int(self.p.get("seed", 0)), reset_every, stop_at_flat, split="train")
+        spec = RunSpec(
+            policy_cfg,
+            OC.to_container(cfg.cell, resolve=True),
+            OC.to_container(cfg.primitives, resolve=True),
+            n,
+            int(self.p.get("seed", 0)),
+            reset_every,
+            stop_at_flat,
+            split="train",
+        )
         collect(spec, out, workers=self.workers, label=policy)
 
     def train_overrides(self, experiment: str) -> list[str]:
         """The profile's training overrides of every model, then of this experiment's, then its weights file."""
         pretrained = self.p.get("pretrained")
-        return [f"experiment={experiment}", *self.p["train_overrides"], *self.p.get("experiment_overrides", {}).get(experiment, []),
-                *([f"model.net.pretrained={pretrained}"] if pretrained else [])]
+        return [
+            f"experiment={experiment}",
+            *self.p["train_overrides"],
+            *self.p.get("experiment_overrides", {}).get(experiment, []),
+            *([f"model.net.pretrained={pretrained}"] if pretrained else []),
+        ]
 
     def _train(self, dataset: Path, experiment: str) -> str:
         from train.run import train_round
@@ -163,10 +201,19 @@ class Pipeline:
         for part in [recipe["demonstrations"], *recipe["rounds"]]:
             part["overrides"] = [*self.common, *part.get("overrides", [])]
         out = self.out / "data" / "lp0ap1"
-        rounds = run_recipe(recipe, out, runs=self.out / "runs" / "dagger", workers=self.workers,
-                            train_fn=lambda version: self._train(Path(version), "lp0ap1"))
+        rounds = run_recipe(
+            recipe,
+            out,
+            runs=self.out / "runs" / "dagger",
+            workers=self.workers,
+            train_fn=lambda version: self._train(Path(version), "lp0ap1"),
+        )
         last = Path(rounds[-1]["out"])
-        return {"dataset": str(last), "ckpt": self._train(last, "lp0ap1"), "transitions": sum(int(r["transitions"]) for r in rounds)}
+        return {
+            "dataset": str(last),
+            "ckpt": self._train(last, "lp0ap1"),
+            "transitions": sum(int(r["transitions"]) for r in rounds),
+        }
 
     def lp0lp1(self) -> dict:
         from collect.policies.folding import FOLD_STEPS
@@ -187,12 +234,24 @@ class Pipeline:
         run = self.out / "runs" / "com_drop"
         self._collect("com_drop", int(d["n"]), int(d["reset_every"]), run, stop_at_flat=False)
         fit = write_fit(self.out / "drop", [run, self.out / "runs" / "dagger"], "lp0ap1")
-        return {"threshold": fit["threshold"], "pnp_transitions": fit["pnp_transitions"], "drops": fit["drops"], "fit": str(self.out / "drop")}
+        return {
+            "threshold": fit["threshold"],
+            "pnp_transitions": fit["pnp_transitions"],
+            "drops": fit["drops"],
+            "fit": str(self.out / "drop"),
+        }
 
     def _ckpts(self) -> dict[str, str]:
         lp = self.done("lp0ap1")["ckpt"]
-        return {"idyn": self.done("idyn")["ckpt"], "kp": self.done("kp")["ckpt"], "crl": self.done("crl")["ckpt"],
-                "lp0ap1": lp, "drop": lp, "a_asm": lp, "lp0lp1": self.done("lp0lp1")["ckpt"]}
+        return {
+            "idyn": self.done("idyn")["ckpt"],
+            "kp": self.done("kp")["ckpt"],
+            "crl": self.done("crl")["ckpt"],
+            "lp0ap1": lp,
+            "drop": lp,
+            "a_asm": lp,
+            "lp0lp1": self.done("lp0lp1")["ckpt"],
+        }
 
     def _evaluate(self, task: str, policies: list[str], part: dict, out: Path, extra: list[str] = ()) -> dict:
         from evaluate.run import run_evaluation
@@ -200,8 +259,16 @@ class Pipeline:
 
         ckpts = self._ckpts()
         overrides = [*self.common, *extra, *[f"ckpt.{n}={ckpts[n]}" for n in policies if n in ckpts]]
-        settings = parse_settings(",".join(policies), int(part["trials"]), int(part["max_actions"]), int(self.p.get("seed", 0)), None, overrides, task=task,
-                                  split=self.split)
+        settings = parse_settings(
+            ",".join(policies),
+            int(part["trials"]),
+            int(part["max_actions"]),
+            int(self.p.get("seed", 0)),
+            None,
+            overrides,
+            task=task,
+            split=self.split,
+        )
         fig = run_evaluation(settings, out, self.workers, ["python", "-m", "evaluate", "paper"])
         return {"dir": str(out), "table": str(out / "table.md"), "trials": fig["rows"]}
 
@@ -217,17 +284,40 @@ class Pipeline:
 
         part = self.p.get("pick_rule") or self.p["flatten"]
         out = self.out / "eval" / "pick_rule"
-        variants = [Variant(f"lp0ap1-{rule}", "lp0ap1", (f"policy.pick_rule={rule}",), info={"pick_rule": rule}) for rule in PICK_RULES]
+        variants = [
+            Variant(f"lp0ap1-{rule}", "lp0ap1", (f"policy.pick_rule={rule}",), info={"pick_rule": rule})
+            for rule in PICK_RULES
+        ]
         overrides = [*self.common, f"ckpt.lp0ap1={self._ckpts()['lp0ap1']}"]
-        settings = parse_settings(variants, int(part["trials"]), int(part["max_actions"]), int(self.p.get("seed", 0)), None, overrides,
-                                  "flatten", "", "val")
+        settings = parse_settings(
+            variants,
+            int(part["trials"]),
+            int(part["max_actions"]),
+            int(self.p.get("seed", 0)),
+            None,
+            overrides,
+            "flatten",
+            "",
+            "val",
+        )
         run_evaluation(settings, out, self.workers, ["python", "-m", "evaluate", "paper"])
         run = json.loads((out / "run.json").read_text())
         rows = collect_rows(out, run).rows
         best = best_job(run, rows)
-        scores = {rule: {"reached": sum(r["reached"] for r in rows if r["algorithm"] == f"lp0ap1-{rule}"),
-                         "trials": sum(1 for r in rows if r["algorithm"] == f"lp0ap1-{rule}")} for rule in PICK_RULES}
-        return {"rule": best[len("lp0ap1-"):], "split": "val", "dir": str(out), "table": str(out / "table.md"), "scores": scores}
+        scores = {
+            rule: {
+                "reached": sum(r["reached"] for r in rows if r["algorithm"] == f"lp0ap1-{rule}"),
+                "trials": sum(1 for r in rows if r["algorithm"] == f"lp0ap1-{rule}"),
+            }
+            for rule in PICK_RULES
+        }
+        return {
+            "rule": best[len("lp0ap1-") :],
+            "split": "val",
+            "dir": str(out),
+            "table": str(out / "table.md"),
+            "scores": scores,
+        }
 
     def _pick_rule_override(self, policies) -> list[str]:
         return [f"policy.pick_rule={self.done('pick_rule')['rule']}"] if set(policies) & set(PICK_RULE_POLICIES) else []
@@ -235,7 +325,13 @@ class Pipeline:
     def flatten(self) -> dict:
         f = self.p["flatten"]
         drop_below = f"policy.drop_below={self.done('drop')['threshold']:g}"
-        return self._evaluate("flatten", list(f["policies"]), f, self.out / "eval" / "flatten", [drop_below, *self._pick_rule_override(f["policies"])])
+        return self._evaluate(
+            "flatten",
+            list(f["policies"]),
+            f,
+            self.out / "eval" / "flatten",
+            [drop_below, *self._pick_rule_override(f["policies"])],
+        )
 
     def ablations(self) -> dict:
         """LP0AP1 in full and without each of its additions (Table 3): `python -m evaluate ablations`
@@ -246,21 +342,32 @@ class Pipeline:
         a = self.p["ablations"]
         out = self.out / "eval" / "ablations"
         overrides = [*self.common, f"ckpt.lp0ap1={self._ckpts()['lp0ap1']}", *self._pick_rule_override(["lp0ap1"])]
-        settings = ablation_settings("lp0ap1", int(a["trials"]), int(a["max_actions"]), int(self.p.get("seed", 0)), None, overrides, self.split)
+        settings = ablation_settings(
+            "lp0ap1", int(a["trials"]), int(a["max_actions"]), int(self.p.get("seed", 0)), None, overrides, self.split
+        )
         fig = run_evaluation(settings, out, self.workers, ["python", "-m", "evaluate", "paper"])
         return {"dir": str(out), "table": str(out / "table.md"), "trials": fig["rows"]}
 
     def fold(self) -> dict:
         f = self.p["fold"]
-        return self._evaluate("fold", list(f["policies"]), f, self.out / "eval" / "fold", self._pick_rule_override(f["policies"]))
+        return self._evaluate(
+            "fold", list(f["policies"]), f, self.out / "eval" / "fold", self._pick_rule_override(f["policies"])
+        )
 
     def tables(self) -> dict:
-        parts = ["# The paper's experiments on the simulated cell", "",
-                 f"Profile `{self.p.get('name')}` ({self.p.get('description', '')}); seed {self.p.get('seed', 0)}; "
-                 f"data and models from the train split, tables on the {self.split} split; overrides: {' '.join(self.common) or 'none'}.", ""]
+        parts = [
+            "# The paper's experiments on the simulated cell",
+            "",
+            f"Profile `{self.p.get('name')}` ({self.p.get('description', '')}); seed {self.p.get('seed', 0)}; "
+            f"data and models from the train split, tables on the {self.split} split; overrides: {' '.join(self.common) or 'none'}.",
+            "",
+        ]
         rule = self.done("pick_rule")
         tried = ", ".join(f"`{r}` {v['reached']}/{v['trials']} reached C" for r, v in rule["scores"].items())
-        parts += [f"LP0AP1's pick rule, chosen on the val split ({tried}; {rule['table']}): `{rule['rule']}`, used by every LP0AP1-based row.", ""]
+        parts += [
+            f"LP0AP1's pick rule, chosen on the val split ({tried}; {rule['table']}): `{rule['rule']}`, used by every LP0AP1-based row.",
+            "",
+        ]
         for stage in ("flatten", "ablations", "fold"):
             parts += [Path(self.done(stage)["table"]).read_text(), ""]
         parts += ["## Wall time per stage", "", "| stage | seconds | attempts |", "| --- | --- | --- |"]
@@ -269,9 +376,21 @@ class Pipeline:
         return {"paper": str(self.out / "paper.md")}
 
     def all(self) -> dict:
-        steps = {"rand": self.rand, "rand_data": self.rand_data, "idyn": lambda: self.model("idyn"), "kp": lambda: self.model("kp"),
-                 "crl": lambda: self.model("crl"), "lp0ap1": self.lp0ap1, "lp0lp1": self.lp0lp1, "drop": self.drop,
-                 "pick_rule": self.pick_rule, "flatten": self.flatten, "ablations": self.ablations, "fold": self.fold, "tables": self.tables}
+        steps = {
+            "rand": self.rand,
+            "rand_data": self.rand_data,
+            "idyn": lambda: self.model("idyn"),
+            "kp": lambda: self.model("kp"),
+            "crl": lambda: self.model("crl"),
+            "lp0ap1": self.lp0ap1,
+            "lp0lp1": self.lp0lp1,
+            "drop": self.drop,
+            "pick_rule": self.pick_rule,
+            "flatten": self.flatten,
+            "ablations": self.ablations,
+            "fold": self.fold,
+            "tables": self.tables,
+        }
         for name in STAGES:
             self.run(name, steps[name])
         return {"paper": self.out / "paper.md", "stages": {s: self.done(s)["seconds"] for s in STAGES}}
@@ -289,12 +408,16 @@ def run_paper(out: Path, profile_name: str, workers: int, split: str = "test") -
     profile["tables_split"] = split  # recorded in profile.json: one directory, one split
     pretrained = profile.get("pretrained")
     if pretrained and not Path(pretrained).is_file():
-        raise UsageError(f"profile {profile_name}: pretrained={pretrained}: no such weights file; weights load from a local file only "
-                         "(torchvision's ResNet34_Weights.IMAGENET1K_V1, resnet34-b627a593.pth, fetched on a machine that can download)")
+        raise UsageError(
+            f"profile {profile_name}: pretrained={pretrained}: no such weights file; weights load from a local file only "
+            "(torchvision's ResNet34_Weights.IMAGENET1K_V1, resnet34-b627a593.pth, fetched on a machine that can download)"
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     marker = out / "profile.json"
     if marker.is_file() and json.loads(marker.read_text()) != profile:
-        raise UsageError(f"--out={out}: holds a run of another profile (its profile.json differs); choose another --out")
+        raise UsageError(
+            f"--out={out}: holds a run of another profile (its profile.json differs); choose another --out"
+        )
     marker.write_text(json.dumps(profile, indent=1))
     return Pipeline(out, profile, workers, split).all()

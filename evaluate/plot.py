@@ -32,7 +32,12 @@ def band(curves: list[list[float]], length: int) -> tuple[np.ndarray, np.ndarray
 def time_band(curves: list[list[float]], times: list[list[float]], grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean and std over trials at the times of `grid`: each trial's coverage after its last
     action completed by then (times[k]: the clock when o_k was observed, times[0] = 0)."""
-    a = np.array([np.asarray(c, np.float64)[np.searchsorted(np.asarray(t, np.float64), grid, side="right") - 1] for c, t in zip(curves, times)])
+    a = np.array(
+        [
+            np.asarray(c, np.float64)[np.searchsorted(np.asarray(t, np.float64), grid, side="right") - 1]
+            for c, t in zip(curves, times)
+        ]
+    )
     return a.mean(0), a.std(0)
 
 
@@ -43,8 +48,13 @@ def colours(n: int) -> list:
     return [cmap(k % cmap.N) for k in range(n)]
 
 
-def plot_coverage(out: Path, curves: dict[str, list[list[float]]], times: dict[str, list[list[float]]], threshold: float | None,
-                  max_actions: int) -> list[str]:
+def plot_coverage(
+    out: Path,
+    curves: dict[str, list[list[float]]],
+    times: dict[str, list[list[float]]],
+    threshold: float | None,
+    max_actions: int,
+) -> list[str]:
     """Write DIR/coverage_vs_time.png and .svg; returns their names (none without a complete trial)."""
     import matplotlib
 
@@ -73,7 +83,13 @@ def plot_coverage(out: Path, curves: dict[str, list[list[float]]], times: dict[s
                 ax.axhline(100 * threshold, ls="--", color="k", lw=1)
                 ax.text(right, 100 * threshold + 1, "C", ha="right", va="bottom")
             ax.grid(alpha=0.3)
-        ax_a.set(xlabel="actions", ylabel="coverage (% of the flat shirt)", xlim=(0, length), ylim=(0, 110), title="coverage vs actions")
+        ax_a.set(
+            xlabel="actions",
+            ylabel="coverage (% of the flat shirt)",
+            xlim=(0, length),
+            ylim=(0, 110),
+            title="coverage vs actions",
+        )
         ax_t.set(xlabel="time (s, the simulated cell's clock)", xlim=(0, t_end), title="coverage vs time")
         ax_a.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax_a.legend(loc="lower right", fontsize=9)

@@ -53,7 +53,7 @@ class StopRule:
         return {"rule": self.rule, "value": int(self.value) if self.rule == "px" else float(self.value)}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "StopRule":
+    def from_dict(cls, d: dict) -> StopRule:
         return cls(str(d["rule"]), float(d["value"]))
 
 

@@ -7,9 +7,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from collect.recording.run_dir import EPISODES_DIR
 from collect.recording.files import write_atomic
 from collect.recording.log import LogError, episode_summary
+from collect.recording.run_dir import EPISODES_DIR
 from collect.recording.splits import stream_text
 from evaluate import paper_numbers
 from evaluate import summary as S
@@ -64,7 +64,9 @@ def format_table(run: dict, rows: list[dict]) -> str:
             "| "
             + " | ".join(
                 [
-                    f"`{name}`" + (f" ({' '.join(scoped)})" if scoped else "") + checkpoint_mark(run["algorithms"][name]),
+                    f"`{name}`"
+                    + (f" ({' '.join(scoped)})" if scoped else "")
+                    + checkpoint_mark(run["algorithms"][name]),
                     shown,
                     f"{len(mine)}/{trials}",
                     mean_sd([r["start_coverage"] for r in mine], 100),
@@ -112,11 +114,17 @@ def paired_section(run: dict, rows: list[dict]) -> list[str]:
     if ref is None or len(run["policies"]) < 2:
         return []
     intervals = S.bootstrap_intervals(run, rows)
-    L = ["", f"## Paired comparison with `{ref}`", "",
-         f"Per-trial differences (algorithm − `{ref}`) over the trials both have, mean ± sd [paired bootstrap 95 % interval of "
-         "the mean difference]: trial i of every algorithm starts from the same crumple, so each difference compares the two on "
-         "one start. The reference is the first algorithm listed, or `--reference NAME`.", "",
-         "| Algorithm | Pairs | Δ % Coverage (max) | Δ Actions |", "| --- | --- | --- | --- |"]
+    L = [
+        "",
+        f"## Paired comparison with `{ref}`",
+        "",
+        f"Per-trial differences (algorithm − `{ref}`) over the trials both have, mean ± sd [paired bootstrap 95 % interval of "
+        "the mean difference]: trial i of every algorithm starts from the same crumple, so each difference compares the two on "
+        "one start. The reference is the first algorithm listed, or `--reference NAME`.",
+        "",
+        "| Algorithm | Pairs | Δ % Coverage (max) | Δ Actions |",
+        "| --- | --- | --- | --- |",
+    ]
     for name in run["policies"]:
         if name == ref:
             L.append(f"| `{name}` | reference | — | — |")
@@ -160,7 +168,9 @@ def write_outputs(out: Path, video: bool = False) -> dict:
         else:
             table = format_table(run, rows)
         test = S.paired_test(run, rows)
-        if run["evaluation"] != "flatten":  # format_table puts it under its paired comparison; the others' tables end here
+        if (
+            run["evaluation"] != "flatten"
+        ):  # format_table puts it under its paired comparison; the others' tables end here
             table += "\n".join(S.paired_test_lines(test)) + ("\n" if test else "")
         table += S.unreadable_note(got.unreadable)
         write_atomic(out / TABLE_MD, table)
@@ -178,11 +188,31 @@ def write_outputs(out: Path, video: bool = False) -> dict:
                 except EvaluationError as err:  # its images do not decode though its records read
                     notes.append(f"warning: {filmstrip_name(name)}: not made ({str(err).splitlines()[0]})")
         stats = S.flatten_stats(run, rows, got.unreadable)
-        files = {"results": [RESULTS_CSV, RESULTS_PARQUET], "table": [TABLE_MD, S.TABLE_CSV], "figure": plot, "filmstrips": strips}
+        files = {
+            "results": [RESULTS_CSV, RESULTS_PARQUET],
+            "table": [TABLE_MD, S.TABLE_CSV],
+            "figure": plot,
+            "filmstrips": strips,
+        }
         S.write_table_csv(out, stats, S.FLATTEN_TABLE + (S.SWEEP_EXTRA if run["evaluation"] == "sweep" else []))
-        S.write_summary(out, run, stats, rows, got.unreadable, files, got.log_commits, {"paired_test": test, "bootstrap": S.BOOTSTRAP})
-        figures = {"rows": len(rows), "table": table, "plot": ", ".join(plot + list(strips.values())) or "none", "stats": stats,
-                   "unreadable": got.unreadable, "notes": notes}
+        S.write_summary(
+            out,
+            run,
+            stats,
+            rows,
+            got.unreadable,
+            files,
+            got.log_commits,
+            {"paired_test": test, "bootstrap": S.BOOTSTRAP},
+        )
+        figures = {
+            "rows": len(rows),
+            "table": table,
+            "plot": ", ".join(plot + list(strips.values())) or "none",
+            "stats": stats,
+            "unreadable": got.unreadable,
+            "notes": notes,
+        }
     figures["summary"] = S.summary_lines(run, figures["stats"])
     figures["performance"] = S.performance_lines(figures["stats"])
     skip = {u["log"] for u in figures["unreadable"]}

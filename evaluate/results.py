@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from collect.cell.perception import GarmentPerception
-from collect.recording.run_dir import EPISODES_DIR, episode_name
 from collect.recording.files import replacing, write_atomic
 from collect.recording.log import LogError, decode_png, episode_summary, read_rgb_png
+from collect.recording.run_dir import EPISODES_DIR, episode_name
 from collect.recording.splits import UNRECORDED
 from evaluate.protocol import StopRule
 from evaluate.settings import EVALUATIONS, EvaluationError, UsageError
@@ -38,7 +38,11 @@ COLUMNS = [
     ("algorithm", "string", "the policy (conf/policy/<name>.yaml)"),
     ("trial", "int64", "trial index i; the episode is seeded default_rng([seed, i])"),
     ("seed", "int64", "the evaluation's --seed"),
-    ("split", "string", "the start states' split (run.json protocol.split: train, val or test; unrecorded if it has none)"),
+    (
+        "split",
+        "string",
+        "the start states' split (run.json protocol.split: train, val or test; unrecorded if it has none)",
+    ),
     ("start_coverage", "float64", "coverage of o_0 (after the crumple), fraction of the flat shirt"),
     ("max_coverage", "float64", "the highest coverage of o_0..o_T"),
     ("final_coverage", "float64", "coverage of o_T"),
@@ -47,7 +51,11 @@ COLUMNS = [
     ("final_coverage_px", "int64", "o_T's mask pixels"),
     ("actions", "int64", "actions executed (T)"),
     ("reached", "bool", "whether an observation met the threshold"),
-    ("actions_to_threshold", "int64", "actions before the first observation at the threshold; the maximum actions when never (the paper's convention)"),
+    (
+        "actions_to_threshold",
+        "int64",
+        "actions before the first observation at the threshold; the maximum actions when never (the paper's convention)",
+    ),
     ("ended", "string", "why the episode ended: goal, max_actions, unstable: ..."),
     ("threshold", "string", "the stop rule: coverage>=0.96 or coverage_px>=45000"),
     ("sim_seconds", "float64", "the cell's clock summed over the actions (not the crumple)"),
@@ -77,7 +85,9 @@ def timing(timings: dict[int, dict], trial: int, key: str) -> float | None:
 def load_run(out: Path) -> dict:
     path = Path(out) / RUN_FILE
     if not path.is_file():
-        raise UsageError(f"{out}: no {RUN_FILE} of an evaluation here (expected the --out of python -m evaluate flatten)")
+        raise UsageError(
+            f"{out}: no {RUN_FILE} of an evaluation here (expected the --out of python -m evaluate flatten)"
+        )
     try:
         run = json.loads(path.read_text())
     except ValueError as err:
@@ -107,18 +117,24 @@ def unreadable_entry(out: Path, algorithm: str, trial: int, path: Path, err: Bas
 
 
 def unreadable_warning(u: dict) -> str:
-    return (f"warning: {u['algorithm']} trial {u['trial']}: {u['log']} is unreadable ({u['reason']}); left out of the results "
-            "(re-run the evaluation's command to run it again)")
+    return (
+        f"warning: {u['algorithm']} trial {u['trial']}: {u['log']} is unreadable ({u['reason']}); left out of the results "
+        "(re-run the evaluation's command to run it again)"
+    )
 
 
-def trial_row(out: Path, algorithm: str, path: Path, rule: StopRule, timings: dict[int, dict], max_actions: int | None = None) -> tuple[dict, dict]:
+def trial_row(
+    out: Path, algorithm: str, path: Path, rule: StopRule, timings: dict[int, dict], max_actions: int | None = None
+) -> tuple[dict, dict]:
     """One trial's row and its trace: coverage o_0..o_T (`coverage`), the simulated clock at each
     (`times`, 0 at o_0) and the log's git commit. `max_actions`: actions_to_threshold of a trial
     that never reached C (default: its own actions)."""
     try:
         info = episode_summary(path)
     except (LogError, OSError, ValueError) as err:
-        raise UnreadableLog(f"{path}: a complete-looking trial log that does not read ({err}); move it away and re-run") from err
+        raise UnreadableLog(
+            f"{path}: a complete-looking trial log that does not read ({err}); move it away and re-run"
+        ) from err
     meta, steps = info["metadata"], info["steps"]
     if steps:
         cov = [float(steps[0]["coverage_before"])] + [float(s["coverage_after"]) for s in steps]
@@ -160,7 +176,9 @@ def trial_row(out: Path, algorithm: str, path: Path, rule: StopRule, timings: di
 class Collected:
     rows: list[dict] = field(default_factory=list)  # one per readable trial, run.json's algorithm order, trial order
     curves: dict[str, list[list[float]]] = field(default_factory=dict)  # algorithm -> each trial's coverage o_0..o_T
-    times: dict[str, list[list[float]]] = field(default_factory=dict)  # algorithm -> each trial's simulated clock at o_0..o_T
+    times: dict[str, list[list[float]]] = field(
+        default_factory=dict
+    )  # algorithm -> each trial's simulated clock at o_0..o_T
     unreadable: list[dict] = field(default_factory=list)  # unreadable_entry() of each trial left out
     log_commits: list[str] = field(default_factory=list)  # the trial logs' git commits
 

@@ -23,9 +23,8 @@ import time
 from pathlib import Path
 
 from collect.recording.collector import build_cell_and_policy
-
-from collect.recording.run_dir import CollectError
 from collect.recording.files import temporary_for, write_atomic
+from collect.recording.run_dir import CollectError
 from evaluate.report import write_outputs
 from evaluate.results import RUN_FILE
 from evaluate.settings import (
@@ -39,22 +38,33 @@ from evaluate.trials import Job, run_trials
 
 
 def machine() -> dict:
-    return {"platform": platform.platform(), "python": platform.python_version(), "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine()}
+    return {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+        "processor": platform.processor() or platform.machine(),
+    }
 
 
 def _check_existing(out: Path, settings: Settings) -> dict | None:
     """DIR's run.json if it is this evaluation's (None for a new DIR); UsageError otherwise."""
     path = out / RUN_FILE
-    expected = f"expected a new path, an empty directory or an evaluation directory (with {RUN_FILE}); it was left as it is"
+    expected = (
+        f"expected a new path, an empty directory or an evaluation directory (with {RUN_FILE}); it was left as it is"
+    )
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out={out}: exists and is not a directory; {expected}")
     if not path.exists():
         if (out / LOGS_DIR).exists():
-            raise UsageError(f"--out={out}: holds {LOGS_DIR}/ but no {RUN_FILE}; refusing to mix with an unknown run, choose another --out")
+            raise UsageError(
+                f"--out={out}: holds {LOGS_DIR}/ but no {RUN_FILE}; refusing to mix with an unknown run, choose another --out"
+            )
         ours = {".lock", temporary_for(Path(RUN_FILE)).name}  # what an evaluation stopped before its run.json leaves
         foreign = sorted(p.name for p in out.iterdir() if p.name not in ours) if out.is_dir() else []
         if foreign:
-            raise UsageError(f"--out={out}: holds files that are not an evaluation's (no {RUN_FILE}; e.g. {foreign[0]}); {expected}")
+            raise UsageError(
+                f"--out={out}: holds files that are not an evaluation's (no {RUN_FILE}; e.g. {foreign[0]}); {expected}"
+            )
         return None
     try:
         on_disk = json.loads(path.read_text())
@@ -68,7 +78,8 @@ def _check_existing(out: Path, settings: Settings) -> dict | None:
             diff += differences(on_disk["algorithms"][alg.name]["policy"], alg.policy, f"{alg.name}.policy.")
     if diff:
         raise UsageError(
-            f"--out={out} holds another evaluation (its {RUN_FILE} differs: " + "; ".join(diff[:6])
+            f"--out={out} holds another evaluation (its {RUN_FILE} differs: "
+            + "; ".join(diff[:6])
             + "); choose another --out, or repeat its own command to resume it"
         )
     return on_disk
@@ -87,7 +98,10 @@ def _validate(settings: Settings, jobs: list[Job]) -> None:
         flat_px = cell.perception.flat_px
         cell.close()
         if settings.rule.rule == "px" and settings.rule.value > flat_px:
-            print(f"note: this cell's flat shirt is {flat_px:,.0f} px: {settings.rule.label} is never met", file=sys.stderr)
+            print(
+                f"note: this cell's flat shirt is {flat_px:,.0f} px: {settings.rule.label} is never met",
+                file=sys.stderr,
+            )
 
 
 def _lock(out: Path):
@@ -127,7 +141,11 @@ def _write_run(out: Path, settings: Settings, on_disk: dict | None, command: lis
         "threshold": {**settings.rule.to_dict(), "label": settings.rule.label, "description": settings.rule.describe()},
         "overrides": settings.overrides,
         "ckpt": {**old.get("ckpt", {}), **settings.ckpts},
-        **({"reference": settings.reference or old.get("reference")} if settings.reference or old.get("reference") else {}),
+        **(
+            {"reference": settings.reference or old.get("reference")}
+            if settings.reference or old.get("reference")
+            else {}
+        ),
         "protocol": settings.protocol(),
         "algorithms": algorithms,
         "git_commit": git_commit(),
@@ -170,7 +188,9 @@ def run_evaluation(
     if settings.reference is not None:
         known = list(dict.fromkeys([*(on_disk or {}).get("policies", []), *(a.name for a in settings.algorithms)]))
         if settings.reference not in known:
-            raise UsageError(f"--reference={settings.reference}: not an algorithm of this evaluation ({', '.join(known)})")
+            raise UsageError(
+                f"--reference={settings.reference}: not an algorithm of this evaluation ({', '.join(known)})"
+            )
     jobs = [Job(a.name, settings.run_spec(a), out / LOGS_DIR / a.name, a.start) for a in settings.algorithms]
     _validate(settings, jobs)
     if demo is not None:  # a --demo that is no demonstration is refused before anything is written
@@ -183,7 +203,9 @@ def run_evaluation(
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise UsageError(f"--out={out}: cannot create the directory ({err.strerror or err}); choose another --out") from None
+        raise UsageError(
+            f"--out={out}: cannot create the directory ({err.strerror or err}); choose another --out"
+        ) from None
     lock = _lock(out)
     try:
         _write_run(out, settings, on_disk, command)

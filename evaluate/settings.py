@@ -55,7 +55,9 @@ class Variant:
     policy: str  # conf/policy/<policy>.yaml
     overrides: tuple[str, ...] = ()  # its own Hydra overrides (policy.<key>=value), applied after the common ones
     ckpt: str | None = None  # its own checkpoint (a sweep's job), instead of ckpt.<policy>=PATH
-    info: dict = field(default_factory=dict, compare=False)  # recorded in run.json (an ablation's name, a job's overrides)
+    info: dict = field(
+        default_factory=dict, compare=False
+    )  # recorded in run.json (an ablation's name, a job's overrides)
 
 
 @dataclass(frozen=True)
@@ -65,7 +67,9 @@ class Algorithm:
     overrides: tuple[str, ...]  # the Hydra overrides it was composed with
     start: str = "crumpled"  # its trials' start state (collect.cell.START_STATES)
     variant: dict | None = None  # a variant's {"of": policy, "overrides": its own, ...info}; None: the policy itself
-    checkpoint: dict | None = None  # a learned policy's checkpoint: its hashes, the splits it was trained on, whether they overlap
+    checkpoint: dict | None = (
+        None  # a learned policy's checkpoint: its hashes, the splits it was trained on, whether they overlap
+    )
 
     @property
     def policy_name(self) -> str:
@@ -73,7 +77,12 @@ class Algorithm:
         return self.variant["of"] if self.variant else self.name
 
     def to_dict(self) -> dict:
-        d = {"policy": self.policy, "overrides": list(self.overrides), "logs": f"{LOGS_DIR}/{self.name}", "start": self.start}
+        d = {
+            "policy": self.policy,
+            "overrides": list(self.overrides),
+            "logs": f"{LOGS_DIR}/{self.name}",
+            "start": self.start,
+        }
         if self.variant is not None:
             d["variant"] = self.variant
         if self.checkpoint is not None:
@@ -81,8 +90,15 @@ class Algorithm:
         return d
 
     @classmethod
-    def from_dict(cls, name: str, d: dict) -> "Algorithm":
-        return cls(name, d["policy"], tuple(d.get("overrides", [])), d.get("start", "crumpled"), d.get("variant"), d.get("checkpoint"))
+    def from_dict(cls, name: str, d: dict) -> Algorithm:
+        return cls(
+            name,
+            d["policy"],
+            tuple(d.get("overrides", [])),
+            d.get("start", "crumpled"),
+            d.get("variant"),
+            d.get("checkpoint"),
+        )
 
 
 @dataclass
@@ -100,7 +116,9 @@ class Settings:
     evaluation: str = ""  # EVALUATIONS ("": the task); run.json's "evaluation"
     label: str = ""  # the default directory's name part ("": the algorithms' names)
     extra: dict = field(default_factory=dict)  # more of run.json (e.g. "sweep": the training sweep)
-    reference: str | None = None  # --reference: the algorithm of the paired comparisons (None: as recorded, else the first)
+    reference: str | None = (
+        None  # --reference: the algorithm of the paired comparisons (None: as recorded, else the first)
+    )
     split: str = "test"  # collect.recording.splits: the stream of the trials' start states
 
     @property
@@ -121,17 +139,32 @@ class Settings:
         }
 
     def identity(self) -> dict:
-        return {"evaluation": self.kind, "protocol": self.protocol(), "algorithms": {a.name: a.to_dict() for a in self.algorithms}}
+        return {
+            "evaluation": self.kind,
+            "protocol": self.protocol(),
+            "algorithms": {a.name: a.to_dict() for a in self.algorithms},
+        }
 
     @classmethod
-    def from_run(cls, run: dict) -> "Settings":
+    def from_run(cls, run: dict) -> Settings:
         """The settings a DIR's run.json records (what a shard job runs from)."""
         proto = run["protocol"]
         task = proto.get("task", "flatten")  # run.json of evaluations before the fold task had none
         algorithms = [Algorithm.from_dict(n, run["algorithms"][n]) for n in run["policies"]]
-        return cls(algorithms, int(proto["trials"]), int(proto["seed"]), int(proto["max_actions"]), StopRule.from_dict(proto["threshold"]),
-                   proto["cell"], proto["primitives"], list(run.get("overrides", [])), dict(run.get("ckpt", {})), task,
-                   run["evaluation"] if run["evaluation"] != task else "", split=proto.get("split", UNRECORDED))
+        return cls(
+            algorithms,
+            int(proto["trials"]),
+            int(proto["seed"]),
+            int(proto["max_actions"]),
+            StopRule.from_dict(proto["threshold"]),
+            proto["cell"],
+            proto["primitives"],
+            list(run.get("overrides", [])),
+            dict(run.get("ckpt", {})),
+            task,
+            run["evaluation"] if run["evaluation"] != task else "",
+            split=proto.get("split", UNRECORDED),
+        )
 
     def run_spec(self, alg: Algorithm) -> RunSpec:
         """The collection-stage run of one algorithm's trials: episode i is trial i (seeded from
@@ -151,7 +184,11 @@ class Settings:
     def default_out(self) -> Path:
         """runs/evaluate/<evaluation>-<policies>-<hash of the settings>: the same command resumes."""
         digest = hashlib.sha256(json.dumps(self.identity(), sort_keys=True).encode()).hexdigest()[:8]
-        return Path("runs") / "evaluate" / f"{self.kind}-{self.label or '+'.join(a.name for a in self.algorithms)}-{digest}"
+        return (
+            Path("runs")
+            / "evaluate"
+            / f"{self.kind}-{self.label or '+'.join(a.name for a in self.algorithms)}-{digest}"
+        )
 
 
 def _hydra_message(err: BaseException) -> str:
@@ -165,7 +202,7 @@ def _override_key(override: str) -> str:
 
 
 def parse_settings(
-    policies: "str | list[Variant]",
+    policies: str | list[Variant],
     trials: int,
     max_actions: int,
     seed: int,
@@ -189,18 +226,28 @@ def parse_settings(
     except SplitError as err:
         raise UsageError(str(err)) from None
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise UsageError(f"--seed={seed}: expected a non-negative integer (trial i starts from the crumple of (split, seed, i))")
+        raise UsageError(
+            f"--seed={seed}: expected a non-negative integer (trial i starts from the crumple of (split, seed, i))"
+        )
     if not 0 < trials <= MAX_TRIALS:
-        raise UsageError(f"--trials={trials}: expected a positive number of trials, at most {MAX_TRIALS:,} (the paper: 10)")
+        raise UsageError(
+            f"--trials={trials}: expected a positive number of trials, at most {MAX_TRIALS:,} (the paper: 10)"
+        )
     if not 0 < max_actions <= MAX_ACTIONS:
-        raise UsageError(f"--max-actions={max_actions}: expected a positive number of actions, at most {MAX_ACTIONS:,} (the paper: 100)")
+        raise UsageError(
+            f"--max-actions={max_actions}: expected a positive number of actions, at most {MAX_ACTIONS:,} (the paper: 100)"
+        )
     if threshold_px is not None and threshold_px <= 0:
-        raise UsageError(f"--threshold-px={threshold_px}: expected a positive number of mask pixels (the paper's code: 45000)")
+        raise UsageError(
+            f"--threshold-px={threshold_px}: expected a positive number of mask pixels (the paper's code: 45000)"
+        )
     plain = isinstance(policies, str)
     if plain:
         names = [p.strip() for p in policies.split(",")]
         if not policies.strip() or any(not n for n in names):
-            raise UsageError(f"--policies={policies!r}: expected a comma-separated list of policies, e.g. rand,aep,oracle")
+            raise UsageError(
+                f"--policies={policies!r}: expected a comma-separated list of policies, e.g. rand,aep,oracle"
+            )
         variants = [Variant(n, n) for n in names]
     else:
         variants = list(policies)
@@ -218,14 +265,18 @@ def parse_settings(
     for n in names:
         kind = getattr(policy_class(policy_target(n)), "task", "flatten")
         if kind != task:
-            what = {"fold": "a folding policy (evaluate fold)", "flatten": "a flattening policy (evaluate flatten)"}[kind]
+            what = {"fold": "a folding policy (evaluate fold)", "flatten": "a flattening policy (evaluate flatten)"}[
+                kind
+            ]
             raise UsageError(f"--policies: {n!r} is {what}; {task} evaluates {task}ing policies")
 
     ckpts: dict[str, str] = {}
     rest: list[str] = []
     for o in overrides:
         if "=" not in o or o.startswith("-"):
-            raise UsageError(f"{o!r}: expected a Hydra override key=value (e.g. primitives.crumple_drops=2) or ckpt.<policy>=PATH")
+            raise UsageError(
+                f"{o!r}: expected a Hydra override key=value (e.g. primitives.crumple_drops=2) or ckpt.<policy>=PATH"
+            )
         key, value = o.split("=", 1)
         if key.startswith("ckpt."):
             name = key[len("ckpt.") :]
@@ -256,49 +307,81 @@ def parse_settings(
         for o in own:
             key = _override_key(o)
             if not key.startswith("policy.") or key.split(".")[1] not in base:
-                raise UsageError(f"{v.name}: {o}: policy {n!r} has no parameter {key[len('policy.'):]!r}")
+                raise UsageError(f"{v.name}: {o}: policy {n!r} has no parameter {key[len('policy.') :]!r}")
         try:
             cfg = compose([f"policy={n}", *common, *mine, *own])
         except Exception as err:  # noqa: BLE001
             from collect.compose import hydra_error_line
 
-            raise UsageError(hydra_error_line(err, "the keys are those of conf/: cell.*, primitives.*, policy.*")) from None
+            raise UsageError(
+                hydra_error_line(err, "the keys are those of conf/: cell.*, primitives.*, policy.*")
+            ) from None
         unknown = sorted(set(cfg) - {"cell", "primitives", "policy", "seed"})
         if unknown:
-            raise UsageError(f"+{unknown[0]}: unknown key(s) {unknown}; overrides set keys under cell., primitives. and policy. only")
+            raise UsageError(
+                f"+{unknown[0]}: unknown key(s) {unknown}; overrides set keys under cell., primitives. and policy. only"
+            )
         policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
         given = [(f"ckpt.{k}", ckpts[k]) for k in (v.name, n) if k in ckpts]
-        ckpt_arg, ckpt = (f"{v.name}: checkpoint", v.ckpt) if v.ckpt is not None else (given[0] if given else (None, None))
+        ckpt_arg, ckpt = (
+            (f"{v.name}: checkpoint", v.ckpt) if v.ckpt is not None else (given[0] if given else (None, None))
+        )
         if ckpt is not None:
             if "ckpt" not in policy_cfg:
-                raise UsageError(f"{ckpt_arg}={ckpt}: policy {n!r} takes no checkpoint (ckpt.<name> is for learned policies)")
+                raise UsageError(
+                    f"{ckpt_arg}={ckpt}: policy {n!r} takes no checkpoint (ckpt.<name> is for learned policies)"
+                )
             if not Path(ckpt).is_file():
                 raise UsageError(f"{ckpt_arg}={ckpt}: no such checkpoint file")
             policy_cfg["ckpt"] = ckpt
         if policy_cfg.get("ckpt") == "???":
-            raise UsageError(f"{n}: a learned policy needs its checkpoint: add ckpt.{n}=PATH (a training run's checkpoint)")
-        checkpoint = checkpoint_record(ckpt_arg or f"ckpt.{n}", policy_cfg["ckpt"], split, allow_overlap) if policy_cfg.get("ckpt") else None
+            raise UsageError(
+                f"{n}: a learned policy needs its checkpoint: add ckpt.{n}=PATH (a training run's checkpoint)"
+            )
+        checkpoint = (
+            checkpoint_record(ckpt_arg or f"ckpt.{n}", policy_cfg["ckpt"], split, allow_overlap)
+            if policy_cfg.get("ckpt")
+            else None
+        )
         this_cell = OmegaConf.to_container(cfg.cell, resolve=True)
         this_prim = OmegaConf.to_container(cfg.primitives, resolve=True)
         if cell is None:
             cell, primitives = this_cell, this_prim
         elif (this_cell, this_prim) != (cell, primitives):  # only policy.* differ between algorithms
-            raise UsageError(f"policy {n!r}: its config sets cell or primitives values the others do not; evaluate it on its own")
+            raise UsageError(
+                f"policy {n!r}: its config sets cell or primitives values the others do not; evaluate it on its own"
+            )
         own_start = getattr(policy_class(policy_target(n)), "start", "crumpled")
         start = FOLD_START if task == "fold" and own_start != "crumpled" else "crumpled"
         variant = None if plain else {"of": n, "overrides": own, **v.info}
         algorithms.append(Algorithm(v.name, policy_cfg, tuple(common + mine + own), start, variant, checkpoint))
     unused = [o for o in scoped if o not in used]
     if unused:
-        raise UsageError(f"{unused[0]}: none of the policies {', '.join(names)} has the parameter {_override_key(unused[0])[len('policy.'):]!r}")
+        raise UsageError(
+            f"{unused[0]}: none of the policies {', '.join(names)} has the parameter {_override_key(unused[0])[len('policy.') :]!r}"
+        )
     if task == "fold":
         if threshold_px is not None:
-            raise UsageError("--threshold-px: folding trials end with the policy's last fold, not at a coverage threshold")
+            raise UsageError(
+                "--threshold-px: folding trials end with the policy's last fold, not at a coverage threshold"
+            )
         rule = StopRule("policy", 1.0)
     else:
         rule = StopRule("px", float(threshold_px)) if threshold_px is not None else StopRule()
-    return Settings(algorithms, trials, seed, max_actions, rule, cell, primitives, [o for o in overrides if not o.startswith("ckpt.")], ckpts, task,
-                    evaluation if evaluation != task else "", split=split)
+    return Settings(
+        algorithms,
+        trials,
+        seed,
+        max_actions,
+        rule,
+        cell,
+        primitives,
+        [o for o in overrides if not o.startswith("ckpt.")],
+        ckpts,
+        task,
+        evaluation if evaluation != task else "",
+        split=split,
+    )
 
 
 def checkpoint_mark(algorithm: dict) -> str:
@@ -326,9 +409,11 @@ def checkpoint_record(arg: str, ckpt: str, split: str, allow_overlap: bool) -> d
     record["provenance"] = "unknown" if not splits or UNRECORDED in splits else "recorded"
     record["overlap"] = bool(splits) and split in splits
     if record["overlap"] and not allow_overlap:
-        raise UsageError(f"{arg}={ckpt}: trained on the {split!r} split (its dataset holds starts of {', '.join(splits)}); "
-                         f"evaluating it on {split!r} would score it on starts it learned from: choose another --split, "
-                         "or pass --allow-overlap for a deliberate experiment (its rows are marked)")
+        raise UsageError(
+            f"{arg}={ckpt}: trained on the {split!r} split (its dataset holds starts of {', '.join(splits)}); "
+            f"evaluating it on {split!r} would score it on starts it learned from: choose another --split, "
+            "or pass --allow-overlap for a deliberate experiment (its rows are marked)"
+        )
     return record
 
 

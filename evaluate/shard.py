@@ -65,7 +65,9 @@ def check_launcher(overrides: list[str]) -> None:
         with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
             compose("evaluate_shard", overrides=["dir=.", "shards=1", "shard=0", *overrides], return_hydra_config=True)
     except Exception as err:  # noqa: BLE001 - Hydra's own message names the override
-        raise UsageError(f"{' '.join(overrides)}: {_hydra_message(err).rstrip('.')} (the shard jobs' Hydra launcher settings)") from None
+        raise UsageError(
+            f"{' '.join(overrides)}: {_hydra_message(err).rstrip('.')} (the shard jobs' Hydra launcher settings)"
+        ) from None
     finally:
         GlobalHydra.instance().clear()
 
@@ -94,10 +96,17 @@ def launch(out: Path, jobs: list[Job], trials: int, shards: int, workers: int | 
     log = out / SHARDS_DIR / f"launch-{stamp}.log"
     names = ",".join(_quote(job.name) for job in jobs)
     cmd = [
-        sys.executable, "-m", "evaluate.shard", "--multirun",
-        f"dir={_quote(out)}", f"shards={shards}", "shard=" + ",".join(str(k) for k in range(shards)),
-        f"names=[{names}]", f"workers={workers if workers is not None else 'null'}",
-        f"hydra.sweep.dir={_quote(out / SHARDS_DIR / stamp)}", *overrides,
+        sys.executable,
+        "-m",
+        "evaluate.shard",
+        "--multirun",
+        f"dir={_quote(out)}",
+        f"shards={shards}",
+        "shard=" + ",".join(str(k) for k in range(shards)),
+        f"names=[{names}]",
+        f"workers={workers if workers is not None else 'null'}",
+        f"hydra.sweep.dir={_quote(out / SHARDS_DIR / stamp)}",
+        *overrides,
     ]
     from tqdm import tqdm
 
@@ -124,7 +133,9 @@ def launch(out: Path, jobs: list[Job], trials: int, shards: int, workers: int | 
         )
     missing = [f"{job.name} trial {i}" for job, i in pending if not job.trial_path(i).is_file()]
     if missing:
-        raise EvaluationError(f"the shard jobs ended but {len(missing)} trials have no log (e.g. {missing[0]}; output: {log}); re-run to resume")
+        raise EvaluationError(
+            f"the shard jobs ended but {len(missing)} trials have no log (e.g. {missing[0]}; output: {log}); re-run to resume"
+        )
     return {"new": len(pending), "seconds": time.perf_counter() - started}
 
 
@@ -149,7 +160,9 @@ def run_shard(out: Path, shard: int, shards: int, names: list[str] | None = None
 def main(cfg: DictConfig) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     names = list(cfg.names) if cfg.names is not None else None
-    figures = run_shard(Path(str(cfg.dir)), int(cfg.shard), int(cfg.shards), names, None if cfg.workers is None else int(cfg.workers))
+    figures = run_shard(
+        Path(str(cfg.dir)), int(cfg.shard), int(cfg.shards), names, None if cfg.workers is None else int(cfg.workers)
+    )
     print(f"shard {cfg.shard} of {cfg.shards}: {figures['new']} trials in {figures['seconds']:.1f} s")
     return int(figures["new"])
 

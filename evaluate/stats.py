@@ -65,7 +65,9 @@ def percentile_interval(samples, level: float = CI_LEVEL) -> tuple[float | None,
     return float(low), float(high)
 
 
-def bootstrap_interval(values, counts: np.ndarray | None = None, level: float = CI_LEVEL) -> tuple[float | None, float | None]:
+def bootstrap_interval(
+    values, counts: np.ndarray | None = None, level: float = CI_LEVEL
+) -> tuple[float | None, float | None]:
     """Percentile bootstrap interval of the mean of `values` (per trial index, NaN or None: missing),
     over the resamples `counts` (default: bootstrap_counts(len(values)), the fixed seed)."""
     v = np.asarray([np.nan if x is None else x for x in values], np.float64)
@@ -97,8 +99,9 @@ def _extreme(sums2: np.ndarray, observed2: int, total2: int) -> np.ndarray:
     return np.abs(2 * sums2 - total2) >= abs(2 * observed2 - total2)
 
 
-def wilcoxon_signed_rank(differences, exact_max_n: int = EXACT_MAX_N, draws: int = MONTE_CARLO_DRAWS,
-                         seed: int = MONTE_CARLO_SEED) -> SignedRankTest:
+def wilcoxon_signed_rank(
+    differences, exact_max_n: int = EXACT_MAX_N, draws: int = MONTE_CARLO_DRAWS, seed: int = MONTE_CARLO_SEED
+) -> SignedRankTest:
     """Two-sided Wilcoxon signed-rank test of paired differences against a distribution symmetric about 0.
 
     Zero differences are dropped (Wilcoxon's convention) and tied |differences| get midranks. Under

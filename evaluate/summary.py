@@ -34,9 +34,10 @@ SUMMARY_JSON = "summary.json"
 PER_ACTION = ("sim_s_per_action", "wall_s_per_action", "policy_s_per_action")
 
 
-OUTPUTS_NOTE = ("Per-trial rows: results.csv; this table as data: table.csv, summary.json; curves: coverage_vs_time.png (.svg); "
-                "the median trial of each algorithm: filmstrip-<algorithm>.png.")
-
+OUTPUTS_NOTE = (
+    "Per-trial rows: results.csv; this table as data: table.csv, summary.json; curves: coverage_vs_time.png (.svg); "
+    "the median trial of each algorithm: filmstrip-<algorithm>.png."
+)
 
 
 def mean_sd(values, scale: float = 1.0, digits: int = 1) -> str:
@@ -62,7 +63,9 @@ def msd(values, scale: float = 1.0) -> tuple[float | None, float | None, int]:
     return float(a.mean()), float(a.std()), len(v)
 
 
-def paired(rows: list[dict], name: str, reference: str, key: str, scale: float = 1.0) -> tuple[float | None, float | None, int]:
+def paired(
+    rows: list[dict], name: str, reference: str, key: str, scale: float = 1.0
+) -> tuple[float | None, float | None, int]:
     """Mean, sd and count of the per-trial differences `name - reference` of `key` over the trials both have."""
     a = {r["trial"]: r[key] for r in rows if r["algorithm"] == name}
     b = {r["trial"]: r[key] for r in rows if r["algorithm"] == reference}
@@ -97,7 +100,9 @@ def bootstrap_intervals(run: dict, rows: list[dict]) -> dict[str, dict[str, tupl
             if ref is None or name == ref:
                 got[f"d_{key}"] = (None, None)
             else:  # NaN where either trial is missing: the difference is over the trials both have
-                got[f"d_{key}"] = stats.bootstrap_interval(_by_trial(rows, name, key, n_trials) - _by_trial(rows, ref, key, n_trials), counts)
+                got[f"d_{key}"] = stats.bootstrap_interval(
+                    _by_trial(rows, name, key, n_trials) - _by_trial(rows, ref, key, n_trials), counts
+                )
         out[name] = got
     return out
 
@@ -112,8 +117,12 @@ def ci(interval, scale: float = 1.0, digits: int = 1, sign: bool = False) -> str
 
 
 # summary.json's record of how the intervals were drawn
-BOOTSTRAP = {"method": "percentile; paired: one set of resampled trial indices for every row", "level": stats.CI_LEVEL,
-             "resamples": stats.BOOTSTRAP_RESAMPLES, "seed": stats.BOOTSTRAP_SEED}
+BOOTSTRAP = {
+    "method": "percentile; paired: one set of resampled trial indices for every row",
+    "level": stats.CI_LEVEL,
+    "resamples": stats.BOOTSTRAP_RESAMPLES,
+    "seed": stats.BOOTSTRAP_SEED,
+}
 
 PAIRED_TEST_ALGORITHM = "lp0ap1"  # the paper's method, tested against the next-best learned row
 PAIRED_TEST_FIGURE = "actions_to_threshold"
@@ -132,7 +141,9 @@ def next_best_learned(run: dict, rows: list[dict], against: str = PAIRED_TEST_AL
     for order, name in enumerate(run["policies"]):
         mine = [r for r in rows if r["algorithm"] == name]
         if name != against and learned(run, name) and mine:
-            ranked.append((msd(r[PAIRED_TEST_FIGURE] for r in mine)[0], -msd(r["max_coverage"] for r in mine)[0], order, name))
+            ranked.append(
+                (msd(r[PAIRED_TEST_FIGURE] for r in mine)[0], -msd(r["max_coverage"] for r in mine)[0], order, name)
+            )
     return min(ranked)[3] if ranked else None
 
 
@@ -155,10 +166,23 @@ def paired_test(run: dict, rows: list[dict]) -> dict | None:
     defined = fewer + more >= MIN_NONZERO_PAIRS
     w = stats.wilcoxon_signed_rank(diffs)
     return {
-        "algorithm": a, "against": b, "figure": PAIRED_TEST_FIGURE, "pairs": len(trials), "trials": trials,
-        "fewer": fewer, "more": more, "equal": len(diffs) - fewer - more, "defined": defined,
-        "wilcoxon": {"p": w.p if defined else None, "method": w.method if defined else None, "n": w.n, "zeros": w.zeros,
-                     "w_plus": w.w_plus, "w_minus": w.w_minus},
+        "algorithm": a,
+        "against": b,
+        "figure": PAIRED_TEST_FIGURE,
+        "pairs": len(trials),
+        "trials": trials,
+        "fewer": fewer,
+        "more": more,
+        "equal": len(diffs) - fewer - more,
+        "defined": defined,
+        "wilcoxon": {
+            "p": w.p if defined else None,
+            "method": w.method if defined else None,
+            "n": w.n,
+            "zeros": w.zeros,
+            "w_plus": w.w_plus,
+            "w_minus": w.w_minus,
+        },
         "sign_test": {"p": stats.sign_test(more, fewer) if defined else None},
     }
 
@@ -179,13 +203,19 @@ def paired_test_lines(test: dict | None) -> list[str]:
         head += f"Wilcoxon signed-rank p = {_p(w['p'])} ({how}), sign test p = {_p(test['sign_test']['p'])}"
     else:
         head += f"Wilcoxon signed-rank and sign test not defined (fewer than {MIN_NONZERO_PAIRS} non-zero differences)"
-    return ["", f"## Paired test: {a} vs the next-best learned row", "",
-            f"{head}; {a} fewer in {test['fewer']}, more in {test['more']}, equal in {test['equal']}.",
-            "",
-            (f"{b} is the learned row (one with a checkpoint) with the fewest mean actions to C, then the highest mean max coverage. "
-             "Both tests are two-sided on the per-trial differences, zero differences dropped; the Wilcoxon test ranks their sizes "
-             f"(midranks for ties, exact over all sign assignments up to {stats.EXACT_MAX_N} non-zero pairs), the sign test counts "
-             "their signs alone.")]
+    return [
+        "",
+        f"## Paired test: {a} vs the next-best learned row",
+        "",
+        f"{head}; {a} fewer in {test['fewer']}, more in {test['more']}, equal in {test['equal']}.",
+        "",
+        (
+            f"{b} is the learned row (one with a checkpoint) with the fewest mean actions to C, then the highest mean max coverage. "
+            "Both tests are two-sided on the per-trial differences, zero differences dropped; the Wilcoxon test ranks their sizes "
+            f"(midranks for ties, exact over all sign assignments up to {stats.EXACT_MAX_N} non-zero pairs), the sign test counts "
+            "their signs alone."
+        ),
+    ]
 
 
 def pm(stat, digits: int = 1, sign: bool = False, pairs: bool = False) -> str:
@@ -232,47 +262,86 @@ def _ms_cols(name: str, what: str, kind: str = "float64") -> list[tuple[str, str
 
 def _ci_cols(name: str, what: str) -> list[tuple[str, str, str]]:
     how = "of the paired percentile bootstrap 95 % interval of the mean of"
-    return [(f"{name}_ci_low", "float64", f"2.5th percentile {how} {what}"), (f"{name}_ci_high", "float64", f"97.5th percentile {how} {what}")]
+    return [
+        (f"{name}_ci_low", "float64", f"2.5th percentile {how} {what}"),
+        (f"{name}_ci_high", "float64", f"97.5th percentile {how} {what}"),
+    ]
 
 
-_TIMES = _ms_cols("sim_s_per_action", "the simulated cell's clock per action") + _ms_cols(
-    "wall_s_per_action", "this machine's wall clock per action (crumple included)") + _ms_cols(
-    "policy_s_per_action", "the policy's deciding time (policy.act) per action") + [
-    ("policy_share_of_sim", "float64", "policy_s_per_action_mean / sim_s_per_action_mean: a decision's cost against the simulated action")]
+_TIMES = (
+    _ms_cols("sim_s_per_action", "the simulated cell's clock per action")
+    + _ms_cols("wall_s_per_action", "this machine's wall clock per action (crumple included)")
+    + _ms_cols("policy_s_per_action", "the policy's deciding time (policy.act) per action")
+    + [
+        (
+            "policy_share_of_sim",
+            "float64",
+            "policy_s_per_action_mean / sim_s_per_action_mean: a decision's cost against the simulated action",
+        )
+    ]
+)
 
 FLATTEN_TABLE = _columns(
-    [("algorithm", "string", "the algorithm (policy or variant)"), ("policy", "string", "conf/policy/<policy>.yaml"),
-     ("overrides", "string", "its own policy.* overrides"), ("paper_row", "string", "the paper's row shown beside it"),
-     ("trials", "int64", "complete, readable trials"), ("trials_planned", "int64", "the evaluation's --trials"),
-     ("unreadable", "int64", "trials whose complete-looking log does not read (left out)"),
-     ("split", "string", "run.json's protocol.split: the start states' split (train, val, test; unrecorded before splits were)")],
-    _ms_cols("start_coverage", "start_coverage"), _ms_cols("max_coverage", "max_coverage (the paper's % Coverage, as a fraction)"),
+    [
+        ("algorithm", "string", "the algorithm (policy or variant)"),
+        ("policy", "string", "conf/policy/<policy>.yaml"),
+        ("overrides", "string", "its own policy.* overrides"),
+        ("paper_row", "string", "the paper's row shown beside it"),
+        ("trials", "int64", "complete, readable trials"),
+        ("trials_planned", "int64", "the evaluation's --trials"),
+        ("unreadable", "int64", "trials whose complete-looking log does not read (left out)"),
+        (
+            "split",
+            "string",
+            "run.json's protocol.split: the start states' split (train, val, test; unrecorded before splits were)",
+        ),
+    ],
+    _ms_cols("start_coverage", "start_coverage"),
+    _ms_cols("max_coverage", "max_coverage (the paper's % Coverage, as a fraction)"),
     _ci_cols("max_coverage", "max_coverage"),
-    _ms_cols("final_coverage", "final_coverage"), _ms_cols("actions", "actions (the paper's Actions)"), _ci_cols("actions", "actions"),
+    _ms_cols("final_coverage", "final_coverage"),
+    _ms_cols("actions", "actions (the paper's Actions)"),
+    _ci_cols("actions", "actions"),
     [("reached", "int64", "trials that met the threshold C")],
     _ms_cols("actions_to_threshold", "actions_to_threshold (the maximum when never reached, as the paper)"),
     _ci_cols("actions_to_threshold", "actions_to_threshold"),
     _ms_cols("actions_to_threshold_reached", "actions_to_threshold over the trials that reached C"),
     _TIMES,
-    [("reference", "string", "the algorithm of the paired comparison"), ("pairs", "int64", "trials both have (0 for the reference)")],
+    [
+        ("reference", "string", "the algorithm of the paired comparison"),
+        ("pairs", "int64", "trials both have (0 for the reference)"),
+    ],
     _ms_cols("d_max_coverage", "the per-trial differences (algorithm - reference) of max_coverage"),
     _ci_cols("d_max_coverage", "the per-trial differences of max_coverage"),
     _ms_cols("d_actions", "the per-trial differences (algorithm - reference) of actions"),
     _ci_cols("d_actions", "the per-trial differences of actions"),
-    _ms_cols("paper_max_coverage", "the paper's % Coverage / 100"), _ms_cols("paper_actions", "the paper's Actions"),
+    _ms_cols("paper_max_coverage", "the paper's % Coverage / 100"),
+    _ms_cols("paper_actions", "the paper's Actions"),
     _ms_cols("paper_time_per_action", "the paper's Time/Act (s, the real robot)"),
     [("paper_dataset", "int64", "the paper's Dataset (null: N/A)")],
 )
-SWEEP_EXTRA = [("job", "string", "the training sweep's job"), ("swept", "string", "its overrides that differ between the jobs"),
-               ("train_best_val_loss", "float64", "its training's best_val_loss (metrics.json)")]
+SWEEP_EXTRA = [
+    ("job", "string", "the training sweep's job"),
+    ("swept", "string", "its overrides that differ between the jobs"),
+    ("train_best_val_loss", "float64", "its training's best_val_loss (metrics.json)"),
+]
 
 FOLD_TABLE = _columns(
-    [("algorithm", "string", "the algorithm (GOAL: the demonstration against itself after a random rigid move)"),
-     ("policy", "string", "conf/policy/<policy>.yaml"), ("paper_row", "string", "the paper's Table 2 row"),
-     ("trials", "int64", "complete, readable trials"), ("trials_planned", "int64", "the evaluation's --trials"),
-     ("unreadable", "int64", "trials whose complete-looking log does not read (left out)")],
-    _ms_cols("iou", "the fold IoU"), _ms_cols("wrinkle", "the wrinkle penalty"), _ms_cols("actions", "actions"), _TIMES,
-    _ms_cols("paper_iou", "the paper's IoU"), _ms_cols("paper_wrinkle", "the paper's Wrinkle"), _ms_cols("paper_actions", "the paper's Actions"),
+    [
+        ("algorithm", "string", "the algorithm (GOAL: the demonstration against itself after a random rigid move)"),
+        ("policy", "string", "conf/policy/<policy>.yaml"),
+        ("paper_row", "string", "the paper's Table 2 row"),
+        ("trials", "int64", "complete, readable trials"),
+        ("trials_planned", "int64", "the evaluation's --trials"),
+        ("unreadable", "int64", "trials whose complete-looking log does not read (left out)"),
+    ],
+    _ms_cols("iou", "the fold IoU"),
+    _ms_cols("wrinkle", "the wrinkle penalty"),
+    _ms_cols("actions", "actions"),
+    _TIMES,
+    _ms_cols("paper_iou", "the paper's IoU"),
+    _ms_cols("paper_wrinkle", "the paper's Wrinkle"),
+    _ms_cols("paper_actions", "the paper's Actions"),
     _ms_cols("paper_time_per_action", "the paper's Time/Act (s, the real robot)"),
 )
 
@@ -286,7 +355,9 @@ def _put_ci(d: dict, name: str, interval) -> None:
 
 
 def _put_pair(d: dict, name: str, pair, scale: float = 1.0) -> None:
-    d[f"{name}_mean"], d[f"{name}_sd"] = (None, None) if pair is None else (round(pair[0] / scale, 10), round(pair[1] / scale, 10))
+    d[f"{name}_mean"], d[f"{name}_sd"] = (
+        (None, None) if pair is None else (round(pair[0] / scale, 10), round(pair[1] / scale, 10))
+    )
 
 
 def _times(d: dict, mine: list[dict]) -> None:
@@ -311,9 +382,16 @@ def flatten_stats(run: dict, rows: list[dict], unreadable: list[dict]) -> list[d
     for name in run["policies"]:
         mine = [r for r in rows if r["algorithm"] == name]
         row_name, p = _paper_flatten(run, name)
-        d = {"algorithm": name, "policy": _policy_of(run, name), "overrides": _own_overrides(run, name), "paper_row": row_name,
-             "trials": len(mine), "trials_planned": trials, "unreadable": sum(u["algorithm"] == name for u in unreadable),
-             "split": split_of(run)}
+        d = {
+            "algorithm": name,
+            "policy": _policy_of(run, name),
+            "overrides": _own_overrides(run, name),
+            "paper_row": row_name,
+            "trials": len(mine),
+            "trials_planned": trials,
+            "unreadable": sum(u["algorithm"] == name for u in unreadable),
+            "split": split_of(run),
+        }
         for key in ("start_coverage", "max_coverage", "final_coverage", "actions", "actions_to_threshold"):
             _put(d, key, msd(r[key] for r in mine))
         for key, interval in intervals[name].items():
@@ -334,7 +412,11 @@ def flatten_stats(run: dict, rows: list[dict], unreadable: list[dict]) -> list[d
         if run["evaluation"] == "sweep":
             v = run["algorithms"][name].get("variant") or {}
             loss = (v.get("train_metrics") or {}).get("best_val_loss")
-            d.update(job=v.get("job"), swept=" ".join(v.get("swept") or []), train_best_val_loss=None if loss is None else float(loss))
+            d.update(
+                job=v.get("job"),
+                swept=" ".join(v.get("swept") or []),
+                train_best_val_loss=None if loss is None else float(loss),
+            )
         out.append(d)
     return out
 
@@ -344,15 +426,34 @@ def fold_stats(run: dict, rows: list[dict], unreadable: list[dict], goal: dict) 
     trials = int(run["protocol"]["trials"])
     g = paper_numbers.TABLE2["GOAL"]
     empty = {c: None for c, _, _ in FOLD_TABLE}
-    out = [{**empty, "algorithm": "GOAL", "paper_row": "GOAL", "trials": 0, "trials_planned": 0, "unreadable": 0,
-            "iou_mean": float(goal["iou"]), "wrinkle_mean": float(goal["wrinkle"]),
-            "paper_iou_mean": g.iou[0], "paper_iou_sd": g.iou[1], "paper_wrinkle_mean": g.wrinkle[0], "paper_wrinkle_sd": g.wrinkle[1]}]
+    out = [
+        {
+            **empty,
+            "algorithm": "GOAL",
+            "paper_row": "GOAL",
+            "trials": 0,
+            "trials_planned": 0,
+            "unreadable": 0,
+            "iou_mean": float(goal["iou"]),
+            "wrinkle_mean": float(goal["wrinkle"]),
+            "paper_iou_mean": g.iou[0],
+            "paper_iou_sd": g.iou[1],
+            "paper_wrinkle_mean": g.wrinkle[0],
+            "paper_wrinkle_sd": g.wrinkle[1],
+        }
+    ]
     for name in run["policies"]:
         mine = [r for r in rows if r["algorithm"] == name]
         row_name = paper_numbers.FOLD_ROW.get(_policy_of(run, name))
         p = paper_numbers.TABLE2.get(row_name) if row_name else None
-        d = {"algorithm": name, "policy": _policy_of(run, name), "paper_row": row_name, "trials": len(mine), "trials_planned": trials,
-             "unreadable": sum(u["algorithm"] == name for u in unreadable)}
+        d = {
+            "algorithm": name,
+            "policy": _policy_of(run, name),
+            "paper_row": row_name,
+            "trials": len(mine),
+            "trials_planned": trials,
+            "unreadable": sum(u["algorithm"] == name for u in unreadable),
+        }
         for key in ("iou", "wrinkle", "actions"):
             _put(d, key, msd(r[key] for r in mine))
         _times(d, mine)
@@ -364,8 +465,18 @@ def fold_stats(run: dict, rows: list[dict], unreadable: list[dict], goal: dict) 
 
 def performance(stats: list[dict]) -> dict[str, dict]:
     """Per algorithm: the policy's time against the simulated action's, per action (mean over trials)."""
-    keys = ("trials", "policy_s_per_action_mean", "sim_s_per_action_mean", "wall_s_per_action_mean", "policy_share_of_sim")
-    return {d["algorithm"]: {k.removesuffix("_mean"): d[k] for k in keys} for d in stats if d["algorithm"] != "GOAL" or d["trials"]}
+    keys = (
+        "trials",
+        "policy_s_per_action_mean",
+        "sim_s_per_action_mean",
+        "wall_s_per_action_mean",
+        "policy_share_of_sim",
+    )
+    return {
+        d["algorithm"]: {k.removesuffix("_mean"): d[k] for k in keys}
+        for d in stats
+        if d["algorithm"] != "GOAL" or d["trials"]
+    }
 
 
 # ---- what is printed -------------------------------------------------------------------------
@@ -379,15 +490,21 @@ def summary_lines(run: dict, stats: list[dict]) -> list[str]:
         if run["protocol"].get("task", run.get("evaluation", "flatten")) == "fold":
             if name == "GOAL":
                 continue
-            lines.append(f"{name}: {d['trials']}/{d['trials_planned']} trials, IoU {pm(_g(d, 'iou'), 2)}, wrinkle {pm(_g(d, 'wrinkle'), 3)}, "
-                         f"{pm(_g(d, 'actions'))} actions")
+            lines.append(
+                f"{name}: {d['trials']}/{d['trials_planned']} trials, IoU {pm(_g(d, 'iou'), 2)}, wrinkle {pm(_g(d, 'wrinkle'), 3)}, "
+                f"{pm(_g(d, 'actions'))} actions"
+            )
             continue
-        line = (f"{name}: {d['trials']}/{d['trials_planned']} trials, max coverage {pm(_g(d, 'max_coverage', 100))} %, "
-                f"{pm(_g(d, 'actions'))} actions, reached C {d['reached']}/{d['trials']}, "
-                f"actions to C {pm(_g(d, 'actions_to_threshold'))} (the maximum when never reached)")
+        line = (
+            f"{name}: {d['trials']}/{d['trials_planned']} trials, max coverage {pm(_g(d, 'max_coverage', 100))} %, "
+            f"{pm(_g(d, 'actions'))} actions, reached C {d['reached']}/{d['trials']}, "
+            f"actions to C {pm(_g(d, 'actions_to_threshold'))} (the maximum when never reached)"
+        )
         if d["pairs"]:
-            line += (f"; vs {d['reference']} (paired, n={d['pairs']}): Δ coverage {pm(_g(d, 'd_max_coverage', 100), sign=True)} points, "
-                     f"Δ actions {pm(_g(d, 'd_actions'), sign=True)}")
+            line += (
+                f"; vs {d['reference']} (paired, n={d['pairs']}): Δ coverage {pm(_g(d, 'd_max_coverage', 100), sign=True)} points, "
+                f"Δ actions {pm(_g(d, 'd_actions'), sign=True)}"
+            )
         lines.append(line)
     return lines
 
@@ -406,8 +523,10 @@ def performance_lines(stats: list[dict]) -> list[str]:
     lines = []
     for name, p in performance(stats).items():
         share = "" if p["policy_share_of_sim"] is None else f" ({100 * p['policy_share_of_sim']:.1f} % of it)"
-        lines.append(f"{name}: policy {_s(p['policy_s_per_action'], 4)} vs simulated action {_s(p['sim_s_per_action'], 2)} per action"
-                     f"{share}; wall {_s(p['wall_s_per_action'], 2)} per action")
+        lines.append(
+            f"{name}: policy {_s(p['policy_s_per_action'], 4)} vs simulated action {_s(p['sim_s_per_action'], 2)} per action"
+            f"{share}; wall {_s(p['wall_s_per_action'], 2)} per action"
+        )
     return lines
 
 
@@ -418,17 +537,38 @@ def write_table_csv(out: Path, stats: list[dict], columns) -> None:
     write_csv(Path(out) / TABLE_CSV, [{c: d.get(c) for c, _, _ in columns} for d in stats], columns)
 
 
-def write_summary(out: Path, run: dict, stats: list[dict], rows: list[dict], unreadable: list[dict], files: dict, log_commits: list[str],
-                  extra: dict | None = None) -> None:
+def write_summary(
+    out: Path,
+    run: dict,
+    stats: list[dict],
+    rows: list[dict],
+    unreadable: list[dict],
+    files: dict,
+    log_commits: list[str],
+    extra: dict | None = None,
+) -> None:
     """summary.json (keys sorted, floats in full precision)."""
     from collect.recording.files import write_atomic
 
-    keep = ("evaluation", "command", "commands", "git_commit", "git_dirty", "foldcell_version", "machine", "created", "ablations", "sweep")
+    keep = (
+        "evaluation",
+        "command",
+        "commands",
+        "git_commit",
+        "git_dirty",
+        "foldcell_version",
+        "machine",
+        "created",
+        "ablations",
+        "sweep",
+    )
     summary = {
         **{k: run[k] for k in keep if k in run},
         "config": {k: run.get(k) for k in ("policies", "protocol", "algorithms", "overrides", "ckpt", "threshold")},
         "log_git_commits": sorted(set(log_commits)),
-        "reference": reference_of(run) if run["protocol"].get("task", run.get("evaluation", "flatten")) != "fold" else None,
+        "reference": reference_of(run)
+        if run["protocol"].get("task", run.get("evaluation", "flatten")) != "fold"
+        else None,
         "table": stats,
         "performance": performance(stats),
         "trials": rows,

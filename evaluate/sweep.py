@@ -55,7 +55,9 @@ def find_jobs(multirun: Path) -> list[dict]:
 
     multirun = Path(multirun)
     jobs = []
-    for d in sorted((p for p in multirun.iterdir() if p.is_dir() and not p.name.startswith(".")), key=lambda p: _job_key(p.name)):
+    for d in sorted(
+        (p for p in multirun.iterdir() if p.is_dir() and not p.name.startswith(".")), key=lambda p: _job_key(p.name)
+    ):
         marks = [d / CKPT, d / "config.yaml", d / "metrics.json", d / ".hydra" / "overrides.yaml"]
         if not any(m.exists() for m in marks):
             continue  # not a job directory
@@ -72,8 +74,16 @@ def find_jobs(multirun: Path) -> list[dict]:
             metrics = json.loads((d / "metrics.json").read_text())
         except (OSError, ValueError):
             pass
-        jobs.append({"job": d.name, "dir": d, "ckpt": (d / CKPT) if (d / CKPT).is_file() else None, "overrides": overrides,
-                     "config": config, "metrics": metrics})
+        jobs.append(
+            {
+                "job": d.name,
+                "dir": d,
+                "ckpt": (d / CKPT) if (d / CKPT).is_file() else None,
+                "overrides": overrides,
+                "config": config,
+                "metrics": metrics,
+            }
+        )
     return jobs
 
 
@@ -91,34 +101,66 @@ def swept(jobs: list[dict]) -> dict[str, list[str]]:
     return varying if any(varying.values()) else lists
 
 
-def sweep_settings(multirun: Path, policy: str, trials: int, max_actions: int, seed: int, threshold_px: int | None,
-                   overrides: list[str], split: str = "test", allow_overlap: bool = False) -> Settings:
+def sweep_settings(
+    multirun: Path,
+    policy: str,
+    trials: int,
+    max_actions: int,
+    seed: int,
+    threshold_px: int | None,
+    overrides: list[str],
+    split: str = "test",
+    allow_overlap: bool = False,
+) -> Settings:
     """The evaluation of every checkpoint of the sweep in `multirun`; UsageError naming a bad value."""
     from collect.compose import policy_names
 
     multirun = Path(multirun)
     if not multirun.is_dir():
-        raise UsageError(f"{multirun}: {'not a directory' if multirun.exists() else 'no such directory'}; expected a Hydra multirun directory (python -m train -m ... writes multirun/train/<time>)")
+        raise UsageError(
+            f"{multirun}: {'not a directory' if multirun.exists() else 'no such directory'}; expected a Hydra multirun directory (python -m train -m ... writes multirun/train/<time>)"
+        )
     if policy not in policy_names():
-        raise UsageError(f"--policy={policy!r}: not a policy; expected the learned policy the sweep trained a model for (e.g. lp0ap1)")
+        raise UsageError(
+            f"--policy={policy!r}: not a policy; expected the learned policy the sweep trained a model for (e.g. lp0ap1)"
+        )
     given = [o for o in overrides if o.startswith("ckpt.")]
     if given:
-        raise UsageError(f"{given[0]}: a sweep's checkpoints are its jobs' ({multirun}/<job>/{CKPT.as_posix()}); leave ckpt.* out")
+        raise UsageError(
+            f"{given[0]}: a sweep's checkpoints are its jobs' ({multirun}/<job>/{CKPT.as_posix()}); leave ckpt.* out"
+        )
     jobs = find_jobs(multirun)
     with_ckpt = [j for j in jobs if j["ckpt"] is not None]
     if not with_ckpt:
-        raise UsageError(f"{multirun}: no job with {CKPT.as_posix()} (expected MULTIRUN_DIR/<job>/{CKPT.as_posix()} of python -m train -m ...)")
+        raise UsageError(
+            f"{multirun}: no job with {CKPT.as_posix()} (expected MULTIRUN_DIR/<job>/{CKPT.as_posix()} of python -m train -m ...)"
+        )
     for j in jobs:
         if j["ckpt"] is None:
-            print(f"note: {multirun}/{j['job']}: no {CKPT.as_posix()} (failed, or still training?): skipped", file=sys.stderr)
+            print(
+                f"note: {multirun}/{j['job']}: no {CKPT.as_posix()} (failed, or still training?): skipped",
+                file=sys.stderr,
+            )
     shown = swept(with_ckpt)
     variants = [
-        Variant(f"{policy}-{j['job']}", policy, (), ckpt=str(j["ckpt"].resolve()),
-                info={"job": j["job"], "job_dir": str(j["dir"].resolve()), "job_overrides": j["overrides"], "swept": shown[j["job"]],
-                      "train_metrics": {k: j["metrics"][k] for k in TRAIN_FIGURES if k in j["metrics"]}})
+        Variant(
+            f"{policy}-{j['job']}",
+            policy,
+            (),
+            ckpt=str(j["ckpt"].resolve()),
+            info={
+                "job": j["job"],
+                "job_dir": str(j["dir"].resolve()),
+                "job_overrides": j["overrides"],
+                "swept": shown[j["job"]],
+                "train_metrics": {k: j["metrics"][k] for k in TRAIN_FIGURES if k in j["metrics"]},
+            },
+        )
         for j in with_ckpt
     ]
-    settings = parse_settings(variants, trials, max_actions, seed, threshold_px, overrides, "flatten", "sweep", split, allow_overlap)
+    settings = parse_settings(
+        variants, trials, max_actions, seed, threshold_px, overrides, "flatten", "sweep", split, allow_overlap
+    )
     settings.label = f"{policy}-{multirun.name}"
     settings.extra = {"sweep": {"dir": str(multirun.resolve()), "policy": policy}}
     return settings
@@ -138,8 +180,14 @@ def best_job(run: dict, rows: list[dict]) -> str | None:
     for name in run["policies"]:
         mine = [r for r in rows if r["algorithm"] == name]
         if mine:
-            scored.append((-sum(r["reached"] for r in mine) / len(mine), _mean(r["actions"] for r in mine),
-                           -_mean(r["max_coverage"] for r in mine), name))
+            scored.append(
+                (
+                    -sum(r["reached"] for r in mine) / len(mine),
+                    _mean(r["actions"] for r in mine),
+                    -_mean(r["max_coverage"] for r in mine),
+                    name,
+                )
+            )
     return min(scored)[3] if scored else None
 
 
@@ -166,28 +214,43 @@ def format_sweep_table(run: dict, rows: list[dict]) -> str:
         acted = [r for r in mine if r["actions"] > 0]
         walls = [r for r in acted if r["wall_seconds"] is not None]
         loss = (v.get("train_metrics") or {}).get("best_val_loss")
-        L.append("| " + " | ".join([
-            f"{v.get('job', '?')} (`{name}`)" + checkpoint_mark(run["algorithms"][name]),
-            " ".join(v.get("swept") or []) or "—",
-            "—" if loss is None else f"{float(loss):.4g}",
-            f"{len(mine)}/{trials}",
-            mean_sd([r["max_coverage"] for r in mine], 100),
-            mean_sd([r["actions"] for r in mine]),
-            f"{sum(r['reached'] for r in mine)}/{len(mine)}" if mine else "—",
-            mean_sd([r["actions_to_threshold"] for r in mine if r["reached"]]),
-            mean_sd([r["sim_seconds"] / r["actions"] for r in acted]),
-            mean_sd([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
-        ]) + " |")
+        L.append(
+            "| "
+            + " | ".join(
+                [
+                    f"{v.get('job', '?')} (`{name}`)" + checkpoint_mark(run["algorithms"][name]),
+                    " ".join(v.get("swept") or []) or "—",
+                    "—" if loss is None else f"{float(loss):.4g}",
+                    f"{len(mine)}/{trials}",
+                    mean_sd([r["max_coverage"] for r in mine], 100),
+                    mean_sd([r["actions"] for r in mine]),
+                    f"{sum(r['reached'] for r in mine)}/{len(mine)}" if mine else "—",
+                    mean_sd([r["actions_to_threshold"] for r in mine if r["reached"]]),
+                    mean_sd([r["sim_seconds"] / r["actions"] for r in acted]),
+                    mean_sd([r["wall_seconds"] / r["actions"] for r in walls], digits=2),
+                ]
+            )
+            + " |"
+        )
     row_name, p = paper_numbers.row_for(policy)
     if p is not None:
-        L += ["", f"The paper's {row_name} (real cell, 10 trials): % Coverage {paper_pm(p.coverage)}, Actions {paper_pm(p.actions)}."]
+        L += [
+            "",
+            f"The paper's {row_name} (real cell, 10 trials): % Coverage {paper_pm(p.coverage)}, Actions {paper_pm(p.actions)}.",
+        ]
     best = best_job(run, rows)
     if best is not None:
         v = run["algorithms"][best].get("variant") or {}
         mine = [r for r in rows if r["algorithm"] == best]
-        L += ["", f"Best: job {v.get('job')} (`{best}`{', ' + ' '.join(v['swept']) if v.get('swept') else ''}): "
-                  f"{sum(r['reached'] for r in mine)}/{len(mine)} trials reached C, {_mean(r['actions'] for r in mine):.1f} actions on average; "
-                  f"checkpoint {run['algorithms'][best]['policy'].get('ckpt')}."]
-    L += ["", "Mean ± standard deviation (population) over the trials; ranking: most trials reaching C, then fewest actions, "
-              f"then the highest coverage. {OUTPUTS_NOTE}"]
+        L += [
+            "",
+            f"Best: job {v.get('job')} (`{best}`{', ' + ' '.join(v['swept']) if v.get('swept') else ''}): "
+            f"{sum(r['reached'] for r in mine)}/{len(mine)} trials reached C, {_mean(r['actions'] for r in mine):.1f} actions on average; "
+            f"checkpoint {run['algorithms'][best]['policy'].get('ckpt')}.",
+        ]
+    L += [
+        "",
+        "Mean ± standard deviation (population) over the trials; ranking: most trials reaching C, then fewest actions, "
+        f"then the highest coverage. {OUTPUTS_NOTE}",
+    ]
     return "\n".join(L) + "\n"

@@ -34,9 +34,8 @@ from typing import Any
 from tqdm import tqdm
 
 from collect.recording.collector import build_cell_and_policy, collect_episode
-
-from collect.recording.run_dir import CRASHED_DIR, EPISODES_DIR, RUN_FILE, CollectError, Run, RunSpec, episode_name
 from collect.recording.log import PART_SUFFIX
+from collect.recording.run_dir import CRASHED_DIR, EPISODES_DIR, RUN_FILE, CollectError, Run, RunSpec, episode_name
 from collect.recording.workers import parent_pid, root_cause, run_tasks, worker_pool
 from evaluate.protocol import StopRule, TrialPolicy
 from evaluate.settings import EvaluationError
@@ -63,8 +62,13 @@ class Job:
 
 
 def record_timing(run_dir: Path, trial: int, result: dict, name: str = TIMINGS_FILE) -> None:
-    line = {"trial": trial, "wall_seconds": result["wall_seconds"], "log_seconds": result["log_seconds"], "transitions": result["transitions"],
-            "policy_seconds": result.get("policy_seconds")}
+    line = {
+        "trial": trial,
+        "wall_seconds": result["wall_seconds"],
+        "log_seconds": result["log_seconds"],
+        "transitions": result["transitions"],
+        "policy_seconds": result.get("policy_seconds"),
+    }
     with open(run_dir / name, "a") as f:
         f.write(json.dumps(line, sort_keys=True) + "\n")
         f.flush()
@@ -105,7 +109,16 @@ def _run_trial(spec_dict: dict, rule: dict, start: str, index: int, max_actions:
             old.close()
         cell, policy = build_cell_and_policy(spec_dict)
         _worker.update(key=key, cell=cell, policy=TrialPolicy(policy, StopRule.from_dict(rule), start))
-    return collect_episode(_worker["cell"], _worker["policy"], spec_dict, index, max_actions, Path(path), progress=None, parent_pid=parent_pid())
+    return collect_episode(
+        _worker["cell"],
+        _worker["policy"],
+        spec_dict,
+        index,
+        max_actions,
+        Path(path),
+        progress=None,
+        parent_pid=parent_pid(),
+    )
 
 
 # ---- main side -----------------------------------------------------------------------------
@@ -128,9 +141,13 @@ def prepared(job: Job, trials: list[int]) -> set[int]:
     try:
         on_disk = json.loads(run_file.read_text())
     except (OSError, ValueError):
-        raise EvaluationError(f"{run_file}: missing or unreadable; shards run in a directory the evaluation command prepared") from None
+        raise EvaluationError(
+            f"{run_file}: missing or unreadable; shards run in a directory the evaluation command prepared"
+        ) from None
     if on_disk != job.spec.to_dict():
-        raise EvaluationError(f"{run_file}: another run's; shard jobs run the evaluation whose run.json is in the directory")
+        raise EvaluationError(
+            f"{run_file}: another run's; shard jobs run the evaluation whose run.json is in the directory"
+        )
     run = Run(job.run_dir, job.spec)
     for i in trials:
         part = job.trial_path(i).with_name(job.trial_path(i).name + PART_SUFFIX)
@@ -139,19 +156,29 @@ def prepared(job: Job, trials: list[int]) -> set[int]:
             crashed.mkdir(exist_ok=True)
             dest = crashed / f"{part.name[: -len(PART_SUFFIX)]}-{time.strftime('%Y%m%d-%H%M%S')}{PART_SUFFIX}"
             shutil.move(str(part), dest)
-            run.log(f"crashed trial {part.name}: moved to {dest.relative_to(job.run_dir)}; it will be run again from its start")
+            run.log(
+                f"crashed trial {part.name}: moved to {dest.relative_to(job.run_dir)}; it will be run again from its start"
+            )
     return {i for i in trials if job.trial_path(i).is_file()}
 
 
-def run_trials(jobs: list[Job], trials: int, rule: StopRule, workers: int, shard: tuple[int, int] | None = None) -> dict:
+def run_trials(
+    jobs: list[Job], trials: int, rule: StopRule, workers: int, shard: tuple[int, int] | None = None
+) -> dict:
     """Run every missing trial of `jobs` (with `shard` (k, K): those i with i % K == k, in
     directories already prepared); returns {"new": trials run now, "seconds": wall}."""
     mine = [i for i in range(trials) if shard is None or i % shard[1] == shard[0]]
     done = {job.name: prepare(job) if shard is None else prepared(job, mine) for job in jobs}
     pending = [(job, i) for job in jobs for i in mine if i not in done[job.name]]
     bars = {
-        job.name: tqdm(total=len(mine), initial=len([i for i in done[job.name] if i in mine]), unit="trial", position=k, leave=True,
-                       desc=job.name if shard is None else f"{job.name} [shard {shard[0]}/{shard[1]}]")
+        job.name: tqdm(
+            total=len(mine),
+            initial=len([i for i in done[job.name] if i in mine]),
+            unit="trial",
+            position=k,
+            leave=True,
+            desc=job.name if shard is None else f"{job.name} [shard {shard[0]}/{shard[1]}]",
+        )
         for k, job in enumerate(jobs)
     }
     started = time.perf_counter()
@@ -174,7 +201,16 @@ def _schedule(pending, runs, bars, rule: StopRule, workers: int, timings: str = 
         if not queue:
             return None
         job, i = queue.pop(0)
-        return (job, i), _run_trial, job.spec.to_dict(), rule_dict, job.start, i, job.spec.episode_length, str(job.trial_path(i))
+        return (
+            (job, i),
+            _run_trial,
+            job.spec.to_dict(),
+            rule_dict,
+            job.start,
+            i,
+            job.spec.episode_length,
+            str(job.trial_path(i)),
+        )
 
     def finished(key, fut) -> None:
         job, i = key

@@ -15,9 +15,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from collect.recording.run_dir import EPISODES_DIR, episode_name
 from collect.recording.files import replacing
 from collect.recording.log import LogError, decode_png, read_episode, read_rgb_png
+from collect.recording.run_dir import EPISODES_DIR, episode_name
 from evaluate.settings import EvaluationError
 
 VIDEOS_DIR = "videos"
@@ -64,7 +64,11 @@ def draw_frame(rgb: np.ndarray, title: str, coverage: str, action: dict | None, 
             cv2.circle(img, place, 6, RED, -1, cv2.LINE_AA)
         info = action.get("policy_info") or {}
         why = info.get("reason") or info.get("pick") if isinstance(info, dict) else None
-        lines.append(f"action: {prim}" + (f" ({why})" if why else "") + ("" if pick is None else f"  pick {pick} -> place {place}"))
+        lines.append(
+            f"action: {prim}"
+            + (f" ({why})" if why else "")
+            + ("" if pick is None else f"  pick {pick} -> place {place}")
+        )
     elif ended is not None:
         lines.append(f"end: {ended}")
     return _with_banner(img, lines)
@@ -75,7 +79,9 @@ def trial_frames(path: Path, algorithm: str) -> list[np.ndarray]:
     try:
         ep = read_episode(path, salvage=False)
     except (LogError, OSError, ValueError) as err:
-        raise EvaluationError(f"{path}: a complete-looking trial log that does not read ({err}); move it away and re-run") from err
+        raise EvaluationError(
+            f"{path}: a complete-looking trial log that does not read ({err}); move it away and re-run"
+        ) from err
     trial = int(ep.metadata["episode_index"])
     ended = ep.summary.get("ended", "")
     T = len(ep.steps)
@@ -89,7 +95,9 @@ def trial_frames(path: Path, algorithm: str) -> list[np.ndarray]:
     if not ep.steps:  # ended before any action (the crumple already met C)
         rgb = decode_png(read_rgb_png(path, 0), f"{path} observation 0")
         return [draw_frame(rgb, title(0), "coverage: see results.csv", None, ended)]
-    frames = [draw_frame(s.observation.rgb, title(t), cov(s.record, "before"), s.action) for t, s in enumerate(ep.steps)]
+    frames = [
+        draw_frame(s.observation.rgb, title(t), cov(s.record, "before"), s.action) for t, s in enumerate(ep.steps)
+    ]
     last = ep.steps[-1]
     frames.append(draw_frame(last.next_observation.rgb, title(T), cov(last.record, "after"), None, ended))
     return frames

@@ -83,7 +83,16 @@ class FakeCell(Cell):
     def observe(self) -> Observation:
         self.calls.append("observe")
         rgb, depth = self._draw()
-        return Observation(rgb, depth, self._camera, self._perception, self._tool.copy(), TOP_DOWN.copy(), len(self._held) > 0, self._clock)
+        return Observation(
+            rgb,
+            depth,
+            self._camera,
+            self._perception,
+            self._tool.copy(),
+            TOP_DOWN.copy(),
+            len(self._held) > 0,
+            self._clock,
+        )
 
     def move_tool(self, position, speed=None, acceleration=None) -> None:
         self.calls.append("move_tool")

@@ -60,13 +60,17 @@ def snapshot(root: Path, beside: bool = True) -> dict:
         st = p.lstat()
         return (st.st_mode, hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else None)
 
-    shot = {"siblings": sorted(p.name for p in root.parent.iterdir()) if beside else None, ".": entry(root) if root.exists() else None}
+    shot = {
+        "siblings": sorted(p.name for p in root.parent.iterdir()) if beside else None,
+        ".": entry(root) if root.exists() else None,
+    }
     if root.is_dir():
         shot.update({str(p.relative_to(root)): entry(p) for p in sorted(root.rglob("*"))})
     return shot
 
 
 # ---- a read-only directory, for root too ---------------------------------------------------------
+
 
 class _CapHeader(ctypes.Structure):
     _fields_ = [("version", ctypes.c_uint32), ("pid", ctypes.c_int)]
@@ -128,6 +132,7 @@ def disk_full(*args, **kwargs):
 
 # ---- checkpoints ---------------------------------------------------------------------------------
 
+
 def kp_checkpoint(path: Path) -> Path:
     """A KP (kp_fcn) checkpoint as `python -m train model=kp_fcn` writes one (real torch.save of a real
     HeatmapFCN's weights, its foldcell entry and weights hash), untrained: the wrong model for LP0AP1."""
@@ -138,8 +143,13 @@ def kp_checkpoint(path: Path) -> Path:
 
     torch.manual_seed(0)
     weights = HeatmapFCN(3, "resnet18").state_dict()
-    meta = {"model": "kp_fcn", "net": {"out_channels": 3, "backbone": "resnet18", "pretrained": None}, "resolution": 64, "crop": 360,
-            "weights_sha256": weights_sha256(weights)}
+    meta = {
+        "model": "kp_fcn",
+        "net": {"out_channels": 3, "backbone": "resnet18", "pretrained": None},
+        "resolution": 64,
+        "crop": 360,
+        "weights_sha256": weights_sha256(weights),
+    }
     torch.save({"state_dict": {f"model.{k}": v for k, v in weights.items()}, "foldcell": meta}, path)
     return path
 

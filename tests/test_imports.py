@@ -40,7 +40,9 @@ def imports_of(path: Path, known: dict[str, Path]) -> set[str]:
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in known else node.module for a in node.names]
+            names = [
+                f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in known else node.module for a in node.names
+            ]
         else:
             continue
         found |= {n for n in names if n in known}
@@ -87,7 +89,9 @@ def cycles(g: dict[str, set[str]]) -> list[list[str]]:
 def test_no_stage_imports_a_later_stage():
     g = graph()
     rank = {s: i for i, s in enumerate(STAGES)}
-    upward = sorted(f"{m} imports {n}" for m, deps in g.items() for n in deps if rank[n.split(".")[0]] > rank[m.split(".")[0]])
+    upward = sorted(
+        f"{m} imports {n}" for m, deps in g.items() for n in deps if rank[n.split(".")[0]] > rank[m.split(".")[0]]
+    )
     assert upward == [], "a lower stage imports a higher one (conf/ wires them instead): " + "; ".join(upward)
 
 
@@ -99,7 +103,12 @@ def test_no_modules_import_each_other_in_a_loop():
 def test_the_checks_see_a_loop_and_skip_only_type_checking_imports(tmp_path):
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     path = tmp_path / "probe.py"
-    path.write_text("import datasets.schema\nfrom typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from evaluate import report\n"
-                    "def f():\n    from train import models\n")
+    path.write_text(
+        "import datasets.schema\nfrom typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from evaluate import report\n"
+        "def f():\n    from train import models\n"
+    )
     known = {"datasets.schema": path, "evaluate.report": path, "train.models": path}
-    assert imports_of(path, known) == {"datasets.schema", "train.models"}  # in-function imports count; TYPE_CHECKING ones do not
+    assert imports_of(path, known) == {
+        "datasets.schema",
+        "train.models",
+    }  # in-function imports count; TYPE_CHECKING ones do not

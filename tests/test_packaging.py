@@ -27,10 +27,17 @@ IGNORED = (".git", ".venv", "__pycache__", "*.egg-info", "build", "dist", "runs"
 def _copy_tree(dst: Path) -> None:
     """The working tree as git sees it (tracked and untracked, not ignored files), else all but IGNORED."""
     try:
-        listed = subprocess.run(
-            ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
-            cwd=ROOT, capture_output=True, check=True, timeout=30,
-        ).stdout.decode().split("\0")
+        listed = (
+            subprocess.run(
+                ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+                cwd=ROOT,
+                capture_output=True,
+                check=True,
+                timeout=30,
+            )
+            .stdout.decode()
+            .split("\0")
+        )
     except (OSError, subprocess.SubprocessError):
         shutil.copytree(ROOT, dst, ignore=shutil.ignore_patterns(*IGNORED))
         return
@@ -79,7 +86,8 @@ def test_wheel_installs_every_config_beside_collect(installed):
     python, site, elsewhere = installed
     r = _run(
         [python, "-c", "import collect, collect.paths; print(collect.__file__); print(collect.paths.conf_dir())"],
-        cwd=elsewhere, env=_env(),
+        cwd=elsewhere,
+        env=_env(),
     )
     collect_file, conf = (Path(line) for line in r.stdout.split())
     assert collect_file.is_relative_to(site), f"collect imported from {collect_file}, not the fresh install"
@@ -96,7 +104,8 @@ def test_collect_rand_from_an_unrelated_directory(installed, tmp_path):
     out = tmp_path / "out"
     _run(
         [python, "-m", "collect", "rand", "--n", "4", "--reset-every", "2", "--workers", "1", "--out", out],
-        cwd=elsewhere, env=_env(),
+        cwd=elsewhere,
+        env=_env(),
     )
     episodes = sorted((out / "episodes").glob("*.mcap"))
     assert episodes and not list((out / "episodes").glob("*.part"))

@@ -18,7 +18,14 @@ def example() -> str:
 @pytest.mark.parametrize("colour", ["red", "blue"])
 def test_the_readme_example_runs_and_measures_coverage(colour, tmp_path):
     code = example().replace('"color": "red"', f'"color": "{colour}"')
-    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300, env={"MUJOCO_GL": "egl", "PATH": "/usr/bin:/bin"})
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={"MUJOCO_GL": "egl", "PATH": "/usr/bin:/bin"},
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     before, after = re.findall(r"([\d.]+)%", r.stdout)
     assert 10 < float(before) < 90 and 10 < float(after) <= 110  # a crumpled shirt, then one pull

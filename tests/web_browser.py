@@ -25,8 +25,16 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = os.environ.get("FOLDCELL_CHROMIUM", "/usr/bin/chromium")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync"]
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 WAIT_MS = 120_000  # a safety net for a hung page, never a measure: the sim cell's steps take what they take
 SCREENSHOTS = ROOT / "docs" / "images"
 
@@ -35,15 +43,22 @@ SCREENSHOTS = ROOT / "docs" / "images"
 def browser_page(tmp_path: Path, width: int = 1100, height: int = 620):
     """A page of a fresh headless chromium; page errors (JavaScript exceptions) fail the test."""
     if not Path(CHROMIUM).is_file():
-        pytest.fail(f"{CHROMIUM}: no chromium; these tests drive Debian's package: apt-get install chromium (scripts/setup.sh does)")
+        pytest.fail(
+            f"{CHROMIUM}: no chromium; these tests drive Debian's package: apt-get install chromium (scripts/setup.sh does)"
+        )
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
         pytest.fail("playwright (Python) is not installed: pip install -e '.[dev]' (scripts/setup.sh does)")
     errors: list[str] = []
     with sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(str(tmp_path / "chromium-profile"), executable_path=CHROMIUM, args=FLAGS, headless=True,
-                                                   viewport={"width": width, "height": height})
+        ctx = p.chromium.launch_persistent_context(
+            str(tmp_path / "chromium-profile"),
+            executable_path=CHROMIUM,
+            args=FLAGS,
+            headless=True,
+            viewport={"width": width, "height": height},
+        )
         try:
             page = ctx.pages[0] if ctx.pages else ctx.new_page()
             page.set_default_timeout(WAIT_MS)
@@ -77,8 +92,15 @@ class Served:
         env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONUNBUFFERED": "1"}
         # SIGINT as a terminal delivers it, even when pytest itself runs as a background job (which
         # starts its children with SIGINT ignored, and Python then never raises KeyboardInterrupt).
-        self.proc = subprocess.Popen([str(c) for c in cmd], cwd=ROOT, stdout=subprocess.PIPE, stderr=self._stderr, text=True, env=env,
-                                     preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        self.proc = subprocess.Popen(
+            [str(c) for c in cmd],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=self._stderr,
+            text=True,
+            env=env,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
         self.lines: queue.Queue = queue.Queue()
         self.stdout: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()
@@ -124,10 +146,14 @@ class Served:
         self._stderr.close()
 
 
-def http(url: str, body=None, headers: dict | None = None, raw: bytes | None = None, content_type: str = "application/json"):
+def http(
+    url: str, body=None, headers: dict | None = None, raw: bytes | None = None, content_type: str = "application/json"
+):
     """(status, parsed JSON or bytes) of a real HTTP request; a 4xx or 5xx is returned, not raised."""
     data = raw if raw is not None else (None if body is None else json.dumps(body).encode())
-    req = urllib.request.Request(url, data=data, headers={**({"Content-Type": content_type} if data is not None else {}), **(headers or {})})
+    req = urllib.request.Request(
+        url, data=data, headers={**({"Content-Type": content_type} if data is not None else {}), **(headers or {})}
+    )
     try:
         with urllib.request.urlopen(req, timeout=60) as r:
             status, payload, ctype = r.status, r.read(), r.headers.get("content-type", "")

@@ -16,8 +16,21 @@ CONF = str(conf_dir())
 # Hydra's own flags that take a value (the value is not an override).
 _VALUE_FLAGS = {"--cfg", "-c", "--package", "-p", "--info", "-i", "--experimental-rerun"}
 _SHOW_FLAGS = {"--cfg", "-c", "--info", "-i", "--shell-completion", "-sc"}  # Hydra prints something and runs no job
-_OWN_CONFIG_FLAGS = ("--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd", "--help", "-h", "--hydra-help", "--version",
-                     "--shell-completion", "-sc", "--experimental-rerun")
+_OWN_CONFIG_FLAGS = (
+    "--config-path",
+    "-cp",
+    "--config-name",
+    "-cn",
+    "--config-dir",
+    "-cd",
+    "--help",
+    "-h",
+    "--hydra-help",
+    "--version",
+    "--shell-completion",
+    "-sc",
+    "--experimental-rerun",
+)
 
 
 @hydra.main(config_path=CONF, config_name="train", version_base="1.3")
@@ -36,8 +49,10 @@ def main(cfg: DictConfig) -> float | None:
         from collect.recording.run_dir import write_problem
 
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
-        print(f"error: {where}{write_problem(err)}; fix that and re-run the same command (a stopped run resumes from its last.ckpt)",
-              file=sys.stderr)
+        print(
+            f"error: {where}{write_problem(err)}; fix that and re-run the same command (a stopped run resumes from its last.ckpt)",
+            file=sys.stderr,
+        )
         sys.exit(1)
     if result.get("validation") == "none":
         print(f"{result['model']}: trained without validation (no validation episode) -> {result['best_checkpoint']}")
@@ -156,7 +171,9 @@ def precheck(argv: list[str]) -> int | None:
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return 2
-    if cfg is not None and not any(a.split("=", 1)[0] in _SHOW_FLAGS for a in argv):  # --cfg job shows a config, runs none
+    if cfg is not None and not any(
+        a.split("=", 1)[0] in _SHOW_FLAGS for a in argv
+    ):  # --cfg job shows a config, runs none
         from train.config import TrainError, check_config
 
         try:
@@ -177,7 +194,9 @@ def inspect_main(argv: list[str]) -> int:
     import argparse
     import json
 
-    parser = argparse.ArgumentParser(prog="python -m train inspect", description="print what a foldcell checkpoint records, read safely")
+    parser = argparse.ArgumentParser(
+        prog="python -m train inspect", description="print what a foldcell checkpoint records, read safely"
+    )
     parser.add_argument("path", type=Path, help="a checkpoint (.ckpt) written by python -m train")
     parser.add_argument("--json", action="store_true", help="also print the figures as JSON")
     args = parser.parse_args(argv)
@@ -199,11 +218,19 @@ def inspect_main(argv: list[str]) -> int:
     dataset = meta.get("dataset") or {}
     recorded = meta.get("weights_sha256")
     report = {
-        "checkpoint": str(args.path), "model": meta["model"],
+        "checkpoint": str(args.path),
+        "model": meta["model"],
         "net": {k: v for k, v in meta["net"].items() if k != "_target_"},  # an old file's class name: never followed
-        "resolution": meta["resolution"], "crop": meta["crop"],
-        "dataset": {"path": dataset.get("path"), "manifest_sha256": dataset.get("manifest_sha256"), "splits": dataset.get("splits")},
-        "epoch": state.get("epoch"), "global_step": state.get("global_step"), "best_val_loss": best_val_loss(state),
+        "resolution": meta["resolution"],
+        "crop": meta["crop"],
+        "dataset": {
+            "path": dataset.get("path"),
+            "manifest_sha256": dataset.get("manifest_sha256"),
+            "splits": dataset.get("splits"),
+        },
+        "epoch": state.get("epoch"),
+        "global_step": state.get("global_step"),
+        "best_val_loss": best_val_loss(state),
         "weights_sha256": recorded or weights_sha256(network_weights(state["state_dict"])),
         "weights_sha256_recorded": recorded is not None,
         "file_sha256": file_sha256(args.path),

@@ -27,9 +27,18 @@ from train.models import CoverageCRL
 def write_checkpoint(path: Path, backbone: str, side: int) -> None:
     torch.manual_seed(0)
     model = CoverageCRL(backbone).eval()
-    net = {"backbone": backbone, "pretrained": None}  # plain settings: the model name picks the class (train.checkpoints)
+    net = {
+        "backbone": backbone,
+        "pretrained": None,
+    }  # plain settings: the model name picks the class (train.checkpoints)
     state = {f"model.{k}": v for k, v in model.state_dict().items()}
-    meta = {"model": "crl", "net": net, "resolution": side, "crop": 360, "weights_sha256": weights_sha256(model.state_dict())}
+    meta = {
+        "model": "crl",
+        "net": net,
+        "resolution": side,
+        "crop": 360,
+        "weights_sha256": weights_sha256(model.state_dict()),
+    }
     torch.save({"state_dict": state, "foldcell": meta}, path)
 
 
@@ -42,7 +51,9 @@ def _median(f, repeats: int) -> float:
     return float(np.median(times))
 
 
-def run(actions: int = 10_000, naive_subset: int = 20, side: int = 360, backbone: str = "resnet34", repeats: int = 3) -> dict:
+def run(
+    actions: int = 10_000, naive_subset: int = 20, side: int = 360, backbone: str = "resnet34", repeats: int = 3
+) -> dict:
     from collect.compose import make_cell
     from train.learned_policies import CRLPolicy
 
@@ -89,7 +100,9 @@ def run(actions: int = 10_000, naive_subset: int = 20, side: int = 360, backbone
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(prog="python -m train.bench_crl", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m train.bench_crl", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--actions", type=int, default=10_000)
     p.add_argument("--naive-subset", type=int, default=20)
     p.add_argument("--side", type=int, default=360)
@@ -102,9 +115,15 @@ def main() -> None:
         print(json.dumps(r))
         return
     print(f"CRL decision over {r['actions']} actions ({a.backbone}, {a.side}x{a.side}, CPU, median of {a.repeats}):")
-    print(f"  whole decision (sampling + encode + head): {r['decision_s']:.2f} s   (sampling alone {r['sampling_s'] * 1000:.0f} ms)")
-    print(f"  network alone (one encoder pass + batched head): {r['network_s']:.2f} s   -> decision / network = {r['decision_over_network']:.2f} (target <= 1.3)")
-    print(f"  naive (encoder per action, {a.naive_subset} timed, scaled): {r['naive_s']:.0f} s   -> {r['speedup_vs_naive']:.0f}x; the scores agree")
+    print(
+        f"  whole decision (sampling + encode + head): {r['decision_s']:.2f} s   (sampling alone {r['sampling_s'] * 1000:.0f} ms)"
+    )
+    print(
+        f"  network alone (one encoder pass + batched head): {r['network_s']:.2f} s   -> decision / network = {r['decision_over_network']:.2f} (target <= 1.3)"
+    )
+    print(
+        f"  naive (encoder per action, {a.naive_subset} timed, scaled): {r['naive_s']:.0f} s   -> {r['speedup_vs_naive']:.0f}x; the scores agree"
+    )
 
 
 if __name__ == "__main__":

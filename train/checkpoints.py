@@ -27,7 +27,13 @@ import torch
 
 # Model name (conf/model/<name>.yaml `name`) -> the class of train.models it builds. The only networks
 # a checkpoint can ask for.
-MODELS = {"pick_fcn": "HeatmapFCN", "kp_fcn": "HeatmapFCN", "fold_fcn": "HeatmapFCN", "idyn": "SiameseIDYN", "crl": "CoverageCRL"}
+MODELS = {
+    "pick_fcn": "HeatmapFCN",
+    "kp_fcn": "HeatmapFCN",
+    "fold_fcn": "HeatmapFCN",
+    "idyn": "SiameseIDYN",
+    "crl": "CoverageCRL",
+}
 WEIGHTS_PREFIX = "model."  # the LightningModule holds the network as `self.model`
 _SETTING_TYPES = (bool, int, str, type(None))
 _HEX64 = re.compile(r"[0-9a-f]{64}")
@@ -47,9 +53,10 @@ def _error(path, why: str) -> CheckpointError:
 
 # ---- weights ----------------------------------------------------------------------------------
 
+
 def network_weights(state_dict: dict) -> dict[str, torch.Tensor]:
     """The network's own state dict out of a Lightning checkpoint's `state_dict`."""
-    return {k[len(WEIGHTS_PREFIX):]: v for k, v in state_dict.items() if k.startswith(WEIGHTS_PREFIX)}
+    return {k[len(WEIGHTS_PREFIX) :]: v for k, v in state_dict.items() if k.startswith(WEIGHTS_PREFIX)}
 
 
 def weights_sha256(weights: dict[str, torch.Tensor]) -> str:
@@ -72,6 +79,7 @@ def file_sha256(path: str | Path) -> str:
 
 
 # ---- metadata ---------------------------------------------------------------------------------
+
 
 def model_class(name: str):
     from train import models
@@ -117,9 +125,13 @@ def network_settings(meta: dict) -> dict:
     params = {n: p for n, p in inspect.signature(cls.__init__).parameters.items() if n != "self"}
     for key, value in settings.items():
         if not isinstance(key, str) or key not in params:
-            raise _Refused(f"refused, foldcell.net.{key}: not a setting of {cls.__name__} (it takes {', '.join(params)})")
+            raise _Refused(
+                f"refused, foldcell.net.{key}: not a setting of {cls.__name__} (it takes {', '.join(params)})"
+            )
         if isinstance(value, dict):
-            raise _Refused(f"refused, foldcell.net.{key} is a nested dict: network settings are ints, strings, booleans or null")
+            raise _Refused(
+                f"refused, foldcell.net.{key} is a nested dict: network settings are ints, strings, booleans or null"
+            )
         allowed = _allowed_types(params[key])
         if type(value) not in allowed:  # exact types: a bool is not an int here
             names = " or ".join("null" if t is type(None) else t.__name__ for t in allowed)
@@ -144,7 +156,9 @@ def check_metadata(meta) -> None:
         raise _Refused(f"foldcell.model={model!r}: not a foldcell model (one of {sorted(MODELS)})")
     net = meta.get("net")
     if isinstance(net, dict) and "_target_" in net and net["_target_"] != f"train.models.{MODELS[model]}":
-        raise _Refused(f"refused, foldcell.net._target_={net['_target_']!r}: a checkpoint does not choose what is built")
+        raise _Refused(
+            f"refused, foldcell.net._target_={net['_target_']!r}: a checkpoint does not choose what is built"
+        )
     network_settings(meta)
     for key in ("resolution", "crop"):
         if type(meta.get(key)) is not int or meta[key] <= 0:
@@ -188,7 +202,11 @@ def _unpickling_refusal(err: Exception, head: bytes) -> str:
 
 
 def _last_line(err: Exception) -> str:
-    lines = [line.strip() for line in str(err).splitlines() if line.strip() and not line.startswith("Check the documentation")]
+    lines = [
+        line.strip()
+        for line in str(err).splitlines()
+        if line.strip() and not line.startswith("Check the documentation")
+    ]
     return (lines[-1] if lines else type(err).__name__)[:200]
 
 
@@ -211,7 +229,9 @@ def _read(path: Path) -> dict:
             raise _Refused(f"truncated or damaged ({size} bytes: a torch zip archive without its end)") from None
         raise _Refused(f"not a readable checkpoint ({str(err).splitlines()[0][:200]})") from None
     except Exception as err:  # noqa: BLE001 - anything else torch cannot read is the same finding
-        raise _Refused(f"not a readable checkpoint ({type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''})") from None
+        raise _Refused(
+            f"not a readable checkpoint ({type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''})"
+        ) from None
     if not isinstance(state, dict) or not isinstance(state.get("foldcell"), dict):
         raise _Refused("not a foldcell training checkpoint (no 'foldcell' entry)")
     check_metadata(state["foldcell"])
@@ -259,7 +279,9 @@ def load_trained_network(path: str | Path, expected: tuple[str, ...]) -> tuple[t
     try:
         net.load_state_dict(network_weights(state["state_dict"]))
     except RuntimeError as err:
-        raise _error(path, f"its weights do not fit its recorded network settings ({str(err).splitlines()[0][:200]})") from None
+        raise _error(
+            path, f"its weights do not fit its recorded network settings ({str(err).splitlines()[0][:200]})"
+        ) from None
     return net.eval(), meta
 
 

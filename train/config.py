@@ -26,7 +26,12 @@ def _number(key: str, value, kind=float, lo=None, lo_open=False, hi=None, option
     """A config value checked for its type and range; a TrainError naming `key` otherwise."""
     if value is None and optional:
         return None
-    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and value == value and abs(value) != float("inf")
+    ok = (
+        not isinstance(value, bool)
+        and isinstance(value, (int, float))
+        and value == value
+        and abs(value) != float("inf")
+    )
     if ok and kind is int:
         ok = float(value).is_integer()
     if ok and lo is not None:
@@ -35,8 +40,12 @@ def _number(key: str, value, kind=float, lo=None, lo_open=False, hi=None, option
         ok = value <= hi
     if not ok:
         what = "an integer" if kind is int else "a number"
-        bounds = ([f"{'>' if lo_open else '>='} {lo}"] if lo is not None else []) + ([f"<= {hi}"] if hi is not None else [])
-        raise TrainError(f"{key}={value!r}: expected {what}{' ' + ' and '.join(bounds) if bounds else ''}{' or null' if optional else ''}")
+        bounds = ([f"{'>' if lo_open else '>='} {lo}"] if lo is not None else []) + (
+            [f"<= {hi}"] if hi is not None else []
+        )
+        raise TrainError(
+            f"{key}={value!r}: expected {what}{' ' + ' and '.join(bounds) if bounds else ''}{' or null' if optional else ''}"
+        )
     return kind(value)
 
 
@@ -49,11 +58,15 @@ def check_config(cfg: DictConfig) -> None:
     if unknown:
         raise TrainError(f"data: unknown key(s) {unknown}; expected some of {sorted(DATA_KEYS)}")
     if OmegaConf.is_missing(cfg.data, "path"):
-        raise TrainError("data.path: missing; give the dataset directory, e.g. data.path=data/rand (python -m datasets build makes one)")
+        raise TrainError(
+            "data.path: missing; give the dataset directory, e.g. data.path=data/rand (python -m datasets build makes one)"
+        )
     data = cfg.data
     root = Path(str(data.path))
     if not (root / MANIFEST_FILE).exists():
-        raise TrainError(f"data.path={root}: not a dataset directory (no {MANIFEST_FILE}); build one with `python -m datasets build`")
+        raise TrainError(
+            f"data.path={root}: not a dataset directory (no {MANIFEST_FILE}); build one with `python -m datasets build`"
+        )
     _number("data.val_fraction", data.val_fraction, lo=0, hi=1)
     _number("data.batch_size", data.batch_size, int, lo=1)
     _number("data.num_workers", data.num_workers, int, lo=0)

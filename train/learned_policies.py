@@ -45,7 +45,9 @@ def load_network(ckpt: str | Path, expected: tuple[str, ...]) -> tuple[torch.nn.
     return load_trained_network(ckpt, expected)
 
 
-def model_input(rgb: np.ndarray, origin: tuple[int, int], crop: int, resolution: int) -> tuple[torch.Tensor, np.ndarray]:
+def model_input(
+    rgb: np.ndarray, origin: tuple[int, int], crop: int, resolution: int
+) -> tuple[torch.Tensor, np.ndarray]:
     """The crop at `origin` as the datasets make it (the same matrix and warp), as (1, 3, r, r), and
     that matrix (image pixel -> model pixel)."""
     m = view_matrix(origin, crop, resolution)
@@ -125,9 +127,14 @@ PICK_RULES = ("sample", "paper_code")
 class LP0AP1Params(EdgePullParams):
     ckpt: str
     threshold: float = param(0.1, 0.0, 1.0, doc="heatmap values above this are pick candidates")
-    pick_rule: str = param("sample", doc="sample: the paper's text (the whole heatmap; an AEP pull when none passes); "
-                                         "paper_code: its code (the heatmap on the garment; its argmax when none passes; inset_px)")
-    inset_px: float = param(15.0, 0.0, 200.0, doc="paper_code: each pick moved this far further from the garment's edge (its code's 15)")
+    pick_rule: str = param(
+        "sample",
+        doc="sample: the paper's text (the whole heatmap; an AEP pull when none passes); "
+        "paper_code: its code (the heatmap on the garment; its argmax when none passes; inset_px)",
+    )
+    inset_px: float = param(
+        15.0, 0.0, 200.0, doc="paper_code: each pick moved this far further from the garment's edge (its code's 15)"
+    )
 
     def __post_init__(self):
         if self.pick_rule not in PICK_RULES:
@@ -166,12 +173,22 @@ class LP0AP1Policy(FlatteningPolicy):
         p = np.where(heat > self.params.threshold, heat, 0.0).ravel()
         if p.sum() <= 0:
             a = edge_pull(obs, self.params, self.rng)
-            return Action("flatten", a.pick_px, a.place_px, info={"pick": "aep (empty heatmap)", **rule, "fallback": True, **a.info})
+            return Action(
+                "flatten",
+                a.pick_px,
+                a.place_px,
+                info={"pick": "aep (empty heatmap)", **rule, "fallback": True, **a.info},
+            )
         i = int(self.rng.choice(len(p), p=p / p.sum()))
         hu, hv = i % heat.shape[1], i // heat.shape[1]
         pick = onto_garment(obs.mask, on_image(obs, to_image(m, [[hu, hv]])[0]))
         place, k = edge_pull_place(obs, pick, self.params)
-        return Action("flatten", pick, on_image(obs, place), info={"pick": "heatmap", **rule, "fallback": False, "heatmap_px": [hu, hv], "k": k})
+        return Action(
+            "flatten",
+            pick,
+            on_image(obs, place),
+            info={"pick": "heatmap", **rule, "fallback": False, "heatmap_px": [hu, hv], "k": k},
+        )
 
     def _paper_code_pull(self, obs: Observation, heat: np.ndarray, m: np.ndarray) -> Action:
         on_garment = picks_on_garment(obs, m, heat.shape)
@@ -186,8 +203,14 @@ class LP0AP1Policy(FlatteningPolicy):
         aimed = on_image(obs, to_image(m, [[hu, hv]])[0])
         place, k = edge_pull_place(obs, aimed, self.params)  # its code places from the pick before correcting it
         pick = inset_from_edge(obs.mask, aimed, self.params.inset_px)
-        info = {"pick": "argmax (nothing above the threshold)" if fallback else "heatmap", "pick_rule": "paper_code", "fallback": fallback,
-                "heatmap_px": [hu, hv], "aimed_px": aimed.tolist(), "k": k}
+        info = {
+            "pick": "argmax (nothing above the threshold)" if fallback else "heatmap",
+            "pick_rule": "paper_code",
+            "fallback": fallback,
+            "heatmap_px": [hu, hv],
+            "aimed_px": aimed.tolist(),
+            "k": k,
+        }
         return Action("flatten", pick, on_image(obs, place), info=info)
 
 
@@ -232,7 +255,9 @@ class CRLPolicy(FlatteningPolicy):
         return Action("flatten", cands[best, :2], cands[best, 2:], info={"predicted_gain": float(scores[best])})
 
 
-def fit_template_rotation(obs_pts: np.ndarray, obs_cls: np.ndarray, tmpl_pts: np.ndarray, tmpl_cls: np.ndarray, obs_com, tmpl_com):
+def fit_template_rotation(
+    obs_pts: np.ndarray, obs_cls: np.ndarray, tmpl_pts: np.ndarray, tmpl_cls: np.ndarray, obs_com, tmpl_com
+):
     """KP's template match: the rotation theta (about the observed centre of mass, the template's
     centre of mass placed on it) minimising sum |p_obs - R_theta p_template|^2 over the visible
     keypoints, each matched to a template keypoint of its own class (both sleeves and both base
@@ -256,7 +281,9 @@ def fit_template_rotation(obs_pts: np.ndarray, obs_cls: np.ndarray, tmpl_pts: np
             continue
         b = b_all[list(assign)]
         # argmin_theta sum |a - R b|^2 = atan2(sum b x a, sum b . a)
-        theta = float(np.arctan2(np.sum(b[:, 0] * a[:, 1] - b[:, 1] * a[:, 0]), np.sum(b[:, 0] * a[:, 0] + b[:, 1] * a[:, 1])))
+        theta = float(
+            np.arctan2(np.sum(b[:, 0] * a[:, 1] - b[:, 1] * a[:, 0]), np.sum(b[:, 0] * a[:, 0] + b[:, 1] * a[:, 1]))
+        )
         rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
         target = b @ rot.T + np.asarray(obs_com, np.float64)
         cost = float(np.sum((obs_pts - target) ** 2))
@@ -291,9 +318,11 @@ class KPPolicy(FlatteningPolicy):
         self.net, self.meta = load_network(self.params.ckpt, ("kp_fcn",))
 
     @classmethod
-    def for_cell(cls, cell, primitives=None, **params) -> "KPPolicy":
+    def for_cell(cls, cell, primitives=None, **params) -> KPPolicy:
         p = parse(KPParams, params, "policy")
-        return cls(p, template=FlatTemplate.for_cell(cell, p.template), workspace=cell.workspace_bounds, primitives=primitives)
+        return cls(
+            p, template=FlatTemplate.for_cell(cell, p.template), workspace=cell.workspace_bounds, primitives=primitives
+        )
 
     @torch.no_grad()
     def keypoints(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -314,13 +343,21 @@ class KPPolicy(FlatteningPolicy):
         if len(pts) == 0:
             return self._fallback(obs, "aep (no keypoint seen)")
         t = self.template
-        targets, theta, _ = fit_template_rotation(pts, cls, t.keypoints_px, t.keypoint_classes, perception.center_of_mass(obs.mask), t.com)
+        targets, theta, _ = fit_template_rotation(
+            pts, cls, t.keypoints_px, t.keypoint_classes, perception.center_of_mass(obs.mask), t.com
+        )
         err = np.linalg.norm(pts - targets, axis=1)
         j = int(err.argmax())
         if err[j] < self.params.min_error_px:
             return self._fallback(obs, "aep (keypoints in place)")
         pick = onto_garment(obs.mask, on_image(obs, pts[j]))
-        info = {"pick": "keypoint", "class": int(cls[j]), "error_px": float(err[j]), "theta": theta, "keypoints": pts.tolist()}
+        info = {
+            "pick": "keypoint",
+            "class": int(cls[j]),
+            "error_px": float(err[j]),
+            "theta": theta,
+            "keypoints": pts.tolist(),
+        }
         return Action("flatten", pick, on_image(obs, targets[j]), info=info)
 
     def _fallback(self, obs: Observation, why: str) -> Action:
@@ -350,9 +387,11 @@ class IDYNPolicy(FlatteningPolicy):
         self.goal, _ = model_input(template.rgb, centre_origin(template.rgb, crop), crop, res)
 
     @classmethod
-    def for_cell(cls, cell, primitives=None, **params) -> "IDYNPolicy":
+    def for_cell(cls, cell, primitives=None, **params) -> IDYNPolicy:
         p = parse(IDYNParams, params, "policy")
-        return cls(p, template=FlatTemplate.for_cell(cell, p.template), workspace=cell.workspace_bounds, primitives=primitives)
+        return cls(
+            p, template=FlatTemplate.for_cell(cell, p.template), workspace=cell.workspace_bounds, primitives=primitives
+        )
 
     @torch.no_grad()
     def predict(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -373,7 +412,9 @@ class IDYNPolicy(FlatteningPolicy):
 @dataclass(frozen=True, kw_only=True)
 class LP0LP1Params:
     ckpt: str
-    actions: int = param(len(FOLD_STEPS), 1, 100, doc="folds per episode (the sim's fold demonstrator makes 3; the paper's people 4)")
+    actions: int = param(
+        len(FOLD_STEPS), 1, 100, doc="folds per episode (the sim's fold demonstrator makes 3; the paper's people 4)"
+    )
 
 
 class LP0LP1Policy(Policy):
@@ -410,12 +451,19 @@ class LP0LP1Policy(Policy):
     def act(self, obs: Observation, privileged=None) -> Action:
         pick, place = self.predict(obs)
         self.taken += 1
-        return Action("fold", onto_garment(obs.mask, on_image(obs, pick)), on_image(obs, place), info={"fold_step": self.taken, "model_pick": pick.tolist()})
+        return Action(
+            "fold",
+            onto_garment(obs.mask, on_image(obs, pick)),
+            on_image(obs, place),
+            info={"fold_step": self.taken, "model_pick": pick.tolist()},
+        )
 
 
 @dataclass(frozen=True, kw_only=True)
 class DropParams(LP0AP1Params):
-    drop_below: float = param(0.45, 0.0, 1.0, doc="coverage below which to drop (evaluate drop-fit's threshold; the paper's 45 %)")
+    drop_below: float = param(
+        0.45, 0.0, 1.0, doc="coverage below which to drop (evaluate drop-fit's threshold; the paper's 45 %)"
+    )
 
 
 class DropLP0AP1Policy(LP0AP1Policy):
@@ -435,7 +483,9 @@ class DropLP0AP1Policy(LP0AP1Policy):
 class AASMParams(LP0AP1Params):
     demo: str | None = None  # a recorded FoldDemonstration .npz; None: the simulated cell records its own
     step_deg: float = param(1.0, 0.01, 90.0, doc="rotation sweep step of ASM's shape match")
-    flatten_actions: int = param(100, 0, 100_000, doc="flattening actions after which ASM folds even short of C (the paper's flattening budget)")
+    flatten_actions: int = param(
+        100, 0, 100_000, doc="flattening actions after which ASM folds even short of C (the paper's flattening budget)"
+    )
 
 
 class AASMPolicy(Policy):
@@ -452,15 +502,26 @@ class AASMPolicy(Policy):
         super().__init__(params, **kwargs)
         p = self.params
         flat_fields = {f.name for f in dataclasses.fields(LP0AP1Params)}
-        self.flattener = LP0AP1Policy(LP0AP1Params(**{k: getattr(p, k) for k in flat_fields}), workspace=self.workspace, primitives=self.primitives)
-        self.folder = ASMPolicy(ASMParams(demo=p.demo, step_deg=p.step_deg), demo=demo, workspace=self.workspace, primitives=self.primitives)
+        self.flattener = LP0AP1Policy(
+            LP0AP1Params(**{k: getattr(p, k) for k in flat_fields}),
+            workspace=self.workspace,
+            primitives=self.primitives,
+        )
+        self.folder = ASMPolicy(
+            ASMParams(demo=p.demo, step_deg=p.step_deg), demo=demo, workspace=self.workspace, primitives=self.primitives
+        )
         self.folding = False
         self.flattened = 0  # flattening actions so far this episode
 
     @classmethod
-    def for_cell(cls, cell, primitives=None, **params) -> "AASMPolicy":
+    def for_cell(cls, cell, primitives=None, **params) -> AASMPolicy:
         p = parse(AASMParams, params, "policy")
-        return cls(p, demo=FoldDemonstration.for_cell(cell, p.demo, primitives), workspace=cell.workspace_bounds, primitives=primitives)
+        return cls(
+            p,
+            demo=FoldDemonstration.for_cell(cell, p.demo, primitives),
+            workspace=cell.workspace_bounds,
+            primitives=primitives,
+        )
 
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)

@@ -31,8 +31,10 @@ def resnet(name: str = "resnet34", pretrained: str | Path | None = None) -> nn.M
     if pretrained:
         path = Path(pretrained)
         if not path.is_file():
-            raise ModelError(f"pretrained={path}: no such weights file; weights load from a local file only (torchvision's "
-                             f"{name} ImageNet weights, e.g. resnet34-b627a593.pth, fetched on a machine that can download)")
+            raise ModelError(
+                f"pretrained={path}: no such weights file; weights load from a local file only (torchvision's "
+                f"{name} ImageNet weights, e.g. resnet34-b627a593.pth, fetched on a machine that can download)"
+            )
         state = torch.load(path, map_location="cpu", weights_only=True)
         state = state.get("state_dict", state) if isinstance(state, dict) else state
         try:
@@ -63,7 +65,9 @@ class HeatmapFCN(nn.Module):
     - `dilated8`: the paper code's Resnet34_8s, layer3/layer4 dilated to 1/8 scale, a 1x1 scoring
       conv and one bilinear upsampling."""
 
-    def __init__(self, out_channels: int = 1, backbone: str = "resnet34", pretrained: str | None = None, decoder: str = "fpn"):
+    def __init__(
+        self, out_channels: int = 1, backbone: str = "resnet34", pretrained: str | None = None, decoder: str = "fpn"
+    ):
         super().__init__()
         if decoder not in DECODERS:
             raise ModelError(f"decoder={decoder!r}: expected one of {list(DECODERS)}")
@@ -76,7 +80,9 @@ class HeatmapFCN(nn.Module):
         widths = [64, 128, 256, 512]
         if decoder == "fpn":
             self.lateral = nn.ModuleList([nn.Conv2d(w, 64, 1) for w in widths])
-            self.head = nn.Sequential(nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(64, out_channels, 1))
+            self.head = nn.Sequential(
+                nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(64, out_channels, 1)
+            )
         else:
             self.head = nn.Conv2d(widths[-1], out_channels, 1)
         self.out_channels = out_channels
@@ -120,7 +126,9 @@ class CoverageCRL(nn.Module):
     def __init__(self, backbone: str = "resnet34", pretrained: str | None = None, action_dim: int = 4):
         super().__init__()
         self.encoder = resnet(backbone, pretrained)  # 1,000-d
-        self.head = nn.Sequential(nn.Linear(1000 + action_dim * self.TILE, 256), nn.ReLU(), nn.Linear(256, 1), nn.Tanh())
+        self.head = nn.Sequential(
+            nn.Linear(1000 + action_dim * self.TILE, 256), nn.ReLU(), nn.Linear(256, 1), nn.Tanh()
+        )
 
     def score(self, code: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Predicted coverage change for each (code row, action row)."""

@@ -117,7 +117,13 @@ class FoldcellCheckpoint(L.Callback):
     def __init__(self, model_cfg: dict, resolution: int, crop: int, dataset: dict):
         # No `_target_`: the model name alone picks the class when the checkpoint is loaded.
         net = {k: v for k, v in model_cfg["net"].items() if k != "_target_"}
-        self.meta = {"model": model_cfg["name"], "net": net, "resolution": resolution, "crop": crop, "dataset": dict(dataset)}
+        self.meta = {
+            "model": model_cfg["name"],
+            "net": net,
+            "resolution": resolution,
+            "crop": crop,
+            "dataset": dict(dataset),
+        }
         try:
             check_metadata(self.meta)  # a run whose checkpoints a policy would refuse fails before training
         except CheckpointError as why:
@@ -140,8 +146,11 @@ def dataset_record(root: Path) -> dict:
     if manifest is None:
         return {"path": str(Path(root).resolve()), "manifest_sha256": None, "splits": None}
     splits = manifest.get("splits")
-    return {"path": str(Path(root).resolve()), "manifest_sha256": manifest.get("manifest_sha256") or manifest_digest(manifest),
-            "splits": list(splits) if isinstance(splits, list) else None}
+    return {
+        "path": str(Path(root).resolve()),
+        "manifest_sha256": manifest.get("manifest_sha256") or manifest_digest(manifest),
+        "splits": list(splits) if isinstance(splits, list) else None,
+    }
 
 
 @torch.no_grad()
@@ -150,14 +159,23 @@ def error_distribution(module, ckpt: str, loader) -> dict[str, float]:
     state = load_checkpoint(ckpt)["state_dict"]
     module.load_state_dict(state)
     module.eval()
-    errors = torch.cat([module.loss_and_errors(as_float({k: v.to(module.device) for k, v in batch.items()}))[1].float().cpu() for batch in loader])
+    errors = torch.cat(
+        [
+            module.loss_and_errors(as_float({k: v.to(module.device) for k, v in batch.items()}))[1].float().cpu()
+            for batch in loader
+        ]
+    )
     return _distribution(f"best_val_{module.metric}", errors)
 
 
 def _distribution(name: str, errors: torch.Tensor | None) -> dict[str, float]:
     if errors is None or errors.numel() == 0:
         return {f"{name}_n": 0}
-    return {f"{name}_mean": float(errors.mean()), f"{name}_std": float(errors.std(unbiased=False)), f"{name}_n": int(errors.numel())}
+    return {
+        f"{name}_mean": float(errors.mean()),
+        f"{name}_std": float(errors.std(unbiased=False)),
+        f"{name}_n": int(errors.numel()),
+    }
 
 
 @torch.no_grad()
@@ -173,7 +191,9 @@ def mean_target_baseline(module, train_loader, val_loader) -> dict[str, float]:
     errors = None
     if total is not None:
         mean = total / count.clamp(min=1)
-        errors = torch.cat([(true - mean).norm(dim=2)[has] for true, has in (module.targets(as_float(b)) for b in val_loader)])
+        errors = torch.cat(
+            [(true - mean).norm(dim=2)[has] for true, has in (module.targets(as_float(b)) for b in val_loader)]
+        )
     return _distribution(f"baseline_val_{module.metric}", errors)
 
 
@@ -199,12 +219,16 @@ def _resumable(out: Path, config: str, dataset: dict) -> str | None:
         return None
     saved = out / "config.yaml"
     if not saved.is_file() or saved.read_text() != config:
-        raise TrainError(f"{out}: holds a training run of another config (its config.yaml); re-run that config to resume it, "
-                         "or train into another directory")
+        raise TrainError(
+            f"{out}: holds a training run of another config (its config.yaml); re-run that config to resume it, "
+            "or train into another directory"
+        )
     recorded = recorded_dataset(out)
     if recorded is not None and recorded.get("manifest_sha256") != dataset["manifest_sha256"]:
-        raise TrainError(f"{out}: holds a training run on another version of {dataset['path']} (manifest "
-                         f"{str(recorded.get('manifest_sha256'))[:12]}, now {str(dataset['manifest_sha256'])[:12]}); train into another directory")
+        raise TrainError(
+            f"{out}: holds a training run on another version of {dataset['path']} (manifest "
+            f"{str(recorded.get('manifest_sha256'))[:12]}, now {str(dataset['manifest_sha256'])[:12]}); train into another directory"
+        )
     print(f"resuming {out} from {last}")
     return str(last)
 
@@ -249,25 +273,46 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     validation = len(val_ds) > 0
     net = instantiate(cfg.model.net)  # a wrong weights file fails here, before any training
     module = instantiate(cfg.model.module)(model=net, optimizer=instantiate(cfg.optimizer))
-    loader = dict(batch_size=int(data.batch_size), num_workers=int(data.num_workers), worker_init_fn=worker_init_fn,
-                  persistent_workers=int(data.num_workers) > 0, collate_fn=collate)
+    loader = dict(
+        batch_size=int(data.batch_size),
+        num_workers=int(data.num_workers),
+        worker_init_fn=worker_init_fn,
+        persistent_workers=int(data.num_workers) > 0,
+        collate_fn=collate,
+    )
     epoch = CurrentEpoch()
     train_loader = DataLoader(train_ds, sampler=EpochShuffle(len(train_ds), int(cfg.seed), epoch, train_full), **loader)
     val_loader = DataLoader(val_ds, shuffle=False, **loader) if validation else None
     # Without validation episodes the checkpoint is the last epoch's (nothing held out to pick a best by).
-    best = ModelCheckpoint(dirpath=out / "checkpoints", filename="best", monitor="val_loss" if validation else None, mode="min", save_top_k=1,
-                           save_last=True)
+    best = ModelCheckpoint(
+        dirpath=out / "checkpoints",
+        filename="best",
+        monitor="val_loss" if validation else None,
+        mode="min",
+        save_top_k=1,
+        save_last=True,
+    )
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     try:
         with lightning_notices_hidden():
-            trainer = L.Trainer(**OmegaConf.to_container(cfg.trainer, resolve=True), logger=instantiate(cfg.logger, save_dir=str(out)),
-                                callbacks=[best, FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side, dataset), epoch],
-                                default_root_dir=str(out), enable_model_summary=False)
+            trainer = L.Trainer(
+                **OmegaConf.to_container(cfg.trainer, resolve=True),
+                logger=instantiate(cfg.logger, save_dir=str(out)),
+                callbacks=[
+                    best,
+                    FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side, dataset),
+                    epoch,
+                ],
+                default_root_dir=str(out),
+                enable_model_summary=False,
+            )
     except (TypeError, ValueError) as err:  # a trainer key or value Lightning does not take
         raise TrainError(f"trainer: {root_cause(err)}") from None
     write_atomic(out / "config.yaml", config)  # whole or not at all: a resume compares it
     write_atomic(out / DATASET_FILE, json.dumps(dataset, indent=1))
-    trainer.fit(module, train_loader, val_loader, ckpt_path=resume, weights_only=True)  # Lightning's own read of it: no code either
+    trainer.fit(
+        module, train_loader, val_loader, ckpt_path=resume, weights_only=True
+    )  # Lightning's own read of it: no code either
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     if validation:
         if best.best_model_path:
@@ -283,7 +328,11 @@ def fit(cfg: DictConfig, out: Path) -> dict:
         "epochs": trainer.current_epoch,
         "best_checkpoint": best.best_model_path,
         "dataset": dataset,
-        **({"best_val_loss": float(best.best_model_score) if best.best_model_score is not None else None} if validation else {}),
+        **(
+            {"best_val_loss": float(best.best_model_score) if best.best_model_score is not None else None}
+            if validation
+            else {}
+        ),
         **metrics,
     }
     if trainer.is_global_zero:  # under DDP every rank gets here; one writes
@@ -303,8 +352,10 @@ def _stale_reason(out: Path, config: str, dataset: dict) -> str | None:
     if recorded is None:
         return f"it recorded no dataset manifest hash ({DATASET_FILE}: trained before runs recorded one)"
     if recorded.get("manifest_sha256") != dataset["manifest_sha256"]:
-        return (f"{dataset['path']} changed since it trained (manifest {str(recorded.get('manifest_sha256'))[:12]} -> "
-                f"{str(dataset['manifest_sha256'])[:12]})")
+        return (
+            f"{dataset['path']} changed since it trained (manifest {str(recorded.get('manifest_sha256'))[:12]} -> "
+            f"{str(dataset['manifest_sha256'])[:12]})"
+        )
     if done.is_file():
         ckpt = json.loads(done.read_text()).get("best_checkpoint")
         if not ckpt or not Path(ckpt).is_file():
@@ -323,7 +374,9 @@ def _move_aside(out: Path) -> Path:
     return aside
 
 
-def train_round(dataset: Path, overrides: list[str] | tuple[str, ...] = (), out_root: str | Path = "runs/dagger/train") -> str:
+def train_round(
+    dataset: Path, overrides: list[str] | tuple[str, ...] = (), out_root: str | Path = "runs/dagger/train"
+) -> str:
     """A DAgger recipe's `train` step: fit on dataset version `dataset` with the train config and
     `overrides` (e.g. ["experiment=lp0ap1"]) into `out_root/<version name>`, and return its best
     checkpoint, which the next round's policy runs. A run there of the same resolved config on the
@@ -334,7 +387,9 @@ def train_round(dataset: Path, overrides: list[str] | tuple[str, ...] = (), out_
     dataset = Path(dataset)
     out = Path(out_root) / dataset.name
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=[f"data.path={hydra_value(str(dataset))}", *overrides])  # any path, quoted
+        cfg = compose(
+            config_name="train", overrides=[f"data.path={hydra_value(str(dataset))}", *overrides]
+        )  # any path, quoted
     config = OmegaConf.to_yaml(cfg, resolve=True)  # the text `fit` saves as config.yaml
     record = dataset_record(dataset)
     why = _stale_reason(out, config, record)

@@ -24,7 +24,13 @@ def bench_vector(num_envs: int, steps: int, seed: int, env_kwargs: dict) -> dict
     if steps < num_envs:
         raise ValueError(f"steps={steps}: expected at least num_envs={num_envs}")
     t0 = time.perf_counter()
-    vec = gym.make_vec(collect.PICK_PLACE_ENV_ID, num_envs=num_envs, vectorization_mode="async", vector_kwargs={"context": "spawn"}, **env_kwargs)
+    vec = gym.make_vec(
+        collect.PICK_PLACE_ENV_ID,
+        num_envs=num_envs,
+        vectorization_mode="async",
+        vector_kwargs={"context": "spawn"},
+        **env_kwargs,
+    )
     try:
         vec.reset(seed=seed)
         startup = time.perf_counter() - t0
@@ -41,11 +47,21 @@ def bench_vector(num_envs: int, steps: int, seed: int, env_kwargs: dict) -> dict
     finally:
         vec.close()
     n = vector_steps * num_envs
-    return {"num_envs": num_envs, "steps": n, "seconds": elapsed, "steps_per_second": n / elapsed, "startup_s": startup, "grasped": grasped, "episode_ends": ends}
+    return {
+        "num_envs": num_envs,
+        "steps": n,
+        "seconds": elapsed,
+        "steps_per_second": n / elapsed,
+        "startup_s": startup,
+        "grasped": grasped,
+        "episode_ends": ends,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m collect.bench.env", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m collect.bench.env", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--steps", type=int, default=200, help="env steps per run (default 200)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--obs", default="rgb", choices=["rgb", "rgbd", "mask"])
@@ -64,13 +80,17 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({"env_kwargs": kw, "seed": a.seed, "runs": rows}))
         return 0
     drops = a.crumple_drops if a.crumple_drops is not None else 6
-    print(f"{collect.PICK_PLACE_ENV_ID} obs={a.obs} resolution={a.resolution} max_actions={a.max_actions} crumple_drops={drops}, "
-          f"uniform random actions, seed {a.seed}, async envs (spawn):")
+    print(
+        f"{collect.PICK_PLACE_ENV_ID} obs={a.obs} resolution={a.resolution} max_actions={a.max_actions} crumple_drops={drops}, "
+        f"uniform random actions, seed {a.seed}, async envs (spawn):"
+    )
     base = rows[0]["steps_per_second"]
     for r in rows:
-        print(f"  {r['num_envs']} env(s): {r['steps_per_second']:.2f} steps/s ({r['steps']} steps in {r['seconds']:.1f} s, "
-              f"speed-up {r['steps_per_second'] / base:.2f}x; {r['grasped']} grasped, {r['episode_ends']} episode ends; "
-              f"start-up and first crumple {r['startup_s']:.1f} s)")
+        print(
+            f"  {r['num_envs']} env(s): {r['steps_per_second']:.2f} steps/s ({r['steps']} steps in {r['seconds']:.1f} s, "
+            f"speed-up {r['steps_per_second'] / base:.2f}x; {r['grasped']} grasped, {r['episode_ends']} episode ends; "
+            f"start-up and first crumple {r['startup_s']:.1f} s)"
+        )
     return 0
 
 

@@ -15,7 +15,9 @@ REAL_CELL_SECONDS_PER_ACTION = 25.6  # the paper's LP0AP1 time per action on the
 
 def run_bench(cell, cfg: PrimitiveConfig, crumples: int = 5, actions_per_crumple: int = 10, renders: int = 50) -> dict:
     # Pure edge pulls: every timed action is one flattening pick-and-place (with the observation after it).
-    policy = EdgePullPolicy(EdgePullParams(recenter=False, recovery=False), workspace=cell.workspace_bounds, primitives=cfg)
+    policy = EdgePullPolicy(
+        EdgePullParams(recenter=False, recovery=False), workspace=cell.workspace_bounds, primitives=cfg
+    )
     cell.reset()
     cell.observe()  # open the renderer outside the timings
     t_render = []
@@ -27,8 +29,14 @@ def run_bench(cell, cfg: PrimitiveConfig, crumples: int = 5, actions_per_crumple
     for i in range(crumples):
         t = time.perf_counter()
         result = rollout(
-            cell, policy, np.random.default_rng([0, i]), max_actions=actions_per_crumple, primitive_config=cfg, start="crumpled",
-            stop_at_goal=False, on_start=lambda obs, state: t_crumple.append(time.perf_counter() - t),  # the crumple and o_0
+            cell,
+            policy,
+            np.random.default_rng([0, i]),
+            max_actions=actions_per_crumple,
+            primitive_config=cfg,
+            start="crumpled",
+            stop_at_goal=False,
+            on_start=lambda obs, state, t=t: t_crumple.append(time.perf_counter() - t),  # the crumple and o_0
             on_step=lambda tr: t_pnp.append(tr.wall_seconds),
         )
         if result.ended.startswith("unstable"):
@@ -60,7 +68,9 @@ def format_bench(r: dict) -> str:
 def format_ratios(mine: dict, other: dict, other_name: str) -> str:
     """This cell's figures over the other's, measured in the same run."""
     rows = [("flattening pick-and-place", "pick_and_place_s"), ("crumple reset", "crumple_s"), ("render", "render_ms")]
-    return "\n".join([f"ratios, this cell / cell={other_name}:"] + [f"  {label:<26}: {mine[k] / other[k]:.2f}x" for label, k in rows])
+    return "\n".join(
+        [f"ratios, this cell / cell={other_name}:"] + [f"  {label:<26}: {mine[k] / other[k]:.2f}x" for label, k in rows]
+    )
 
 
 def run_collect_bench(spec, transitions: int, workers: tuple[int, ...] = (1, 2)) -> dict:
@@ -79,7 +89,10 @@ def run_collect_bench(spec, transitions: int, workers: tuple[int, ...] = (1, 2))
     base = rows[workers[0]]["transitions_per_second"]
     return {
         "transitions": transitions,
-        "per_workers": {w: {"transitions_per_second": r["transitions_per_second"], "log_fraction": r["log_fraction"]} for w, r in rows.items()},
+        "per_workers": {
+            w: {"transitions_per_second": r["transitions_per_second"], "log_fraction": r["log_fraction"]}
+            for w, r in rows.items()
+        },
         "speedup": {w: r["transitions_per_second"] / base for w, r in rows.items()},
         "eta_4402_minutes": {w: 4402 / r["transitions_per_second"] / 60 for w, r in rows.items()},
     }

@@ -133,13 +133,17 @@ class Cell(abc.ABC):
             return
         self.lay_flat()
         if start == "crumpled":
-            P.crumple(self, rng, cfg=primitives if isinstance(primitives, PrimitiveConfig) else PrimitiveConfig(**(primitives or {})))
+            P.crumple(
+                self,
+                rng,
+                cfg=primitives if isinstance(primitives, PrimitiveConfig) else PrimitiveConfig(**(primitives or {})),
+            )
 
     def describe(self) -> dict:
         """A few facts that identify this cell in reports (a simulator: its cloth model)."""
         return {"type": type(self).__name__}
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional: a cell with nothing to release keeps this one
         """Release the cell's resources (renderer, connections); idempotent."""
 
     def __enter__(self):

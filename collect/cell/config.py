@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 
 class ConfigError(ValueError):
@@ -20,7 +21,9 @@ def _check(name: str, value: Any, lo: float | None = None, hi: float | None = No
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ConfigError(f"{name}={value!r}: expected a finite number")
     if lo is not None and (value <= lo if lo_open else value < lo):
-        raise ConfigError(f"{name}={value!r}: expected {'>' if lo_open else '>='} {lo}" + (f" and <= {hi}" if hi is not None else ""))
+        raise ConfigError(
+            f"{name}={value!r}: expected {'>' if lo_open else '>='} {lo}" + (f" and <= {hi}" if hi is not None else "")
+        )
     if hi is not None and value > hi:
         raise ConfigError(f"{name}={value!r}: expected <= {hi}" + (f" and >= {lo}" if lo is not None else ""))
 
@@ -79,7 +82,9 @@ class CameraConfig:
     width: int = 640
     height: int = 360
     fovy: float = 42.0  # degrees, vertical (RealSense D415 colour at 640x360)
-    distance: float = 0.777  # m, camera height above the mat, straight down over the workspace centre (flat mask ~47,000 px)
+    distance: float = (
+        0.777  # m, camera height above the mat, straight down over the workspace centre (flat mask ~47,000 px)
+    )
 
     def __post_init__(self):
         for f in ("width", "height"):
@@ -117,7 +122,11 @@ class PhysicsConfig:
         if self.cone not in ("elliptic", "pyramidal"):
             raise ConfigError(f"physics.cone={self.cone!r}: expected 'elliptic' or 'pyramidal'")
         _check("physics.mat_friction", self.mat_friction, 0.0, 5.0)
-        if not isinstance(self.mat_priority, int) or isinstance(self.mat_priority, bool) or not 0 <= self.mat_priority <= 10:
+        if (
+            not isinstance(self.mat_priority, int)
+            or isinstance(self.mat_priority, bool)
+            or not 0 <= self.mat_priority <= 10
+        ):
             raise ConfigError(f"physics.mat_priority={self.mat_priority!r}: expected an integer in [0, 10]")
         _check("physics.rest_speed", self.rest_speed, 0.0, 1.0, lo_open=True)
         _check("physics.settle_timeout", self.settle_timeout, 0.0, 60.0)
@@ -181,7 +190,7 @@ class SimCellConfig:
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
 
     @classmethod
-    def from_dict(cls, raw: Mapping[str, Any] | None = None) -> "SimCellConfig":
+    def from_dict(cls, raw: Mapping[str, Any] | None = None) -> SimCellConfig:
         """Build from a (Hydra) mapping; unknown keys are errors, not silently dropped."""
         raw = dict(raw or {})
         parts = {}
@@ -195,7 +204,9 @@ class SimCellConfig:
             parts[f.name] = sub_cls(**{k: _plain(v) for k, v in dict(sub).items()})
         raw = {k: v for k, v in raw.items() if not str(k).startswith("_")}  # Hydra's _target_, _convert_, ...
         if raw:
-            raise ConfigError(f"cell: unknown key(s) {sorted(raw)}; expected some of {[f.name for f in dataclasses.fields(cls)]}")
+            raise ConfigError(
+                f"cell: unknown key(s) {sorted(raw)}; expected some of {[f.name for f in dataclasses.fields(cls)]}"
+            )
         return cls(**parts)
 
     def to_dict(self) -> dict[str, Any]:
@@ -238,7 +249,14 @@ class PrimitiveConfig:
 # ---- typed parameters of policies (and anything else built from a flat Hydra mapping) --------
 
 
-def param(default: Any = dataclasses.MISSING, lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, doc: str = ""):
+def param(
+    default: Any = dataclasses.MISSING,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    doc: str = "",
+):
     """A dataclass field with an accepted range (checked by `parse`)."""
     return field(default=default, metadata={"range": (lo, hi, lo_open), "doc": doc})
 

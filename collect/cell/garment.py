@@ -56,10 +56,7 @@ def tshirt_outline(chest_width: float, body_length: float, sleeve_length: float)
         (neck_w, shoulder_y),
     ]
     # Crew-neck scoop: a half-ellipse below the shoulder line, from right to left.
-    scoop = [
-        (neck_w * np.cos(t), shoulder_y - neck_depth * np.sin(t))
-        for t in np.linspace(0.0, np.pi, 9)[1:-1]
-    ]
+    scoop = [(neck_w * np.cos(t), shoulder_y - neck_depth * np.sin(t)) for t in np.linspace(0.0, np.pi, 9)[1:-1]]
     left = [(-x, y) for (x, y) in reversed(right)]
     poly = np.array(right + scoop + left, dtype=np.float64)
     # Counter-clockwise order: hem right → up the right side → collar → down the left side.

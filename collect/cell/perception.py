@@ -42,17 +42,22 @@ class GarmentPerception:
         object.__setattr__(self, "background_rgb", b)
         d = np.subtract(g, b)
         if float(np.linalg.norm(d)) < 30.0:
-            raise ValueError(f"perception: garment colour {g} and mat colour {b} are too alike to tell apart (distance < 30)")
+            raise ValueError(
+                f"perception: garment colour {g} and mat colour {b} are too alike to tell apart (distance < 30)"
+            )
         if not (np.isfinite(self.flat_px) and self.flat_px > 0):
             raise ValueError(f"perception.flat_px={self.flat_px!r}: expected a positive pixel count")
         object.__setattr__(self, "flat_px", float(self.flat_px))
 
     @classmethod
-    def measure(cls, rgb: np.ndarray, garment: np.ndarray) -> "GarmentPerception":
+    def measure(cls, rgb: np.ndarray, garment: np.ndarray) -> GarmentPerception:
         """From an image of the flat shirt and its true garment pixels (a simulator knows them): the
         mean colours inside and outside, and the flat area as this rule then measures it."""
         _check_rgb(rgb)
-        inside, outside = rgb[garment], rgb[~cv2.dilate(garment.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)]
+        inside, outside = (
+            rgb[garment],
+            rgb[~cv2.dilate(garment.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)],
+        )
         if len(inside) == 0 or len(outside) == 0:
             raise ValueError("perception: the flat image needs both garment and mat pixels")
         rule = cls(inside.mean(0), outside.mean(0), 1.0)
@@ -70,10 +75,14 @@ class GarmentPerception:
         return coverage_px(mask) / self.flat_px
 
     def to_dict(self) -> dict[str, Any]:
-        return {"garment_rgb": list(self.garment_rgb), "background_rgb": list(self.background_rgb), "flat_px": self.flat_px}
+        return {
+            "garment_rgb": list(self.garment_rgb),
+            "background_rgb": list(self.background_rgb),
+            "flat_px": self.flat_px,
+        }
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "GarmentPerception":
+    def from_dict(cls, d: dict[str, Any]) -> GarmentPerception:
         try:
             return cls(d["garment_rgb"], d["background_rgb"], d["flat_px"])
         except (KeyError, TypeError) as err:

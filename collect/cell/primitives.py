@@ -140,7 +140,9 @@ def crumple(cell: Cell, rng: np.random.Generator, *, cfg: PrimitiveConfig = Prim
     return held
 
 
-def recenter(cell: Cell, obs: Observation, rng: np.random.Generator, *, cfg: PrimitiveConfig = PrimitiveConfig()) -> PrimitiveResult:
+def recenter(
+    cell: Cell, obs: Observation, rng: np.random.Generator, *, cfg: PrimitiveConfig = PrimitiveConfig()
+) -> PrimitiveResult:
     """Pick the garment near the workspace centre (+- noise) and move it by the centre of mass's
     offset from the centre, as the paper's code does. (Its text places the pick at the centre: with
     the centre on the shirt that pick is already there, the shirt does not move, and the
@@ -150,14 +152,21 @@ def recenter(cell: Cell, obs: Observation, rng: np.random.Generator, *, cfg: Pri
     if not mask.any():
         return PrimitiveResult("recenter", info={"skipped": "no garment in view"})
     p0 = perception.into_garment(mask, center_px, cfg.recenter_inset_px)
-    p0 = _clip(perception.into_garment(mask, p0 + rng.uniform(-cfg.recenter_noise_px, cfg.recenter_noise_px, size=2), cfg.recenter_inset_px), obs)
+    p0 = _clip(
+        perception.into_garment(
+            mask, p0 + rng.uniform(-cfg.recenter_noise_px, cfg.recenter_noise_px, size=2), cfg.recenter_inset_px
+        ),
+        obs,
+    )
     p1 = _clip(p0 + (center_px - perception.center_of_mass(mask)), obs)
     result = pick_and_place(cell, obs, p0, p1, cfg=cfg)
     result.primitive = "recenter"
     return result
 
 
-def random_recovery(cell: Cell, obs: Observation, rng: np.random.Generator, *, k: float = 23.0, cfg: PrimitiveConfig = PrimitiveConfig()) -> PrimitiveResult:
+def random_recovery(
+    cell: Cell, obs: Observation, rng: np.random.Generator, *, k: float = 23.0, cfg: PrimitiveConfig = PrimitiveConfig()
+) -> PrimitiveResult:
     """A random pick on the garment, placed by the analytic edge pull."""
     mask = obs.mask
     p0 = perception.sample_pixel(mask, rng)

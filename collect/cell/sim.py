@@ -11,7 +11,8 @@ from __future__ import annotations
 import copy
 import importlib.util
 import os
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering on Mesa; must precede `import mujoco`
 
@@ -105,7 +106,7 @@ class SimCell(PrivilegedCell):
     <flexcomp name="shirt" type="direct" dim="2" radius="{r}" mass="{g.mass}" rgba="{rgba}"
               point="{points}" element="{elements}">
       <elasticity young="{g.young}" poisson="{g.poisson}" thickness="{g.thickness}" elastic2d="both" damping="{g.damping}"/>
-      <contact selfcollide="{'auto' if g.selfcollide else 'none'}" condim="3" friction="{g.friction}"/>
+      <contact selfcollide="{"auto" if g.selfcollide else "none"}" condim="3" friction="{g.friction}"/>
     </flexcomp>
   </worldbody>
   <equality>
@@ -136,7 +137,9 @@ class SimCell(PrivilegedCell):
         """Measured once on this cell's own flat shirt: its rendered colours and mask area."""
         if self._perception is None:
             obs, _ = self.flat_view(measure=False)
-            self._perception = GarmentPerception.measure(obs.rgb, self.true_coverage_mask(self._flat_data().flexvert_xpos))
+            self._perception = GarmentPerception.measure(
+                obs.rgb, self.true_coverage_mask(self._flat_data().flexvert_xpos)
+            )
         return self._perception
 
     def lay_flat(self, pose=None) -> None:
@@ -307,7 +310,7 @@ class SimCell(PrivilegedCell):
         is_z[2::3] = True
         force[is_z] = np.minimum(force[is_z], 0.0)
         squared = np.zeros(self.model.neq)
-        np.add.at(squared, d.efc_id[rows], force ** 2)
+        np.add.at(squared, d.efc_id[rows], force**2)
         load = float(np.sqrt(squared[self._slots]).sum())
         if load > self.config.tool.grasp_strength * len(self._grasped):
             self.data.eq_active[self._slots] = 0
@@ -330,7 +333,9 @@ class SimCell(PrivilegedCell):
             t = self.time
             self.instabilities += 1
             self.lay_flat()
-            raise SimulationUnstable(f"simulation unstable at t={t:.3f} s: {problem}; the cell was reset to the flat shirt")
+            raise SimulationUnstable(
+                f"simulation unstable at t={t:.3f} s: {problem}; the cell was reset to the flat shirt"
+            )
 
     def at_rest(self) -> bool:
         """No vertex moving faster than `rest_speed` at this instant (sufficient, not necessary: see
@@ -369,14 +374,23 @@ class SimCell(PrivilegedCell):
             "data": copy.copy(self.data),  # mj_copyData: stepping on from it is bit-identical
             "eq_obj2id": self.model.eq_obj2id.copy(),
             "eq_data": self.model.eq_data.copy(),
-            "cell": (list(self._grasped), self._gripper_closed, self._skipped_time, self._warnings, self.instabilities, self.grasp_slips),
+            "cell": (
+                list(self._grasped),
+                self._gripper_closed,
+                self._skipped_time,
+                self._warnings,
+                self.instabilities,
+                self.grasp_slips,
+            ),
         }
 
     def restore(self, snap: dict) -> None:
         self.data = copy.copy(snap["data"])
         self.model.eq_obj2id[:] = snap["eq_obj2id"]
         self.model.eq_data[:] = snap["eq_data"]
-        grasped, self._gripper_closed, self._skipped_time, self._warnings, self.instabilities, self.grasp_slips = snap["cell"]
+        grasped, self._gripper_closed, self._skipped_time, self._warnings, self.instabilities, self.grasp_slips = snap[
+            "cell"
+        ]
         self._grasped = list(grasped)
 
     # ---- rendering and privileged state ------------------------------------------------------
@@ -386,7 +400,15 @@ class SimCell(PrivilegedCell):
             self._open_renderer()
         m = self.model
         self._gl.make_current()
-        mujoco.mjv_updateScene(m, self.data if data is None else data, self._vopt, None, self._vcam, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        mujoco.mjv_updateScene(
+            m,
+            self.data if data is None else data,
+            self._vopt,
+            None,
+            self._vcam,
+            mujoco.mjtCatBit.mjCAT_ALL,
+            self._scene,
+        )
         mujoco.mjr_render(self._viewport, self._scene, self._mjr)
         mujoco.mjr_readPixels(self._rgb_buf, self._depth_buf, self._viewport, self._mjr)
         # OpenGL's rows run bottom-up; its depth buffer holds non-linear [0, 1] values.
@@ -414,12 +436,22 @@ class SimCell(PrivilegedCell):
 
     def describe(self) -> dict:
         g, p, t = self.config.garment, self.config.physics, self.config.tool
-        return {"type": "SimCell", "cloth vertices": int(self.model.nflexvert), "self-collision": "on" if g.selfcollide else "off",
-                "shell": f"{1000 * g.thickness:g} mm", "cloth-mat friction": p.mat_friction if p.mat_priority > 0 else max(p.mat_friction, g.friction),
-                "step": f"{1000 * p.timestep:g} ms", "friction cone": p.cone,
-                "pinch": f"slips past {t.grasp_strength:g} N per vertex" if t.grasp_strength > 0 else "never slips",
-                "jaws' reach below the top layer": f"{1000 * t.grasp_depth:g} mm",
-                **({"pinch at the surface": f"needs {1000 * t.pinch_relief:g} mm of relief or the cloth's edge"} if t.pinch_relief > 0 else {})}
+        return {
+            "type": "SimCell",
+            "cloth vertices": int(self.model.nflexvert),
+            "self-collision": "on" if g.selfcollide else "off",
+            "shell": f"{1000 * g.thickness:g} mm",
+            "cloth-mat friction": p.mat_friction if p.mat_priority > 0 else max(p.mat_friction, g.friction),
+            "step": f"{1000 * p.timestep:g} ms",
+            "friction cone": p.cone,
+            "pinch": f"slips past {t.grasp_strength:g} N per vertex" if t.grasp_strength > 0 else "never slips",
+            "jaws' reach below the top layer": f"{1000 * t.grasp_depth:g} mm",
+            **(
+                {"pinch at the surface": f"needs {1000 * t.pinch_relief:g} mm of relief or the cloth's edge"}
+                if t.pinch_relief > 0
+                else {}
+            ),
+        }
 
     def close(self) -> None:
         if self._gl is not None:

@@ -34,7 +34,9 @@ class FlatTemplate:
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise TemplateError(f"template rgb: expected an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
         if kp.shape != (len(KEYPOINT_NAMES), 2) or not np.all(np.isfinite(kp)):
-            raise TemplateError(f"template keypoints_px: expected {len(KEYPOINT_NAMES)} finite (u, v) rows ({', '.join(KEYPOINT_NAMES)}), got shape {kp.shape}")
+            raise TemplateError(
+                f"template keypoints_px: expected {len(KEYPOINT_NAMES)} finite (u, v) rows ({', '.join(KEYPOINT_NAMES)}), got shape {kp.shape}"
+            )
         object.__setattr__(self, "keypoints_px", kp)
         if self.com is None:
             raise TemplateError("template rgb: no garment pixel in the image (its perception's mask is empty)")
@@ -54,12 +56,15 @@ class FlatTemplate:
 
     def save(self, path) -> None:
         np.savez_compressed(
-            Path(path), rgb=self.rgb, keypoints_px=self.keypoints_px, keypoint_names=np.array(KEYPOINT_NAMES),
+            Path(path),
+            rgb=self.rgb,
+            keypoints_px=self.keypoints_px,
+            keypoint_names=np.array(KEYPOINT_NAMES),
             perception=np.array(json.dumps(self.perception.to_dict())),
         )
 
     @classmethod
-    def load(cls, path) -> "FlatTemplate":
+    def load(cls, path) -> FlatTemplate:
         path = Path(path)
         if not path.is_file():
             raise TemplateError(f"template={path}: no such file (save one with FlatTemplate.save)")
@@ -69,7 +74,9 @@ class FlatTemplate:
                 rgb, kp = f["rgb"], f["keypoints_px"]
                 seen = perception.GarmentPerception.from_dict(json.loads(str(f["perception"])))
         except (OSError, ValueError, KeyError) as err:
-            raise TemplateError(f"template={path}: not a template file with rgb, keypoints_px, keypoint_names and perception ({err})") from err
+            raise TemplateError(
+                f"template={path}: not a template file with rgb, keypoints_px, keypoint_names and perception ({err})"
+            ) from err
         if names != KEYPOINT_NAMES:
             raise TemplateError(f"template={path}: keypoint_names {list(names)}, expected {list(KEYPOINT_NAMES)}")
         try:
@@ -78,13 +85,13 @@ class FlatTemplate:
             raise TemplateError(f"template={path}: {err}") from err
 
     @classmethod
-    def of_cell(cls, cell: PrivilegedCell) -> "FlatTemplate":
+    def of_cell(cls, cell: PrivilegedCell) -> FlatTemplate:
         """The simulated cell's own flat shirt and its true keypoints (the cell is not disturbed)."""
         obs, state = cell.flat_view()
         return cls(obs.rgb, state.keypoint_pixels, obs.perception)
 
     @classmethod
-    def for_cell(cls, cell, path=None) -> "FlatTemplate":
+    def for_cell(cls, cell, path=None) -> FlatTemplate:
         """The template at `path` if given, else the simulated cell's own."""
         if path is not None:
             return cls.load(path)

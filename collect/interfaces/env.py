@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import cv2
 import gymnasium as gym
@@ -49,7 +50,9 @@ class FoldCellEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"]}
 
-    def __init__(self, cell=None, primitive_config: dict | None = None, render_mode: str | None = None, start: str = "crumpled"):
+    def __init__(
+        self, cell=None, primitive_config: dict | None = None, render_mode: str | None = None, start: str = "crumpled"
+    ):
         self.cell = make_cell(cell)
         self.primitive_config = primitive_config
         self.start = start
@@ -88,7 +91,9 @@ class FoldCellEnv(gym.Env):
             raise RuntimeError("step() before reset()")
         index = int(action["primitive"])
         if not 0 <= index < len(primitives.PRIMITIVES):
-            raise ValueError(f"action['primitive']={index}: expected 0..{len(primitives.PRIMITIVES) - 1} {primitives.PRIMITIVES}")
+            raise ValueError(
+                f"action['primitive']={index}: expected 0..{len(primitives.PRIMITIVES) - 1} {primitives.PRIMITIVES}"
+            )
         name = primitives.PRIMITIVES[index]
         before = ep.observation.coverage
         info: dict[str, Any] = {"primitive": name}
@@ -100,7 +105,13 @@ class FoldCellEnv(gym.Env):
         info["result"] = tr.result.to_dict()
         after = tr.next_observation.coverage
         info["coverage"] = after
-        return self._observation(tr.next_observation), float(after - before), bool(tr.next_observation.flat), False, info
+        return (
+            self._observation(tr.next_observation),
+            float(after - before),
+            bool(tr.next_observation.flat),
+            False,
+            info,
+        )
 
     def render(self):
         ep = self._episode
@@ -149,7 +160,11 @@ class FoldCellPickPlaceEnv(gym.Env):
     ):
         if obs not in OBS_MODES:
             raise ValueError(f"obs={obs!r}: expected one of {list(OBS_MODES)}")
-        if isinstance(resolution, bool) or not isinstance(resolution, (int, np.integer)) or not 16 <= resolution <= 1024:
+        if (
+            isinstance(resolution, bool)
+            or not isinstance(resolution, (int, np.integer))
+            or not 16 <= resolution <= 1024
+        ):
             raise ValueError(f"resolution={resolution!r}: expected an integer in [16, 1024]")
         if isinstance(max_actions, bool) or not isinstance(max_actions, (int, np.integer)) or max_actions < 1:
             raise ValueError(f"max_actions={max_actions!r}: expected a positive integer")
@@ -168,7 +183,9 @@ class FoldCellPickPlaceEnv(gym.Env):
         elif primitive_config is None or isinstance(primitive_config, Mapping):
             self.primitive_config = parse(PrimitiveConfig, primitive_config, "primitive_config")
         else:
-            raise ValueError(f"primitive_config={primitive_config!r}: expected a mapping of primitives settings or None")
+            raise ValueError(
+                f"primitive_config={primitive_config!r}: expected a mapping of primitives settings or None"
+            )
         self.cell = make_cell(cell)  # builds the model only; the renderer opens on the first observation
         self.obs_mode, self.resolution, self.max_actions = obs, int(resolution), int(max_actions)
         self.depth_range = (near, far)
@@ -230,7 +247,13 @@ class FoldCellPickPlaceEnv(gym.Env):
         tr = ep.step(Action("flatten", pick, place))
         if tr is None:  # unstable: the cell is back at the flat shirt; the episode is truncated
             obs = self.cell.observe()
-            return self._observation(obs), 0.0, False, True, {"coverage": float(obs.coverage), "grasped": 0, "unstable": ep.ended}
+            return (
+                self._observation(obs),
+                0.0,
+                False,
+                True,
+                {"coverage": float(obs.coverage), "grasped": 0, "unstable": ep.ended},
+            )
         after = tr.next_observation.coverage
         info = {"coverage": float(after), "grasped": int(tr.result.grasped)}
         terminated = bool(tr.next_observation.flat)

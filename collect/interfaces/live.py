@@ -151,10 +151,22 @@ class LiveServer:
     def _log(self, ch: dict, m: dict) -> None:
         from foxglove.messages import CompressedImage, Timestamp
 
-        stamp = Timestamp.from_epoch_nanos(m["time_ns"]) if hasattr(Timestamp, "from_epoch_nanos") else Timestamp(sec=m["time_ns"] // 10**9, nsec=m["time_ns"] % 10**9)
-        ch["rgb"].log(CompressedImage(timestamp=stamp, frame_id="overhead", format="jpeg", data=m["jpeg"]), log_time=m["time_ns"])
+        stamp = (
+            Timestamp.from_epoch_nanos(m["time_ns"])
+            if hasattr(Timestamp, "from_epoch_nanos")
+            else Timestamp(sec=m["time_ns"] // 10**9, nsec=m["time_ns"] % 10**9)
+        )
+        ch["rgb"].log(
+            CompressedImage(timestamp=stamp, frame_id="overhead", format="jpeg", data=m["jpeg"]), log_time=m["time_ns"]
+        )
         ch["coverage"].log(
-            {"episode": m["episode"], "observation": m["observation"], "coverage": m["coverage"], "coverage_px": m["coverage_px"]}, log_time=m["time_ns"]
+            {
+                "episode": m["episode"],
+                "observation": m["observation"],
+                "coverage": m["coverage"],
+                "coverage_px": m["coverage_px"],
+            },
+            log_time=m["time_ns"],
         )
         action = m.get("action")
         if action is not None:
@@ -184,10 +196,22 @@ def _annotations(stamp, action: dict | None):
         return ImageAnnotations()
     pick, place = action["pick_px"], action.get("place_px")
     green, red = Color(r=0.1, g=0.9, b=0.2, a=1.0), Color(r=1.0, g=0.2, b=0.1, a=1.0)
-    circles = [CircleAnnotation(timestamp=stamp, position=Point2(x=pick[0], y=pick[1]), diameter=14.0, thickness=3.0, outline_color=green)]
+    circles = [
+        CircleAnnotation(
+            timestamp=stamp, position=Point2(x=pick[0], y=pick[1]), diameter=14.0, thickness=3.0, outline_color=green
+        )
+    ]
     points = []
     if place is not None:
-        circles.append(CircleAnnotation(timestamp=stamp, position=Point2(x=place[0], y=place[1]), diameter=14.0, thickness=3.0, outline_color=red))
+        circles.append(
+            CircleAnnotation(
+                timestamp=stamp,
+                position=Point2(x=place[0], y=place[1]),
+                diameter=14.0,
+                thickness=3.0,
+                outline_color=red,
+            )
+        )
         points.append(
             PointsAnnotation(
                 timestamp=stamp,
@@ -240,7 +264,9 @@ class Publisher:
                 return  # the main process is gone: the worker finds out through its own checks
 
     def _put(self, episode: int, k: int, obs, action: dict | None) -> None:
-        ok, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(obs.rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        ok, jpeg = cv2.imencode(
+            ".jpg", np.ascontiguousarray(obs.rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]
+        )
         if not ok:
             return
         m = {
@@ -263,7 +289,10 @@ class Publisher:
 
     def step(self, episode: int, tr, action: dict) -> None:
         """Transition tr: its action a_t (the dict the log writes on /action) and the o_t+1 it led to."""
-        keep = {"step": tr.index, **{k: action.get(k) for k in ("primitive", "pick_px", "place_px", "policy", "grasped")}}
+        keep = {
+            "step": tr.index,
+            **{k: action.get(k) for k in ("primitive", "pick_px", "place_px", "policy", "grasped")},
+        }
         self._put(episode, tr.index + 1, tr.next_observation, keep)
 
 
@@ -280,6 +309,9 @@ def publisher() -> Publisher | None:
         try:
             _publisher = (address, Publisher(address))
         except (OSError, EOFError, ValueError) as err:
-            print(f"live view: worker {os.getpid()} cannot reach the main process ({err}); collecting without it", file=sys.stderr)
+            print(
+                f"live view: worker {os.getpid()} cannot reach the main process ({err}); collecting without it",
+                file=sys.stderr,
+            )
             _publisher = (address, None)
     return _publisher[1]

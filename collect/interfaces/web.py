@@ -88,7 +88,10 @@ def pixel(value: Any, name: str, width: int, height: int) -> tuple[float, float]
         raise WebError(f"{name}={json.dumps(value)}: expected [u, v]", 422)
     u, v = number(value[0], f"{name}[0]"), number(value[1], f"{name}[1]")
     if not (0 <= u <= width - 1 and 0 <= v <= height - 1):
-        raise WebError(f"{name}=({u:g}, {v:g}): outside the {width}x{height} image; expected u in [0, {width - 1}], v in [0, {height - 1}]", 422)
+        raise WebError(
+            f"{name}=({u:g}, {v:g}): outside the {width}x{height} image; expected u in [0, {width - 1}], v in [0, {height - 1}]",
+            422,
+        )
     return u, v
 
 
@@ -120,7 +123,12 @@ async def json_body(request) -> dict:
 def queue_item(text: str, n: int, what: str = "observation") -> int:
     """A queue position from a path segment: only 0 .. n - 1 name anything."""
     if not re.fullmatch(r"\d{1,9}", text) or int(text) >= n:
-        raise WebError(f"{what} {text[:40]!r}: not one this server serves (0 .. {n - 1})" if n else f"{what} {text[:40]!r}: this server serves none", 404)
+        raise WebError(
+            f"{what} {text[:40]!r}: not one this server serves (0 .. {n - 1})"
+            if n
+            else f"{what} {text[:40]!r}: this server serves none",
+            404,
+        )
     return int(text)
 
 
@@ -152,7 +160,10 @@ def make_app(session, token: str | None, loopback: bool):
             host = request.headers.get("host", "")
             name = host[1:].split("]")[0] if host.startswith("[") else host.rsplit(":", 1)[0]
             if not is_loopback(name):
-                return error(400, f"Host {host[:80]!r}: this server answers requests to a loopback address only (127.0.0.1, localhost)")
+                return error(
+                    400,
+                    f"Host {host[:80]!r}: this server answers requests to a loopback address only (127.0.0.1, localhost)",
+                )
         if token is not None:
             given = request.headers.get(TOKEN_HEADER) or request.query_params.get("token") or ""
             if not secrets.compare_digest(given.encode(), token.encode()):
@@ -191,7 +202,9 @@ class Server:
     """uvicorn serving an app from a background thread, on a socket bound here (so a port in use
     or a bad address fails at once, in one line, and port 0 gets a free port)."""
 
-    def __init__(self, session, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, flags: tuple[str, str] = ("--host", "--port")):
+    def __init__(
+        self, session, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, flags: tuple[str, str] = ("--host", "--port")
+    ):
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise WebError(f"{flags[1]}={port!r}: expected a port number in [0, 65535] (0: a free one)")
         self.session, self.host, self.port, self.flags = session, str(host), port, flags
@@ -210,9 +223,13 @@ class Server:
     def _bind(self) -> socket.socket:
         host_flag, port_flag = self.flags
         try:
-            family, kind, proto, _, addr = socket.getaddrinfo(self.host, self.port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)[0]
+            family, kind, proto, _, addr = socket.getaddrinfo(
+                self.host, self.port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
+            )[0]
         except (socket.gaierror, UnicodeError) as err:
-            raise WebError(f"{host_flag}={self.host}: not an address to listen on ({getattr(err, 'strerror', None) or err})") from None
+            raise WebError(
+                f"{host_flag}={self.host}: not an address to listen on ({getattr(err, 'strerror', None) or err})"
+            ) from None
         sock = socket.socket(family, kind, proto)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -221,8 +238,12 @@ class Server:
         except OSError as err:
             sock.close()
             if err.errno == errno.EADDRINUSE:
-                raise WebError(f"{port_flag}={self.port}: in use on {self.host} (another server, or a second session); choose another (0: a free one)") from None
-            raise WebError(f"{host_flag}={self.host} {port_flag}={self.port}: cannot listen ({err.strerror or err})") from None
+                raise WebError(
+                    f"{port_flag}={self.port}: in use on {self.host} (another server, or a second session); choose another (0: a free one)"
+                ) from None
+            raise WebError(
+                f"{host_flag}={self.host} {port_flag}={self.port}: cannot listen ({err.strerror or err})"
+            ) from None
         return sock
 
     def start(self) -> "Server":
@@ -230,10 +251,17 @@ class Server:
 
         sock = self._bind()
         self.port = sock.getsockname()[1]
-        config = uvicorn.Config(make_app(self.session, self.token, self.loopback), log_level="warning", access_log=False, lifespan="off",
-                                timeout_graceful_shutdown=3)
+        config = uvicorn.Config(
+            make_app(self.session, self.token, self.loopback),
+            log_level="warning",
+            access_log=False,
+            lifespan="off",
+            timeout_graceful_shutdown=3,
+        )
         self._server = uvicorn.Server(config)
-        self._thread = threading.Thread(target=self._server.run, kwargs={"sockets": [sock]}, name="foldcell-web", daemon=True)
+        self._thread = threading.Thread(
+            target=self._server.run, kwargs={"sockets": [sock]}, name="foldcell-web", daemon=True
+        )
         self._thread.start()
         while not self._server.started:  # a few milliseconds
             if not self._thread.is_alive():
@@ -278,7 +306,9 @@ class TeleopSession:
         self._png = b""
         self.seq = 0  # the observation on screen; each new one gets the next number
         self.width = self.height = 0
-        self.waiting: str | None = None  # None (the cell is busy), "done" (an action or the end), "act" (an action only)
+        self.waiting: str | None = (
+            None  # None (the cell is busy), "done" (an action or the end), "act" (an action only)
+        )
         self._decision: Decision | None = None
         self.episode = 0
         self.actions = 0  # in this episode
@@ -317,9 +347,20 @@ class TeleopSession:
     def state(self) -> dict:
         with self._cv:
             return {
-                "seq": self.seq, "width": self.width, "height": self.height, "waiting": self.waiting, "can_end": self.waiting == "done",
-                "episode": self.episode, "actions": self.actions, "total": self.total, "coverage": self.coverage, "flat": self.flat,
-                "primitive": self.primitive, "last": self.last, "message": self.message, "notice": self.notice,
+                "seq": self.seq,
+                "width": self.width,
+                "height": self.height,
+                "waiting": self.waiting,
+                "can_end": self.waiting == "done",
+                "episode": self.episode,
+                "actions": self.actions,
+                "total": self.total,
+                "coverage": self.coverage,
+                "flat": self.flat,
+                "primitive": self.primitive,
+                "last": self.last,
+                "message": self.message,
+                "notice": self.notice,
             }
 
     def image(self, seq: str) -> bytes:
@@ -359,7 +400,9 @@ class TeleopSession:
 
         with self._cv:
             if obs is not self._obs:
-                ok, png = cv2.imencode(".png", np.ascontiguousarray(obs.rgb[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+                ok, png = cv2.imencode(
+                    ".png", np.ascontiguousarray(obs.rgb[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1]
+                )
                 if not ok:
                     raise CollectError("human: PNG encoding of the observation failed")
                 self._obs, self._png = obs, png.tobytes()
@@ -382,9 +425,14 @@ class TeleopSession:
     def _check_seq(self, body: dict) -> None:
         seq = integer(body["seq"], "seq")
         if self.waiting is None:
-            raise WebError("no observation waits for a decision now (an action is running or an episode is starting); wait for the next image", 409)
+            raise WebError(
+                "no observation waits for a decision now (an action is running or an episode is starting); wait for the next image",
+                409,
+            )
         if seq != self.seq:
-            raise WebError(f"seq={seq}: not the observation on the cell now ({self.seq}); the page shows an old image", 409)
+            raise WebError(
+                f"seq={seq}: not the observation on the cell now ({self.seq}); the page shows an old image", 409
+            )
 
     def submit_action(self, body: dict) -> dict:
         check_keys(body, "body", ("seq", "pick", "place"))
@@ -402,12 +450,18 @@ class TeleopSession:
         check_keys(body, "body", ("seq",), ("start",))
         start = body.get("start")
         if start is not None and start not in TELEOP_STARTS:
-            raise WebError(f"start={json.dumps(start)}: expected one of {list(TELEOP_STARTS)} or null (the policy's own start)", 422)
+            raise WebError(
+                f"start={json.dumps(start)}: expected one of {list(TELEOP_STARTS)} or null (the policy's own start)",
+                422,
+            )
         with self._cv:
             self._check_seq(body)
             if self.waiting != "done":
-                raise WebError("this episode cannot end on request: the run does not ask the policy whether it is done "
-                               "(--no-stop-at-flat, or an evaluation's stop rule); it ends after its actions", 409)
+                raise WebError(
+                    "this episode cannot end on request: the run does not ask the policy whether it is done "
+                    "(--no-stop-at-flat, or an evaluation's stop rule); it ends after its actions",
+                    409,
+                )
             self._decision = Decision("end", start=start)
             self.waiting = None
             self.message = "starting the next episode"

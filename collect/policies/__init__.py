@@ -47,14 +47,18 @@ class Policy(abc.ABC):
 
     def __init__(self, params=None, *, workspace=None, primitives: PrimitiveConfig | dict | None = None):
         self.params = params if isinstance(params, self.Params) else parse(self.Params, params, "policy")
-        self.primitives = primitives if isinstance(primitives, PrimitiveConfig) else PrimitiveConfig(**(primitives or {}))
+        self.primitives = (
+            primitives if isinstance(primitives, PrimitiveConfig) else PrimitiveConfig(**(primitives or {}))
+        )
         self.workspace = np.asarray(workspace if workspace is not None else DEFAULT_WORKSPACE, dtype=np.float64)
         if self.workspace.shape != (2, 2) or not np.all(self.workspace[1] > self.workspace[0]):
-            raise ConfigError(f"{self.name}.workspace={workspace!r}: expected [[x_min, y_min], [x_max, y_max]] with max > min")
+            raise ConfigError(
+                f"{self.name}.workspace={workspace!r}: expected [[x_min, y_min], [x_max, y_max]] with max > min"
+            )
         self.rng = np.random.default_rng(0)
 
     @classmethod
-    def for_cell(cls, cell, primitives=None, **params) -> "Policy":
+    def for_cell(cls, cell, primitives=None, **params) -> Policy:
         """Build for a cell (its workspace) from keyword parameters: the Hydra `_target_` of every
         policy config; each parameter is checked against `Params`."""
         return cls(parse(cls.Params, params, "policy"), workspace=cell.workspace_bounds, primitives=primitives)

@@ -17,7 +17,9 @@ from collect.policies import (
 )
 
 
-def sample_rand_actions(obs: Observation, workspace: np.ndarray, max_fraction: float, rng: np.random.Generator, n: int) -> np.ndarray:
+def sample_rand_actions(
+    obs: Observation, workspace: np.ndarray, max_fraction: float, rng: np.random.Generator, n: int
+) -> np.ndarray:
     """RAND's distribution, `n` draws at once: (n, 4) pick u, v (uniform on the garment mask) and
     place u, v (uniform on the workspace pixels within `max_fraction` of its size of the pick in x
     and y: the same distribution as the paper's resampling, without a loop that never ends for a
@@ -37,7 +39,9 @@ def sample_rand_actions(obs: Observation, workspace: np.ndarray, max_fraction: f
 
 @dataclass(frozen=True)
 class RandParams:
-    max_fraction: float = param(0.5, 0.0, 1.0, lo_open=True, doc="place within this fraction of the workspace of the pick")
+    max_fraction: float = param(
+        0.5, 0.0, 1.0, lo_open=True, doc="place within this fraction of the workspace of the pick"
+    )
 
 
 class RandomPolicy(Policy):

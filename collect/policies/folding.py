@@ -68,7 +68,9 @@ class FoldOraclePolicy(Policy):
 
     def __init__(self, cell: PrivilegedCell, params=None, *, primitives=None):
         if not isinstance(cell, PrivilegedCell):
-            raise ConfigError(f"fold_oracle: needs a simulated cell with privileged state (a PrivilegedCell); {type(cell).__name__} is not one")
+            raise ConfigError(
+                f"fold_oracle: needs a simulated cell with privileged state (a PrivilegedCell); {type(cell).__name__} is not one"
+            )
         super().__init__(params, workspace=cell.workspace_bounds, primitives=primitives)
         self.rest = np.asarray(cell.rest_vertices, np.float64)
         self.sequence = fold_sequence(self.rest, cell.privileged().keypoint_ids)
@@ -76,7 +78,7 @@ class FoldOraclePolicy(Policy):
         self.taken = 0
 
     @classmethod
-    def for_cell(cls, cell, primitives=None, **params) -> "FoldOraclePolicy":
+    def for_cell(cls, cell, primitives=None, **params) -> FoldOraclePolicy:
         return cls(cell, parse(FoldOracleParams, params, "policy"), primitives=primitives)
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -123,12 +125,16 @@ class FoldDemonstration:
 
     def save(self, path) -> None:
         np.savez_compressed(
-            Path(path), template_rgb=self.template_rgb, picks=self.picks, places=self.places, goal_rgb=self.goal_rgb,
+            Path(path),
+            template_rgb=self.template_rgb,
+            picks=self.picks,
+            places=self.places,
+            goal_rgb=self.goal_rgb,
             perception=np.array(json.dumps(self.perception.to_dict())),
         )
 
     @classmethod
-    def load(cls, path) -> "FoldDemonstration":
+    def load(cls, path) -> FoldDemonstration:
         path = Path(path)
         if not path.is_file():
             raise FoldError(f"demo={path}: no such file (record one with FoldDemonstration.record or save)")
@@ -136,39 +142,65 @@ class FoldDemonstration:
             head = f.read(4)
         if head != b"PK\x03\x04":  # np.load would try anything else as a pickle and suggest loading it unsafely
             what = "an empty file" if not head else "not a .npz archive"
-            raise FoldError(f"demo={path}: not a fold demonstration ({what}); expected one written by FoldDemonstration.save "
-                            "(a folding evaluation records DIR/goal.npz)")
+            raise FoldError(
+                f"demo={path}: not a fold demonstration ({what}); expected one written by FoldDemonstration.save "
+                "(a folding evaluation records DIR/goal.npz)"
+            )
         try:
             with np.load(path, allow_pickle=False) as f:
-                d = cls(f["template_rgb"], f["picks"], f["places"], f["goal_rgb"], GarmentPerception.from_dict(json.loads(str(f["perception"]))))
+                d = cls(
+                    f["template_rgb"],
+                    f["picks"],
+                    f["places"],
+                    f["goal_rgb"],
+                    GarmentPerception.from_dict(json.loads(str(f["perception"]))),
+                )
         except (OSError, KeyError, ValueError) as err:
-            raise FoldError(f"demo={path}: not a fold demonstration with template_rgb, picks, places, goal_rgb, perception ({err})") from err
+            raise FoldError(
+                f"demo={path}: not a fold demonstration with template_rgb, picks, places, goal_rgb, perception ({err})"
+            ) from err
         if d.picks.shape != d.places.shape or d.picks.ndim != 2 or d.picks.shape[1] != 2:
-            raise FoldError(f"demo={path}: picks {d.picks.shape} and places {d.places.shape}: expected two (n, 2) arrays")
+            raise FoldError(
+                f"demo={path}: picks {d.picks.shape} and places {d.places.shape}: expected two (n, 2) arrays"
+            )
         return d
 
     @classmethod
-    def for_cell(cls, cell, path=None, primitives=None) -> "FoldDemonstration":
+    def for_cell(cls, cell, path=None, primitives=None) -> FoldDemonstration:
         """The demonstration at `path` if given, else the simulated cell's own (recorded)."""
         return cls.load(path) if path else cls.record(cell, primitives)
 
     @classmethod
-    def record(cls, cell: PrivilegedCell, primitives=None) -> "FoldDemonstration":
+    def record(cls, cell: PrivilegedCell, primitives=None) -> FoldDemonstration:
         """The fold demonstrator's run on `cell` from the centred flat shirt; the cell is restored
         to its state before."""
         from collect.recording.rollout import rollout
 
         if not isinstance(cell, PrivilegedCell):
-            raise FoldError(f"{type(cell).__name__}: a real cell needs a recorded demonstration file (policy.demo=PATH)")
+            raise FoldError(
+                f"{type(cell).__name__}: a real cell needs a recorded demonstration file (policy.demo=PATH)"
+            )
         snap = cell.snapshot()
         try:
             actions = []
-            r = rollout(cell, FoldOraclePolicy.for_cell(cell, primitives), np.random.default_rng(0), max_actions=len(FOLD_STEPS),
-                        primitive_config=primitives, start="flat", on_step=actions.append)
+            r = rollout(
+                cell,
+                FoldOraclePolicy.for_cell(cell, primitives),
+                np.random.default_rng(0),
+                max_actions=len(FOLD_STEPS),
+                primitive_config=primitives,
+                start="flat",
+                on_step=actions.append,
+            )
             if r.ended != "goal":
                 raise FoldError(f"the fold demonstration ended early: {r.ended}")
-            return cls(r.first.rgb, np.array([t.action.pick_px for t in actions]), np.array([t.action.place_px for t in actions]),
-                       r.last.rgb, r.first.perception)
+            return cls(
+                r.first.rgb,
+                np.array([t.action.pick_px for t in actions]),
+                np.array([t.action.place_px for t in actions]),
+                r.last.rgb,
+                r.first.perception,
+            )
         finally:
             cell.restore(snap)
 
@@ -197,9 +229,14 @@ class ASMPolicy(Policy):
         self.taken = 0
 
     @classmethod
-    def for_cell(cls, cell, primitives=None, **params) -> "ASMPolicy":
+    def for_cell(cls, cell, primitives=None, **params) -> ASMPolicy:
         p = parse(ASMParams, params, "policy")
-        return cls(p, demo=FoldDemonstration.for_cell(cell, p.demo, primitives), workspace=cell.workspace_bounds, primitives=primitives)
+        return cls(
+            p,
+            demo=FoldDemonstration.for_cell(cell, p.demo, primitives),
+            workspace=cell.workspace_bounds,
+            primitives=primitives,
+        )
 
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)
@@ -216,7 +253,12 @@ class ASMPolicy(Policy):
             self.match = (theta, m)
         theta, m = self.match
         top = [obs.camera.width - 1, obs.camera.height - 1]
-        pick, place = (np.clip(perception.transform_pixels(m, p)[0], 0, top) for p in (self.demo.picks[self.taken], self.demo.places[self.taken]))
-        pick, place = (perception.into_garment(obs.mask, p, 0.0) for p in (pick, place))  # the paper projects both onto the mask
+        pick, place = (
+            np.clip(perception.transform_pixels(m, p)[0], 0, top)
+            for p in (self.demo.picks[self.taken], self.demo.places[self.taken])
+        )
+        pick, place = (
+            perception.into_garment(obs.mask, p, 0.0) for p in (pick, place)
+        )  # the paper projects both onto the mask
         self.taken += 1
         return Action("fold", pick, place, info={"fold_step": self.taken, "theta_deg": theta})

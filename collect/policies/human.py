@@ -32,10 +32,15 @@ DEFAULT_START = {"flatten": "crumpled", "fold": "flat"}
 @dataclass(frozen=True)
 class HumanParams:
     primitive: str = param("flatten", doc="what each confirmed pick and place runs: flatten or fold")
-    start: str = param("auto", doc="each episode's start state unless the person resets to another: crumpled, flat, flat_pose, or auto (crumpled for flatten, flat for fold)")
+    start: str = param(
+        "auto",
+        doc="each episode's start state unless the person resets to another: crumpled, flat, flat_pose, or auto (crumpled for flatten, flat for fold)",
+    )
     host: str = param("127.0.0.1", doc="the address the page listens on; any but loopback needs the printed token")
     port: int = param(8000, 0, 65535, doc="the page's port (0: a free one)")
-    end_at_flat: bool = param(True, doc="flatten: end the episode when an action of the person's reaches coverage C (96 %)")
+    end_at_flat: bool = param(
+        True, doc="flatten: end the episode when an action of the person's reaches coverage C (96 %)"
+    )
 
 
 class HumanPolicy(Policy):
@@ -68,11 +73,16 @@ class HumanPolicy(Policy):
 
         session = TeleopSession(self.params.primitive)
         try:
-            self.server = Server(session, self.params.host, self.params.port, flags=("policy.host", "policy.port")).start()
+            self.server = Server(
+                session, self.params.host, self.params.port, flags=("policy.host", "policy.port")
+            ).start()
         except WebError as err:
             raise CollectError(f"human: {err}") from None
         self.session = session
-        print(f"human: open {self.server.url} : the cell's overhead image; click the pick, then the place (or drag), Enter runs it", flush=True)
+        print(
+            f"human: open {self.server.url} : the cell's overhead image; click the pick, then the place (or drag), Enter runs it",
+            flush=True,
+        )
 
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)
@@ -87,7 +97,9 @@ class HumanPolicy(Policy):
 
     def done(self, obs: Observation) -> bool:
         if self.task == "flatten" and self.params.end_at_flat and self._acted > 0 and obs.flat:
-            self.session.note(f"episode {self.session.episode} reached the goal: coverage {obs.coverage:.1%} (C = 96 %)")
+            self.session.note(
+                f"episode {self.session.episode} reached the goal: coverage {obs.coverage:.1%} (C = 96 %)"
+            )
             return True
         decision = self.session.wait(obs, can_end=True)
         if decision.kind == "end":

@@ -41,7 +41,9 @@ def fit_rigid_xy(src: np.ndarray, dst: np.ndarray, mirror: bool = False) -> tupl
 
 @dataclass(frozen=True)
 class OracleParams:
-    visible_layers: float = param(3.0, 0.0, 20.0, lo_open=True, doc="a vertex is seen when within this many cloth radii of the depth")
+    visible_layers: float = param(
+        3.0, 0.0, 20.0, lo_open=True, doc="a vertex is seen when within this many cloth radii of the depth"
+    )
     margin: float = param(0.01, 0.0, 0.2, doc="m: targets kept this far inside the workspace")
     patch_radius: float = param(0.06, 0.0, 0.5, lo_open=True, doc="m: template neighbourhood of each pose proposal")
     inlier_tol: float = param(0.02, 0.0, 0.2, lo_open=True, doc="m: a vertex within this of its target lies flat")
@@ -69,7 +71,9 @@ class Candidate(NamedTuple):
 
 def require_privileged(name: str, cell) -> None:
     if not isinstance(cell, PrivilegedCell):
-        raise ConfigError(f"{name}: needs a simulated cell with privileged state (a PrivilegedCell); {type(cell).__name__} is not one")
+        raise ConfigError(
+            f"{name}: needs a simulated cell with privileged state (a PrivilegedCell); {type(cell).__name__} is not one"
+        )
 
 
 def stalled(coverage_history: list, patience: int) -> bool:
@@ -97,7 +101,7 @@ class OraclePolicy(Policy):
         self.coverage_history: list[int] = []
 
     @classmethod
-    def for_cell(cls, cell, primitives=None, **params) -> "OraclePolicy":
+    def for_cell(cls, cell, primitives=None, **params) -> OraclePolicy:
         return cls(cell, parse(OracleParams, params, "policy"), primitives=primitives)
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -234,7 +238,12 @@ class OraclePolicy(Policy):
         else:
             best, info = self._by_model(cands, pulls), {}
         self._last = (privileged.vertices, best.pick_px)
-        return Action("flatten", best.pick_px, self.place_pixel(obs, best.goal_xy), info={"rule": best.rule, "gain_m": best.gain, **info})
+        return Action(
+            "flatten",
+            best.pick_px,
+            self.place_pixel(obs, best.goal_xy),
+            info={"rule": best.rule, "gain_m": best.gain, **info},
+        )
 
     def _by_model(self, cands: list[Candidate], pulls: list[Candidate]) -> Candidate:
         if stalled(self.coverage_history, self.params.patience) and pulls:
@@ -244,7 +253,9 @@ class OraclePolicy(Policy):
             return pulls[0]
         return next((c for c in cands if c.rule != "pull"), cands[0])
 
-    def _look_ahead(self, obs: Observation, pulls: list[Candidate], fallbacks: list[Candidate]) -> tuple[Candidate, dict]:
+    def _look_ahead(
+        self, obs: Observation, pulls: list[Candidate], fallbacks: list[Candidate]
+    ) -> tuple[Candidate, dict]:
         """Try the `lookahead` best pulls by the rope model, a random one of the next `explore`, and
         the fallbacks on the simulator itself (snapshot, run, measure, restore) and keep the one
         whose result has the highest coverage (the garment mask, what the task measures). The
@@ -278,7 +289,16 @@ class OraclePolicy(Policy):
 
 
 # ORACLE's parameters that ORACLE_AEP shares (min_gain is not: every pick it weighs is scored alike, none is a fallback).
-ORACLE_AEP_SHARED = ("visible_layers", "margin", "patch_radius", "inlier_tol", "height_weight", "patience", "explore", "lookahead")
+ORACLE_AEP_SHARED = (
+    "visible_layers",
+    "margin",
+    "patch_radius",
+    "inlier_tol",
+    "height_weight",
+    "patience",
+    "explore",
+    "lookahead",
+)
 
 
 def _oracle_param(name: str):
@@ -340,12 +360,14 @@ class OracleAEPPolicy(FlatteningPolicy):
         require_privileged(self.name, cell)
         super().__init__(params, workspace=cell.workspace_bounds, primitives=primitives)
         shared = OracleParams(**{n: getattr(self.params, n) for n in ORACLE_AEP_SHARED})
-        self.oracle = OraclePolicy(cell, shared, primitives=self.primitives)  # its targets, grasps, rope model and simulator trials
+        self.oracle = OraclePolicy(
+            cell, shared, primitives=self.primitives
+        )  # its targets, grasps, rope model and simulator trials
         self._last: tuple[np.ndarray, np.ndarray] | None = None
         self.coverage_history: list[int] = []
 
     @classmethod
-    def for_cell(cls, cell, primitives=None, **params) -> "OracleAEPPolicy":
+    def for_cell(cls, cell, primitives=None, **params) -> OracleAEPPolicy:
         return cls(cell, parse(OracleAEPParams, params, "policy"), primitives=primitives)
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -382,8 +404,14 @@ class OracleAEPPolicy(FlatteningPolicy):
         out.sort(key=lambda c: -c.gain)
         return out
 
-    def pick_labels(self, obs: Observation, privileged, tolerance: float = PICK_LABEL_TOLERANCE, most: int = PICK_LABELS_MAX,
-                    spacing_px: float = PICK_LABEL_SPACING_PX) -> tuple[list[AEPCandidate], str | None]:
+    def pick_labels(
+        self,
+        obs: Observation,
+        privileged,
+        tolerance: float = PICK_LABEL_TOLERANCE,
+        most: int = PICK_LABELS_MAX,
+        spacing_px: float = PICK_LABEL_SPACING_PX,
+    ) -> tuple[list[AEPCandidate], str | None]:
         """LP0AP1's teacher labels: the picks whose AEP pull, run on the rope model from a copy of
         the cloth's vertices, lowers the shape error by at least (1 - `tolerance`) of the best one's,
         best first, at most `most`, no two closer than `spacing_px` (neighbouring pixels grasp the
@@ -412,7 +440,9 @@ class OracleAEPPolicy(FlatteningPolicy):
         self.coverage_history.append(privileged.true_coverage_px)
         if not cands:  # no ORACLE pick grasps cloth
             a = edge_pull(obs, p, self.rng)
-            return Action("flatten", a.pick_px, a.place_px, info={"rule": "aep (no ORACLE pick grasps cloth)", **a.info})
+            return Action(
+                "flatten", a.pick_px, a.place_px, info={"rule": "aep (no ORACLE pick grasps cloth)", **a.info}
+            )
         info = {}
         if p.lookahead:
             tried = cands[: p.lookahead]
@@ -428,10 +458,14 @@ class OracleAEPPolicy(FlatteningPolicy):
         else:
             best = cands[0]
         self._last = (privileged.vertices, best.pick_px)
-        return Action("flatten", best.pick_px, best.place_px, info={"rule": best.rule, "gain_m": best.gain, "k": best.k, **info})
+        return Action(
+            "flatten", best.pick_px, best.place_px, info={"rule": best.rule, "gain_m": best.gain, "k": best.k, **info}
+        )
 
 
-def evaluate_oracle(episodes: int = 10, max_actions: int = 30, seed: int = 0, cell=None, split: str = "val", **params) -> dict[str, Any]:
+def evaluate_oracle(
+    episodes: int = 10, max_actions: int = 30, seed: int = 0, cell=None, split: str = "val", **params
+) -> dict[str, Any]:
     """Crumple and flatten `episodes` shirts on `cell` (default: the default simulated cell),
     episode i from start i of `split` (collect.recording.splits; a diagnostic of the supervisor: `val`).
 

@@ -86,7 +86,9 @@ def _init_worker(spec_dict: dict, progress) -> None:
     _worker.update(cell=cell, policy=policy, progress=progress, spec=spec_dict)
 
 
-def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, path: Path, progress=None, parent_pid=None) -> dict:
+def collect_episode(
+    cell, policy, spec: dict, index: int, max_transitions: int, path: Path, progress=None, parent_pid=None
+) -> dict:
     """Collect episode `index` into `path` (via `path.part`); returns its summary."""
     from collect import __version__
     from collect.interfaces.live import publisher
@@ -120,7 +122,12 @@ def collect_episode(cell, policy, spec: dict, index: int, max_transitions: int, 
 
     def log_step(tr) -> None:
         writer.write_observation(tr.index + 1, tr.next_observation, tr.next_state)
-        action = {**tr.result.to_dict(), "primitive": tr.result.primitive, "policy": policy.name, "policy_info": _jsonable(tr.action.info)}
+        action = {
+            **tr.result.to_dict(),
+            "primitive": tr.result.primitive,
+            "policy": policy.name,
+            "policy_info": _jsonable(tr.action.info),
+        }
         writer.write_step(tr.index, action, tr.record())
         if live is not None:
             live.step(index, tr, action)
@@ -166,7 +173,9 @@ def _run_in_worker(index: int, max_transitions: int, path: str) -> dict:
     w = _worker
     if "init_error" in w:
         raise CollectError(w["init_error"])
-    return collect_episode(w["cell"], w["policy"], w["spec"], index, max_transitions, Path(path), w["progress"], parent_pid())
+    return collect_episode(
+        w["cell"], w["policy"], w["spec"], index, max_transitions, Path(path), w["progress"], parent_pid()
+    )
 
 
 # ---- main side -----------------------------------------------------------------------------
@@ -178,13 +187,17 @@ def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect", 
     if spec.n <= 0:
         raise CollectError(f"--n={spec.n}: expected a positive number of transitions")
     if spec.n > MAX_TRANSITIONS:
-        raise CollectError(f"--n={spec.n}: expected at most {MAX_TRANSITIONS:,} transitions in one run; collect more in several runs")
+        raise CollectError(
+            f"--n={spec.n}: expected at most {MAX_TRANSITIONS:,} transitions in one run; collect more in several runs"
+        )
     if spec.episode_length <= 0:
         raise CollectError(f"episode length {spec.episode_length}: expected a positive number of actions")
     if workers <= 0:
         raise CollectError(f"--workers={workers}: expected a positive number of processes")
     if isinstance(spec.seed, bool) or not isinstance(spec.seed, int) or spec.seed < 0:
-        raise CollectError(f"--seed={spec.seed}: expected a non-negative integer (episode i is seeded from (split, seed, i))")
+        raise CollectError(
+            f"--seed={spec.seed}: expected a non-negative integer (episode i is seeded from (split, seed, i))"
+        )
     try:
         check_split(spec.split)
     except SplitError as err:
@@ -206,7 +219,9 @@ def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect", 
         try:
             run.out.mkdir(parents=True, exist_ok=True)
         except OSError as err:
-            raise CollectError(f"{run.out}: cannot create the run directory ({err.strerror or err}); choose another --out") from err
+            raise CollectError(
+                f"{run.out}: cannot create the run directory ({err.strerror or err}); choose another --out"
+            ) from err
         lock = _lock(run.out)
         try:
             done = run.prepare()
@@ -244,7 +259,7 @@ class _StopSignals:
         for s, handler in self._previous.items():
             signal.signal(s, handler)
 
-    def stopped(self, complete: int, n: int, run: "Run | None") -> Stopped:
+    def stopped(self, complete: int, n: int, run: Run | None) -> Stopped:
         message = f"stopped: {complete} of {n} transitions complete; re-run the same command to resume"
         if run is not None:
             run.log(f"{signal.Signals(self.signum).name}: {message}")
@@ -289,7 +304,7 @@ def _check_ckpt(policy: dict) -> None:
     raise CollectError(f"--ckpt {path}: {what}, not a PyTorch checkpoint; {expected}")
 
 
-def _worker_count(run: "Run", spec: RunSpec, done: dict[int, int], workers: int) -> int:
+def _worker_count(run: Run, spec: RunSpec, done: dict[int, int], workers: int) -> int:
     """At most one worker per episode that can run at once; a warning above the core count."""
     cores = os.cpu_count() or 1
     if workers > cores:
@@ -305,7 +320,9 @@ def _worker_count(run: "Run", spec: RunSpec, done: dict[int, int], workers: int)
     return workers
 
 
-def _schedule(run: Run, spec: RunSpec, done: dict[int, int], workers: int, label: str, stop: "_StopSignals | None" = None) -> dict:
+def _schedule(
+    run: Run, spec: RunSpec, done: dict[int, int], workers: int, label: str, stop: _StopSignals | None = None
+) -> dict:
     n, length = spec.n, spec.episode_length
     have = sum(done.values())
     if have > n:
@@ -354,7 +371,9 @@ def _schedule(run: Run, spec: RunSpec, done: dict[int, int], workers: int, label
         run.log(f"episode {i}: {result['transitions']} transitions, ended: {result['ended']}")
         empty_in_a_row = empty_in_a_row + 1 if result["transitions"] == 0 else 0
         if empty_in_a_row >= 20:
-            raise CollectError(f"20 episodes in a row ended with no transition (last: {result['ended']}); check the policy and cell")
+            raise CollectError(
+                f"20 episodes in a row ended with no transition (last: {result['ended']}); check the policy and cell"
+            )
         bar.n = sum(known.values())
         bar.refresh()
 

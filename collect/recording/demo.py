@@ -23,11 +23,18 @@ def run_demo(cell, cfg: PrimitiveConfig, seed: int, max_actions: int, out: Path)
             bar.update(1)
             bar.set_postfix(coverage=f"{tr.next_observation.coverage:.1%}")
 
-        result = rollout(cell, policy, np.random.default_rng(seed), max_actions=max_actions, primitive_config=cfg, on_step=progress)
+        result = rollout(
+            cell, policy, np.random.default_rng(seed), max_actions=max_actions, primitive_config=cfg, on_step=progress
+        )
     if result.ended.startswith("unstable"):
         tqdm.write(f"warning: {result.ended}")
     image = np.concatenate([result.first.rgb, result.last.rgb], axis=1)[..., ::-1]
     cv2.imwrite(str(out / "before_after.png"), image)
-    summary = {"seed": seed, "actions": result.transitions, "ended": result.ended, "coverage": [round(c, 4) for c in result.coverage]}
+    summary = {
+        "seed": seed,
+        "actions": result.transitions,
+        "ended": result.ended,
+        "coverage": [round(c, 4) for c in result.coverage],
+    }
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary

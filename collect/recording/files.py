@@ -6,9 +6,9 @@ leaves the old file or the new one, never a part. Directories (datasets) have th
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 
 def temporary_for(path: Path) -> Path:

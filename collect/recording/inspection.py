@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from collect.recording.run_dir import CRASHED_DIR, EPISODES_DIR, RUN_FILE
 from collect.recording.log import PART_SUFFIX, LogError, episode_summary, read_episode
+from collect.recording.run_dir import CRASHED_DIR, EPISODES_DIR, RUN_FILE
 
 
 def inspect_run(out: Path) -> dict:
@@ -18,7 +18,15 @@ def inspect_run(out: Path) -> dict:
         what = "not a directory" if out.exists() else "no such run directory"
         raise SystemExit(f"error: {out}: {what}; expected a run directory (the --out of python -m collect <policy>)")
     episodes_dir = out / EPISODES_DIR if (out / EPISODES_DIR).is_dir() else out
-    report: dict = {"dir": str(out), "episodes": 0, "transitions": 0, "policies": {}, "crashed": [], "unreadable": [], "set_aside": []}
+    report: dict = {
+        "dir": str(out),
+        "episodes": 0,
+        "transitions": 0,
+        "policies": {},
+        "crashed": [],
+        "unreadable": [],
+        "set_aside": [],
+    }
     run_file = out / RUN_FILE
     if run_file.exists():
         try:
@@ -26,10 +34,14 @@ def inspect_run(out: Path) -> dict:
         except (OSError, ValueError) as err:
             raise SystemExit(f"error: {run_file}: unreadable ({err}); not the run.json of a collection run") from None
         if not isinstance(spec, dict):
-            raise SystemExit(f"error: {run_file}: a JSON {type(spec).__name__}, not the run.json of a collection run (an object)")
+            raise SystemExit(
+                f"error: {run_file}: a JSON {type(spec).__name__}, not the run.json of a collection run (an object)"
+            )
         report["target_transitions"] = spec.get("n")
         report["seed"] = spec.get("seed")
-    per_policy = defaultdict(lambda: {"episodes": 0, "transitions": 0, "start": [], "final": [], "max": [], "missed": 0})
+    per_policy = defaultdict(
+        lambda: {"episodes": 0, "transitions": 0, "start": [], "final": [], "max": [], "missed": 0}
+    )
     for f in sorted(episodes_dir.glob("*.mcap")):
         try:
             info = episode_summary(f)
@@ -64,7 +76,11 @@ def inspect_run(out: Path) -> dict:
             salvageable = len(read_episode(f, salvage=True).steps)
         except LogError as err:
             salvageable = f"unreadable ({err})"
-        where = "pending (re-collected on the next run)" if f.parent == episodes_dir else "kept in crashed/ (its episode was re-collected)"
+        where = (
+            "pending (re-collected on the next run)"
+            if f.parent == episodes_dir
+            else "kept in crashed/ (its episode was re-collected)"
+        )
         report["crashed"].append({"file": str(f.relative_to(out)), "complete_steps": salvageable, "status": where})
     return report
 
@@ -77,13 +93,20 @@ def _stats(values: list[float]) -> dict | None:
 
 
 def format_inspection(r: dict) -> str:
-    lines = [f"run {r['dir']}: {r['episodes']} complete episodes, {r['transitions']} transitions" + (f" of {r['target_transitions']}" if r.get("target_transitions") else "")]
+    lines = [
+        f"run {r['dir']}: {r['episodes']} complete episodes, {r['transitions']} transitions"
+        + (f" of {r['target_transitions']}" if r.get("target_transitions") else "")
+    ]
     for name, p in sorted(r["policies"].items()):
-        lines.append(f"  policy {name}: {p['episodes']} episodes, {p['transitions']} transitions, {p['missed_picks']} missed picks")
+        lines.append(
+            f"  policy {name}: {p['episodes']} episodes, {p['transitions']} transitions, {p['missed_picks']} missed picks"
+        )
         for k in ("start", "final", "max"):
             s = p[f"coverage_{k}"]
             if s:
-                lines.append(f"    coverage {k:5s}: {s['mean']:.1%} +- {s['std']:.1%} (min {s['min']:.1%}, max {s['max']:.1%})")
+                lines.append(
+                    f"    coverage {k:5s}: {s['mean']:.1%} +- {s['std']:.1%} (min {s['min']:.1%}, max {s['max']:.1%})"
+                )
     if r["crashed"]:
         lines.append(f"  crashed files: {len(r['crashed'])}")
         for c in r["crashed"]:

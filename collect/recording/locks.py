@@ -32,7 +32,7 @@ class LockError(RuntimeError):
     """The lock is held by another process, or its file cannot be created; the message says which."""
 
 
-_held: dict[str, "Lock"] = {}  # lock path -> this process's handle
+_held: dict[str, Lock] = {}  # lock path -> this process's handle
 
 
 def command_line(pid: int | None = None) -> str:
@@ -172,8 +172,12 @@ def acquire(path: Path, subject: str, *, shared: bool = False, error: type[Excep
         f = open(path, "a+")
     except OSError as err:
         if shared and err.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
-            return Lock(path, None, shared, None, owner=False)  # a reader of a directory it cannot write: nothing to hold
-        raise error(f"{path}: cannot create the lock file ({err.strerror or err}); check that {path.parent} is writable") from None
+            return Lock(
+                path, None, shared, None, owner=False
+            )  # a reader of a directory it cannot write: nothing to hold
+        raise error(
+            f"{path}: cannot create the lock file ({err.strerror or err}); check that {path.parent} is writable"
+        ) from None
     try:
         fcntl.flock(f, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
     except OSError as err:
@@ -194,7 +198,12 @@ def acquire(path: Path, subject: str, *, shared: bool = False, error: type[Excep
             previous = old if isinstance(old, dict) else None
             f.truncate(0)  # the file is open for appending: the new details start at 0
             started = process_start(os.getpid()) or time.strftime("%Y-%m-%d %H:%M:%S")
-            f.write(json.dumps({"pid": os.getpid(), "command": command_line(), "started": started, "host": socket.gethostname()}) + "\n")
+            f.write(
+                json.dumps(
+                    {"pid": os.getpid(), "command": command_line(), "started": started, "host": socket.gethostname()}
+                )
+                + "\n"
+            )
             f.flush()
         except (OSError, ValueError):
             pass  # the lock is held all the same; only the holder's description is missing

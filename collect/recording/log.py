@@ -28,9 +28,10 @@ import json
 import os
 import subprocess
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import cv2
 import numpy as np
@@ -107,13 +108,20 @@ SCHEMAS: dict[str, dict] = {
     ),
     "foldcell.SimKeypoints": _obj(
         "foldcell.SimKeypoints",
-        {"names": {"type": "array"}, "vertex_ids": {"type": "array"}, "pixels": {"type": "array"}, "visible": {"type": "array"}},
+        {
+            "names": {"type": "array"},
+            "vertex_ids": {"type": "array"},
+            "pixels": {"type": "array"},
+            "visible": {"type": "array"},
+        },
     ),
     "foldcell.SimCoverage": _obj("foldcell.SimCoverage", {"true_coverage_px": {"type": "integer"}}),
 }
 
 # Foxglove's well-known schemas: protobuf, from foxglove-schemas-protobuf.
-PROTOBUF: dict[str, type] = {cls.DESCRIPTOR.full_name: cls for cls in (CameraCalibration, CompressedImage, RawImage, FrameTransforms)}
+PROTOBUF: dict[str, type] = {
+    cls.DESCRIPTOR.full_name: cls for cls in (CameraCalibration, CompressedImage, RawImage, FrameTransforms)
+}
 
 TOPICS: dict[str, str] = {
     "/camera/calibration": "foxglove.CameraCalibration",
@@ -261,7 +269,13 @@ class EpisodeWriter:
         self._add("/camera/rgb", t_ns, rgb.SerializeToString(), k)
         depth_mm = np.clip(np.round(obs.depth * 1000.0), 0, 65535).astype("<u2")
         depth = RawImage(
-            timestamp=ts, frame_id=CAMERA_FRAME, width=cam.width, height=cam.height, encoding="16UC1", step=2 * cam.width, data=depth_mm.tobytes()
+            timestamp=ts,
+            frame_id=CAMERA_FRAME,
+            width=cam.width,
+            height=cam.height,
+            encoding="16UC1",
+            step=2 * cam.width,
+            data=depth_mm.tobytes(),
         )
         self._add("/camera/depth", t_ns, depth.SerializeToString(), k)
         # The tool first (v1 readers took transforms[0]), then the camera, in every message: a viewer
@@ -276,7 +290,12 @@ class EpisodeWriter:
         self._add_json("/tool/gripper", t_ns, {"closed": bool(obs.gripper_closed)}, k)
         if sim_state is not None:
             verts = np.ascontiguousarray(sim_state.vertices, dtype="<f8")
-            self._add_json("/sim/vertices", t_ns, {"count": len(verts), "dtype": "<f8", "data": base64.b64encode(verts.tobytes()).decode()}, k)
+            self._add_json(
+                "/sim/vertices",
+                t_ns,
+                {"count": len(verts), "dtype": "<f8", "data": base64.b64encode(verts.tobytes()).decode()},
+                k,
+            )
             names = list(sim_state.keypoint_ids)
             self._add_json(
                 "/sim/keypoints",
@@ -304,7 +323,9 @@ class EpisodeWriter:
 
     def close(self, **summary) -> Path:
         start = time.perf_counter()
-        self._writer.add_metadata(COMPLETE_METADATA, {"transitions": str(self.steps), **{k: str(v) for k, v in summary.items()}})
+        self._writer.add_metadata(
+            COMPLETE_METADATA, {"transitions": str(self.steps), **{k: str(v) for k, v in summary.items()}}
+        )
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())
@@ -408,15 +429,24 @@ def _payload(topic: str, encoding: str, schema_name: str, data: bytes):
     if encoding == "json":
         msg = json.loads(data)
         if topic == "/camera/rgb":
-            return {"time_ns": msg["timestamp"]["sec"] * 1_000_000_000 + msg["timestamp"]["nsec"], "data": base64.b64decode(msg["data"])}
+            return {
+                "time_ns": msg["timestamp"]["sec"] * 1_000_000_000 + msg["timestamp"]["nsec"],
+                "data": base64.b64decode(msg["data"]),
+            }
         if topic == "/camera/depth":
             return {"width": int(msg["width"]), "height": int(msg["height"]), "data": base64.b64decode(msg["data"])}
         if topic == "/tf":
             return {
-                tr["child_frame_id"]: ([tr["translation"][a] for a in "xyz"], [tr["rotation"][a] for a in "wxyz"]) for tr in msg["transforms"]
+                tr["child_frame_id"]: ([tr["translation"][a] for a in "xyz"], [tr["rotation"][a] for a in "wxyz"])
+                for tr in msg["transforms"]
             }
         if topic == "/camera/calibration":
-            return {"width": msg["width"], "height": msg["height"], "K": msg["K"], "world_from_camera": msg.get("world_from_camera")}
+            return {
+                "width": msg["width"],
+                "height": msg["height"],
+                "K": msg["K"],
+                "world_from_camera": msg.get("world_from_camera"),
+            }
         return msg
     if encoding == "protobuf":
         cls = PROTOBUF.get(schema_name)
@@ -429,11 +459,19 @@ def _payload(topic: str, encoding: str, schema_name: str, data: bytes):
             return {"width": msg.width, "height": msg.height, "data": msg.data}
         if topic == "/tf":
             return {
-                tr.child_frame_id: ([tr.translation.x, tr.translation.y, tr.translation.z], [tr.rotation.w, tr.rotation.x, tr.rotation.y, tr.rotation.z])
+                tr.child_frame_id: (
+                    [tr.translation.x, tr.translation.y, tr.translation.z],
+                    [tr.rotation.w, tr.rotation.x, tr.rotation.y, tr.rotation.z],
+                )
                 for tr in msg.transforms
             }
         if topic == "/camera/calibration":
-            return {"width": msg.width, "height": msg.height, "K": list(msg.K), "world_from_camera": None}  # the pose is on /tf
+            return {
+                "width": msg.width,
+                "height": msg.height,
+                "K": list(msg.K),
+                "world_from_camera": None,
+            }  # the pose is on /tf
     return None
 
 
@@ -467,7 +505,10 @@ def _decode_observation(k: int, parts: dict[str, dict], camera: CameraInfo) -> L
 def _messages_indexed(f) -> tuple[Iterator[_Logged], dict[str, dict[str, str]]]:
     reader = make_reader(f)
     metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    messages = ((ch.topic, ch.message_encoding, sc.name if sc else "", msg) for sc, ch, msg in reader.iter_messages(log_time_order=False))
+    messages = (
+        (ch.topic, ch.message_encoding, sc.name if sc else "", msg)
+        for sc, ch, msg in reader.iter_messages(log_time_order=False)
+    )
     return messages, metadata
 
 
@@ -517,7 +558,9 @@ def _unreadable(path: Path, err: BaseException) -> LogError:
     else:
         reason = str(err).strip().splitlines()[0][:200] if str(err).strip() else type(err).__name__
         why = f"damaged ({type(err).__name__}: {reason})"
-    return LogError(f"{path}: not a readable MCAP episode log: {why}; expected an episode log written by python -m collect")
+    return LogError(
+        f"{path}: not a readable MCAP episode log: {why}; expected an episode log written by python -m collect"
+    )
 
 
 def _check_version(path: Path, meta: dict[str, str] | None) -> dict[str, str]:
@@ -525,7 +568,9 @@ def _check_version(path: Path, meta: dict[str, str] | None) -> dict[str, str]:
         raise LogError(f"{path}: no '{EPISODE_METADATA}' metadata; not a foldcell episode log")
     version = meta.get("log_schema_version")
     if version not in READABLE_VERSIONS:
-        raise LogError(f"{path}: log schema version {version!r}; this foldcell reads versions {' and '.join(READABLE_VERSIONS)}")
+        raise LogError(
+            f"{path}: log schema version {version!r}; this foldcell reads versions {' and '.join(READABLE_VERSIONS)}"
+        )
     return meta
 
 
@@ -562,7 +607,9 @@ def read_episode(path, salvage: bool = True) -> Episode:
         try:
             payload = _payload(topic, encoding, schema_name, msg.data)
         except (ValueError, KeyError, TypeError, DecodeError) as err:
-            raise LogError(f"{path}: the {topic} message of sequence {msg.sequence} does not decode ({type(err).__name__}: {err})") from err
+            raise LogError(
+                f"{path}: the {topic} message of sequence {msg.sequence} does not decode ({type(err).__name__}: {err})"
+            ) from err
         if payload is None:
             continue
         if topic == "/camera/calibration":
@@ -579,7 +626,9 @@ def read_episode(path, salvage: bool = True) -> Episode:
     if world_from_camera is None:  # version 2: the camera pose is the world -> overhead transform on /tf
         pose = obs_parts.get(0, {}).get("/tf", {}).get(CAMERA_FRAME)
         if pose is None:
-            raise LogError(f"{path}: no {WORLD_FRAME} -> {CAMERA_FRAME} transform on /tf in observation 0 (the camera pose)")
+            raise LogError(
+                f"{path}: no {WORLD_FRAME} -> {CAMERA_FRAME} transform on /tf in observation 0 (the camera pose)"
+            )
         world_from_camera = matrix_from_pose(*pose)
     camera = CameraInfo(
         width=calibration["width"],
@@ -622,7 +671,9 @@ def episode_summary(path) -> dict:
             if EPISODE_METADATA not in metadata or COMPLETE_METADATA not in metadata:
                 raise LogError(f"{path}: not a complete foldcell episode log")
             _check_version(path, metadata[EPISODE_METADATA])
-            records = [json.loads(msg.data) for _, _, msg in reader.iter_messages(topics=["/step"])]  # JSON in every version
+            records = [
+                json.loads(msg.data) for _, _, msg in reader.iter_messages(topics=["/step"])
+            ]  # JSON in every version
         except LogError:
             raise
         except Exception as err:  # truncated, zeroed or otherwise damaged: mcap's own exceptions
@@ -638,7 +689,9 @@ def read_rgb_png(path, index: int = 0) -> bytes:
             reader = make_reader(f)
             for schema, channel, msg in reader.iter_messages(topics=["/camera/rgb"]):
                 if msg.sequence == index:
-                    return _payload(channel.topic, channel.message_encoding, schema.name if schema else "", msg.data)["data"]
+                    return _payload(channel.topic, channel.message_encoding, schema.name if schema else "", msg.data)[
+                        "data"
+                    ]
         except (ValueError, KeyError, TypeError, DecodeError) as err:
             raise LogError(f"{path}: /camera/rgb does not decode ({err})") from err
         except Exception as err:

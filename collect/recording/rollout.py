@@ -10,8 +10,8 @@ through hooks. `SimulationUnstable` is handled here, once: the episode ends with
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -64,9 +64,19 @@ class Episode:
     primitive and returns its transition, or None when the simulation went unstable (then
     `ended` says so and the episode is over)."""
 
-    def __init__(self, cell: Cell, rng: np.random.Generator, primitive_config: PrimitiveConfig | dict | None = None, privileged: bool | None = None):
+    def __init__(
+        self,
+        cell: Cell,
+        rng: np.random.Generator,
+        primitive_config: PrimitiveConfig | dict | None = None,
+        privileged: bool | None = None,
+    ):
         self.cell, self.rng = cell, rng
-        self.cfg = primitive_config if isinstance(primitive_config, PrimitiveConfig) else PrimitiveConfig(**(primitive_config or {}))
+        self.cfg = (
+            primitive_config
+            if isinstance(primitive_config, PrimitiveConfig)
+            else PrimitiveConfig(**(primitive_config or {}))
+        )
         if privileged and not isinstance(cell, PrivilegedCell):
             raise ValueError(f"privileged state asked of a {type(cell).__name__}, which is not a PrivilegedCell")
         self.privileged = isinstance(cell, PrivilegedCell) if privileged is None else bool(privileged)
@@ -91,12 +101,24 @@ class Episode:
             raise RuntimeError("Episode.step: start() the episode first (or it has ended: " + str(self.ended) + ")")
         t0, w0 = self.cell.time, time.perf_counter()
         try:
-            result = primitives.run_primitive(self.cell, self.observation, action.primitive, action.pick_px, action.place_px, self.rng, cfg=self.cfg)
+            result = primitives.run_primitive(
+                self.cell, self.observation, action.primitive, action.pick_px, action.place_px, self.rng, cfg=self.cfg
+            )
             next_obs, next_state = self._observe()
         except SimulationUnstable as err:
             self.ended = f"unstable: {err}"  # the cell was reset: this transition is not a valid one
             return None
-        tr = Transition(self.steps, self.observation, self.state, action, result, next_obs, next_state, self.cell.time - t0, time.perf_counter() - w0)
+        tr = Transition(
+            self.steps,
+            self.observation,
+            self.state,
+            action,
+            result,
+            next_obs,
+            next_state,
+            self.cell.time - t0,
+            time.perf_counter() - w0,
+        )
         self.observation, self.state = next_obs, next_state
         self.steps += 1
         return tr

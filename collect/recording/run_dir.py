@@ -22,14 +22,15 @@ from collect.compose import current_targets
 from collect.recording.files import temporary_for, write_atomic
 from collect.recording.log import LOG_SCHEMA_VERSION, PART_SUFFIX, LogError, episode_summary
 
-
 RUN_FILE = "run.json"
 EPISODES_DIR = "episodes"
 CRASHED_DIR = "crashed"
 EVENTS_FILE = "collect.log"
 
+
 class CollectError(RuntimeError):
     """A collection run that cannot start or continue; the message says why and what to do."""
+
 
 @dataclass(frozen=True)
 class RunSpec:
@@ -72,6 +73,7 @@ def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
             out.append(f"{prefix}{k}: {va!r} on disk vs {vb!r} now")
     return out
 
+
 class Run:
     def __init__(self, out: Path, spec: RunSpec):
         self.out = Path(out)
@@ -97,7 +99,9 @@ class Run:
             probe.write_bytes(b"ok")
             probe.unlink()
         except OSError as err:
-            raise CollectError(f"{self.out}: cannot write the run directory ({err.strerror or err}); choose another --out") from err
+            raise CollectError(
+                f"{self.out}: cannot write the run directory ({err.strerror or err}); choose another --out"
+            ) from err
         run_file = self.out / RUN_FILE
         wanted = self.spec.to_dict()
         if run_file.exists():
@@ -108,16 +112,21 @@ class Run:
             diff = _differences(current_targets(on_disk), wanted)
             if diff:
                 raise CollectError(
-                    f"{self.out} holds another run's logs (its {RUN_FILE} differs: " + "; ".join(diff[:8])
+                    f"{self.out} holds another run's logs (its {RUN_FILE} differs: "
+                    + "; ".join(diff[:8])
                     + "). Refusing to mix runs: choose another --out, or repeat that run's exact command to resume it."
                 )
         else:
             if any(self.episodes_dir.iterdir()):
-                raise CollectError(f"{self.episodes_dir}: holds files but {run_file} is missing; refusing to mix with an unknown run")
+                raise CollectError(
+                    f"{self.episodes_dir}: holds files but {run_file} is missing; refusing to mix with an unknown run"
+                )
             try:
                 write_atomic(run_file, json.dumps(wanted, indent=1, sort_keys=True))
             except OSError as err:
-                raise CollectError(f"{run_file}: cannot write it: {write_problem(err)}; fix that and re-run the same command") from err
+                raise CollectError(
+                    f"{run_file}: cannot write it: {write_problem(err)}; fix that and re-run the same command"
+                ) from err
             self.log(f"new run: n={self.spec.n} seed={self.spec.seed} policy={self.spec.policy.get('_target_')}")
         done: dict[int, int] = {}
         for part in sorted(self.episodes_dir.glob(f"*{PART_SUFFIX}")):
@@ -138,8 +147,11 @@ class Run:
         crashed.mkdir(exist_ok=True)
         dest = crashed / name.format(time=time.strftime("%Y%m%d-%H%M%S"))
         shutil.move(str(path), dest)
-        self.log(f"{what} {path.name}{detail}: moved to {dest.relative_to(self.out)}; it will be re-collected from scratch")
+        self.log(
+            f"{what} {path.name}{detail}: moved to {dest.relative_to(self.out)}; it will be re-collected from scratch"
+        )
         tqdm.write(f"found {what} {path.name}: kept as {dest.relative_to(self.out)}, re-collecting it")
+
 
 def write_problem(err: OSError) -> str:
     """What a failed write says to a person: a full disk by name, else the system's words."""
@@ -158,11 +170,21 @@ def check_run_out(out: Path) -> None:
     if (out / RUN_FILE).exists():
         return
     if (out / "manifest.json").exists():
-        raise CollectError(f"--out {out}: is a dataset (manifest.json), not a run directory; collect writes episode logs: choose another --out")
-    ours = {".lock", ".write-probe", temporary_for(Path(RUN_FILE)).name, EPISODES_DIR}  # what a run stopped before its run.json leaves
+        raise CollectError(
+            f"--out {out}: is a dataset (manifest.json), not a run directory; collect writes episode logs: choose another --out"
+        )
+    ours = {
+        ".lock",
+        ".write-probe",
+        temporary_for(Path(RUN_FILE)).name,
+        EPISODES_DIR,
+    }  # what a run stopped before its run.json leaves
     foreign = sorted(p.name for p in out.iterdir() if p.name not in ours)
     if foreign:
-        raise CollectError(f"--out {out}: holds files that are not a foldcell run (no {RUN_FILE}; e.g. {foreign[0]}); {expected}")
+        raise CollectError(
+            f"--out {out}: holds files that are not a foldcell run (no {RUN_FILE}; e.g. {foreign[0]}); {expected}"
+        )
+
 
 def find_resumable(root: Path, policy: str, spec: RunSpec) -> Path | None:
     """The newest unfinished `root/<policy>-*` run of exactly this spec (so a bare re-run resumes)."""

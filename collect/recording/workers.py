@@ -53,12 +53,22 @@ def _start_worker(parent: int, initializer: Callable | None, initargs: tuple) ->
 
 def worker_pool(workers: int, initializer: Callable | None = None, initargs: tuple = ()) -> ProcessPoolExecutor:
     """`workers` spawned processes, each set up as above and then by `initializer(*initargs)`."""
-    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_start_worker,
-                               initargs=(os.getpid(), initializer, initargs))
+    return ProcessPoolExecutor(
+        workers,
+        mp_context=mp.get_context("spawn"),
+        initializer=_start_worker,
+        initargs=(os.getpid(), initializer, initargs),
+    )
 
 
-def run_tasks(pool: ProcessPoolExecutor, workers: int, next_task: Callable[[], tuple | None],
-              finished: Callable[[Any, Future], None], poll: Callable[[], None] | None = None, poll_seconds: float = 0.2) -> None:
+def run_tasks(
+    pool: ProcessPoolExecutor,
+    workers: int,
+    next_task: Callable[[], tuple | None],
+    finished: Callable[[Any, Future], None],
+    poll: Callable[[], None] | None = None,
+    poll_seconds: float = 0.2,
+) -> None:
     """Keep `workers` tasks running until none is left: `next_task()` gives `(key, fn, *args)`, or
     None when no task can start now; each task's `finished(key, future)` is called as it ends (its
     error comes from `future.result()`). `poll()`, if given, runs every `poll_seconds` meanwhile."""

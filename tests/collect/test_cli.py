@@ -7,7 +7,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "collect", *args], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "collect", *args], cwd=ROOT, capture_output=True, text=True, timeout=600
+    )
 
 
 def test_help_lists_the_commands():

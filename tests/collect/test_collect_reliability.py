@@ -18,16 +18,28 @@ ENV = {**os.environ, "TQDM_DISABLE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL
 
 
 def run(*args, out, check=True):
-    r = subprocess.run([sys.executable, "-m", "collect", *map(str, args), "--out", str(out)], cwd=ROOT, capture_output=True, text=True,
-                       timeout=600, env=ENV)
+    r = subprocess.run(
+        [sys.executable, "-m", "collect", *map(str, args), "--out", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=ENV,
+    )
     if check:
         assert r.returncode == 0, r.stderr[-3000:]
     return r
 
 
 def start(*args, out):
-    return subprocess.Popen([sys.executable, "-m", "collect", *map(str, args), "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=ENV)
+    return subprocess.Popen(
+        [sys.executable, "-m", "collect", *map(str, args), "--out", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
 
 
 def one_line(stderr: str, *fragments: str) -> str:
@@ -113,8 +125,12 @@ def test_kill_minus_nine_of_the_main_process_takes_its_workers_and_the_rerun_is_
     assert json.loads((out / ".lock").read_text())["pid"] != main.pid
 
 
-@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), pytest.param(signal.SIGINT, 130, marks=pytest.mark.slow)])
-def test_sigterm_and_sigint_stop_the_run_with_one_line_and_the_rerun_is_byte_identical(reference, tmp_path, signum, code):
+@pytest.mark.parametrize(
+    "signum, code", [(signal.SIGTERM, 143), pytest.param(signal.SIGINT, 130, marks=pytest.mark.slow)]
+)
+def test_sigterm_and_sigint_stop_the_run_with_one_line_and_the_rerun_is_byte_identical(
+    reference, tmp_path, signum, code
+):
     out = tmp_path / "stopped"
     main = start(*BASE, "--workers", "2", out=out)
     try:
@@ -152,10 +168,25 @@ def test_a_second_collection_into_a_run_directory_is_refused_naming_the_first(tm
                 pass
             time.sleep(0.005)
         os.kill(first.pid, signal.SIGSTOP)
-        r = run("rand", "--n", "2", "--reset-every", "2", "--workers", "1", "primitives.crumple_drops=1", out=out, check=False)
+        r = run(
+            "rand",
+            "--n",
+            "2",
+            "--reset-every",
+            "2",
+            "--workers",
+            "1",
+            "primitives.crumple_drops=1",
+            out=out,
+            check=False,
+        )
         assert r.returncode == 1
-        one_line(r.stderr, f"error: {out}: another collection is writing this run directory right now: pid {first.pid} (`", "-m collect rand",
-                 "started ")
+        one_line(
+            r.stderr,
+            f"error: {out}: another collection is writing this run directory right now: pid {first.pid} (`",
+            "-m collect rand",
+            "started ",
+        )
     finally:
         os.kill(first.pid, signal.SIGCONT)
         first.communicate(timeout=300)
@@ -191,12 +222,20 @@ def test_bad_values_and_overrides_are_one_line_before_the_run_directory_exists(t
     log.write_bytes(b"\x89MCAP0\r\n" + b"\0" * 64)
     cases = [
         (("rand", "--n", "3", "--seed", "-1"), 1, "error: --seed=-1: expected a non-negative integer"),
-        (("rand", "--n", "3", "primitives.crumple_dropz=2"), 2, "error: primitives.crumple_dropz: no such key in the config"),
+        (
+            ("rand", "--n", "3", "primitives.crumple_dropz=2"),
+            2,
+            "error: primitives.crumple_dropz: no such key in the config",
+        ),
         (("rand", "--n", "3", "+foo=1"), 2, "error: +foo: unknown key(s) ['foo']"),
         (("rand", "--n", "3", "+primitives.foo=1"), 1, "error: primitives: unknown key(s) ['foo']; expected some of ["),
         (("rand", "--n", "3", "+cell.garment.foo=1"), 1, "garment: unknown key(s) ['foo']"),
         (("lp0ap1", "--n", "3", "--ckpt", text), 1, f"error: --ckpt {text}: a text file, not a PyTorch checkpoint"),
-        (("lp0ap1", "--n", "3", "--ckpt", log), 1, f"error: --ckpt {log}: an MCAP episode log, not a PyTorch checkpoint"),
+        (
+            ("lp0ap1", "--n", "3", "--ckpt", log),
+            1,
+            f"error: --ckpt {log}: an MCAP episode log, not a PyTorch checkpoint",
+        ),
     ]
     for i, (args, code, message) in enumerate(cases):
         out = tmp_path / f"run-{i}"
@@ -219,7 +258,10 @@ def test_an_out_of_another_kind_is_refused_and_left_byte_identical(reference, tm
     dataset = tmp_path / "ds"
     build([reference], dataset, ["test"])
     for out, message in (
-        (regular, "exists and is not a directory; expected a new path, an empty directory or a run directory (with run.json)"),
+        (
+            regular,
+            "exists and is not a directory; expected a new path, an empty directory or a run directory (with run.json)",
+        ),
         (foreign, "holds files that are not a foldcell run (no run.json; e.g. 2024)"),
         (dataset, "is a dataset (manifest.json), not a run directory"),
     ):
@@ -253,7 +295,9 @@ def test_a_truncated_or_zeroed_complete_episode_is_named_set_aside_and_re_collec
     first, second = ep / "episode-000000.mcap", ep / "episode-000001.mcap"
     second.write_bytes(second.read_bytes()[: second.stat().st_size // 2])  # truncated
     first.write_bytes(b"\0" * first.stat().st_size)  # zeroed
-    r = subprocess.run([sys.executable, "-m", "collect", "inspect", str(out)], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "collect", "inspect", str(out)], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0 and "Traceback" not in r.stderr
     assert "UNREADABLE episode-000000.mcap" in r.stdout and "UNREADABLE episode-000001.mcap" in r.stdout
     r = run(*BASE, "--workers", "1", out=out)
@@ -262,5 +306,9 @@ def test_a_truncated_or_zeroed_complete_episode_is_named_set_aside_and_re_collec
     assert hashes(out) == hashes(reference)  # re-collected byte-identically
     kept = sorted((out / "crashed").glob("*.mcap.bad"))
     assert len(kept) == 2  # never deleted
-    assert "set aside: crashed/episode-000000-unreadable-" in subprocess.run(
-        [sys.executable, "-m", "collect", "inspect", str(out)], capture_output=True, text=True, timeout=120).stdout
+    assert (
+        "set aside: crashed/episode-000000-unreadable-"
+        in subprocess.run(
+            [sys.executable, "-m", "collect", "inspect", str(out)], capture_output=True, text=True, timeout=120
+        ).stdout
+    )

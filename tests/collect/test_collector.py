@@ -18,7 +18,14 @@ BASE = ["rand", "--n", "7", "--reset-every", "3", "--seed", "5", "primitives.cru
 
 
 def run(*args, out, check=True, **kw):
-    r = subprocess.run([sys.executable, "-m", "collect", *args, "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600, **kw)
+    r = subprocess.run(
+        [sys.executable, "-m", "collect", *args, "--out", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        **kw,
+    )
     if check:
         assert r.returncode == 0, r.stderr[-3000:]
     return r
@@ -85,7 +92,18 @@ def test_kill_minus_nine_then_rerun_resumes_to_the_same_episodes(reference, tmp_
 
 
 def test_refuses_to_mix_runs_and_bad_input(reference, tmp_path):
-    r = run("rand", "--n", "7", "--reset-every", "3", "--seed", "6", "primitives.crumple_drops=2", out=reference, check=False)
+    r = run(
+        "rand",
+        "--n",
+        "7",
+        "--reset-every",
+        "3",
+        "--seed",
+        "6",
+        "primitives.crumple_drops=2",
+        out=reference,
+        check=False,
+    )
     assert r.returncode == 1 and "holds another run's logs" in r.stderr and "seed: 5 on disk vs 6 now" in r.stderr
     r = run("rand", "--n", "0", out=tmp_path / "x", check=False)
     assert r.returncode == 2 and "--n=0: expected a positive number" in r.stderr
@@ -119,7 +137,11 @@ def test_a_worker_that_cannot_start_reports_why_with_its_first_episode():
     from collect.recording.collector import _init_worker, _run_in_worker, _worker
     from collect.recording.run_dir import CollectError
 
-    spec = {"cell": {"_target_": "collect.cell.sim.SimCell", "garment": {"color": "purple"}}, "policy": {}, "primitives": {}}
+    spec = {
+        "cell": {"_target_": "collect.cell.sim.SimCell", "garment": {"color": "purple"}},
+        "policy": {},
+        "primitives": {},
+    }
     try:
         _init_worker(spec, None)
         with pytest.raises(CollectError, match="worker could not start: garment.color='purple'"):

@@ -67,7 +67,12 @@ def _composed_cell(overrides):
 def test_the_default_cell_is_the_calibrated_dataclass_defaults_and_sim_fast_the_old_cloth():
     calibrated, fast = _composed_cell([]), _composed_cell(["cell=sim_fast"])
     assert calibrated == SimCellConfig()  # SimCell(), make_cell() and the Gym env get the calibrated cell too
-    assert (fast.garment.thickness, fast.physics.mat_friction, fast.physics.mat_priority, fast.physics.cone) == (0.0015, 0.8, 0, "pyramidal")
+    assert (fast.garment.thickness, fast.physics.mat_friction, fast.physics.mat_priority, fast.physics.cone) == (
+        0.0015,
+        0.8,
+        0,
+        "pyramidal",
+    )
     assert fast.tool.grasp_strength == 0 < calibrated.tool.grasp_strength  # the fast cell's jaws never slip
     # the calibration changed the cloth and the mat, nothing that moves the camera or sizes the shirt
     assert fast.camera == calibrated.camera and fast.workspace == calibrated.workspace

@@ -20,7 +20,14 @@ from collect.recording.collector import collect_episode
 from collect.recording.log import read_episode
 
 ROOT = Path(__file__).resolve().parents[2]
-SPEC = {"seed": 4, "primitives": {**PrimitiveConfig(crumple_drops=1).__dict__}, "policy": {"_target_": "collect.policies.baselines.RandomPolicy.for_cell"}, "cell": {}, "stop_at_flat": False, "split": "train"}
+SPEC = {
+    "seed": 4,
+    "primitives": {**PrimitiveConfig(crumple_drops=1).__dict__},
+    "policy": {"_target_": "collect.policies.baselines.RandomPolicy.for_cell"},
+    "cell": {},
+    "stop_at_flat": False,
+    "split": "train",
+}
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 WAIT_S = 120  # an upper bound on each wait for the server, never a timing assertion
 
@@ -37,7 +44,11 @@ def advertised(ws) -> dict[str, dict]:
 
 def subscribe(ws, channels: dict[str, dict], topics) -> dict[int, str]:
     subs = {i + 1: t for i, t in enumerate(topics)}
-    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()]}))
+    ws.send(
+        json.dumps(
+            {"op": "subscribe", "subscriptions": [{"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()]}
+        )
+    )
     return subs
 
 
@@ -68,7 +79,10 @@ def test_a_client_sees_every_workers_channels_and_an_episode_as_it_runs(server, 
         expected = {**live.topics(0), **live.topics(1)}
         assert set(channels) == set(expected)
         assert {t: c["schemaName"] for t, c in channels.items()} == expected
-        assert channels["/worker0/camera/rgb"]["encoding"] == "protobuf" and channels["/worker0/coverage"]["encoding"] == "json"
+        assert (
+            channels["/worker0/camera/rgb"]["encoding"] == "protobuf"
+            and channels["/worker0/coverage"]["encoding"] == "json"
+        )
         subs = subscribe(ws, channels, [t for t in channels if t.startswith("/worker0/")])
 
         path = tmp_path / "live" / "episode-000000.mcap"
@@ -79,12 +93,19 @@ def test_a_client_sees_every_workers_channels_and_an_episode_as_it_runs(server, 
     ep = read_episode(path)
     coverage = [json.loads(m) for m in got["/worker0/coverage"]]
     assert [c["observation"] for c in coverage] == [0, 1, 2] and {c["episode"] for c in coverage} == {0}
-    assert [c["coverage_px"] for c in coverage] == [ep.steps[0].record["coverage_before_px"]] + [s.record["coverage_after_px"] for s in ep.steps]
+    assert [c["coverage_px"] for c in coverage] == [ep.steps[0].record["coverage_before_px"]] + [
+        s.record["coverage_after_px"] for s in ep.steps
+    ]
     actions = [json.loads(m) for m in got["/worker0/action"]]
-    assert [a["step"] for a in actions] == [0, 1] and [a["pick_px"] for a in actions] == [s.action["pick_px"] for s in ep.steps]
+    assert [a["step"] for a in actions] == [0, 1] and [a["pick_px"] for a in actions] == [
+        s.action["pick_px"] for s in ep.steps
+    ]
     image = CompressedImage.FromString(got["/worker0/camera/rgb"][-1])
     assert image.format == "jpeg"
-    assert cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_COLOR).shape == ep.steps[-1].next_observation.rgb.shape
+    assert (
+        cv2.imdecode(np.frombuffer(image.data, np.uint8), cv2.IMREAD_COLOR).shape
+        == ep.steps[-1].next_observation.rgb.shape
+    )
 
     # The episode log is the same bytes as without --live.
     os.environ.pop(live.ENV)
@@ -106,7 +127,9 @@ def test_collect_live_serves_the_spawned_workers(tmp_path):
     # ending an episode before its first action.
     cmd = [sys.executable, "-m", "collect", "rand", "--n", "4", "--reset-every", "2", "--workers", "2", "primitives.crumple_drops=1",
            "cell=sim_fast", "cell.camera.width=160", "cell.camera.height=90", "--out", str(tmp_path / "run"), "--live=0"]  # fmt: skip
-    main = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True, env={**os.environ, "MUJOCO_GL": "egl"})
+    main = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True, env={**os.environ, "MUJOCO_GL": "egl"}
+    )
     try:
         line = ""
         while not line.startswith("live view: "):

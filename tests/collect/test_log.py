@@ -25,7 +25,14 @@ FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 V1_RUN = FIXTURES / "log-v1"  # a 2-transition RAND run at 160x90, written by foldcell's version-1 (all-JSON) writer
 V1_LOG = V1_RUN / "episodes" / "episode-000000.mcap"
 
-SPEC = {"seed": 3, "primitives": {**PrimitiveConfig(crumple_drops=2).__dict__}, "policy": {"_target_": "collect.policies.baselines.RandomPolicy.for_cell"}, "cell": {}, "stop_at_flat": True, "split": "train"}
+SPEC = {
+    "seed": 3,
+    "primitives": {**PrimitiveConfig(crumple_drops=2).__dict__},
+    "policy": {"_target_": "collect.policies.baselines.RandomPolicy.for_cell"},
+    "cell": {},
+    "stop_at_flat": True,
+    "split": "train",
+}
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +62,9 @@ def test_every_transition_is_recoverable_from_the_file(logged):
     assert ep.complete and len(ep.steps) == summary["transitions"] == 4
     assert ep.metadata["seed"] == "3" and ep.metadata["policy_name"] == "rand" and "git_commit" in ep.metadata
     changed = subprocess.run(["git", "diff", "--quiet", "HEAD"], cwd=Path(__file__).parent).returncode
-    assert ep.metadata["git_dirty"] == {0: "false", 1: "true"}.get(changed, "unknown")  # the code that ran is the commit's, or not
+    assert ep.metadata["git_dirty"] == {0: "false", 1: "true"}.get(
+        changed, "unknown"
+    )  # the code that ran is the commit's, or not
     for step in ep.steps:
         before, after = seen[step.index], seen[step.index + 1]
         np.testing.assert_array_equal(step.observation.rgb, before.rgb)  # PNG is lossless
@@ -78,9 +87,22 @@ def test_standard_mcap_reader_reads_summary_and_indexes(logged):
         assert summary is not None and summary.chunk_indexes and summary.statistics.message_count > 0
         assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
         topics = {c.topic for c in summary.channels.values()}
-        assert {"/camera/rgb", "/camera/depth", "/camera/calibration", "/tf", "/action", "/step", "/sim/vertices"} <= topics
+        assert {
+            "/camera/rgb",
+            "/camera/depth",
+            "/camera/calibration",
+            "/tf",
+            "/action",
+            "/step",
+            "/sim/vertices",
+        } <= topics
         schemas = {s.name: s.encoding for s in summary.schemas.values()}
-        for name in ("foxglove.CompressedImage", "foxglove.RawImage", "foxglove.CameraCalibration", "foxglove.FrameTransforms"):
+        for name in (
+            "foxglove.CompressedImage",
+            "foxglove.RawImage",
+            "foxglove.CameraCalibration",
+            "foxglove.FrameTransforms",
+        ):
             assert schemas[name] == "protobuf"
         assert schemas["foldcell.Step"] == schemas["foldcell.Action"] == "jsonschema"
         encodings = {c.topic: c.message_encoding for c in summary.channels.values()}
@@ -97,14 +119,25 @@ def test_protobuf_channels_decode_from_the_schemas_in_the_file(logged):
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         msgs = {}
-        for _, channel, message, decoded in reader.iter_decoded_messages(topics=["/camera/rgb", "/camera/depth", "/camera/calibration", "/tf"]):
+        for _, channel, message, decoded in reader.iter_decoded_messages(
+            topics=["/camera/rgb", "/camera/depth", "/camera/calibration", "/tf"]
+        ):
             msgs.setdefault(channel.topic, {})[message.sequence] = decoded
     o0 = seen[0]
     h, w = o0.rgb.shape[:2]
-    rgb, depth, cal, tf = msgs["/camera/rgb"][0], msgs["/camera/depth"][0], msgs["/camera/calibration"][0], msgs["/tf"][0]
+    rgb, depth, cal, tf = (
+        msgs["/camera/rgb"][0],
+        msgs["/camera/depth"][0],
+        msgs["/camera/calibration"][0],
+        msgs["/tf"][0],
+    )
     assert rgb.format == "png" and rgb.frame_id == "overhead" and rgb.data[:8] == b"\x89PNG\r\n\x1a\n"
     assert (depth.encoding, depth.width, depth.height, depth.step, len(depth.data)) == ("16UC1", w, h, 2 * w, 2 * w * h)
-    assert rgb.timestamp.seconds * 10**9 + rgb.timestamp.nanos == int(round(o0.time * 1e9)) == depth.timestamp.ToNanoseconds()
+    assert (
+        rgb.timestamp.seconds * 10**9 + rgb.timestamp.nanos
+        == int(round(o0.time * 1e9))
+        == depth.timestamp.ToNanoseconds()
+    )
     np.testing.assert_array_equal(np.array(cal.K).reshape(3, 3), o0.camera.intrinsics)
     assert (cal.width, cal.height, cal.distortion_model, list(cal.D)) == (w, h, "plumb_bob", [0.0] * 5)
     frames = {t.child_frame_id: t for t in tf.transforms}
@@ -152,7 +185,9 @@ def test_the_step_schema_lists_every_field_of_the_step_records(logged):
     props = json.loads(schema.data)["properties"]
     assert records and all(set(r) <= set(props) for r in records), sorted(set().union(*records) - set(props))
     assert props["true_coverage_before_px"]["type"] == props["true_coverage_after_px"]["type"] == ["integer", "null"]
-    assert all(isinstance(r["true_coverage_before_px"], int) and isinstance(r["true_coverage_after_px"], int) for r in records)  # sim: known
+    assert all(
+        isinstance(r["true_coverage_before_px"], int) and isinstance(r["true_coverage_after_px"], int) for r in records
+    )  # sim: known
 
 
 def test_a_truncated_part_file_is_salvaged_to_its_complete_steps(logged, tmp_path):
@@ -258,7 +293,9 @@ def test_rerun_decodes_images_depth_pinhole_and_transforms(logged):
     np.testing.assert_allclose(k, seen[0].camera.intrinsics, rtol=1e-6)
     assert pinhole["Pinhole:resolution"][0][0] == [w, h] and pinhole["Pinhole:parent_frame"][0] == ["overhead"]
     tf = columns["/tf"]
-    assert {c[0] for c in tf["Transform3D:child_frame"]} == {"tool", "overhead"} and {p[0] for p in tf["Transform3D:parent_frame"]} == {"world"}
+    assert {c[0] for c in tf["Transform3D:child_frame"]} == {"tool", "overhead"} and {
+        p[0] for p in tf["Transform3D:parent_frame"]
+    } == {"world"}
     cam = [t[0] for t, c in zip(tf["Transform3D:translation"], tf["Transform3D:child_frame"]) if c == ["overhead"]]
     np.testing.assert_allclose(cam[0], seen[0].camera.world_from_camera[:3, 3], rtol=1e-6)
     assert rgb["CoordinateFrame:frame"][0] == depth["CoordinateFrame:frame"][0] == pinhole["Pinhole:child_frame"][0]

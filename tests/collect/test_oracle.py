@@ -30,7 +30,9 @@ def test_oracle_flattens_a_seeded_crumple_within_15_actions(cell, seed):
     assert covs[0] < 0.6 and covs[-1] >= 0.96, np.round(covs, 3)
 
 
-@pytest.mark.parametrize("pick, place", [((0.22, 0.07), (0.05, 0.07)), ((0.14, -0.18), (0.02, -0.04))], ids=["sleeve", "corner"])
+@pytest.mark.parametrize(
+    "pick, place", [((0.22, 0.07), (0.05, 0.07)), ((0.14, -0.18), (0.02, -0.04))], ids=["sleeve", "corner"]
+)
 def test_first_action_picks_the_folded_part_and_unfolds_it(flat_cell, pick, place):
     cam = flat_cell.camera
     obs = flat_cell.observe()
@@ -69,7 +71,12 @@ def test_bad_hyperparameter_raises_config_error_naming_it(cell, kwargs, message)
 
 def test_config_lists_the_hyperparameters(cell):
     cfg = OraclePolicy.for_cell(cell, inlier_tol=0.03).config()
-    assert cfg["name"] == "oracle" and cfg["inlier_tol"] == 0.03 and cfg["lookahead"] == 0 and set(cfg) == {"name", *OracleParams.__dataclass_fields__}
+    assert (
+        cfg["name"] == "oracle"
+        and cfg["inlier_tol"] == 0.03
+        and cfg["lookahead"] == 0
+        and set(cfg) == {"name", *OracleParams.__dataclass_fields__}
+    )
 
 
 def test_look_ahead_tries_pulls_on_the_sim_leaves_it_untouched_and_beats_the_model_alone(cell):

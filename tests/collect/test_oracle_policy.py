@@ -17,7 +17,7 @@ def test_oracle_flattens_a_crumpled_shirt_to_96_percent_in_a_handful_of_actions(
     policy.reset(rng)
     obs = cell.observe()
     start = obs.coverage
-    for actions in range(1, 16):
+    for actions in range(1, 16):  # noqa: B007 - the count is reported by the assert below
         a = policy.act(obs, cell.privileged(obs.depth))
         primitives.run_primitive(cell, obs, a.primitive, a.pick_px, a.place_px, rng)
         obs = cell.observe()
@@ -84,7 +84,10 @@ def test_oracle_and_oracle_aep_are_refused_alike_without_privileged_state(name):
 
     from collect.compose import policy_class, policy_target
 
-    with pytest.raises(ConfigError, match=rf"^{name}: needs a simulated cell with privileged state \(a PrivilegedCell\); FakeCell is not one$"):
+    with pytest.raises(
+        ConfigError,
+        match=rf"^{name}: needs a simulated cell with privileged state \(a PrivilegedCell\); FakeCell is not one$",
+    ):
         policy_class(policy_target(name)).for_cell(FakeCell())
 
 
@@ -95,7 +98,11 @@ def test_oracle_aep_is_a_registered_policy_with_oracles_model_parameters_and_aep
 
     assert "oracle_aep" in policy_names()
     cfg = OmegaConf.to_container(compose(["policy=oracle_aep", "policy.lookahead=3", "policy.k_far=30"]).policy)
-    assert cfg["_target_"] == "collect.policies.oracle.OracleAEPPolicy.for_cell" and cfg["lookahead"] == 3 and cfg["k_far"] == 30
+    assert (
+        cfg["_target_"] == "collect.policies.oracle.OracleAEPPolicy.for_cell"
+        and cfg["lookahead"] == 3
+        and cfg["k_far"] == 30
+    )
     assert {"recenter", "recovery", "inlier_tol", "patience"} <= set(cfg) and "min_gain" not in cfg
 
 
@@ -118,14 +125,21 @@ def test_oracle_aep_pick_labels_are_every_spaced_pick_near_the_best_and_none_on_
         cands = policy.candidates(obs, state)
         labels, reason = policy.pick_labels(obs, state)
         assert reason is None and 1 <= len(labels) <= PICK_LABELS_MAX
-        assert np.array_equal(labels[0].pick_px, cands[0].pick_px) and labels[0].gain == cands[0].gain  # the best pick is always a label
+        assert (
+            np.array_equal(labels[0].pick_px, cands[0].pick_px) and labels[0].gain == cands[0].gain
+        )  # the best pick is always a label
         assert all(c.gain >= (1 - PICK_LABEL_TOLERANCE) * cands[0].gain for c in labels)
         gaps = [np.linalg.norm(a.pick_px - b.pick_px) for i, a in enumerate(labels) for b in labels[i + 1 :]]
         assert all(g >= PICK_LABEL_SPACING_PX for g in gaps)
         # a qualifying pick left out is within the spacing of a kept one, or past the cap
         for c in cands:
-            if c.gain >= (1 - PICK_LABEL_TOLERANCE) * cands[0].gain and not any(np.array_equal(c.pick_px, k.pick_px) for k in labels):
-                assert len(labels) == PICK_LABELS_MAX or min(np.linalg.norm(c.pick_px - k.pick_px) for k in labels) < PICK_LABEL_SPACING_PX
+            if c.gain >= (1 - PICK_LABEL_TOLERANCE) * cands[0].gain and not any(
+                np.array_equal(c.pick_px, k.pick_px) for k in labels
+            ):
+                assert (
+                    len(labels) == PICK_LABELS_MAX
+                    or min(np.linalg.norm(c.pick_px - k.pick_px) for k in labels) < PICK_LABEL_SPACING_PX
+                )
         several += len(labels) > 1
     assert several >= 1  # several picks as good as the best, on some crumple
     cell.reset()  # flat: every AEP pull would pull the shirt out of its shape

@@ -33,7 +33,9 @@ def test_perception_measures_colours_and_flat_area_from_an_image_with_known_garm
     truth[10:30, 20:40] = True
     rgb[truth] = (230, 31, 31)
     p = P.GarmentPerception.measure(rgb, truth)
-    np.testing.assert_allclose(p.garment_rgb, (230, 31, 31)) and np.testing.assert_allclose(p.background_rgb, (255, 168, 220))
+    np.testing.assert_allclose(p.garment_rgb, (230, 31, 31)) and np.testing.assert_allclose(
+        p.background_rgb, (255, 168, 220)
+    )
     assert p.flat_px == 400 and P.GarmentPerception.from_dict(p.to_dict()) == p
 
 

@@ -28,7 +28,9 @@ def rgbd():
     e.close()
 
 
-@pytest.mark.parametrize("env_id, kw", [(collect.ENV_ID, {}), (collect.PICK_PLACE_ENV_ID, {"obs": "rgbd", "resolution": 64})])
+@pytest.mark.parametrize(
+    "env_id, kw", [(collect.ENV_ID, {}), (collect.PICK_PLACE_ENV_ID, {"obs": "rgbd", "resolution": 64})]
+)
 def test_both_env_ids_pass_the_gymnasium_checker(env_id, kw):
     env = gym.make(env_id, primitive_config=FAST, **kw)
     try:
@@ -146,8 +148,13 @@ def test_same_seed_same_observations_and_rewards():
 def test_async_vector_env_steps_one_cell_per_process(rgbd):
     # The test process has rendered (the rgbd fixture): workers must not be forked from it.
     vec = gym.make_vec(
-        collect.PICK_PLACE_ENV_ID, num_envs=2, vectorization_mode="async", vector_kwargs={"context": "spawn"},
-        obs="rgbd", resolution=128, primitive_config=FAST,
+        collect.PICK_PLACE_ENV_ID,
+        num_envs=2,
+        vectorization_mode="async",
+        vector_kwargs={"context": "spawn"},
+        obs="rgbd",
+        resolution=128,
+        primitive_config=FAST,
     )
     try:
         obs, info = vec.reset(seed=7)
@@ -163,12 +170,27 @@ def test_async_vector_env_steps_one_cell_per_process(rgbd):
     assert not np.array_equal(obs[0], obs[1])
 
 
-@pytest.mark.skipif((multiprocessing.get_start_method(allow_none=True) or multiprocessing.get_all_start_methods()[0]) != "fork", reason="the default start method does not fork")
+@pytest.mark.skipif(
+    (multiprocessing.get_start_method(allow_none=True) or multiprocessing.get_all_start_methods()[0]) != "fork",
+    reason="the default start method does not fork",
+)
 def test_forking_after_a_render_fails_in_one_line_rather_than_hanging(rgbd):
     rgbd.reset(seed=0)  # an EGL display is open in this process
-    vec = gym.make_vec(collect.PICK_PLACE_ENV_ID, num_envs=1, vectorization_mode="async", obs="mask", resolution=32, primitive_config=FAST)
+    vec = gym.make_vec(
+        collect.PICK_PLACE_ENV_ID,
+        num_envs=1,
+        vectorization_mode="async",
+        obs="mask",
+        resolution=32,
+        primitive_config=FAST,
+    )
     try:
-        with pytest.warns(UserWarning), pytest.raises(RuntimeError, match=r"forked after its parent opened a MuJoCo EGL renderer.*'context': 'spawn'"):
+        with (
+            pytest.warns(UserWarning),
+            pytest.raises(
+                RuntimeError, match=r"forked after its parent opened a MuJoCo EGL renderer.*'context': 'spawn'"
+            ),
+        ):
             vec.reset(seed=0)
     finally:
         vec.close()

@@ -14,9 +14,9 @@ from collect.paths import conf_dir
 from collect.policies import Action, Policy
 from collect.policies.baselines import EdgePullPolicy, RandomPolicy
 from collect.recording.collector import collect
-from collect.recording.run_dir import RunSpec
 from collect.recording.log import read_episode
 from collect.recording.rollout import Episode, rollout
+from collect.recording.run_dir import RunSpec
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -41,7 +41,14 @@ def test_primitives_run_on_the_fake_cell_through_the_interface_alone():
 def test_rollout_ends_at_the_goal_and_the_hooks_see_every_transition():
     cell = FakeCell()
     seen = []
-    r = rollout(cell, EdgePullPolicy.for_cell(cell), np.random.default_rng(1), max_actions=5, on_step=seen.append, start="crumpled")
+    r = rollout(
+        cell,
+        EdgePullPolicy.for_cell(cell),
+        np.random.default_rng(1),
+        max_actions=5,
+        on_step=seen.append,
+        start="crumpled",
+    )
     assert r.transitions == len(seen) == len(r.coverage) - 1 <= 5
     assert [t.index for t in seen] == list(range(len(seen)))
     assert all(t.record()["coverage_after"] == pytest.approx(c) for t, c in zip(seen, r.coverage[1:]))
@@ -69,7 +76,15 @@ class UnstableOnSecondAction(FakeCell):
 def test_an_unstable_simulation_ends_the_episode_once_and_its_transition_is_never_returned():
     cell = UnstableOnSecondAction()
     seen = []
-    r = rollout(cell, RandomPolicy.for_cell(cell), np.random.default_rng(0), max_actions=10, start="flat", stop_at_goal=False, on_step=seen.append)
+    r = rollout(
+        cell,
+        RandomPolicy.for_cell(cell),
+        np.random.default_rng(0),
+        max_actions=10,
+        start="flat",
+        stop_at_goal=False,
+        on_step=seen.append,
+    )
     assert r.ended.startswith("unstable: simulation unstable") and r.transitions == len(seen) == 1
     ep = Episode(cell, np.random.default_rng(0))
     ep.start("flat")
@@ -89,7 +104,10 @@ def test_a_collection_runs_end_to_end_on_the_fake_cell_in_worker_processes(tmp_p
         policy={"_target_": "collect.policies.baselines.EdgePullPolicy.for_cell"},
         cell={"_target_": "fake_cell.FakeCell"},
         primitives={"crumple_drops": 2},
-        n=7, seed=3, episode_length=3, stop_at_flat=False,
+        n=7,
+        seed=3,
+        episode_length=3,
+        stop_at_flat=False,
     )
     figures = collect(spec, tmp_path / "run", workers=2)
     assert figures["transitions"] == 7 and figures["episodes"] == 3
@@ -101,7 +119,13 @@ def test_a_collection_runs_end_to_end_on_the_fake_cell_in_worker_processes(tmp_p
     assert eps[0].steps[0].observation.sim is None  # a real cell's log: no privileged state
     again = collect(spec, tmp_path / "again", workers=1)
     assert again["transitions"] == 7
-    same = [p.read_bytes() == q.read_bytes() for p, q in zip(sorted((tmp_path / "run" / "episodes").glob("*.mcap")), sorted((tmp_path / "again" / "episodes").glob("*.mcap")))]
+    same = [
+        p.read_bytes() == q.read_bytes()
+        for p, q in zip(
+            sorted((tmp_path / "run" / "episodes").glob("*.mcap")),
+            sorted((tmp_path / "again" / "episodes").glob("*.mcap")),
+        )
+    ]
     assert all(same) and len(same) == 3  # bit for bit, whatever the worker count
 
 

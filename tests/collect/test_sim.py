@@ -71,7 +71,11 @@ def test_deprojection_round_trip_on_mat_and_cloth(flat_cell, rng):
     # where a pixel's footprint lies wholly on the cloth.
     mat = np.c_[rng.choice([-1, 1], 20) * rng.uniform(0.29, 0.34, 20), rng.uniform(-0.24, 0.24, 20), np.zeros(20)]
     outline = flat_cell.mesh.outline.astype(np.float32)
-    inner = [i for i, v in enumerate(flat_cell.mesh.vertices) if cv2.pointPolygonTest(outline, tuple(map(float, v)), True) > 0.01]
+    inner = [
+        i
+        for i, v in enumerate(flat_cell.mesh.vertices)
+        if cv2.pointPolygonTest(outline, tuple(map(float, v)), True) > 0.01
+    ]
     verts = flat_cell.vertices[rng.choice(inner, 20, replace=False)]
     cloth = verts + [0, 0, flat_cell.config.garment.radius]  # the surface the camera sees
     for world in list(mat) + list(cloth):
@@ -193,7 +197,9 @@ def test_a_pinch_that_needs_relief_slides_over_flat_cloth_and_catches_a_fold():
 
     from collect.compose import compose, make_cell
 
-    with make_cell(OmegaConf.to_container(compose(["cell=sim_fast", "cell.tool.pinch_relief=0.006"]).cell, resolve=True)) as c:
+    with make_cell(
+        OmegaConf.to_container(compose(["cell=sim_fast", "cell.tool.pinch_relief=0.006"]).cell, resolve=True)
+    ) as c:
         obs = c.observe()
         chest = obs.camera.deproject(obs.camera.project(np.array([0.0, 0.0, 0.0])), obs.depth)
         assert len(c.grasp_ids(chest, c.vertices)) == 0  # the middle of the flat shirt: nothing to catch
@@ -261,7 +267,11 @@ def test_edge_pull_from_crumpled_usually_raises_coverage(cell):
 @pytest.mark.parametrize(
     "pick, place, needle",
     [
-        ((700, 100), (100, 100), r"pick_px=\(700.0, 100.0\): outside the image; expected u in \[0, 639\], v in \[0, 359\]"),
+        (
+            (700, 100),
+            (100, 100),
+            r"pick_px=\(700.0, 100.0\): outside the image; expected u in \[0, 639\], v in \[0, 359\]",
+        ),
         ((100, 100), (100, -3), r"place_px=\(100.0, -3.0\): outside the image"),
         ((np.nan, 100), (100, 100), r"pick_px=\(nan, 100.0\): expected finite pixel coordinates"),
         ((100,), (100, 100), r"pick_px=\(100,\): expected \(u, v\)"),
@@ -277,7 +287,10 @@ def test_bad_pixels_are_refused_and_the_cell_stays_usable(flat_cell, pick, place
 
 def test_unknown_primitive_and_bad_tool_targets_are_refused(flat_cell):
     obs = flat_cell.observe()
-    with pytest.raises(ValueError, match=r"primitive='fling': unknown; expected one of \['flatten', 'fold', 'drop', 'recenter', 'recover'\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"primitive='fling': unknown; expected one of \['flatten', 'fold', 'drop', 'recenter', 'recover'\]",
+    ):
         primitives.run_primitive(flat_cell, obs, "fling", (1, 1), (2, 2))
     with pytest.raises(ValueError, match="position=.*expected three finite world coordinates"):
         flat_cell.move_tool((0.0, np.inf, 0.1))

@@ -23,7 +23,14 @@ NEVER_FLAT_COLLECT, NEVER_FLAT_EVALUATE = ["--no-stop-at-flat"], ["--threshold-p
 
 def run(module: str, *args, timeout=600):
     env = {**os.environ, "MUJOCO_GL": "egl"}
-    return subprocess.run([sys.executable, "-m", module, *map(str, args)], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", module, *map(str, args)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
 
 
 def start_hashes(episodes: Path) -> dict[int, str]:
@@ -37,7 +44,12 @@ def start_hashes(episodes: Path) -> dict[int, str]:
 
 
 def test_every_split_draws_its_own_stream_and_unknown_names_are_refused():
-    firsts = {(split, seed, i): start_rng(split, seed, i).integers(2**63) for split in SPLITS for seed in range(20) for i in range(20)}
+    firsts = {
+        (split, seed, i): start_rng(split, seed, i).integers(2**63)
+        for split in SPLITS
+        for seed in range(20)
+        for i in range(20)
+    }
     assert len(set(firsts.values())) == len(firsts)  # no two (split, seed, i) share a stream, whatever the seeds
     assert start_rng("test", 3, 4).integers(2**63) == start_rng("test", 3, 4).integers(2**63)
     with pytest.raises(SplitError, match=r"--split='holdout': unknown split; expected one of train, val, test"):
@@ -49,10 +61,38 @@ def collected_and_evaluated(tmp_path_factory):
     root = tmp_path_factory.mktemp("splits")
     train_run, test_run, evaluation = root / "rand-train", root / "rand-test", root / "eval"
     for out, extra in ((train_run, []), (test_run, ["--split", "test"])):
-        r = run("collect", "rand", "--n", 3, "--reset-every", 1, "--workers", 2, "--out", out, *NEVER_FLAT_COLLECT, *extra, *FAST)
+        r = run(
+            "collect",
+            "rand",
+            "--n",
+            3,
+            "--reset-every",
+            1,
+            "--workers",
+            2,
+            "--out",
+            out,
+            *NEVER_FLAT_COLLECT,
+            *extra,
+            *FAST,
+        )
         assert r.returncode == 0, r.stderr[-3000:]
-    r = run("evaluate", "flatten", "--policies", "rand,aep", "--trials", 3, "--max-actions", 1, "--workers", 2, "--out", evaluation,
-            *NEVER_FLAT_EVALUATE, *FAST)
+    r = run(
+        "evaluate",
+        "flatten",
+        "--policies",
+        "rand,aep",
+        "--trials",
+        3,
+        "--max-actions",
+        1,
+        "--workers",
+        2,
+        "--out",
+        evaluation,
+        *NEVER_FLAT_EVALUATE,
+        *FAST,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return train_run, test_run, evaluation
 
@@ -64,9 +104,14 @@ def test_default_collection_and_default_evaluation_share_no_start_and_trials_sta
     with open(evaluation / "results.csv", newline="") as f:
         assert {row["split"] for row in csv.DictReader(f)} == {"test"}
     collected = start_hashes(train_run / "episodes")
-    rand, aep = start_hashes(evaluation / "logs" / "rand" / "episodes"), start_hashes(evaluation / "logs" / "aep" / "episodes")
+    rand, aep = (
+        start_hashes(evaluation / "logs" / "rand" / "episodes"),
+        start_hashes(evaluation / "logs" / "aep" / "episodes"),
+    )
     assert sorted(collected) == sorted(rand) == sorted(aep) == [0, 1, 2]
-    assert not set(collected.values()) & set(rand.values())  # episode i of the data is never trial i (or any trial) of the tables
+    assert not set(collected.values()) & set(
+        rand.values()
+    )  # episode i of the data is never trial i (or any trial) of the tables
     assert rand == aep  # within the test split, trial i of every algorithm starts from the same crumple
     assert len(set(rand.values())) == 3
     # The split alone separates them: collecting from the test split reproduces the evaluation's starts.
@@ -87,13 +132,18 @@ def test_a_dataset_records_the_splits_of_its_logs(collected_and_evaluated, tmp_p
     assert r.returncode == 0 and "start-state splits of its logs: test, train" in r.stdout
 
 
-@pytest.mark.parametrize("module,args", [
-    ("collect", ["rand", "--n", "2", "--split", "holdout"]),
-    ("evaluate", ["flatten", "--policies", "rand", "--trials", "1", "--split", "holdout"]),
-    ("evaluate", ["calibrate", "--crumples", "1", "--split", "holdout"]),
-    ("datasets", ["dagger", "--round", "0", "--policy", "rand", "--n", "2", "--split", "holdout"]),
-])
-def test_an_unknown_split_is_refused_by_every_command_naming_the_choices_before_anything_is_written(module, args, tmp_path):
+@pytest.mark.parametrize(
+    "module,args",
+    [
+        ("collect", ["rand", "--n", "2", "--split", "holdout"]),
+        ("evaluate", ["flatten", "--policies", "rand", "--trials", "1", "--split", "holdout"]),
+        ("evaluate", ["calibrate", "--crumples", "1", "--split", "holdout"]),
+        ("datasets", ["dagger", "--round", "0", "--policy", "rand", "--n", "2", "--split", "holdout"]),
+    ],
+)
+def test_an_unknown_split_is_refused_by_every_command_naming_the_choices_before_anything_is_written(
+    module, args, tmp_path
+):
     out = tmp_path / "out"
     r = run(module, *args, "--out", out)
     assert r.returncode == 2, (r.stdout, r.stderr)

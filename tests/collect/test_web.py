@@ -23,8 +23,21 @@ def _garment_pixel(url: str, seq: int) -> tuple[int, int]:
 
 def test_teleop_clicks_and_a_key_run_actions_on_the_sim_cell_and_they_are_logged(tmp_path):
     out = tmp_path / "run"
-    served = Served(python_module("collect", "human", "--n", "2", "--out", out, "policy.port=0", "primitives.crumple_drops=2",
-                                  "policy.end_at_flat=false"), tmp_path, "collect")
+    served = Served(
+        python_module(
+            "collect",
+            "human",
+            "--n",
+            "2",
+            "--out",
+            out,
+            "policy.port=0",
+            "primitives.crumple_drops=2",
+            "policy.end_at_flat=false",
+        ),
+        tmp_path,
+        "collect",
+    )
     try:
         url = served.url()
         assert url.startswith("http://127.0.0.1:") and "token" not in url  # loopback: no token
@@ -44,7 +57,10 @@ def test_teleop_clicks_and_a_key_run_actions_on_the_sim_cell_and_they_are_logged
 
             # a malformed or stale action is refused in one line and runs nothing
             status, body = http(f"{url}api/teleop/action", {"seq": 1, "pick": [700, 10], "place": [10, 10]})
-            assert status == 422 and body["detail"] == "pick=(700, 10): outside the 640x360 image; expected u in [0, 639], v in [0, 359]"
+            assert (
+                status == 422
+                and body["detail"] == "pick=(700, 10): outside the 640x360 image; expected u in [0, 639], v in [0, 359]"
+            )
             status, body = http(f"{url}api/teleop/action", {"seq": 7, "pick": [10, 10], "place": [20, 20]})
             assert status == 409 and "seq=7: not the observation on the cell now (1)" in body["detail"]
             status, body = http(f"{url}api/teleop/end", {"seq": 1, "start": "upside_down"})
@@ -66,7 +82,9 @@ def test_teleop_clicks_and_a_key_run_actions_on_the_sim_cell_and_they_are_logged
             page.mouse.up()
             wait_for(page, "body[data-marks='2']")
             page.keyboard.press("Enter")
-            wait_for(page, "body[data-seq='4'][data-waiting='done'][data-actions='2']")  # the run's last action: the page still asks
+            wait_for(
+                page, "body[data-seq='4'][data-waiting='done'][data-actions='2']"
+            )  # the run's last action: the page still asks
             page.keyboard.press("e")  # ends the episode, and with it the run
             assert served.wait() == 0, served.stderr()[-2000:]
             wait_for(page, "body[data-done='1']")  # the page says the server has gone
@@ -79,7 +97,11 @@ def test_teleop_clicks_and_a_key_run_actions_on_the_sim_cell_and_they_are_logged
     (a,), (b,) = first.steps, second.steps
     # pixel centres at integers: a click at canvas position x is image coordinate x - 0.5
     assert a.action["pick_px"] == [u - 0.5, v - 0.5] and a.action["place_px"] == [u - 120.5, v + 39.5]
-    assert a.action["primitive"] == "flatten" and a.action["policy"] == "human" and a.action["policy_info"] == {"by": "human"}
+    assert (
+        a.action["primitive"] == "flatten"
+        and a.action["policy"] == "human"
+        and a.action["policy_info"] == {"by": "human"}
+    )
     assert a.action["grasped"] > 0 and a.record["coverage_before"] < 0.96  # it grasped the crumpled shirt
     assert b.action["pick_px"] == [u2 - 0.5, v2 - 0.5] and b.action["place_px"] == [u2 + 59.5, v2 + 19.5]
     assert b.record["coverage_before"] > 0.96  # the flat start the person asked for

@@ -35,7 +35,10 @@ def test_build_is_complete_deterministic_and_incremental(run_dir, tmp_path):
     ep = read_episode(logs[0])
     eid = hashlib.sha256(logs[0].read_bytes()).hexdigest()[:16]
     first = pq.read_table(once / S.TRANSITIONS_DIR / f"{eid}.parquet").to_pylist()[0]
-    assert first["obs_rgb"] == ep.steps[0].observation.rgb_png and first["next_depth"] == ep.steps[0].next_observation.depth_u16
+    assert (
+        first["obs_rgb"] == ep.steps[0].observation.rgb_png
+        and first["next_depth"] == ep.steps[0].next_observation.depth_u16
+    )
 
     inc = tmp_path / "inc"
     build([logs[0]], inc, ["test"])
@@ -43,7 +46,9 @@ def test_build_is_complete_deterministic_and_incremental(run_dir, tmp_path):
     r = build([run_dir], inc, ["test"])
     assert r["added"] == len(logs) - 1 and r["already_present"] == 1
     after = digests(inc)
-    assert {k: v for k, v in after.items() if k in before and k.startswith("transitions")} == {k: v for k, v in before.items() if k.startswith("transitions")}
+    assert {k: v for k, v in after.items() if k in before and k.startswith("transitions")} == {
+        k: v for k, v in before.items() if k.startswith("transitions")
+    }
     assert after == digests(once)  # same logs, same bytes, however they were added
     assert validate(inc) == []
     assert info(inc)["counts"] == {"episodes": 3, "transitions": 7, "labels": 0}
@@ -82,8 +87,26 @@ def test_validate_reports_each_problem_with_its_file(run_dir, tmp_path):
 
     labels = pa.Table.from_pylist(
         [
-            {"episode_id": eid, "obs_index": 0, "kind": "pick", "u": 700.0, "v": 10.0, "source": "human", "labeler": "x", "round": 0},
-            {"episode_id": eid, "obs_index": 99, "kind": "pick", "u": 10.0, "v": 10.0, "source": "human", "labeler": "x", "round": 0},
+            {
+                "episode_id": eid,
+                "obs_index": 0,
+                "kind": "pick",
+                "u": 700.0,
+                "v": 10.0,
+                "source": "human",
+                "labeler": "x",
+                "round": 0,
+            },
+            {
+                "episode_id": eid,
+                "obs_index": 99,
+                "kind": "pick",
+                "u": 10.0,
+                "v": 10.0,
+                "source": "human",
+                "labeler": "x",
+                "round": 0,
+            },
         ],
         schema=S.LABELS,
     )
@@ -92,7 +115,9 @@ def test_validate_reports_each_problem_with_its_file(run_dir, tmp_path):
     assert any("bad.parquet: row 0 label point (700.0, 10.0) lies outside the 640x360 image" in p for p in problems)
     assert any("bad.parquet: row 1 points at observation 99" in p for p in problems)
     assert any("counts 0 labels, the tables hold 2" in p for p in problems)
-    r = subprocess.run([sys.executable, "-m", "datasets", "validate", str(ds)], cwd=ROOT, capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "datasets", "validate", str(ds)], cwd=ROOT, capture_output=True, text=True
+    )
     assert r.returncode == 1 and "problem(s)" in r.stderr
 
 
@@ -128,7 +153,9 @@ def test_validate_checks_v_as_well_as_u_of_every_point(run_dir, tmp_path):
     assert any("bad.parquet: row 1 label point (20.0, 359.5) lies outside" in p for p in problems)
     assert any("bad.parquet: row 2 label point (None, 20.0) lies outside" in p for p in problems)
     assert not any("bad.parquet: row 3 " in p for p in problems)
-    assert any(f"{eid}.parquet: row 0 pick_u,pick_v=(" in p and ", 360.0) outside the 640x360 image" in p for p in problems)
+    assert any(
+        f"{eid}.parquet: row 0 pick_u,pick_v=(" in p and ", 360.0) outside the 640x360 image" in p for p in problems
+    )
     assert not any("place_u,place_v" in p for p in problems)
 
 

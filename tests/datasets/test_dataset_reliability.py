@@ -29,11 +29,26 @@ ENV = {**os.environ, "TQDM_DISABLE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL
 
 def cli(*args, cwd=ROOT, **kw):
     env = {**ENV, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-m", "datasets", *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=600, env=env, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "datasets", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+        **kw,
+    )
 
 
 def start(*args):
-    return subprocess.Popen([sys.executable, "-m", "datasets", *map(str, args)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    return subprocess.Popen(
+        [sys.executable, "-m", "datasets", *map(str, args)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
 
 
 def one_line(stderr: str, *fragments: str) -> str:
@@ -73,6 +88,7 @@ def resume(proc):
 
 def snapshot(root: Path) -> dict:
     """Everything at and under `root`, and its siblings' names: type, mode, bytes, link targets."""
+
     def entry(p: Path):
         st = p.lstat()
         if stat.S_ISLNK(st.st_mode):
@@ -89,7 +105,9 @@ def snapshot(root: Path) -> dict:
 
 
 def files(d: Path) -> dict[str, str]:
-    return {str(p.relative_to(d)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(d)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.rglob("*")) if p.is_file()
+    }
 
 
 def episode_ids(ds: Path) -> set[str]:
@@ -122,15 +140,22 @@ def labelled(run_dir, tmp_path_factory):
 # ---- one writer at a time --------------------------------------------------------------------
 
 
-def test_two_concurrent_builds_into_one_dataset_one_is_refused_naming_the_other_and_no_episode_is_lost(two_runs, tmp_path):
+def test_two_concurrent_builds_into_one_dataset_one_is_refused_naming_the_other_and_no_episode_is_lost(
+    two_runs, tmp_path
+):
     a, b, ids_a, ids_b = two_runs
     ds = tmp_path / "ds"
     first = start("build", a, "--out", ds)
     paused_holder(first, tmp_path / ".ds.lock")
     second = cli("build", b, "--out", ds)
     assert second.returncode == 1
-    one_line(second.stderr, f"{ds}: another process is writing or reading this dataset right now: pid {first.pid} (`", "-m datasets build",
-             "started ", "wait for it to finish")
+    one_line(
+        second.stderr,
+        f"{ds}: another process is writing or reading this dataset right now: pid {first.pid} (`",
+        "-m datasets build",
+        "started ",
+        "wait for it to finish",
+    )
     resume(first)
     assert episode_ids(ds) == ids_a
     assert cli("build", b, "--out", ds).returncode == 0
@@ -167,8 +192,22 @@ def test_a_dagger_round_holds_its_version_and_its_parent(labelled, tmp_path):
     shutil.copytree(labelled, parent)
     before = files(parent)
     out = tmp_path / "v1"
-    args = ["dagger", "--parent", parent, "--out", out, "--round", "1", "--policy", "aep", "--n", "3", "--runs", tmp_path / "runs",
-            "primitives.crumple_drops=2"]
+    args = [
+        "dagger",
+        "--parent",
+        parent,
+        "--out",
+        out,
+        "--round",
+        "1",
+        "--policy",
+        "aep",
+        "--n",
+        "3",
+        "--runs",
+        tmp_path / "runs",
+        "primitives.crumple_drops=2",
+    ]
     first = start(*args)
     wait_for_lock(tmp_path / ".v1.lock", first.pid)
     # The parent's read lock is taken just after out's: stop the round once it is collecting.
@@ -178,7 +217,11 @@ def test_a_dagger_round_holds_its_version_and_its_parent(labelled, tmp_path):
     os.kill(first.pid, signal.SIGSTOP)
     second = cli(*args)
     assert second.returncode == 1
-    one_line(second.stderr, f"{out}: another process is writing or reading this dataset right now: pid {first.pid} (`", "-m datasets dagger")
+    one_line(
+        second.stderr,
+        f"{out}: another process is writing or reading this dataset right now: pid {first.pid} (`",
+        "-m datasets dagger",
+    )
     # The parent is held for reading: a writer of it waits its turn (is refused) too.
     writer = cli("label", parent, "--labeler", "oracle")
     assert writer.returncode == 1
@@ -195,7 +238,11 @@ def test_two_concurrent_exports_into_one_directory_one_is_refused(labelled, tmp_
     paused_holder(first, tmp_path / ".lr.lock")
     second = cli("export", labelled, "--format", "lerobot", "--out", out)
     assert second.returncode == 1
-    one_line(second.stderr, f"{out}: another process is writing or reading this dataset right now: pid {first.pid} (`", "-m datasets export")
+    one_line(
+        second.stderr,
+        f"{out}: another process is writing or reading this dataset right now: pid {first.pid} (`",
+        "-m datasets export",
+    )
     assert "3 episodes, 7 frames" in resume(first)
     again = cli("export", labelled, "--format", "lerobot", "--out", out)  # an export never writes over another
     assert again.returncode == 1
@@ -240,9 +287,13 @@ def test_values_out_of_range_are_reported_even_with_matching_hashes(run_dir, tmp
     pq.write_table(pa.Table.from_pylist(rows, schema=S.TRANSITIONS), f)
     write_manifest(ds, json.loads((ds / S.MANIFEST_FILE).read_text()), changed=[f"{S.TRANSITIONS_DIR}/{f.name}"])
     problems = validate(ds)
-    assert any(p.startswith(f"{f}: coverage_after: 1 value(s) outside [0.0, 1.2], first row 1: 2.6e+182") for p in problems), problems
+    assert any(
+        p.startswith(f"{f}: coverage_after: 1 value(s) outside [0.0, 1.2], first row 1: 2.6e+182") for p in problems
+    ), problems
     assert any(p.startswith(f"{f}: pick_x: 1 value(s) not finite, first row 0") for p in problems), problems
-    assert any(p.startswith(f"{f}: obs_depth: 1 row(s) with depths outside the sensor's 50..10000 mm") for p in problems), problems
+    assert any(
+        p.startswith(f"{f}: obs_depth: 1 row(s) with depths outside the sensor's 50..10000 mm") for p in problems
+    ), problems
     assert len(problems) == 3
 
 
@@ -273,7 +324,10 @@ def test_build_refuses_an_out_that_is_not_new_empty_or_a_dataset_and_leaves_it_b
     (foreign / "dirlink").symlink_to(tmp_path / "f", target_is_directory=True)
     os.mkfifo(foreign / "fifo")
     cases = [
-        (regular, "exists and is not a directory; expected a new path, an empty directory or a dataset (with manifest.json)"),
+        (
+            regular,
+            "exists and is not a directory; expected a new path, an empty directory or a dataset (with manifest.json)",
+        ),
         (foreign, "holds files but is not a dataset (no manifest.json)"),
         (run_dir, "is a collection run directory (run.json), not a dataset"),
     ]
@@ -326,7 +380,10 @@ def test_stale_staging_of_stopped_writers_is_removed_and_a_half_swapped_version_
     capsys.readouterr()
     r = build([run_dir], ds, ["test"])
     err = capsys.readouterr().err
-    assert f"removed {staging}: the staging directory of a build, label or DAgger round (pid {victim.pid}) that was stopped" in err
+    assert (
+        f"removed {staging}: the staging directory of a build, label or DAgger round (pid {victim.pid}) that was stopped"
+        in err
+    )
     assert f"removed {export_staging}: the staging directory of an export (pid {dead.pid})" in err
     assert not staging.exists() and not export_staging.exists() and r["episodes"] == 3 and validate(ds) == []
 
@@ -337,7 +394,9 @@ def test_stale_staging_of_stopped_writers_is_removed_and_a_half_swapped_version_
     r = build([run_dir], ds, ["test"])
     assert f"restored {ds} from {old.name}" in capsys.readouterr().err
     rewritten = (S.MANIFEST_FILE, S.EPISODES_FILE)  # every build writes these anew
-    assert r["added"] == 0 and {k: v for k, v in files(ds).items() if k not in rewritten} == {k: v for k, v in kept.items() if k not in rewritten}
+    assert r["added"] == 0 and {k: v for k, v in files(ds).items() if k not in rewritten} == {
+        k: v for k, v in kept.items() if k not in rewritten
+    }
     assert not old.exists() and validate(ds) == []
 
 
@@ -361,8 +420,21 @@ def test_a_full_disk_during_a_build_is_one_line_and_the_dataset_is_unchanged(run
         "print(files() == before, sorted(p.name for p in ds.parent.iterdir()))\n"
     )
     first_log = sorted((run_dir / "episodes").glob("*.mcap"))[0]
-    cmd = ["unshare", "-rm", "sh", "-c", 'mount -t tmpfs -o size=400k tmpfs "$1" && shift && exec "$@"', "sh", str(disk),
-           sys.executable, "-c", script, str(disk), str(first_log), str(run_dir)]
+    cmd = [
+        "unshare",
+        "-rm",
+        "sh",
+        "-c",
+        'mount -t tmpfs -o size=400k tmpfs "$1" && shift && exec "$@"',
+        "sh",
+        str(disk),
+        sys.executable,
+        "-c",
+        script,
+        str(disk),
+        str(first_log),
+        str(run_dir),
+    ]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=ENV)
     if r.returncode != 0 and "mount" in r.stderr:
         pytest.skip(f"no private tmpfs here: {r.stderr.strip()}")
@@ -396,7 +468,11 @@ def test_info_and_export_of_a_corrupt_dataset_are_one_line(run_dir, tmp_path):
     f.write_bytes(bytes(data))
     r = cli("export", flipped, "--format", "lerobot", "--out", tmp_path / "lr")
     assert r.returncode == 1
-    one_line(r.stderr, f"error: {f}: content differs from its sha256 in manifest.json", f"python -m datasets validate {flipped}")
+    one_line(
+        r.stderr,
+        f"error: {f}: content differs from its sha256 in manifest.json",
+        f"python -m datasets validate {flipped}",
+    )
     (flipped / S.MANIFEST_FILE).write_text("{not json")
     r = cli("info", flipped)
     assert r.returncode == 1

@@ -14,7 +14,13 @@ from datasets import schema as S
 from datasets.build import build, write_manifest
 from datasets.export_lerobot import export_lerobot
 
-REQUIRED = {"timestamp": pa.float32(), "frame_index": pa.int64(), "episode_index": pa.int64(), "index": pa.int64(), "task_index": pa.int64()}
+REQUIRED = {
+    "timestamp": pa.float32(),
+    "frame_index": pa.int64(),
+    "episode_index": pa.int64(),
+    "index": pa.int64(),
+    "task_index": pa.int64(),
+}
 RGB, DEPTH = "observation.images.overhead", "observation.images.depth"
 IMAGE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 
@@ -38,7 +44,9 @@ def transitions(ds):
     eps = sorted(pq.read_table(ds / S.EPISODES_FILE).to_pylist(), key=lambda e: e["episode_id"])
     rows = []
     for e in eps:
-        rows += sorted(pq.read_table(ds / S.TRANSITIONS_DIR / f"{e['episode_id']}.parquet").to_pylist(), key=lambda r: r["step"])
+        rows += sorted(
+            pq.read_table(ds / S.TRANSITIONS_DIR / f"{e['episode_id']}.parquet").to_pylist(), key=lambda r: r["step"]
+        )
     return eps, rows
 
 
@@ -64,13 +72,27 @@ def test_layout_and_info(lr):
     assert (info["total_episodes"], info["total_frames"], info["total_tasks"]) == (3, 7, 1)
     assert info["splits"] == {"train": "0:3"} and info["chunks_size"] == 1000
     assert info["data_files_size_in_mb"] > 0 and info["video_files_size_in_mb"] > 0
-    assert info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet" and info["video_path"] is None
+    assert (
+        info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet" and info["video_path"] is None
+    )
     f = info["features"]
     assert list(f) == [RGB, DEPTH, "observation.state", "action", "next.reward", "next.done", *REQUIRED]
     assert f[RGB] == {"dtype": "image", "shape": [360, 640, 3], "names": ["height", "width", "channels"]}
-    assert f[DEPTH]["dtype"] == "image" and f[DEPTH]["shape"] == [360, 640, 1] and f[DEPTH]["info"] == {"is_depth_map": True, "depth_unit": "mm"}
-    assert f["action"] == {"dtype": "float32", "shape": [5], "names": ["pick_u", "pick_v", "place_u", "place_v", "primitive"]}
-    assert f["observation.state"]["dtype"] == "float32" and f["observation.state"]["shape"] == [6] and len(f["observation.state"]["names"]) == 6
+    assert (
+        f[DEPTH]["dtype"] == "image"
+        and f[DEPTH]["shape"] == [360, 640, 1]
+        and f[DEPTH]["info"] == {"is_depth_map": True, "depth_unit": "mm"}
+    )
+    assert f["action"] == {
+        "dtype": "float32",
+        "shape": [5],
+        "names": ["pick_u", "pick_v", "place_u", "place_v", "primitive"],
+    }
+    assert (
+        f["observation.state"]["dtype"] == "float32"
+        and f["observation.state"]["shape"] == [6]
+        and len(f["observation.state"]["names"]) == 6
+    )
     assert f["next.done"] == {"dtype": "bool", "shape": [1], "names": None}
     for k, t in REQUIRED.items():
         assert f[k] == {"dtype": str(t.to_pandas_dtype().__name__), "shape": [1], "names": None}
@@ -87,10 +109,16 @@ def test_data_columns_and_values(ds, lr):
     for k, t in REQUIRED.items():
         assert schema.field(k).type == t, k
     assert schema.field(RGB).type == IMAGE and schema.field(DEPTH).type == IMAGE
-    assert schema.field("action").type == pa.list_(pa.float32(), 5) and schema.field("observation.state").type == pa.list_(pa.float32(), 6)
+    assert schema.field("action").type == pa.list_(pa.float32(), 5) and schema.field(
+        "observation.state"
+    ).type == pa.list_(pa.float32(), 6)
     assert schema.field("next.reward").type == pa.float32() and schema.field("next.done").type == pa.bool_()
     hf = json.loads(schema.metadata[b"huggingface"])["info"]["features"]  # what `datasets` decodes by
-    assert hf[RGB] == {"_type": "Image"} and hf["action"]["length"] == 5 and hf["index"] == {"dtype": "int64", "_type": "Value"}
+    assert (
+        hf[RGB] == {"_type": "Image"}
+        and hf["action"]["length"] == 5
+        and hf["index"] == {"dtype": "int64", "_type": "Value"}
+    )
     assert f.metadata.num_row_groups == 3  # one per episode
 
     eps, rows = transitions(ds)
@@ -126,16 +154,31 @@ def test_images_decode_as_lerobot_reads_them(ds, lr):
     g, r = frames(out)[0], transitions(ds)[1][0]
     rgb = Image.open(io.BytesIO(g[RGB]["bytes"]))
     assert rgb.mode == "RGB" and rgb.size == (640, 360)
-    assert np.array_equal(np.asarray(rgb), cv2.cvtColor(cv2.imdecode(np.frombuffer(r["obs_rgb"], np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB))
+    assert np.array_equal(
+        np.asarray(rgb),
+        cv2.cvtColor(cv2.imdecode(np.frombuffer(r["obs_rgb"], np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB),
+    )
     depth = Image.open(io.BytesIO(g[DEPTH]["bytes"]))
-    assert depth.mode == "I;16" and np.array_equal(np.asarray(depth), np.frombuffer(r["obs_depth"], "<u2").reshape(360, 640))
+    assert depth.mode == "I;16" and np.array_equal(
+        np.asarray(depth), np.frombuffer(r["obs_depth"], "<u2").reshape(360, 640)
+    )
 
 
 def test_episodes_and_tasks(ds, lr):
     out, _ = lr
     eps, _ = transitions(ds)
     t = pq.read_table(out / "meta/episodes/chunk-000/file-000.parquet")
-    for c in ("episode_index", "tasks", "length", "data/chunk_index", "data/file_index", "dataset_from_index", "dataset_to_index", "meta/episodes/chunk_index", "meta/episodes/file_index"):
+    for c in (
+        "episode_index",
+        "tasks",
+        "length",
+        "data/chunk_index",
+        "data/file_index",
+        "dataset_from_index",
+        "dataset_to_index",
+        "meta/episodes/chunk_index",
+        "meta/episodes/file_index",
+    ):
         assert c in t.column_names, c
     assert t.schema.field("tasks").type == pa.list_(pa.string()) and t.schema.field("length").type == pa.int64()
     rows = t.to_pylist()
@@ -144,11 +187,17 @@ def test_episodes_and_tasks(ds, lr):
         assert row["episode_index"] == i and row["length"] == e["transitions"]
         assert (row["dataset_from_index"], row["dataset_to_index"]) == (start, start + e["transitions"])
         assert row["tasks"] == ["Flatten the crumpled T-shirt on the mat."]
-        assert row["foldcell/episode_id"] == e["episode_id"] and row["foldcell/seed"] == 5 and row["foldcell/policy"] == "rand"
+        assert (
+            row["foldcell/episode_id"] == e["episode_id"]
+            and row["foldcell/seed"] == 5
+            and row["foldcell/policy"] == "rand"
+        )
         assert row["stats/action/count"] == [e["transitions"]] and np.shape(row[f"stats/{RGB}/mean"]) == (3, 1, 1)
         start += e["transitions"]
     tasks = pq.read_table(out / "meta/tasks.parquet")
-    assert tasks.column_names == ["task_index", "task"] and tasks.to_pylist() == [{"task_index": 0, "task": "Flatten the crumpled T-shirt on the mat."}]
+    assert tasks.column_names == ["task_index", "task"] and tasks.to_pylist() == [
+        {"task_index": 0, "task": "Flatten the crumpled T-shirt on the mat."}
+    ]
     pandas = json.loads(tasks.schema.metadata[b"pandas"])
     assert pandas["index_columns"] == ["task"]  # pandas.read_parquet makes the task string the index, as lerobot needs
 
@@ -165,13 +214,25 @@ def test_stats(ds, lr):
         for q in ("q01", "q10", "q50", "q90", "q99", "mean"):
             assert np.all(lo - 1e-9 <= np.array(s[q])) and np.all(np.array(s[q]) <= hi + 1e-9), (key, q)
     _, rows = transitions(ds)
-    imgs = np.stack([cv2.cvtColor(cv2.imdecode(np.frombuffer(r["obs_rgb"], np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB) for r in rows]).astype(np.float64) / 255
+    imgs = (
+        np.stack(
+            [
+                cv2.cvtColor(cv2.imdecode(np.frombuffer(r["obs_rgb"], np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+                for r in rows
+            ]
+        ).astype(np.float64)
+        / 255
+    )
     s = stats[RGB]
     assert np.shape(s["mean"]) == (3, 1, 1) and 0 <= np.min(s["min"]) and np.max(s["max"]) <= 1
-    assert np.ravel(s["mean"]) == pytest.approx(imgs.mean((0, 1, 2))) and np.ravel(s["std"]) == pytest.approx(imgs.std((0, 1, 2)))
+    assert np.ravel(s["mean"]) == pytest.approx(imgs.mean((0, 1, 2))) and np.ravel(s["std"]) == pytest.approx(
+        imgs.std((0, 1, 2))
+    )
     assert np.ravel(s["max"]) == pytest.approx(imgs.max((0, 1, 2)))
     depth = np.stack([np.frombuffer(r["obs_depth"], "<u2") for r in rows]).astype(np.float64)
-    assert np.shape(stats[DEPTH]["mean"]) == (1, 1, 1) and np.ravel(stats[DEPTH]["mean"])[0] == pytest.approx(depth.mean())  # millimetres
+    assert np.shape(stats[DEPTH]["mean"]) == (1, 1, 1) and np.ravel(stats[DEPTH]["mean"])[0] == pytest.approx(
+        depth.mean()
+    )  # millimetres
     act = np.array([[r["pick_u"], r["pick_v"], r["place_u"], r["place_v"], 0.0] for r in rows])
     assert stats["action"]["mean"] == pytest.approx(act.mean(0)) and stats["action"]["std"] == pytest.approx(act.std(0))
     assert stats["index"]["max"] == [6.0] and stats["next.done"]["mean"] == pytest.approx([3 / 7])

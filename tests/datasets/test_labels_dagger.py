@@ -29,7 +29,11 @@ def test_oracle_labels_every_observation_once_with_visible_keypoints_only(datase
     picks = [lab for lab in labels if lab["kind"] == "pick"]
     assert len(picks) >= 8 and all(lab["source"] == "oracle" and lab["round"] == 0 for lab in labels)
     # A pick label lies on the garment in its own observation.
-    t = {(row["episode_id"], row["step"]): row for f in (dataset / S.TRANSITIONS_DIR).glob("*.parquet") for row in pq.read_table(f).to_pylist()}
+    t = {
+        (row["episode_id"], row["step"]): row
+        for f in (dataset / S.TRANSITIONS_DIR).glob("*.parquet")
+        for row in pq.read_table(f).to_pylist()
+    }
     for lab in picks:
         row = t.get((lab["episode_id"], lab["obs_index"]))
         if row is None:
@@ -41,7 +45,9 @@ def test_oracle_labels_every_observation_once_with_visible_keypoints_only(datase
     for lab in kps:
         row = t.get((lab["episode_id"], lab["obs_index"]))
         if row is not None:
-            assert row["obs_keypoints_visible"][["collar", "left_sleeve", "right_sleeve", "left_base", "right_base"].index(lab["keypoint_name"])]
+            assert row["obs_keypoints_visible"][
+                ["collar", "left_sleeve", "right_sleeve", "left_base", "right_base"].index(lab["keypoint_name"])
+            ]
     assert label_with_oracle(dataset)["labels"] == 0  # nothing left unlabelled
     assert validate(dataset) == []
 
@@ -66,7 +72,9 @@ def test_oracle_aep_labels_several_picks_per_observation_with_a_census_in_the_ma
     assert sum(census["no_pick"].values()) == counts["0"]
     manifest = json.loads((dataset / S.MANIFEST_FILE).read_text())
     assert manifest["label_census"] == [{"file": Path(r["file"]).name, **census}]
-    out = subprocess.run([sys.executable, "-m", "datasets", "inspect", str(dataset)], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "datasets", "inspect", str(dataset)], capture_output=True, text=True, check=True
+    ).stdout
     assert f"pick targets: {len(per_obs)} of 10 observations carry a pick label ({counts['0']} empty)" in out
     assert f"labelled oracle_aep round 0: 10 observations, {len(picks)} pick labels" in out
     assert validate(dataset) == []
@@ -76,7 +84,18 @@ def test_oracle_aep_labels_several_picks_per_observation_with_a_census_in_the_ma
 
 def test_human_labels_go_through_the_same_api_and_bad_ones_are_refused(dataset):
     eid = json.loads((dataset / S.MANIFEST_FILE).read_text())["sources"][0]["episode_id"]
-    row = {"episode_id": eid, "obs_index": 1, "kind": "fold", "u": 100.0, "v": 120.0, "u2": 300.0, "v2": 200.0, "source": "human", "labeler": "alice", "round": 0}
+    row = {
+        "episode_id": eid,
+        "obs_index": 1,
+        "kind": "fold",
+        "u": 100.0,
+        "v": 120.0,
+        "u2": 300.0,
+        "v2": 200.0,
+        "source": "human",
+        "labeler": "alice",
+        "round": 0,
+    }
     path = add_labels(dataset, [row], "human-alice")
     assert path.exists() and json.loads((dataset / S.MANIFEST_FILE).read_text())["counts"]["labels"] == 1
     with pytest.raises(S.DatasetError, match=r"point u2,v2=\(900.0, 200.0\) outside the 640x360 image"):
@@ -84,11 +103,28 @@ def test_human_labels_go_through_the_same_api_and_bad_ones_are_refused(dataset):
     with pytest.raises(S.DatasetError, match="no such observation"):
         add_labels(dataset, [{**row, "obs_index": 50}], "human-alice")
     # points are continuous pixel coordinates: the last row of pixels covers v in [358.5, 359.5)
-    with pytest.raises(S.DatasetError, match=r"point u,v=\(100.0, 359.5\) outside the 640x360 image; expected u in \[-0.5, 639.5\), v in \[-0.5, 359.5\)"):
+    with pytest.raises(
+        S.DatasetError,
+        match=r"point u,v=\(100.0, 359.5\) outside the 640x360 image; expected u in \[-0.5, 639.5\), v in \[-0.5, 359.5\)",
+    ):
         add_labels(dataset, [{**row, "v": 359.5}], "human-alice")
     assert json.loads((dataset / S.MANIFEST_FILE).read_text())["counts"]["labels"] == 1  # nothing half-written
-    add_labels(dataset, [{**row, "kind": "keypoint", "v": 359.19, "keypoint_name": "left_base", "keypoint_class": 2, "visible": True,
-                          "u2": None, "v2": None}], "human-alice-edge")  # a keypoint seen on the last row (found at scale)
+    add_labels(
+        dataset,
+        [
+            {
+                **row,
+                "kind": "keypoint",
+                "v": 359.19,
+                "keypoint_name": "left_base",
+                "keypoint_class": 2,
+                "visible": True,
+                "u2": None,
+                "v2": None,
+            }
+        ],
+        "human-alice-edge",
+    )  # a keypoint seen on the last row (found at scale)
     assert validate(dataset) == []
 
 
@@ -100,7 +136,9 @@ def test_a_dagger_round_writes_a_new_version_that_aggregates_its_parent(dataset,
     assert r["transitions"] == 3 and r["labels"] > 0
     m = json.loads((out / S.MANIFEST_FILE).read_text())
     assert m["counts"]["transitions"] == 10 and m["aggregates_rounds"] == [1]
-    assert m["rounds"][0]["parent"] == str(dataset) and m["rounds"][0]["policy"]["_target_"].endswith("EdgePullPolicy.for_cell")
+    assert m["rounds"][0]["parent"] == str(dataset) and m["rounds"][0]["policy"]["_target_"].endswith(
+        "EdgePullPolicy.for_cell"
+    )
     rounds = {lab["round"] for lab in pq.read_table(out / S.LABELS_DIR).to_pylist()}
     assert rounds == {0, 1}
     assert sorted(p.name for p in dataset.rglob("*") if p.is_file()) == parent_files  # the parent is untouched

@@ -59,8 +59,16 @@ def com_crop(mask):
 
 
 def label_table(root):
-    return {(r["episode_id"], r["obs_index"], r["kind"], r["keypoint_name"]): (r["u"], r["v"], r["u2"], r["v2"], r["visible"])
-            for r in pq.read_table(root / S.LABELS_DIR).to_pylist()}
+    return {
+        (r["episode_id"], r["obs_index"], r["kind"], r["keypoint_name"]): (
+            r["u"],
+            r["v"],
+            r["u2"],
+            r["v2"],
+            r["visible"],
+        )
+        for r in pq.read_table(root / S.LABELS_DIR).to_pylist()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -79,8 +87,17 @@ def ds_dir(run_dir, tmp_path_factory):
         assert depth >= 6, "the shirt has an interior"
         rows.append({**base, "kind": "fold", "u": u, "v": v, "u2": min(u + 60.0, 639.0), "v2": max(v - 30.0, 0.0)})
         for j, name in enumerate(KEYPOINT_NAMES):
-            rows.append({**base, "kind": "keypoint", "u": float(np.clip(kp[j, 0], 0, 639)), "v": float(np.clip(kp[j, 1], 0, 359)),
-                         "keypoint_class": KEYPOINT_CLASSES[name], "keypoint_name": name, "visible": bool(vis[j])})
+            rows.append(
+                {
+                    **base,
+                    "kind": "keypoint",
+                    "u": float(np.clip(kp[j, 0], 0, 639)),
+                    "v": float(np.clip(kp[j, 1], 0, 359)),
+                    "keypoint_class": KEYPOINT_CLASSES[name],
+                    "keypoint_name": name,
+                    "visible": bool(vis[j]),
+                }
+            )
     pq.write_table(pa.Table.from_pylist(rows, schema=S.LABELS), root / S.LABELS_DIR / "test.parquet")
     return root
 
@@ -109,7 +126,9 @@ def test_flips_and_quarter_turns_are_exact_on_image_and_points():
     img = rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)
     pts = rng.integers(0, 32, (20, 2)).astype(float)
     size = (32, 32)
-    cases = [(A.flip_lr(size), np.fliplr(img)), (A.flip_ud(size), np.flipud(img))] + [(A.rot90(k, size), np.rot90(img, k)) for k in range(4)]
+    cases = [(A.flip_lr(size), np.fliplr(img)), (A.flip_ud(size), np.flipud(img))] + [
+        (A.rot90(k, size), np.rot90(img, k)) for k in range(4)
+    ]
     for m, expected in cases:
         assert np.array_equal(A.warp_image(img, m, size), expected)
         q, inside = A.transform_points(m, pts, size)
@@ -193,7 +212,9 @@ def test_heatmap_peaks_land_on_the_labels(ds_dir, obs):
         eid, k = pick.key(i)
         u, v = labels[(eid, k, "pick", None)][:2]
         pu, pv, val = peak(pick[i]["heatmap"][0])
-        assert (pu + 160, pv + 20) == (u, v) and val == pytest.approx(1.0)  # the 320 px centre crop: columns 160.., rows 20..
+        assert (pu + 160, pv + 20) == (u, v) and val == pytest.approx(
+            1.0
+        )  # the 320 px centre crop: columns 160.., rows 20..
         # sigma 8 px: half the peak at 8 * sqrt(2 ln 2) = 9.42 px from it
         h = pick[i]["heatmap"][0]
         if 10 <= pu < 310:
@@ -228,7 +249,11 @@ def test_heatmap_peaks_land_on_the_labels(ds_dir, obs):
             if visible and inside:
                 assert val > 0.99
                 drawn += 1
-            elif inside and not any(labels[(eid, k, "keypoint", n)][4] for n in KEYPOINT_NAMES if KEYPOINT_CLASSES[n] == KEYPOINT_CLASSES[name]):
+            elif inside and not any(
+                labels[(eid, k, "keypoint", n)][4]
+                for n in KEYPOINT_NAMES
+                if KEYPOINT_CLASSES[n] == KEYPOINT_CLASSES[name]
+            ):
                 assert val == 0.0  # hidden keypoints are not drawn
     assert drawn > 0
 
@@ -240,7 +265,9 @@ def test_a_smaller_resolution_is_the_resized_crop(ds_dir, obs, resolution):
     ds = PickHeatmapDataset(ds_dir, resolution=resolution)
     for i in range(0, len(ds), 3):
         rgb = obs[ds.key(i)][0]
-        ref = cv2.resize(np.ascontiguousarray(rgb[20:340, 160:480]), (resolution, resolution), interpolation=cv2.INTER_AREA)
+        ref = cv2.resize(
+            np.ascontiguousarray(rgb[20:340, 160:480]), (resolution, resolution), interpolation=cv2.INTER_AREA
+        )
         assert np.abs(image_u8(ds[i]["image"]).astype(int) - ref).mean() < 1.0
 
 
@@ -280,7 +307,9 @@ def test_augmented_labels_stay_on_their_garment_pixel(ds_dir, obs, resolution):
 
 def test_flip_and_rot90_augmentation_is_exact_in_the_dataset(ds_dir):
     plain = PickHeatmapDataset(ds_dir)
-    dihedral = [lambda a, k=k, f=f: np.rot90(a[:, ::-1] if f else a, k, axes=(-2, -1)) for k in range(4) for f in (False, True)]
+    dihedral = [
+        lambda a, k=k, f=f: np.rot90(a[:, ::-1] if f else a, k, axes=(-2, -1)) for k in range(4) for f in (False, True)
+    ]
     used = set()
     for seed in range(12):
         ds = PickHeatmapDataset(ds_dir, augment=True, seed=seed, augmentation=A.EXACT)
@@ -319,7 +348,9 @@ def test_fold_crop_is_centred_on_the_centre_of_mass_inside_the_image(ds_dir, obs
 
 
 def test_inverse_dynamics_targets_are_the_actions_in_the_crop(ds_dir):
-    t = pq.read_table(ds_dir / S.TRANSITIONS_DIR, columns=["episode_id", "step", "pick_u", "pick_v", "place_u", "place_v"]).to_pylist()
+    t = pq.read_table(
+        ds_dir / S.TRANSITIONS_DIR, columns=["episode_id", "step", "pick_u", "pick_v", "place_u", "place_v"]
+    ).to_pylist()
     acts = {(r["episode_id"], r["step"]): np.array([r["pick_u"], r["pick_v"], r["place_u"], r["place_v"]]) for r in t}
     outside = sum(1 for a in acts.values() if not (np.all(a[::2] >= 139.5) and np.all(a[::2] < 499.5)))
     ds = InverseDynamicsDataset(ds_dir)
@@ -328,7 +359,9 @@ def test_inverse_dynamics_targets_are_the_actions_in_the_crop(ds_dir):
     for i in range(len(ds)):
         a = ds[i]["action"].numpy()
         assert np.all((a >= 0) & (a <= 1))
-        np.testing.assert_allclose(a * 360 - 0.5 + [140, 0, 140, 0], acts[ds.key(i)], atol=1e-3)  # columns 140..499 of 640
+        np.testing.assert_allclose(
+            a * 360 - 0.5 + [140, 0, 140, 0], acts[ds.key(i)], atol=1e-3
+        )  # columns 140..499 of 640
         np.testing.assert_allclose(small[i]["action"].numpy(), a, atol=1e-6)  # resolution-independent
     x = ds[0]
     assert not torch.equal(x["obs"], x["next"])
@@ -342,14 +375,18 @@ def test_inverse_dynamics_targets_are_the_actions_in_the_crop(ds_dir):
 
 
 def test_coverage_dynamics_target_is_the_normalised_coverage_change(ds_dir):
-    t = pq.read_table(ds_dir / S.TRANSITIONS_DIR, columns=["episode_id", "step", "coverage_before_px", "coverage_after_px"]).to_pylist()
+    t = pq.read_table(
+        ds_dir / S.TRANSITIONS_DIR, columns=["episode_id", "step", "coverage_before_px", "coverage_after_px"]
+    ).to_pylist()
     change = {(r["episode_id"], r["step"]): r["coverage_after_px"] - r["coverage_before_px"] for r in t}
     for augment, scale_px in ((False, None), (True, None), (False, PAPER_CODE_COVERAGE_SCALE_PX)):
         ds = CoverageDynamicsDataset(ds_dir, augment=augment, coverage_scale_px=scale_px)
         assert len(ds) == len(t)  # points outside the crop are clipped, as in the paper's code
         for i in range(len(ds)):
             x = ds[i]
-            want = change[ds.key(i)] / (scale_px or default_perception().flat_px)  # the flat shirt's 47,000 px by default
+            want = change[ds.key(i)] / (
+                scale_px or default_perception().flat_px
+            )  # the flat shirt's 47,000 px by default
             assert -1.0 <= float(x["delta"]) <= 1.0 and float(x["delta"]) == pytest.approx(want, abs=1e-6)
             assert float(x["action"].min()) >= 0 and float(x["action"].max()) <= 1
 
@@ -363,14 +400,18 @@ def test_missing_labels_fail_at_construction_naming_dir_and_kind(run_dir, ds_dir
     for cls, kind in ((PickHeatmapDataset, "pick"), (KeypointHeatmapDataset, "keypoint"), (FoldHeatmapDataset, "fold")):
         with pytest.raises(S.DatasetError, match=re.escape(f"{bare}: no kind='{kind}' labels")):
             cls(bare)
-    only_pick = pa.Table.from_pylist([r for r in pq.read_table(ds_dir / S.LABELS_DIR).to_pylist() if r["kind"] == "pick"], schema=S.LABELS)
+    only_pick = pa.Table.from_pylist(
+        [r for r in pq.read_table(ds_dir / S.LABELS_DIR).to_pylist() if r["kind"] == "pick"], schema=S.LABELS
+    )
     pq.write_table(only_pick, bare / S.LABELS_DIR / "picks.parquet")
     assert len(PickHeatmapDataset(bare)) == only_pick.num_rows
     with pytest.raises(S.DatasetError, match="kind='fold'"):
         FoldHeatmapDataset(bare)
     with pytest.raises(S.DatasetError, match="rounds <= -1"):
         PickHeatmapDataset(bare, max_round=-1)
-    hidden = [{**r, "visible": False} for r in pq.read_table(ds_dir / S.LABELS_DIR).to_pylist() if r["kind"] == "keypoint"]
+    hidden = [
+        {**r, "visible": False} for r in pq.read_table(ds_dir / S.LABELS_DIR).to_pylist() if r["kind"] == "keypoint"
+    ]
     with pytest.raises(S.DatasetError, match="none is visible"):
         KeypointHeatmapDataset(bare, labels=hidden)
     with pytest.raises(S.DatasetError, match="does not hold"):

@@ -51,7 +51,11 @@ def _validate(ds: Path) -> None:
 
 
 def _label(ds: Path, tmp_path: Path, kind: str, *extra, name: str = "label") -> Served:
-    return Served(python_module("datasets", "label", ds, "--labeler", "human", "--kind", kind, "--port", "0", *extra), tmp_path, name)
+    return Served(
+        python_module("datasets", "label", ds, "--labeler", "human", "--kind", kind, "--port", "0", *extra),
+        tmp_path,
+        name,
+    )
 
 
 def _garment_points(url: str, item: int, n: int) -> tuple[list[tuple[int, int]], np.ndarray]:
@@ -59,7 +63,9 @@ def _garment_points(url: str, item: int, n: int) -> tuple[list[tuple[int, int]],
     status, png = http(f"{url}api/label/image/{item}")
     assert status == 200 and png[:8] == b"\x89PNG\r\n\x1a\n"
     mask = default_perception().mask(decode_png(png))
-    vs, us = np.nonzero(cv2.erode(mask.astype(np.uint8), np.ones((9, 9), np.uint8), borderValue=0))  # inside it, off the image's edge
+    vs, us = np.nonzero(
+        cv2.erode(mask.astype(np.uint8), np.ones((9, 9), np.uint8), borderValue=0)
+    )  # inside it, off the image's edge
     order = np.argsort(us)
     picks = [order[int(len(order) * (j + 1) / (n + 1))] for j in range(n)]
     return [(int(us[i]), int(vs[i])) for i in picks], mask
@@ -73,7 +79,9 @@ def _queue(ds: Path) -> list[tuple[str, int]]:
 
 def _stop(served: Served) -> None:
     code = served.interrupt()
-    assert code == 130 and "the labels of every observation you moved on from are written" in served.stderr(), served.stderr()[-2000:]
+    assert code == 130 and "the labels of every observation you moved on from are written" in served.stderr(), (
+        served.stderr()[-2000:]
+    )
 
 
 def test_pick_labels_clicked_on_the_canvas_enter_the_dataset_and_a_rerun_resumes(dataset, tmp_path):
@@ -119,8 +127,16 @@ def test_pick_labels_clicked_on_the_canvas_enter_the_dataset_and_a_rerun_resumes
 
     rows = _labels(dataset)
     assert sorted((r["episode_id"], r["obs_index"], r["u"], r["v"]) for r in rows) == sorted(
-        [(*queue[0], x - 0.5, y - 0.5) for x, y in points] + [(*queue[2], x2 - 0.5, y2 - 0.5)])
-    assert all(r["kind"] == "pick" and r["source"] == "human" and r["labeler"] == "alice" and r["round"] == 0 and r["u2"] is None for r in rows)
+        [(*queue[0], x - 0.5, y - 0.5) for x, y in points] + [(*queue[2], x2 - 0.5, y2 - 0.5)]
+    )
+    assert all(
+        r["kind"] == "pick"
+        and r["source"] == "human"
+        and r["labeler"] == "alice"
+        and r["round"] == 0
+        and r["u2"] is None
+        for r in rows
+    )
     assert json.loads((dataset / S.MANIFEST_FILE).read_text())["counts"]["labels"] == 3
     _validate(dataset)
 
@@ -145,7 +161,9 @@ def test_keypoints_marked_visible_occluded_or_skipped_and_fold_pairs(dataset, tm
             canvas = page.locator("#canvas")
             _, mask = _garment_points(url, 0, 1)
             vs, us = np.nonzero(cv2.erode(mask.astype(np.uint8), np.ones((9, 9), np.uint8), borderValue=0))
-            a, b, c = ((int(us[i]), int(vs[i])) for i in (np.argmin(vs), np.argmin(us), np.argmax(vs)))  # its top, left and bottom
+            a, b, c = (
+                (int(us[i]), int(vs[i])) for i in (np.argmin(vs), np.argmin(us), np.argmax(vs))
+            )  # its top, left and bottom
             canvas.click(position={"x": a[0], "y": a[1]})  # collar, visible
             canvas.click(position={"x": b[0], "y": b[1]})  # left sleeve ...
             page.keyboard.press("o")  # ... occluded
@@ -161,15 +179,22 @@ def test_keypoints_marked_visible_occluded_or_skipped_and_fold_pairs(dataset, tm
         served.close()
     rows = sorted(_labels(dataset), key=lambda r: r["keypoint_class"])
     assert [(r["keypoint_name"], r["keypoint_class"], r["visible"], r["u"], r["v"]) for r in rows] == [
-        ("collar", 0, True, a[0] - 0.5, a[1] - 0.5), ("left_sleeve", 1, False, b[0] - 0.5, b[1] - 0.5), ("left_base", 2, True, c[0] - 0.5, c[1] - 0.5)]
-    assert all(r["kind"] == "keypoint" and r["source"] == "human" and r["labeler"] == "bob" and r["round"] == 2 for r in rows)
+        ("collar", 0, True, a[0] - 0.5, a[1] - 0.5),
+        ("left_sleeve", 1, False, b[0] - 0.5, b[1] - 0.5),
+        ("left_base", 2, True, c[0] - 0.5, c[1] - 0.5),
+    ]
+    assert all(
+        r["kind"] == "keypoint" and r["source"] == "human" and r["labeler"] == "bob" and r["round"] == 2 for r in rows
+    )
 
     served = _label(dataset, tmp_path, "fold", "--name", "bob", name="fold")
     try:
         url = served.url()
         with browser_page(tmp_path) as page:
             page.goto(url)
-            wait_for(page, "body[data-ready='1'][data-item='0']")  # a fold session has its own queue: observation 0 again
+            wait_for(
+                page, "body[data-ready='1'][data-item='0']"
+            )  # a fold session has its own queue: observation 0 again
             canvas = page.locator("#canvas")
             for x, y in [(200, 150), (400, 160), (220, 250)]:  # pick, place, pick
                 canvas.click(position={"x": x, "y": y})
@@ -219,25 +244,50 @@ def test_malformed_label_bodies_get_a_4xx_naming_the_problem_and_write_nothing(d
         before = (sorted(p.name for p in labels.iterdir()), (dataset / S.MANIFEST_FILE).read_bytes())
         kp = {"name": "collar", "u": 100.0, "v": 100.0, "visible": True}
         cases = [
-            ({"item": 0, "labels": [{**kp, "u": 640.0}]}, 422, "labels[0]: point u,v=(640, 100) outside the 640x360 image; expected u in [-0.5, 639.5), v in [-0.5, 359.5)"),
-            ({"item": 0, "labels": [{**kp, "name": "elbow"}]}, 422, "labels[0].name=\"elbow\": expected one of ['collar', 'left_sleeve', 'right_sleeve', 'left_base', 'right_base']"),
-            ({"item": 0, "labels": [kp, {**kp, "u": 50.0}]}, 422, "labels[1].name='collar': marked twice; each keypoint at most once"),
-            ({"item": 0, "labels": [{**kp, "visible": "yes"}]}, 422, "labels[0].visible=\"yes\": expected true or false"),
-            ({"item": 0, "labels": [{**kp, "kind": "pick"}]}, 422, "labels[0]: unknown key(s) ['kind']; expected name, u, v, visible"),
+            (
+                {"item": 0, "labels": [{**kp, "u": 640.0}]},
+                422,
+                "labels[0]: point u,v=(640, 100) outside the 640x360 image; expected u in [-0.5, 639.5), v in [-0.5, 359.5)",
+            ),
+            (
+                {"item": 0, "labels": [{**kp, "name": "elbow"}]},
+                422,
+                "labels[0].name=\"elbow\": expected one of ['collar', 'left_sleeve', 'right_sleeve', 'left_base', 'right_base']",
+            ),
+            (
+                {"item": 0, "labels": [kp, {**kp, "u": 50.0}]},
+                422,
+                "labels[1].name='collar': marked twice; each keypoint at most once",
+            ),
+            ({"item": 0, "labels": [{**kp, "visible": "yes"}]}, 422, 'labels[0].visible="yes": expected true or false'),
+            (
+                {"item": 0, "labels": [{**kp, "kind": "pick"}]},
+                422,
+                "labels[0]: unknown key(s) ['kind']; expected name, u, v, visible",
+            ),
             ({"item": 0, "labels": [{**kp, "v": None}]}, 422, "labels[0].v=null: expected a finite number"),
             ({"item": 0, "labels": []}, 422, "labels: empty; mark at least one point, or skip the observation"),
             ({"item": 4, "labels": [kp]}, 409, "item=4: not the observation on screen (0); reload the page"),
             ({"item": 0}, 422, "body: missing labels"),
-            ({"item": 0, "labels": [kp], "path": "/etc/passwd"}, 422, "body: unknown key(s) ['path']; expected item, labels"),
+            (
+                {"item": 0, "labels": [kp], "path": "/etc/passwd"},
+                422,
+                "body: unknown key(s) ['path']; expected item, labels",
+            ),
         ]
         for body, status, detail in cases:
             got = http(f"{url}api/label/submit", body)
             assert got == (status, {"detail": detail}), body
         assert http(f"{url}api/label/submit", raw=b'{"item": 0, "labels": [{"name": "collar", "u": NaN')[0] == 400
         assert http(f"{url}api/label/submit", raw=b"item=0", content_type="application/x-www-form-urlencoded") == (
-            415, {"detail": "content-type 'application/x-www-form-urlencoded': expected application/json"})
+            415,
+            {"detail": "content-type 'application/x-www-form-urlencoded': expected application/json"},
+        )
         # only the served queue's observations: by position, never by path
-        assert http(f"{url}api/label/image/10") == (404, {"detail": "observation '10': not one this server serves (0 .. 9)"})
+        assert http(f"{url}api/label/image/10") == (
+            404,
+            {"detail": "observation '10': not one this server serves (0 .. 9)"},
+        )
         assert http(f"{url}api/label/image/..%2Fmanifest.json")[0] == 404
         assert http(f"{url}api/label/image/0", headers={"Host": "attacker.example:80"})[0] == 400  # no DNS rebinding
         assert http(f"{url}api/label/aep/0?u=1&v=1")[0] == 409  # a keypoint session shows no AEP place
@@ -250,8 +300,29 @@ def test_malformed_label_bodies_get_a_4xx_naming_the_problem_and_write_nothing(d
 
 def test_a_dagger_round_pauses_for_a_person_and_a_stopped_one_keeps_the_labels(tmp_path):
     out, runs = tmp_path / "v0", tmp_path / "runs"
-    cmd = python_module("datasets", "dagger", "--out", out, "--round", "0", "--policy", "rand", "--n", "2", "--labeler", "human", "--kind", "pick",
-                        "--name", "carol", "--port", "0", "--runs", runs, "primitives.crumple_drops=2")
+    cmd = python_module(
+        "datasets",
+        "dagger",
+        "--out",
+        out,
+        "--round",
+        "0",
+        "--policy",
+        "rand",
+        "--n",
+        "2",
+        "--labeler",
+        "human",
+        "--kind",
+        "pick",
+        "--name",
+        "carol",
+        "--port",
+        "0",
+        "--runs",
+        runs,
+        "primitives.crumple_drops=2",
+    )
 
     def label_one(page, item: int) -> tuple[float, float]:
         wait_for(page, f"body[data-ready='1'][data-item='{item}']")
@@ -286,7 +357,9 @@ def test_a_dagger_round_pauses_for_a_person_and_a_stopped_one_keeps_the_labels(t
         again.close()
     rows = _labels(out)
     assert sorted((r["u"], r["v"]) for r in rows) == sorted([first, *rest])
-    assert all(r["source"] == "human" and r["labeler"] == "carol" and r["round"] == 0 and r["kind"] == "pick" for r in rows)
+    assert all(
+        r["source"] == "human" and r["labeler"] == "carol" and r["round"] == 0 and r["kind"] == "pick" for r in rows
+    )
     manifest = json.loads((out / S.MANIFEST_FILE).read_text())
     assert manifest["rounds"][0]["labeler"] == "human" and manifest["rounds"][0]["labels"] == 3
     _validate(out)

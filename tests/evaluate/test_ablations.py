@@ -22,7 +22,14 @@ VARIANTS = {
 
 def evaluate(*args, timeout=600):
     env = {**os.environ, "MUJOCO_GL": "egl"}
-    return subprocess.run([sys.executable, "-m", "evaluate", *map(str, args)], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "evaluate", *map(str, args)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
 
 
 def rows(path: Path) -> list[dict]:
@@ -37,8 +44,12 @@ def pick_checkpoint(path: Path, seed: int = 0) -> Path:
 
     torch.manual_seed(seed)
     net = HeatmapFCN(1, "resnet18", None).eval()
-    meta = {"model": "pick_fcn", "net": {"_target_": "train.models.HeatmapFCN", "out_channels": 1, "backbone": "resnet18", "pretrained": None},
-            "resolution": 64, "crop": 320}
+    meta = {
+        "model": "pick_fcn",
+        "net": {"_target_": "train.models.HeatmapFCN", "out_channels": 1, "backbone": "resnet18", "pretrained": None},
+        "resolution": 64,
+        "crop": 320,
+    }
     torch.save({"state_dict": {f"model.{k}": v for k, v in net.state_dict().items()}, "foldcell": meta}, path)
     return path
 
@@ -61,29 +72,48 @@ def test_ablations_run_four_paired_variants_into_one_directory_with_table3_besid
     assert [x["algorithm"] for x in got] == [v for v in VARIANTS for _ in range(2)]
     for i in ("0", "1"):  # trial i of every variant starts from the same seeded crumple
         assert len({x["start_coverage_px"] for x in got if x["trial"] == i}) == 1
-    assert {x["start_coverage"] for x in got if x["trial"] == "0"} != {x["start_coverage"] for x in got if x["trial"] == "1"}
+    assert {x["start_coverage"] for x in got if x["trial"] == "0"} != {
+        x["start_coverage"] for x in got if x["trial"] == "1"
+    }
 
     from collect.recording.log import episode_summary
 
     run = json.loads((out / "run.json").read_text())
-    assert run["evaluation"] == "ablations" and run["policies"] == list(VARIANTS) and run["ablations"]["policy"] == "lp0ap1"
+    assert (
+        run["evaluation"] == "ablations"
+        and run["policies"] == list(VARIANTS)
+        and run["ablations"]["policy"] == "lp0ap1"
+    )
     for name, (row, switch) in VARIANTS.items():
         alg = run["algorithms"][name]
-        assert alg["logs"] == f"logs/{name}" and alg["variant"]["paper_row"] == row and alg["policy"]["ckpt"] == str(ckpt)
-        params = json.loads(episode_summary(out / alg["logs"] / "episodes" / "episode-000000.mcap")["metadata"]["policy_params"])
+        assert (
+            alg["logs"] == f"logs/{name}" and alg["variant"]["paper_row"] == row and alg["policy"]["ckpt"] == str(ckpt)
+        )
+        params = json.loads(
+            episode_summary(out / alg["logs"] / "episodes" / "episode-000000.mcap")["metadata"]["policy_params"]
+        )
         for key in ("recovery", "recenter", "shrink"):  # the policy that ran had exactly its one switch off
             assert params[key] is (switch[1] if switch and switch[0] == key else True), (name, key)
 
     md = (out / "table.md").read_text()
     assert "# Ablations (the paper's Table 3)" in md
     # pick_checkpoint's file records no dataset: every row says its provenance is unknown
-    for paper in ("| LP0AP1 | `lp0ap1` (provenance unknown) | none (full) | 2/2 |", "97.7 ± 1.4 |",
-                  "| No Recovery | `lp0ap1-no_recovery` (provenance unknown) | policy.recovery=false | 2/2 |",
-                  "96.0 ± 7.3 | ", "53.5 ± 30.3", "65.6 ± 27.2", "94.8 ± 6.6", "61.2 ± 28.9"):
+    for paper in (
+        "| LP0AP1 | `lp0ap1` (provenance unknown) | none (full) | 2/2 |",
+        "97.7 ± 1.4 |",
+        "| No Recovery | `lp0ap1-no_recovery` (provenance unknown) | policy.recovery=false | 2/2 |",
+        "96.0 ± 7.3 | ",
+        "53.5 ± 30.3",
+        "65.6 ± 27.2",
+        "94.8 ± 6.6",
+        "61.2 ± 28.9",
+    ):
         assert paper in md, paper
     assert md.count("reference") >= 2 and md.count("(n=2)") == 6  # paired differences of 3 ablations x 2 columns
     table = rows(out / "table.csv")  # the same as data: each variant against the full policy
-    assert [t["algorithm"] for t in table] == list(VARIANTS) and [t["paper_row"] for t in table] == [r for r, _ in VARIANTS.values()]
+    assert [t["algorithm"] for t in table] == list(VARIANTS) and [t["paper_row"] for t in table] == [
+        r for r, _ in VARIANTS.values()
+    ]
     assert {t["reference"] for t in table} == {"lp0ap1"} and [t["pairs"] for t in table] == ["0", "2", "2", "2"]
     assert table[1]["paper_actions_mean"] == "53.5" and table[0]["d_actions_mean"] == ""
 
@@ -104,14 +134,16 @@ def test_an_ablation_run_resumes_and_report_rebuilds_it_with_videos(ablation):
     assert (out / "results.csv").read_bytes() == csv_before and (out / "table.md").read_bytes() == md_before
     assert {n: (out / n).read_bytes() for n in data_before} == data_before
     assert sorted(p.relative_to(out).as_posix() for p in (out / "videos").rglob("*.mp4")) == sorted(
-        f"videos/{v}/trial-{i}.mp4" for v in VARIANTS for i in range(2))
+        f"videos/{v}/trial-{i}.mp4" for v in VARIANTS for i in range(2)
+    )
 
 
 def test_bad_ablations_are_refused_by_name_before_anything_is_written(tmp_path):
     out = tmp_path / "eval"
     r = evaluate("ablations", *SMALL, "--out", out)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
-        "error: lp0ap1: a learned policy needs its checkpoint: add ckpt.lp0ap1=PATH (a training run's checkpoint)"]
+        "error: lp0ap1: a learned policy needs its checkpoint: add ckpt.lp0ap1=PATH (a training run's checkpoint)"
+    ]
     r = evaluate("ablations", "--policy", "rand", *SMALL, "--out", out)
     assert r.returncode == 2 and "--policy=rand: has no 'recovery', 'recenter', 'shrink' parameter" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1

@@ -67,7 +67,9 @@ def test_asm_folds_shirts_at_random_flat_poses_close_to_the_goal(cell, demo):
 def test_against_the_goal_a_fold_scores_far_above_a_crumple(cell, demo):
     # The GOAL must tell a fold from a pile: the best rigid overlay of a crumple on it stays low.
     policy = ASMPolicy(demo=demo, workspace=cell.workspace_bounds, primitives={"crumple_drops": 2})
-    folded = rollout(cell, policy, np.random.default_rng([4, 0]), max_actions=10, primitive_config={"crumple_drops": 2}).last.mask
+    folded = rollout(
+        cell, policy, np.random.default_rng([4, 0]), max_actions=10, primitive_config={"crumple_drops": 2}
+    ).last.mask
     crumples = []
     for i in range(3):
         cell.reset("crumpled", np.random.default_rng([5, i]))
@@ -90,7 +92,9 @@ def test_the_wrinkle_penalty_ranks_a_crumpled_shirt_above_a_flat_one(cell, demo)
 def test_a_demonstration_file_round_trips_and_a_bad_one_is_named(demo, tmp_path):
     demo.save(tmp_path / "d.npz")
     back = FoldDemonstration.load(tmp_path / "d.npz")
-    np.testing.assert_array_equal(back.picks, demo.picks) and np.testing.assert_array_equal(back.goal_rgb, demo.goal_rgb)
+    np.testing.assert_array_equal(back.picks, demo.picks) and np.testing.assert_array_equal(
+        back.goal_rgb, demo.goal_rgb
+    )
     (tmp_path / "bad.npz").write_bytes(b"not a demo")
     with pytest.raises(FoldError, match="bad.npz: not a fold demonstration"):
         FoldDemonstration.load(tmp_path / "bad.npz")
@@ -118,4 +122,4 @@ def test_drop_fit_drops_below_a_threshold_when_drops_land_higher_than_slow_pulls
     drops = rng.normal(0.5, 0.05, 200)  # a drop lands near 50 % whatever the start
     f = drop.fit(pnp, list(drops))
     assert 0.3 < f.threshold < 0.55 and all(a == 1 for a in f.policy[: int(0.25 * drop.BINS)])
-    assert all(a == 0 for a in f.policy[int(0.6 * drop.BINS):])
+    assert all(a == 0 for a in f.policy[int(0.6 * drop.BINS) :])

@@ -23,7 +23,9 @@ def test_fold_evaluation_scores_paired_trials_against_the_goal_and_resumes(tmp_p
     cmd = ["evaluate", "fold", "--policies", "fold_oracle,asm", "--trials", "2", "--workers", "2", "--out", str(out)]
     r = run(*cmd)
     printed = r.stdout
-    assert "| GOAL | GOAL |" in r.stdout and "0.74 ± 0.06" in r.stdout  # the paper's HUMAN row beside the demonstrator's
+    assert (
+        "| GOAL | GOAL |" in r.stdout and "0.74 ± 0.06" in r.stdout
+    )  # the paper's HUMAN row beside the demonstrator's
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert len(rows) == 4 and {r["algorithm"] for r in rows} == {"fold_oracle", "asm"}
     for r in rows:
@@ -33,7 +35,10 @@ def test_fold_evaluation_scores_paired_trials_against_the_goal_and_resumes(tmp_p
     # trial i of both algorithms starts from the same pose: the same first image
     from collect.recording.log import read_episode
 
-    first = [read_episode(out / "logs" / a / "episodes" / "episode-000001.mcap").steps[0].observation.rgb for a in ("fold_oracle", "asm")]
+    first = [
+        read_episode(out / "logs" / a / "episodes" / "episode-000001.mcap").steps[0].observation.rgb
+        for a in ("fold_oracle", "asm")
+    ]
     assert (first[0] == first[1]).all()
     assert (out / "goal.npz").is_file() and (out / "filmstrip-asm.png").is_file()
     for r in rows:  # per action: the sim clock and the policy's deciding time (trials.jsonl)
@@ -41,16 +46,27 @@ def test_fold_evaluation_scores_paired_trials_against_the_goal_and_resumes(tmp_p
     table = list(csv.DictReader(open(out / "table.csv")))
     assert [t["algorithm"] for t in table] == ["GOAL", "fold_oracle", "asm"] and table[1]["paper_iou_mean"] == "0.74"
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["performance"]) == {"fold_oracle", "asm"} and summary["files"]["filmstrips"]["asm"] == "filmstrip-asm.png"
+    assert (
+        set(summary["performance"]) == {"fold_oracle", "asm"}
+        and summary["files"]["filmstrips"]["asm"] == "filmstrip-asm.png"
+    )
     assert "\n  asm: 2/2 trials, IoU " in printed and "\n  asm: policy " in printed
     before = (out / "results.csv").read_bytes()
     mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("*.mcap")}
     assert "0 run now" in run(*cmd).stdout
-    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.mcap")} == mtimes and (out / "results.csv").read_bytes() == before
-    outputs = {p.name: p.read_bytes() for p in out.iterdir() if p.suffix in (".csv", ".md", ".json", ".png", ".parquet") and p.name != "run.json"}
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.mcap")} == mtimes and (
+        out / "results.csv"
+    ).read_bytes() == before
+    outputs = {
+        p.name: p.read_bytes()
+        for p in out.iterdir()
+        if p.suffix in (".csv", ".md", ".json", ".png", ".parquet") and p.name != "run.json"
+    }
     run("evaluate", "report", str(out))
     assert (out / "results.csv").read_bytes() == before
-    assert {n: (out / n).read_bytes() for n in outputs} == outputs  # table.csv, summary.json, filmstrips: the same bytes
+    assert {
+        n: (out / n).read_bytes() for n in outputs
+    } == outputs  # table.csv, summary.json, filmstrips: the same bytes
 
 
 def test_flatten_and_fold_refuse_each_others_policies(tmp_path):
@@ -61,9 +77,43 @@ def test_flatten_and_fold_refuse_each_others_policies(tmp_path):
 
 
 def test_drop_fit_from_logged_drops_and_pulls(tmp_path):
-    run("collect", "com_drop", "--n", "4", "--reset-every", "2", "--workers", "1", "primitives.crumple_drops=2", "--out", str(tmp_path / "drops"))
-    run("collect", "aep", "--n", "4", "--reset-every", "4", "--workers", "1", "primitives.crumple_drops=2", "--no-stop-at-flat", "--out", str(tmp_path / "aep"))
-    r = run("evaluate", "drop-fit", str(tmp_path / "drops"), str(tmp_path / "aep"), "--pnp-policy", "aep", "--out", str(tmp_path / "fit"))
+    run(
+        "collect",
+        "com_drop",
+        "--n",
+        "4",
+        "--reset-every",
+        "2",
+        "--workers",
+        "1",
+        "primitives.crumple_drops=2",
+        "--out",
+        str(tmp_path / "drops"),
+    )
+    run(
+        "collect",
+        "aep",
+        "--n",
+        "4",
+        "--reset-every",
+        "4",
+        "--workers",
+        "1",
+        "primitives.crumple_drops=2",
+        "--no-stop-at-flat",
+        "--out",
+        str(tmp_path / "aep"),
+    )
+    r = run(
+        "evaluate",
+        "drop-fit",
+        str(tmp_path / "drops"),
+        str(tmp_path / "aep"),
+        "--pnp-policy",
+        "aep",
+        "--out",
+        str(tmp_path / "fit"),
+    )
     fit = json.loads((tmp_path / "fit" / "drop_fit.json").read_text())
     assert fit["drops"] == 4 and fit["pnp_transitions"] >= 1 and 0.0 <= fit["threshold"] <= 1.0
     assert len(fit["policy"]) == 200 and fit["override"] in r.stdout and (tmp_path / "fit" / "drop_fit.png").is_file()

@@ -11,11 +11,27 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.mark.slow
 def test_the_smoke_profile_runs_the_whole_chain_and_resumes(tmp_path):
-    cmd = [sys.executable, "-m", "evaluate", "paper", "--profile", "smoke", "--workers", "2", "--out", str(tmp_path / "paper")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "evaluate",
+        "paper",
+        "--profile",
+        "smoke",
+        "--workers",
+        "2",
+        "--out",
+        str(tmp_path / "paper"),
+    ]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1800)
     assert r.returncode == 0, r.stderr[-3000:]
     paper = (tmp_path / "paper" / "paper.md").read_text()
-    for title in ("Flattening (the paper's Table 1)", "Ablations (the paper's Table 3)", "Folding (the paper's Table 2)", "Wall time per stage"):
+    for title in (
+        "Flattening (the paper's Table 1)",
+        "Ablations (the paper's Table 3)",
+        "Folding (the paper's Table 2)",
+        "Wall time per stage",
+    ):
         assert title in paper
     for row in ("`lp0ap1`", "`drop`", "`idyn`", "`kp`", "`crl`", "No Recovery", "`lp0lp1`", "`a_asm`"):
         assert row in paper, row
@@ -23,11 +39,15 @@ def test_the_smoke_profile_runs_the_whole_chain_and_resumes(tmp_path):
     import json
 
     chosen = json.loads((tmp_path / "paper" / "stages" / "pick_rule.json").read_text())
-    assert chosen["split"] == "val" and chosen["rule"] in ("sample", "paper_code") and "chosen on the val split" in paper
+    assert (
+        chosen["split"] == "val" and chosen["rule"] in ("sample", "paper_code") and "chosen on the val split" in paper
+    )
     for table in ("flatten", "ablations", "fold"):
         run = json.loads((tmp_path / "paper" / "eval" / table / "run.json").read_text())
         assert run["protocol"]["split"] == "test"
-        assert all(a["policy"]["pick_rule"] == chosen["rule"] for a in run["algorithms"].values() if "pick_rule" in a["policy"])
+        assert all(
+            a["policy"]["pick_rule"] == chosen["rule"] for a in run["algorithms"].values() if "pick_rule" in a["policy"]
+        )
     again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and again.stdout.count("kept") == 13  # every stage is reused
 

@@ -18,14 +18,19 @@ def evaluate(*args, wait=True):
     cmd = [sys.executable, "-m", "evaluate", *map(str, args)]
     env = {**os.environ, "MUJOCO_GL": "egl", "TQDM_DISABLE": "1"}
     if not wait:
-        return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+        return subprocess.Popen(
+            cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True
+        )
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     return r
 
 
 def logs(out: Path) -> dict[str, str]:
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted((out / "logs" / "rand" / "episodes").glob("*.mcap"))}
+    return {
+        p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted((out / "logs" / "rand" / "episodes").glob("*.mcap"))
+    }
 
 
 def results(out: Path) -> list[dict]:
@@ -51,7 +56,9 @@ def test_kill_minus_nine_mid_run_then_rerun_gives_the_single_worker_runs_trials(
     deadline = time.time() + 300
     while time.time() < deadline and not list(episodes.glob("*.mcap")):
         time.sleep(0.2)
-    workers = [int(c) for c in subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True).stdout.split()]
+    workers = [
+        int(c) for c in subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True).stdout.split()
+    ]
     os.kill(p.pid, signal.SIGKILL)  # the main process only, mid-run: its workers must not simulate on
     p.wait()
     deadline = time.time() + 10
@@ -62,6 +69,8 @@ def test_kill_minus_nine_mid_run_then_rerun_gives_the_single_worker_runs_trials(
     finished = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in episodes.glob("*.mcap")}
     r = evaluate(*ARGS, "--workers", "2", "--out", out)
     assert f"3 trials ({3 - len(finished)} run now" in r.stdout  # the finished trials are not run again ...
-    assert {name: (p.stat().st_ino, p.stat().st_mtime_ns) for name, p in ((n, episodes / n) for n in finished)} == finished  # ... nor rewritten
+    assert {
+        name: (p.stat().st_ino, p.stat().st_mtime_ns) for name, p in ((n, episodes / n) for n in finished)
+    } == finished  # ... nor rewritten
     assert logs(out) == logs(ref) and len(logs(ref)) == 3  # byte-identical trial logs, 1 worker or 2, killed or not
     assert results(out) == results(ref)

@@ -16,12 +16,21 @@ SMALL = ["flatten", "--policies", "rand", "--trials", "2", "--max-actions", "2",
 
 def evaluate(*args, timeout=600):
     env = {**os.environ, "MUJOCO_GL": "egl"}
-    return subprocess.run([sys.executable, "-m", "evaluate", *map(str, args)], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "evaluate", *map(str, args)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
 
 
 def rows(path: Path) -> list[dict]:
     with open(path, newline="") as f:
-        return [{k: v for k, v in r.items() if k not in CLOCKS} for r in csv.DictReader(f)]  # wall clock: never the same twice
+        return [
+            {k: v for k, v in r.items() if k not in CLOCKS} for r in csv.DictReader(f)
+        ]  # wall clock: never the same twice
 
 
 def trial(path: Path) -> list:
@@ -30,19 +39,36 @@ def trial(path: Path) -> list:
 
     ep = read_episode(path, salvage=False)
     meta = {k: v for k, v in ep.metadata.items() if k not in ("git_commit", "git_dirty")}
-    return [meta, ep.summary] + [(s.action, s.record, s.observation.rgb_png, s.next_observation.rgb_png, s.next_observation.depth_u16) for s in ep.steps]
+    return [meta, ep.summary] + [
+        (s.action, s.record, s.observation.rgb_png, s.next_observation.rgb_png, s.next_observation.depth_u16)
+        for s in ep.steps
+    ]
 
 
 def test_two_submitit_shards_write_one_directory_that_reports_as_a_single_machine_run(tmp_path):
     sharded, single = tmp_path / "sharded", tmp_path / "single"
-    cmd = [*SMALL, "--workers", "1", "--shards", "2", "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10", "--out", sharded]
+    cmd = [
+        *SMALL,
+        "--workers",
+        "1",
+        "--shards",
+        "2",
+        "hydra/launcher=submitit_local",
+        "hydra.launcher.timeout_min=10",
+        "--out",
+        sharded,
+    ]
     r = evaluate(*cmd)
     assert r.returncode == 0, r.stderr[-3000:]
     r = evaluate(*SMALL, "--workers", "2", "--out", single)
     assert r.returncode == 0, r.stderr[-3000:]
 
     assert rows(sharded / "results.csv") == rows(single / "results.csv")
-    for name in ("coverage_vs_time.png", "coverage_vs_time.svg", "filmstrip-rand.png"):  # from the logs alone: the same bytes
+    for name in (
+        "coverage_vs_time.png",
+        "coverage_vs_time.svg",
+        "filmstrip-rand.png",
+    ):  # from the logs alone: the same bytes
         assert (sharded / name).read_bytes() == (single / name).read_bytes(), name
     for i in range(2):
         name = f"logs/rand/episodes/episode-{i:06d}.mcap"
@@ -73,5 +99,9 @@ def test_launcher_settings_without_shards_a_bad_shard_count_and_an_unknown_launc
     r = evaluate(*SMALL, "--shards", "0", "--out", tmp_path / "b")
     assert r.returncode == 2 and "--shards=0" in r.stderr
     r = evaluate(*SMALL, "--shards", "2", "hydra/launcher=nolauncher", "--out", tmp_path / "c")
-    assert r.returncode == 2 and "Could not find 'hydra/launcher/nolauncher'" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert (
+        r.returncode == 2
+        and "Could not find 'hydra/launcher/nolauncher'" in r.stderr
+        and len(r.stderr.strip().splitlines()) == 1
+    )
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists() and not (tmp_path / "c").exists()

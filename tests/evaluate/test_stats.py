@@ -34,8 +34,10 @@ def brute_wilcoxon_p(differences) -> Fraction:
     ranks = brute_midranks([abs(x) for x in d])
     total = sum(ranks)
     observed = sum(r for r, x in zip(ranks, d) if x > 0)
-    hits = sum(abs(2 * sum(r for r, s in zip(ranks, signs) if s) - total) >= abs(2 * observed - total)
-               for signs in itertools.product((0, 1), repeat=len(d)))
+    hits = sum(
+        abs(2 * sum(r for r, s in zip(ranks, signs) if s) - total) >= abs(2 * observed - total)
+        for signs in itertools.product((0, 1), repeat=len(d))
+    )
     return Fraction(hits, 2 ** len(d))
 
 
@@ -108,7 +110,9 @@ def test_bootstrap_interval_is_the_percentiles_of_the_resampled_means():
     values = np.array([61.0, 97.0, 88.0, 75.0, 93.0, 55.0, 97.5, 80.0, 90.0, 70.0])
     counts = stats.bootstrap_counts(len(values))
     low, high = stats.bootstrap_interval(values, counts)
-    means = [np.repeat(values, k).mean() for k in counts]  # brute force: each resample's trials, drawn as often as counted
+    means = [
+        np.repeat(values, k).mean() for k in counts
+    ]  # brute force: each resample's trials, drawn as often as counted
     assert (low, high) == pytest.approx(tuple(np.percentile(means, [2.5, 97.5])), abs=1e-12)
     assert low < values.mean() < high
     assert stats.bootstrap_interval(values) == (low, high)  # the default counts are the fixed seed's
@@ -124,19 +128,30 @@ def test_bootstrap_interval_of_a_row_with_missing_trials_uses_the_drawn_trials_i
     counts = stats.bootstrap_counts(5)
     keep = np.array([0, 2, 3])
     present = [(k[keep] * np.array([1.0, 3.0, 8.0])).sum() / k[keep].sum() for k in counts if k[keep].sum()]
-    assert stats.bootstrap_interval(values, counts) == pytest.approx(tuple(np.percentile(present, [2.5, 97.5])), abs=1e-12)
+    assert stats.bootstrap_interval(values, counts) == pytest.approx(
+        tuple(np.percentile(present, [2.5, 97.5])), abs=1e-12
+    )
     assert stats.bootstrap_interval([None, None], stats.bootstrap_counts(2)) == (None, None)
 
 
 def _run(policies: dict[str, bool], trials: int, reference: str | None = None) -> dict:
     """A run.json's shape: each algorithm's policy config with `ckpt` when learned."""
-    return {"evaluation": "flatten", "policies": list(policies), "reference": reference, "protocol": {"trials": trials},
-            "algorithms": {n: {"policy": {"_target_": n, **({"ckpt": f"{n}.ckpt"} if ckpt else {})}} for n, ckpt in policies.items()}}
+    return {
+        "evaluation": "flatten",
+        "policies": list(policies),
+        "reference": reference,
+        "protocol": {"trials": trials},
+        "algorithms": {
+            n: {"policy": {"_target_": n, **({"ckpt": f"{n}.ckpt"} if ckpt else {})}} for n, ckpt in policies.items()
+        },
+    }
 
 
 def _rows(name: str, actions, coverage) -> list[dict]:
-    return [{"algorithm": name, "trial": i, "actions": a, "actions_to_threshold": a, "max_coverage": c}
-            for i, (a, c) in enumerate(zip(actions, coverage))]
+    return [
+        {"algorithm": name, "trial": i, "actions": a, "actions_to_threshold": a, "max_coverage": c}
+        for i, (a, c) in enumerate(zip(actions, coverage))
+    ]
 
 
 def test_paired_intervals_share_the_resamples_so_a_steady_difference_is_pinned_down():
@@ -147,7 +162,8 @@ def test_paired_intervals_share_the_resamples_so_a_steady_difference_is_pinned_d
     counts = stats.bootstrap_counts(10)
     diffs = np.array([r["max_coverage"] for r in rows[10:]]) - base
     assert got["aep"]["d_max_coverage"] == pytest.approx(
-        tuple(np.percentile([np.repeat(diffs, k).mean() for k in counts], [2.5, 97.5])), abs=1e-12)
+        tuple(np.percentile([np.repeat(diffs, k).mean() for k in counts], [2.5, 97.5])), abs=1e-12
+    )
     d_width, row_width = np.diff(got["aep"]["d_max_coverage"])[0], np.diff(got["aep"]["max_coverage"])[0]
     assert d_width < 0.05 * row_width  # paired: the spread of the starts cancels
     assert got["rand"]["d_max_coverage"] == (None, None) and got["aep"]["d_actions"] == (0.0, 0.0)
@@ -158,19 +174,28 @@ def test_paired_intervals_share_the_resamples_so_a_steady_difference_is_pinned_d
 
 def test_the_next_best_learned_row_has_the_fewest_actions_to_c_then_the_highest_coverage():
     run = _run({"rand": False, "oracle": False, "lp0ap1": True, "kp": True, "crl": True, "drop": True}, 4)
-    rows = (_rows("rand", [2] * 4, [0.5] * 4) + _rows("oracle", [1] * 4, [1.0] * 4)  # fewer actions, but no checkpoint
-            + _rows("lp0ap1", [10, 20, 30, 40], [0.97] * 4) + _rows("kp", [50] * 4, [0.9] * 4)
-            + _rows("crl", [40, 40, 60, 60], [0.8] * 4) + _rows("drop", [50] * 4, [0.95] * 4))
+    rows = (
+        _rows("rand", [2] * 4, [0.5] * 4)
+        + _rows("oracle", [1] * 4, [1.0] * 4)  # fewer actions, but no checkpoint
+        + _rows("lp0ap1", [10, 20, 30, 40], [0.97] * 4)
+        + _rows("kp", [50] * 4, [0.9] * 4)
+        + _rows("crl", [40, 40, 60, 60], [0.8] * 4)
+        + _rows("drop", [50] * 4, [0.95] * 4)
+    )
     assert S.next_best_learned(run, rows) == "drop"  # kp, crl and drop: 50 actions each; drop covers the most
     assert S.next_best_learned(run, [r for r in rows if r["algorithm"] != "drop"]) == "kp"
     assert S.next_best_learned(run, [r for r in rows if r["algorithm"] not in ("drop", "kp")]) == "crl"
 
     test = S.paired_test(run, rows)  # lp0ap1 - drop: -40, -30, -20, -10
     assert (test["against"], test["pairs"], test["fewer"], test["more"], test["equal"]) == ("drop", 4, 4, 0, 0)
-    assert test["wilcoxon"]["p"] == 2 / 16 and test["wilcoxon"]["method"] == "exact" and test["sign_test"]["p"] == 2 / 16
+    assert (
+        test["wilcoxon"]["p"] == 2 / 16 and test["wilcoxon"]["method"] == "exact" and test["sign_test"]["p"] == 2 / 16
+    )
     line = S.paired_test_lines(test)[3]
-    assert line == ("`lp0ap1` vs `drop` on actions to C (the maximum when never reached), 4 paired trials: Wilcoxon signed-rank "
-                    "p = 0.125 (exact), sign test p = 0.125; `lp0ap1` fewer in 4, more in 0, equal in 0.")
+    assert line == (
+        "`lp0ap1` vs `drop` on actions to C (the maximum when never reached), 4 paired trials: Wilcoxon signed-rank "
+        "p = 0.125 (exact), sign test p = 0.125; `lp0ap1` fewer in 4, more in 0, equal in 0."
+    )
 
     # no test without lp0ap1 or without another learned row
     assert S.paired_test(_run({"rand": False, "kp": True, "drop": True}, 4), rows) is None
@@ -181,8 +206,17 @@ def test_the_next_best_learned_row_has_the_fewest_actions_to_c_then_the_highest_
 def test_a_paired_test_with_one_nonzero_difference_is_not_defined():
     run = _run({"lp0ap1": True, "kp": True}, 3)
     test = S.paired_test(run, _rows("lp0ap1", [10, 20, 30], [0.97] * 3) + _rows("kp", [10, 20, 35], [0.9] * 3))
-    assert (test["defined"], test["fewer"], test["equal"], test["wilcoxon"]["p"], test["sign_test"]["p"]) == (False, 1, 2, None, None)
-    assert "Wilcoxon signed-rank and sign test not defined (fewer than 2 non-zero differences)" in S.paired_test_lines(test)[3]
+    assert (test["defined"], test["fewer"], test["equal"], test["wilcoxon"]["p"], test["sign_test"]["p"]) == (
+        False,
+        1,
+        2,
+        None,
+        None,
+    )
+    assert (
+        "Wilcoxon signed-rank and sign test not defined (fewer than 2 non-zero differences)"
+        in S.paired_test_lines(test)[3]
+    )
 
 
 # ---- the tables, from a real evaluation ---------------------------------------------------------
@@ -206,9 +240,28 @@ def evaluation(tmp_path_factory):
     base = tmp_path_factory.mktemp("stats")
     ckpt = pick_checkpoint(base / "pick.ckpt")
     out = base / "eval"
-    cmd = [sys.executable, "-m", "evaluate", "flatten", "--policies", "lp0ap1,drop", "--trials", "2", "--max-actions", "1",
-           "primitives.crumple_drops=2", f"ckpt.lp0ap1={ckpt}", f"ckpt.drop={ckpt}", "--workers", "2", "--out", str(out)]
-    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env={**os.environ, "MUJOCO_GL": "egl"}, check=False)
+    cmd = [
+        sys.executable,
+        "-m",
+        "evaluate",
+        "flatten",
+        "--policies",
+        "lp0ap1,drop",
+        "--trials",
+        "2",
+        "--max-actions",
+        "1",
+        "primitives.crumple_drops=2",
+        f"ckpt.lp0ap1={ckpt}",
+        f"ckpt.drop={ckpt}",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+    ]
+    r = subprocess.run(
+        cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env={**os.environ, "MUJOCO_GL": "egl"}, check=False
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return out
 
@@ -247,7 +300,9 @@ def test_tables_from_real_logs_carry_paired_intervals_the_paired_test_and_the_sp
             for key in ("max_coverage", "actions"):
                 diffs = _per_trial(results, name, key) - _per_trial(results, "lp0ap1", key)
                 want = np.percentile([np.repeat(diffs, k).mean() for k in counts], [2.5, 97.5])
-                assert (float(t[f"d_{key}_ci_low"]), float(t[f"d_{key}_ci_high"])) == pytest.approx(tuple(want), abs=1e-12)
+                assert (float(t[f"d_{key}_ci_low"]), float(t[f"d_{key}_ci_high"])) == pytest.approx(
+                    tuple(want), abs=1e-12
+                )
             cov = (100 * float(t["max_coverage_ci_low"]), 100 * float(t["max_coverage_ci_high"]))
             assert f" [{cov[0]:.1f}, {cov[1]:.1f}] |" in md  # beside % Coverage (max)
             d_act = (float(t["d_actions_ci_low"]), float(t["d_actions_ci_high"]))
@@ -257,10 +312,16 @@ def test_tables_from_real_logs_carry_paired_intervals_the_paired_test_and_the_sp
         assert summary["bootstrap"]["resamples"] == 10_000
 
         # lp0ap1 against the other learned row, on the paired actions to C
-        diffs = _per_trial(results, "lp0ap1", "actions_to_threshold") - _per_trial(results, "drop", "actions_to_threshold")
+        diffs = _per_trial(results, "lp0ap1", "actions_to_threshold") - _per_trial(
+            results, "drop", "actions_to_threshold"
+        )
         test = summary["paired_test"]
         assert (test["algorithm"], test["against"], test["pairs"]) == ("lp0ap1", "drop", 2)
-        assert (test["fewer"], test["more"], test["equal"]) == (int((diffs < 0).sum()), int((diffs > 0).sum()), int((diffs == 0).sum()))
+        assert (test["fewer"], test["more"], test["equal"]) == (
+            int((diffs < 0).sum()),
+            int((diffs > 0).sum()),
+            int((diffs == 0).sum()),
+        )
         assert "## Paired test: `lp0ap1` vs the next-best learned row" in md
         if np.count_nonzero(diffs) < 2:
             assert test["wilcoxon"]["p"] is None and "sign test not defined (fewer than 2 non-zero differences)" in md

@@ -18,7 +18,9 @@ SMALL = ["--trials", "1", "--max-actions", "2", "primitives.crumple_drops=2"]
 
 def run(*args, timeout=900):
     env = {**os.environ, "MUJOCO_GL": "egl"}
-    return subprocess.run([sys.executable, "-m", *map(str, args)], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", *map(str, args)], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env
+    )
 
 
 def rows(path: Path) -> list[dict]:
@@ -39,10 +41,18 @@ def write_job(job: Path, overrides: list[str], seed: int, model: str = "pick_fcn
         meta = {"model": "pick_fcn", "net": cfg, "resolution": 64, "crop": 320}
     else:
         net = CoverageCRL("resnet18").eval()
-        meta = {"model": "crl", "net": {"_target_": "train.models.CoverageCRL", "backbone": "resnet18", "pretrained": None}, "resolution": 64, "crop": 360}
+        meta = {
+            "model": "crl",
+            "net": {"_target_": "train.models.CoverageCRL", "backbone": "resnet18", "pretrained": None},
+            "resolution": 64,
+            "crop": 360,
+        }
     (job / "checkpoints").mkdir(parents=True)
     (job / ".hydra").mkdir()
-    torch.save({"state_dict": {f"model.{k}": v for k, v in net.state_dict().items()}, "foldcell": meta}, job / "checkpoints" / "best.ckpt")
+    torch.save(
+        {"state_dict": {f"model.{k}": v for k, v in net.state_dict().items()}, "foldcell": meta},
+        job / "checkpoints" / "best.ckpt",
+    )
     (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
     (job / "metrics.json").write_text(json.dumps({"model": meta["model"], "best_val_loss": 0.1 * (seed + 1)}))
 
@@ -65,7 +75,10 @@ def test_a_sweep_evaluates_every_checkpoint_with_paired_trials_one_row_per_job(t
     assert run_json["evaluation"] == "sweep" and run_json["sweep"]["dir"] == str(sweep.resolve())
     for job in ("0", "1"):
         alg = run_json["algorithms"][f"lp0ap1-{job}"]
-        assert alg["policy"]["ckpt"] == str((sweep / job / "checkpoints" / "best.ckpt").resolve()) and alg["logs"] == f"logs/lp0ap1-{job}"
+        assert (
+            alg["policy"]["ckpt"] == str((sweep / job / "checkpoints" / "best.ckpt").resolve())
+            and alg["logs"] == f"logs/lp0ap1-{job}"
+        )
     md = (out / "table.md").read_text()
     # one row per job showing what the sweep varied (not what all jobs share), its training loss
     # (these hand-made checkpoints record no dataset, so each row says its provenance is unknown)
@@ -89,7 +102,21 @@ def test_a_sweep_with_a_checkpoint_of_another_model_is_refused_by_name(tmp_path)
 @pytest.mark.slow
 def test_a_real_training_sweep_of_two_jobs_is_evaluated(tmp_path):
     """collect RAND -> dataset -> oracle labels -> python -m train -m (2 jobs x 1 epoch) -> evaluate sweep."""
-    r = run("collect", "rand", "--n", "8", "--reset-every", "4", "--seed", "2", "--workers", "1", "primitives.crumple_drops=2", "--out", tmp_path / "run")
+    r = run(
+        "collect",
+        "rand",
+        "--n",
+        "8",
+        "--reset-every",
+        "4",
+        "--seed",
+        "2",
+        "--workers",
+        "1",
+        "primitives.crumple_drops=2",
+        "--out",
+        tmp_path / "run",
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     from datasets.build import build
     from datasets.labels import label_with_oracle
@@ -97,12 +124,26 @@ def test_a_real_training_sweep_of_two_jobs_is_evaluated(tmp_path):
     build([tmp_path / "run"], tmp_path / "ds", ["test"])
     label_with_oracle(tmp_path / "ds")
     sweep = tmp_path / "multirun"
-    r = run("train", "--multirun", "model.net.backbone=resnet18", "data.resolution=64", "data.num_workers=0", "trainer.max_epochs=1",
-            f"data.path={tmp_path / 'ds'}", "data.val_fraction=0.3", "optimizer.lr=1e-3,1e-4", f"hydra.sweep.dir={sweep}")
+    r = run(
+        "train",
+        "--multirun",
+        "model.net.backbone=resnet18",
+        "data.resolution=64",
+        "data.num_workers=0",
+        "trainer.max_epochs=1",
+        f"data.path={tmp_path / 'ds'}",
+        "data.val_fraction=0.3",
+        "optimizer.lr=1e-3,1e-4",
+        f"hydra.sweep.dir={sweep}",
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     out = tmp_path / "eval"
     r = run("evaluate", "sweep", sweep, "--policy", "lp0ap1", *SMALL, "--workers", "2", "--out", out)
     assert r.returncode == 0, r.stderr[-3000:]
     assert [x["algorithm"] for x in rows(out / "results.csv")] == ["lp0ap1-0", "lp0ap1-1"]
     md = (out / "table.md").read_text()
-    assert "| 0 (`lp0ap1-0`) | optimizer.lr=0.001 |" in md and "| 1 (`lp0ap1-1`) | optimizer.lr=0.0001 |" in md and "Best: job " in md
+    assert (
+        "| 0 (`lp0ap1-0`) | optimizer.lr=0.001 |" in md
+        and "| 1 (`lp0ap1-1`) | optimizer.lr=0.0001 |" in md
+        and "Best: job " in md
+    )

@@ -12,7 +12,23 @@ def labelled_dataset(tmp_path_factory):
     """A real RAND run (8 transitions, 2 episodes) built into a dataset and labelled by the oracle."""
     base = tmp_path_factory.mktemp("train-data")
     run = base / "run"
-    cmd = [sys.executable, "-m", "collect", "rand", "--n", "8", "--reset-every", "4", "--seed", "2", "--workers", "1", "primitives.crumple_drops=2", "--out", str(run)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "collect",
+        "rand",
+        "--n",
+        "8",
+        "--reset-every",
+        "4",
+        "--seed",
+        "2",
+        "--workers",
+        "1",
+        "primitives.crumple_drops=2",
+        "--out",
+        str(run),
+    ]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     from datasets.build import build

@@ -22,7 +22,15 @@ ENV = {**os.environ, "TQDM_DISABLE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL
 
 
 def run(*args, cwd=ROOT, timeout=600):
-    return subprocess.run([sys.executable, "-m", *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=ENV, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=ENV,
+        check=False,
+    )
 
 
 def one_line(r) -> str:
@@ -37,7 +45,14 @@ def one_line(r) -> str:
 @pytest.fixture(scope="module")
 def pick_ckpt(labelled_dataset, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("safety-pick-run")
-    r = run("train", *QUICK, f"data.path={labelled_dataset}", "trainer.max_epochs=1", "data.val_fraction=0.3", f"hydra.run.dir={out}")
+    r = run(
+        "train",
+        *QUICK,
+        f"data.path={labelled_dataset}",
+        "trainer.max_epochs=1",
+        "data.val_fraction=0.3",
+        f"hydra.run.dir={out}",
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return out / "checkpoints" / "best.ckpt"
 
@@ -45,7 +60,11 @@ def pick_ckpt(labelled_dataset, tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def real_state(pick_ckpt) -> dict:
     state = torch.load(pick_ckpt, map_location="cpu", weights_only=True)
-    return {"state_dict": state["state_dict"], "foldcell": state["foldcell"], "epoch": state["epoch"]}  # small: no optimiser state
+    return {
+        "state_dict": state["state_dict"],
+        "foldcell": state["foldcell"],
+        "epoch": state["epoch"],
+    }  # small: no optimiser state
 
 
 class RunsAShellCommand:
@@ -72,7 +91,9 @@ def refused_everywhere(ckpt: Path, tmp_path: Path, why: str) -> None:
     line = one_line(run("collect", "lp0ap1", "--ckpt", ckpt, "--n", 1, "--workers", 1, "--out", out))
     assert f"ckpt={ckpt}" in line and why in line and not out.exists()
     out = tmp_path / "evaluated"
-    line = one_line(run("evaluate", "flatten", "--policies", "lp0ap1", "--trials", 1, f"ckpt.lp0ap1={ckpt}", "--out", out))
+    line = one_line(
+        run("evaluate", "flatten", "--policies", "lp0ap1", "--trials", 1, f"ckpt.lp0ap1={ckpt}", "--out", out)
+    )
     assert f"ckpt={ckpt}" in line and why in line and not out.exists()
 
 
@@ -80,9 +101,14 @@ def test_a_pickle_that_runs_code_is_refused_by_every_reader_and_never_runs(real_
     from train.learned_policies import CheckpointError, load_network
 
     marker = tmp_path / "MARKER"
-    foldcell = {**real_state["foldcell"], "note": RunsAShellCommand(f"touch {marker}")}  # otherwise a plausible checkpoint
+    foldcell = {
+        **real_state["foldcell"],
+        "note": RunsAShellCommand(f"touch {marker}"),
+    }  # otherwise a plausible checkpoint
     ckpt = crafted(tmp_path / "evil.ckpt", real_state, foldcell)
-    with pytest.raises(CheckpointError, match=r"^ckpt=.*evil\.ckpt: refused, it holds code \(pickle global os\.system\)$"):
+    with pytest.raises(
+        CheckpointError, match=r"^ckpt=.*evil\.ckpt: refused, it holds code \(pickle global os\.system\)$"
+    ):
         load_network(ckpt, ("pick_fcn",))
     refused_everywhere(ckpt, tmp_path, "refused, it holds code (pickle global os.system)")
     assert not marker.exists()
@@ -96,12 +122,22 @@ def test_a_target_in_the_metadata_is_refused_with_its_key_path(real_state, tmp_p
     victim.mkdir()
     meta = real_state["foldcell"]
     cases = {
-        "system": ({**meta, "net": {"_target_": "os.system", "command": f"touch {marker}"}}, "foldcell.net._target_='os.system'"),
-        "rmtree": ({**meta, "net": {"_target_": "shutil.rmtree", "path": str(victim)}}, "foldcell.net._target_='shutil.rmtree'"),
-        "nested": ({**meta, "net": {**meta["net"], "backbone": {"_target_": "os.system", "command": f"touch {marker}"}}},
-                   "foldcell.net.backbone._target_='os.system'"),
-        "dataset": ({**meta, "dataset": {"path": None, "manifest_sha256": None, "splits": [{"_target_": "os.system"}]}},
-                    "foldcell.dataset.splits[0]._target_='os.system'"),
+        "system": (
+            {**meta, "net": {"_target_": "os.system", "command": f"touch {marker}"}},
+            "foldcell.net._target_='os.system'",
+        ),
+        "rmtree": (
+            {**meta, "net": {"_target_": "shutil.rmtree", "path": str(victim)}},
+            "foldcell.net._target_='shutil.rmtree'",
+        ),
+        "nested": (
+            {**meta, "net": {**meta["net"], "backbone": {"_target_": "os.system", "command": f"touch {marker}"}}},
+            "foldcell.net.backbone._target_='os.system'",
+        ),
+        "dataset": (
+            {**meta, "dataset": {"path": None, "manifest_sha256": None, "splits": [{"_target_": "os.system"}]}},
+            "foldcell.dataset.splits[0]._target_='os.system'",
+        ),
     }
     for name, (foldcell, where) in cases.items():
         ckpt = crafted(tmp_path / f"{name}.ckpt", real_state, foldcell)
@@ -120,13 +156,27 @@ def test_network_settings_are_checked_against_the_model_class(real_state, tmp_pa
 
     meta = real_state["foldcell"]
     cases = {
-        "unknown key": ({**meta, "net": {**meta["net"], "hook": "x"}}, "refused, foldcell.net.hook: not a setting of HeatmapFCN"),
-        "nested dict": ({**meta, "net": {**meta["net"], "backbone": {"name": "resnet18"}}}, "refused, foldcell.net.backbone is a nested dict"),
-        "wrong type": ({**meta, "net": {**meta["net"], "out_channels": "1"}}, "refused, foldcell.net.out_channels='1': expected int"),
-        "bool for int": ({**meta, "net": {**meta["net"], "out_channels": True}}, "refused, foldcell.net.out_channels=True: expected int"),
+        "unknown key": (
+            {**meta, "net": {**meta["net"], "hook": "x"}},
+            "refused, foldcell.net.hook: not a setting of HeatmapFCN",
+        ),
+        "nested dict": (
+            {**meta, "net": {**meta["net"], "backbone": {"name": "resnet18"}}},
+            "refused, foldcell.net.backbone is a nested dict",
+        ),
+        "wrong type": (
+            {**meta, "net": {**meta["net"], "out_channels": "1"}},
+            "refused, foldcell.net.out_channels='1': expected int",
+        ),
+        "bool for int": (
+            {**meta, "net": {**meta["net"], "out_channels": True}},
+            "refused, foldcell.net.out_channels=True: expected int",
+        ),
         "unknown model": ({**meta, "model": "evil_net"}, "foldcell.model='evil_net': not a foldcell model"),
-        "another class": ({**meta, "net": {**meta["net"], "_target_": "train.models.CoverageCRL"}},
-                          "refused, foldcell.net._target_='train.models.CoverageCRL'"),
+        "another class": (
+            {**meta, "net": {**meta["net"], "_target_": "train.models.CoverageCRL"}},
+            "refused, foldcell.net._target_='train.models.CoverageCRL'",
+        ),
     }
     for name, (foldcell, why) in cases.items():
         ckpt = crafted(tmp_path / f"{name.replace(' ', '_')}.ckpt", real_state, foldcell)
@@ -176,7 +226,9 @@ def test_edited_weights_are_refused(real_state, tmp_path):
     weights[name] = weights[name].clone()
     weights[name].view(-1)[0] += 1.0
     torch.save({"state_dict": weights, "foldcell": real_state["foldcell"]}, tmp_path / "edited.ckpt")
-    with pytest.raises(CheckpointError, match=r"refused, its weights do not match its recorded weights_sha256 \(corrupted or edited\)"):
+    with pytest.raises(
+        CheckpointError, match=r"refused, its weights do not match its recorded weights_sha256 \(corrupted or edited\)"
+    ):
         load_network(tmp_path / "edited.ckpt", ("pick_fcn",))
 
 
@@ -186,8 +238,13 @@ def test_the_weights_hash_covers_names_dtypes_shapes_and_bytes():
     base = {"a": torch.arange(6, dtype=torch.float32).reshape(2, 3), "b": torch.ones(2, dtype=torch.bfloat16)}
     same = weights_sha256({k: base[k].clone() for k in reversed(list(base))})
     assert weights_sha256(base) == same
-    for other in ({**base, "c": torch.zeros(1)}, {"a2": base["a"], "b": base["b"]}, {**base, "a": base["a"].double()},
-                  {**base, "a": base["a"].reshape(3, 2)}, {**base, "a": base["a"] + 1}):
+    for other in (
+        {**base, "c": torch.zeros(1)},
+        {"a2": base["a"], "b": base["b"]},
+        {**base, "a": base["a"].double()},
+        {**base, "a": base["a"].reshape(3, 2)},
+        {**base, "a": base["a"] + 1},
+    ):
         assert weights_sha256(other) != same
 
 
@@ -197,12 +254,22 @@ def test_a_real_checkpoint_records_its_provenance_loads_and_acts(pick_ckpt, labe
 
     manifest = json.loads((labelled_dataset / "manifest.json").read_text())
     meta = torch.load(pick_ckpt, map_location="cpu", weights_only=True)["foldcell"]
-    assert set(meta) == {"model", "net", "resolution", "crop", "dataset", "weights_sha256"} and "_target_" not in meta["net"]
-    assert meta["dataset"] == {"path": str(labelled_dataset.resolve()), "manifest_sha256": manifest["manifest_sha256"],
-                               "splits": manifest.get("splits")}
+    assert (
+        set(meta) == {"model", "net", "resolution", "crop", "dataset", "weights_sha256"}
+        and "_target_" not in meta["net"]
+    )
+    assert meta["dataset"] == {
+        "path": str(labelled_dataset.resolve()),
+        "manifest_sha256": manifest["manifest_sha256"],
+        "splits": manifest.get("splits"),
+    }
     facts = provenance(pick_ckpt)
-    assert facts == {"weights_sha256": meta["weights_sha256"], "dataset_sha256": manifest["manifest_sha256"], "splits": manifest.get("splits"),
-                     "file_sha256": hashlib.sha256(pick_ckpt.read_bytes()).hexdigest()}
+    assert facts == {
+        "weights_sha256": meta["weights_sha256"],
+        "dataset_sha256": manifest["manifest_sha256"],
+        "splits": manifest.get("splits"),
+        "file_sha256": hashlib.sha256(pick_ckpt.read_bytes()).hexdigest(),
+    }
     net, loaded = load_network(pick_ckpt, ("pick_fcn",))
     assert type(net).__name__ == "HeatmapFCN" and loaded["resolution"] == 64 and not net.training
 
@@ -218,8 +285,16 @@ def test_a_real_checkpoint_records_its_provenance_loads_and_acts(pick_ckpt, labe
     r = run("train", "inspect", pick_ckpt)
     assert r.returncode == 0, r.stderr
     out = dict(line.split(None, 1) for line in r.stdout.splitlines() if line and not line.startswith(" "))
-    assert out["model"] == "pick_fcn" and out["weights_sha256"] == facts["weights_sha256"] and out["file_sha256"] == facts["file_sha256"]
-    assert manifest["manifest_sha256"] in r.stdout and str(labelled_dataset.resolve()) in r.stdout and "best val_loss" in r.stdout
+    assert (
+        out["model"] == "pick_fcn"
+        and out["weights_sha256"] == facts["weights_sha256"]
+        and out["file_sha256"] == facts["file_sha256"]
+    )
+    assert (
+        manifest["manifest_sha256"] in r.stdout
+        and str(labelled_dataset.resolve()) in r.stdout
+        and "best val_loss" in r.stdout
+    )
 
 
 def test_a_checkpoint_from_before_provenance_still_loads_with_provenance_unknown(real_state, tmp_path):
@@ -227,7 +302,10 @@ def test_a_checkpoint_from_before_provenance_still_loads_with_provenance_unknown
     from train.learned_policies import load_network
 
     old = {k: real_state["foldcell"][k] for k in ("model", "resolution", "crop")}
-    old["net"] = {"_target_": "train.models.HeatmapFCN", **real_state["foldcell"]["net"]}  # how checkpoints used to name their class
+    old["net"] = {
+        "_target_": "train.models.HeatmapFCN",
+        **real_state["foldcell"]["net"],
+    }  # how checkpoints used to name their class
     ckpt = crafted(tmp_path / "old.ckpt", real_state, old)
     net, _ = load_network(ckpt, ("pick_fcn",))
     assert type(net).__name__ == "HeatmapFCN"
@@ -235,24 +313,43 @@ def test_a_checkpoint_from_before_provenance_still_loads_with_provenance_unknown
     assert facts["dataset_sha256"] is None and facts["splits"] is None
     assert facts["weights_sha256"] == real_state["foldcell"]["weights_sha256"]  # computed from the same weights
     r = run("train", "inspect", ckpt)
-    assert r.returncode == 0 and "unknown (not recorded)" in r.stdout and "(computed: the file records none)" in r.stdout
+    assert (
+        r.returncode == 0 and "unknown (not recorded)" in r.stdout and "(computed: the file records none)" in r.stdout
+    )
 
 
-def test_a_resume_from_a_crafted_last_checkpoint_is_refused_before_lightning_reads_it(pick_ckpt, labelled_dataset, real_state, tmp_path):
+def test_a_resume_from_a_crafted_last_checkpoint_is_refused_before_lightning_reads_it(
+    pick_ckpt, labelled_dataset, real_state, tmp_path
+):
     marker = tmp_path / "MARKER"
     run_dir = tmp_path / "run"
     (run_dir / "checkpoints").mkdir(parents=True)
     for name in ("config.yaml", "dataset.json"):  # a stopped run of this very config
         shutil.copy(pick_ckpt.parent.parent / name, run_dir / name)
-    crafted(run_dir / "checkpoints" / "last.ckpt", real_state, {**real_state["foldcell"], "note": RunsAShellCommand(f"touch {marker}")})
-    r = run("train", *QUICK, f"data.path={labelled_dataset}", "trainer.max_epochs=1", "data.val_fraction=0.3", f"hydra.run.dir={run_dir}")
+    crafted(
+        run_dir / "checkpoints" / "last.ckpt",
+        real_state,
+        {**real_state["foldcell"], "note": RunsAShellCommand(f"touch {marker}")},
+    )
+    r = run(
+        "train",
+        *QUICK,
+        f"data.path={labelled_dataset}",
+        "trainer.max_epochs=1",
+        "data.val_fraction=0.3",
+        f"hydra.run.dir={run_dir}",
+    )
     errors = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
-    assert errors == [f"error: cannot resume: ckpt={run_dir / 'checkpoints' / 'last.ckpt'}: refused, it holds code (pickle global os.system)"]
+    assert errors == [
+        f"error: cannot resume: ckpt={run_dir / 'checkpoints' / 'last.ckpt'}: refused, it holds code (pickle global os.system)"
+    ]
     assert not marker.exists() and not (run_dir / "metrics.json").exists()
 
 
-def test_a_dagger_round_retrains_when_its_data_or_config_changed_and_reuses_an_unchanged_run(labelled_dataset, tmp_path, capsys):
+def test_a_dagger_round_retrains_when_its_data_or_config_changed_and_reuses_an_unchanged_run(
+    labelled_dataset, tmp_path, capsys
+):
     from hydra.core.global_hydra import GlobalHydra
 
     from datasets.labels import label_with_oracle
@@ -280,7 +377,9 @@ def test_a_dagger_round_retrains_when_its_data_or_config_changed_and_reuses_an_u
     capsys.readouterr()
     again = Path(train_round(dataset, overrides, out_root=out_root))
     said = [line for line in capsys.readouterr().out.splitlines() if "retraining" in line]
-    assert len(said) == 1 and f"{dataset.resolve()} changed since it trained (manifest {before[:12]} ->" in said[0], said
+    assert len(said) == 1 and f"{dataset.resolve()} changed since it trained (manifest {before[:12]} ->" in said[0], (
+        said
+    )
     stale = list(out_root.glob("stale-*/ds-r0"))
     assert len(stale) == 1 and (stale[0] / "checkpoints" / "best.ckpt").is_file()  # moved aside whole, not deleted
     assert again == first and again.is_file()

@@ -58,11 +58,34 @@ def files(labelled_dataset, tmp_path_factory):
     data = base / "data sets" / "dätä ✓"
     shutil.copytree(labelled_dataset, data)
     run = base / "train runs" / "rün ü"
-    r = subprocess.run([sys.executable, "-m", "train", f"data.path={data}", f"hydra.run.dir={run}", *QUICK, "trainer.max_epochs=1",
-                        "data.val_fraction=0.3"], cwd=ROOT, capture_output=True, text=True, timeout=900,
-                       env={**os.environ, "TQDM_DISABLE": "1"})
-    return {"base": base, "ds": labelled_dataset, "notes": notes, "kp": kp, "ckpt_bad": damaged_copies(kp, base / "ckpts"), "data": data,
-            "run": run, "train": r, "random_log": random_log}
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "train",
+            f"data.path={data}",
+            f"hydra.run.dir={run}",
+            *QUICK,
+            "trainer.max_epochs=1",
+            "data.val_fraction=0.3",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env={**os.environ, "TQDM_DISABLE": "1"},
+    )
+    return {
+        "base": base,
+        "ds": labelled_dataset,
+        "notes": notes,
+        "kp": kp,
+        "ckpt_bad": damaged_copies(kp, base / "ckpts"),
+        "data": data,
+        "run": run,
+        "train": r,
+        "random_log": random_log,
+    }
 
 
 # ---- python -m train -----------------------------------------------------------------------------
@@ -84,14 +107,34 @@ def test_train_refuses_bad_overrides_and_values_in_one_line_before_anything_is_w
         (["trainer.max_epochs=0"], 1, "error: trainer.max_epochs=0: expected an integer >= 1"),
         (["data.batch_size=0"], 1, "error: data.batch_size=0: expected an integer >= 1"),
         (["optimizer.lr=abc"], 1, "error: optimizer.lr='abc': expected a number > 0"),
-        (["model.net.backbone=resnet9000"], 1, "error: model.net (train.models.HeatmapFCN): backbone='resnet9000': expected one of ['resnet18', 'resnet34']"),
+        (
+            ["model.net.backbone=resnet9000"],
+            1,
+            "error: model.net (train.models.HeatmapFCN): backbone='resnet9000': expected one of ['resnet18', 'resnet34']",
+        ),
         (["nosuch=1"], 2, "error: nosuch: no such key in the train config; check its spelling"),
         (["trainer.nosuch=1"], 2, "error: trainer.nosuch: no such key in the train config; check its spelling"),
         (["+foo=1"], 1, "error: unknown key(s) ['foo'] (from +key=value?); expected some of"),
-        (["model=nosuch"], 2, "error: In 'train': Could not find 'model/nosuch'; Available options in 'model': crl, fold_fcn, idyn, kp_fcn, pick_fcn"),
-        ([f"data.path={tmp_path / 'nosuch'}"], 1, f"error: data.path={tmp_path / 'nosuch'}: not a dataset directory (no manifest.json)"),
-        ([f"data.path={tmp_path / 'nö such'}"], 1, f"error: data.path={tmp_path / 'nö such'}: not a dataset directory (no manifest.json)"),
-        ([f"data.path={files['notes']}"], 1, f"error: data.path={files['notes']}: not a dataset directory (no manifest.json)"),
+        (
+            ["model=nosuch"],
+            2,
+            "error: In 'train': Could not find 'model/nosuch'; Available options in 'model': crl, fold_fcn, idyn, kp_fcn, pick_fcn",
+        ),
+        (
+            [f"data.path={tmp_path / 'nosuch'}"],
+            1,
+            f"error: data.path={tmp_path / 'nosuch'}: not a dataset directory (no manifest.json)",
+        ),
+        (
+            [f"data.path={tmp_path / 'nö such'}"],
+            1,
+            f"error: data.path={tmp_path / 'nö such'}: not a dataset directory (no manifest.json)",
+        ),
+        (
+            [f"data.path={files['notes']}"],
+            1,
+            f"error: data.path={files['notes']}: not a dataset directory (no manifest.json)",
+        ),
     ]
     before = snapshot(ds)
     for argv, code, message in cases:
@@ -109,7 +152,10 @@ def test_train_run_directory_that_is_a_file_or_read_only_is_one_line(files, tmp_
     assert snapshot(notes) == before
     with read_only(tmp_path / "locked") as locked:
         line = refusal(train_main, [f"data.path={files['ds']}", *QUICK, f"hydra.run.dir={locked / 'run'}"], capsys, 2)
-    assert line == f"error: hydra.run.dir={locked / 'run'}: cannot create the directory (Permission denied); choose another hydra.run.dir"
+    assert (
+        line
+        == f"error: hydra.run.dir={locked / 'run'}: cannot create the directory (Permission denied); choose another hydra.run.dir"
+    )
     assert not any(locked.iterdir())
 
 
@@ -117,13 +163,23 @@ def test_a_training_run_on_a_full_disk_is_one_line_and_writes_no_config_or_check
     """`python -m train` itself (Hydra's job), in a process whose run-file writes fail as on a full disk."""
     out = tmp_path / "run"
     argv = [f"data.path={files['ds']}", f"hydra.run.dir={out}", *QUICK, "trainer.max_epochs=1"]
-    code = ("import runpy, sys\nimport hostile, train.run\ntrain.run.write_atomic = hostile.disk_full\n"
-            f"sys.argv = ['train', *{argv!r}]\nrunpy.run_module('train', run_name='__main__', alter_sys=True)\n")
-    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=600,
-                       env={**os.environ, "TQDM_DISABLE": "1", "PYTHONPATH": str(ROOT / "tests")})
+    code = (
+        "import runpy, sys\nimport hostile, train.run\ntrain.run.write_atomic = hostile.disk_full\n"
+        f"sys.argv = ['train', *{argv!r}]\nrunpy.run_module('train', run_name='__main__', alter_sys=True)\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "TQDM_DISABLE": "1", "PYTHONPATH": str(ROOT / "tests")},
+    )
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr[-3000:]
-    assert shown_lines(r.stderr) == [f"error: {out / 'config.yaml'}: the disk is full (no space left on device); fix that and re-run the "
-                                     "same command (a stopped run resumes from its last.ckpt)"], r.stderr
+    assert shown_lines(r.stderr) == [
+        f"error: {out / 'config.yaml'}: the disk is full (no space left on device); fix that and re-run the "
+        "same command (a stopped run resumes from its last.ckpt)"
+    ], r.stderr
     assert not (out / "config.yaml").exists() and not (out / "checkpoints").exists()
 
 
@@ -131,7 +187,10 @@ def test_train_inspect_names_a_truncated_random_empty_or_missing_checkpoint(file
     bad = files["ckpt_bad"]
     cases = [
         (bad["truncated"], f"error: ckpt={bad['truncated']}: truncated or damaged ("),
-        (bad["random"], f"error: ckpt={bad['random']}: not a torch checkpoint (its bytes are neither a torch zip archive nor a pickle)"),
+        (
+            bad["random"],
+            f"error: ckpt={bad['random']}: not a torch checkpoint (its bytes are neither a torch zip archive nor a pickle)",
+        ),
         (bad["empty"], f"error: ckpt={bad['empty']}: an empty file (0 bytes), not a checkpoint"),
         (tmp_path / "nosuch.ckpt", f"error: ckpt={tmp_path / 'nosuch.ckpt'}: no such checkpoint file"),
         (files["notes"], f"error: ckpt={files['notes']}: not a torch checkpoint"),
@@ -151,16 +210,34 @@ def test_evaluate_refuses_bad_policies_counts_and_overrides_in_one_line(files, t
         (["--policies", "rand,"], "--policies='rand,': expected a comma-separated list of policies"),
         (["--policies", "rand", "--trials", "0"], "--trials=0: expected a positive number of trials"),
         (["--policies", "rand", "--trials", "-2"], "--trials=-2: expected a positive number of trials"),
-        (["--policies", "rand", "--trials", str(10**20)], f"--trials={10**20}: expected a positive number of trials, at most 100,000"),
+        (
+            ["--policies", "rand", "--trials", str(10**20)],
+            f"--trials={10**20}: expected a positive number of trials, at most 100,000",
+        ),
         (["--policies", "rand", "--trials", "abc"], "argument --trials: invalid int value: 'abc'"),
         (["--policies", "rand", "--max-actions", "0"], "--max-actions=0: expected a positive number of actions"),
-        (["--policies", "rand", "--max-actions", str(10**9)], f"--max-actions={10**9}: expected a positive number of actions, at most 10,000"),
+        (
+            ["--policies", "rand", "--max-actions", str(10**9)],
+            f"--max-actions={10**9}: expected a positive number of actions, at most 10,000",
+        ),
         (["--policies", "rand", "--workers", "0"], "--workers=0: expected a positive number of processes"),
-        (["--policies", "aep", "policy.k_far=abc"], "aep: the policy config (collect.policies.baselines.EdgePullPolicy.for_cell): policy.k_far=abc: expected a number"),
-        (["--policies", "aep", "policy.nosuch=1"], "policy.nosuch=1: none of the policies aep has the parameter 'nosuch'"),
+        (
+            ["--policies", "aep", "policy.k_far=abc"],
+            "aep: the policy config (collect.policies.baselines.EdgePullPolicy.for_cell): policy.k_far=abc: expected a number",
+        ),
+        (
+            ["--policies", "aep", "policy.nosuch=1"],
+            "policy.nosuch=1: none of the policies aep has the parameter 'nosuch'",
+        ),
         (["--policies", "aep", "cell.nosuch=1"], "cell.nosuch: no such key in the config; check its spelling"),
-        (["--policies", "aep", "+foo=1"], "+foo: unknown key(s) ['foo']; overrides set keys under cell., primitives. and policy. only"),
-        (["--policies", "rand", "--seed", "-1"], "--seed=-1: expected a non-negative integer (trial i starts from the crumple of (split, seed, i))"),
+        (
+            ["--policies", "aep", "+foo=1"],
+            "+foo: unknown key(s) ['foo']; overrides set keys under cell., primitives. and policy. only",
+        ),
+        (
+            ["--policies", "rand", "--seed", "-1"],
+            "--seed=-1: expected a non-negative integer (trial i starts from the crumple of (split, seed, i))",
+        ),
         (["--policies", "rand", "--bogus"], "flatten: unrecognized '--bogus'"),
     ]
     for argv, message in cases:
@@ -169,15 +246,38 @@ def test_evaluate_refuses_bad_policies_counts_and_overrides_in_one_line(files, t
         assert not out.exists(), argv
     bad = files["ckpt_bad"]
     others = [
-        (["calibrate", "--crumples", "1", "--seed", "-1"], 2, "--seed=-1: expected a non-negative integer (crumple i is seeded from (split, seed, i))"),
+        (
+            ["calibrate", "--crumples", "1", "--seed", "-1"],
+            2,
+            "--seed=-1: expected a non-negative integer (crumple i is seeded from (split, seed, i))",
+        ),
         (["calibrate", "--crumples", str(10**9)], 2, "--crumples=1000000000: expected at most 100,000"),
-        (["fold", "--policies", "fold_oracle", *SMALL, "--demo", bad["random"]], 2,
-         f"error: demo={bad['random']}: not a fold demonstration (not a .npz archive); expected one written by FoldDemonstration.save"),
-        (["fold", "--policies", "fold_oracle", *SMALL, "--demo", bad["empty"]], 2, f"error: demo={bad['empty']}: not a fold demonstration (an empty file)"),
-        (["fold", "--policies", "rand", *SMALL], 2, "--policies: 'rand' is a flattening policy (evaluate flatten); fold evaluates folding policies"),
-        (["sweep", files["notes"], "--policy", "lp0ap1"], 2, f"error: {files['notes']}: not a directory; expected a Hydra multirun directory"),
+        (
+            ["fold", "--policies", "fold_oracle", *SMALL, "--demo", bad["random"]],
+            2,
+            f"error: demo={bad['random']}: not a fold demonstration (not a .npz archive); expected one written by FoldDemonstration.save",
+        ),
+        (
+            ["fold", "--policies", "fold_oracle", *SMALL, "--demo", bad["empty"]],
+            2,
+            f"error: demo={bad['empty']}: not a fold demonstration (an empty file)",
+        ),
+        (
+            ["fold", "--policies", "rand", *SMALL],
+            2,
+            "--policies: 'rand' is a flattening policy (evaluate flatten); fold evaluates folding policies",
+        ),
+        (
+            ["sweep", files["notes"], "--policy", "lp0ap1"],
+            2,
+            f"error: {files['notes']}: not a directory; expected a Hydra multirun directory",
+        ),
         (["ablations", "--policy", "aep", "--trials", "0"], 2, "--trials=0: expected a positive number of trials"),
-        (["drop-fit", files["random_log"]], 1, f"error: {files['random_log']}: not a readable MCAP episode log: not an MCAP file"),
+        (
+            ["drop-fit", files["random_log"]],
+            1,
+            f"error: {files['random_log']}: not a readable MCAP episode log: not an MCAP file",
+        ),
     ]
     for argv, code, message in others:
         line = refusal(evaluate_main, [*argv, "--out", out], capsys, code)
@@ -185,12 +285,17 @@ def test_evaluate_refuses_bad_policies_counts_and_overrides_in_one_line(files, t
         assert not out.exists(), argv
 
 
-def test_evaluate_refuses_a_kp_checkpoint_for_lp0ap1_and_damaged_checkpoints_before_the_out_exists(files, tmp_path, capsys):
+def test_evaluate_refuses_a_kp_checkpoint_for_lp0ap1_and_damaged_checkpoints_before_the_out_exists(
+    files, tmp_path, capsys
+):
     out = tmp_path / "eval"
     bad = files["ckpt_bad"]
     cases = [
-        (files["kp"], f"error: lp0ap1: the policy config (train.learned_policies.LP0AP1Policy.for_cell): ckpt={files['kp']}: a 'kp_fcn' checkpoint; "
-                      "this policy needs one of ['pick_fcn']"),
+        (
+            files["kp"],
+            f"error: lp0ap1: the policy config (train.learned_policies.LP0AP1Policy.for_cell): ckpt={files['kp']}: a 'kp_fcn' checkpoint; "
+            "this policy needs one of ['pick_fcn']",
+        ),
         (bad["truncated"], f"error: ckpt={bad['truncated']}: truncated or damaged ("),
         (bad["random"], f"error: ckpt={bad['random']}: not a torch checkpoint"),
         (bad["empty"], f"error: ckpt={bad['empty']}: an empty file (0 bytes), not a checkpoint"),
@@ -198,16 +303,24 @@ def test_evaluate_refuses_a_kp_checkpoint_for_lp0ap1_and_damaged_checkpoints_bef
     ]
     for ckpt, message in cases:
         before = snapshot(ckpt)
-        line = refusal(evaluate_main, ["flatten", "--policies", "lp0ap1", f"ckpt.lp0ap1={ckpt}", *SMALL, "--out", out], capsys, 2)
+        line = refusal(
+            evaluate_main, ["flatten", "--policies", "lp0ap1", f"ckpt.lp0ap1={ckpt}", *SMALL, "--out", out], capsys, 2
+        )
         assert line.startswith(message), line
         assert not out.exists() and snapshot(ckpt) == before
 
 
-def test_evaluate_out_that_is_a_file_a_dataset_read_only_or_on_a_full_disk_is_one_line_and_nothing_is_touched(files, tmp_path, capsys, monkeypatch):
+def test_evaluate_out_that_is_a_file_a_dataset_read_only_or_on_a_full_disk_is_one_line_and_nothing_is_touched(
+    files, tmp_path, capsys, monkeypatch
+):
     notes, ds = files["notes"], files["ds"]
-    expected = "expected a new path, an empty directory or an evaluation directory (with run.json); it was left as it is"
-    for out, what in ((notes, "exists and is not a directory"),
-                      (ds, "holds files that are not an evaluation's (no run.json; e.g. episodes.parquet)")):
+    expected = (
+        "expected a new path, an empty directory or an evaluation directory (with run.json); it was left as it is"
+    )
+    for out, what in (
+        (notes, "exists and is not a directory"),
+        (ds, "holds files that are not an evaluation's (no run.json; e.g. episodes.parquet)"),
+    ):
         before = snapshot(out)
         line = refusal(evaluate_main, ["flatten", "--policies", "rand", *SMALL, "--out", out], capsys, 2)
         assert line == f"error: --out={out}: {what}; {expected}"
@@ -218,27 +331,37 @@ def test_evaluate_out_that_is_a_file_a_dataset_read_only_or_on_a_full_disk_is_on
     (other / "run.json").write_text("[1, 2]")  # JSON, but not an evaluation's
     for argv in (["flatten", "--policies", "rand", *SMALL, "--out", other], ["report", other]):
         line = refusal(evaluate_main, argv, capsys, 2)
-        assert "run.json" in line and ("is not a flatten evaluation's" in line or "not the run.json of an evaluation" in line), line
+        assert "run.json" in line and (
+            "is not a flatten evaluation's" in line or "not the run.json of an evaluation" in line
+        ), line
     assert sorted(p.name for p in other.iterdir()) == ["run.json"]
 
     with read_only(tmp_path / "locked") as locked:
         line = refusal(evaluate_main, ["flatten", "--policies", "rand", *SMALL, "--out", locked / "eval"], capsys, 2)
-    assert line == f"error: --out={locked / 'eval'}: cannot create the directory (Permission denied); choose another --out"
+    assert (
+        line == f"error: --out={locked / 'eval'}: cannot create the directory (Permission denied); choose another --out"
+    )
     assert not any(locked.iterdir())
 
     monkeypatch.setattr("evaluate.run.write_atomic", disk_full)  # run.json, the evaluation's first file
     out = tmp_path / "full"
     line = refusal(evaluate_main, ["flatten", "--policies", "rand", *SMALL, "--out", out], capsys, 1)
-    assert line == (f"error: {out / 'run.json'}: the disk is full (no space left on device); complete trials are kept: "
-                    "fix that and re-run the same command to resume")
+    assert line == (
+        f"error: {out / 'run.json'}: the disk is full (no space left on device); complete trials are kept: "
+        "fix that and re-run the same command to resume"
+    )
     assert not (out / "run.json").exists() and not (out / "logs").exists()
 
 
-def test_an_evaluation_of_a_checkpoint_at_a_path_with_spaces_and_non_ascii_letters_into_one_works(files, tmp_path, capsys):
+def test_an_evaluation_of_a_checkpoint_at_a_path_with_spaces_and_non_ascii_letters_into_one_works(
+    files, tmp_path, capsys
+):
     assert files["train"].returncode == 0, files["train"].stderr[-3000:]
     ckpt = files["run"] / "checkpoints" / "best.ckpt"
     out = tmp_path / "évaluations ✓" / "lp0ap1 run"
-    code, stdout, err = cli(evaluate_main, ["flatten", "--policies", "lp0ap1", f"ckpt.lp0ap1={ckpt}", *SMALL, "--out", out], capsys)
+    code, stdout, err = cli(
+        evaluate_main, ["flatten", "--policies", "lp0ap1", f"ckpt.lp0ap1={ckpt}", *SMALL, "--out", out], capsys
+    )
     assert code == 0 and "Traceback" not in err, err[-3000:]
     with open(out / "results.csv", newline="") as f:
         rows = list(csv.DictReader(f))

@@ -31,7 +31,13 @@ from train.learned_policies import (
 )
 
 ROOT = Path(__file__).resolve().parents[2]
-QUICK = ["model.net.backbone=resnet18", "data.resolution=64", "data.num_workers=0", "trainer.max_epochs=1", "data.val_fraction=0.3"]
+QUICK = [
+    "model.net.backbone=resnet18",
+    "data.resolution=64",
+    "data.num_workers=0",
+    "trainer.max_epochs=1",
+    "data.val_fraction=0.3",
+]
 CLASSES = np.array([KEYPOINT_CLASSES[k] for k in KEYPOINT_NAMES])
 
 
@@ -55,13 +61,34 @@ def checkpoints(labelled_dataset, tmp_path_factory):
     for ep, k, png, *_ in iter_observations(ds):
         mask = garment_mask(perception_rgb(png))
         com = perception.center_of_mass(mask)
-        rows.append(dict(episode_id=ep["episode_id"], obs_index=k, kind="fold", u=float(com[0]), v=float(com[1]), u2=float(com[0]) + 40.0,
-                         v2=float(com[1]), source="human", labeler="test", round=0, visible=True))
+        rows.append(
+            dict(
+                episode_id=ep["episode_id"],
+                obs_index=k,
+                kind="fold",
+                u=float(com[0]),
+                v=float(com[1]),
+                u2=float(com[0]) + 40.0,
+                v2=float(com[1]),
+                source="human",
+                labeler="test",
+                round=0,
+                visible=True,
+            )
+        )
     add_labels(ds, rows, "folds")
     models = ("kp_fcn", "idyn", "fold_fcn", "pick_fcn")
     # Side by side: most of a one-epoch run is starting Python and loading torch and Lightning.
-    runs = {m: subprocess.Popen([sys.executable, "-m", "train", f"model={m}", f"data.path={ds}", f"hydra.run.dir={base / m}", *QUICK],
-                                cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for m in models}
+    runs = {
+        m: subprocess.Popen(
+            [sys.executable, "-m", "train", f"model={m}", f"data.path={ds}", f"hydra.run.dir={base / m}", *QUICK],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for m in models
+    }
     out = {}
     for model, proc in runs.items():
         _, err = proc.communicate(timeout=900)
@@ -89,8 +116,13 @@ def test_the_flat_template_is_the_flat_shirt_with_its_keypoints(cell, template, 
     template.save(tmp_path / "t.npz")
     back = FlatTemplate.load(tmp_path / "t.npz")
     assert np.array_equal(back.rgb, template.rgb) and np.array_equal(back.keypoints_px, template.keypoints_px)
-    np.savez(tmp_path / "bad.npz", rgb=template.rgb, keypoints_px=template.keypoints_px[:3], keypoint_names=np.array(KEYPOINT_NAMES),
-             perception=np.array(json.dumps(template.perception.to_dict())))
+    np.savez(
+        tmp_path / "bad.npz",
+        rgb=template.rgb,
+        keypoints_px=template.keypoints_px[:3],
+        keypoint_names=np.array(KEYPOINT_NAMES),
+        perception=np.array(json.dumps(template.perception.to_dict())),
+    )
     with pytest.raises(TemplateError, match=r"bad.npz: template keypoints_px: expected 5 finite"):
         FlatTemplate.load(tmp_path / "bad.npz")
     with pytest.raises(TemplateError, match="no such file"):
@@ -102,7 +134,9 @@ def test_template_fit_recovers_a_rotation_from_partial_keypoints_with_sleeves_ei
     for theta in (0.4, -1.3, 2.9):
         seen = rotate(template.keypoints_px - template.com + com, theta, com)
         keep = [0, 2, 1, 4]  # collar, the sleeves listed the other way round, one base corner
-        targets, fitted, cost = fit_template_rotation(seen[keep], CLASSES[keep], template.keypoints_px, CLASSES, com, template.com)
+        targets, fitted, cost = fit_template_rotation(
+            seen[keep], CLASSES[keep], template.keypoints_px, CLASSES, com, template.com
+        )
         assert abs(np.angle(np.exp(1j * (fitted - theta)))) < 1e-9 and cost < 1e-12
         np.testing.assert_allclose(targets, seen[keep], atol=1e-9)
     # one keypoint moved away: the fit keeps the others and that one has the largest error
@@ -119,7 +153,11 @@ def test_heatmap_points_threshold_cap_and_separation():
         yy, xx = np.mgrid[:64, :64]
         heat = np.maximum(heat, peak * np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / 8.0))
     pts = heatmap_points(heat, 0.2, 5, 4.0)
-    assert pts.tolist() == [[10, 10], [50, 20], [30, 50]]  # (12, 12) is within 4 px of a stronger one; (40, 40) is below 0.2
+    assert pts.tolist() == [
+        [10, 10],
+        [50, 20],
+        [30, 50],
+    ]  # (12, 12) is within 4 px of a stronger one; (40, 40) is below 0.2
     assert heatmap_points(heat, 0.2, 2, 4.0).tolist() == [[10, 10], [50, 20]]
     assert len(heatmap_points(heat, 0.95, 2, 4.0)) == 0
 
@@ -147,7 +185,9 @@ def test_kp_planning_pulls_the_displaced_corner_towards_its_place_with_true_keyp
     vis = state.keypoint_visible
     mask = garment_mask(obs.rgb)
     pts, cls = state.keypoint_pixels[vis], CLASSES[vis]
-    targets, _, _ = fit_template_rotation(pts, cls, template.keypoints_px, CLASSES, perception.center_of_mass(mask), template.com)
+    targets, _, _ = fit_template_rotation(
+        pts, cls, template.keypoints_px, CLASSES, perception.center_of_mass(mask), template.com
+    )
     err = np.linalg.norm(pts - targets, axis=1)
     j = int(err.argmax())
     moved = np.flatnonzero(vis)[j]
@@ -211,8 +251,26 @@ def test_lp0lp1_episodes_are_the_demonstrations_folds_from_the_flat_shirt_throug
     from collect.policies.folding import FOLD_STEPS
 
     out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "collect", "lp0lp1", "--n", str(2 * len(FOLD_STEPS)), "--ckpt", checkpoints["fold_fcn"], "--workers", "1", "--out", str(out)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "collect",
+            "lp0lp1",
+            "--n",
+            str(2 * len(FOLD_STEPS)),
+            "--ckpt",
+            checkpoints["fold_fcn"],
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     from collect.recording.log import read_episode
 
@@ -241,8 +299,19 @@ def test_a_dagger_recipe_trains_between_rounds_and_rolls_out_the_new_checkpoint(
         "rounds:\n  - {policy: lp0ap1, labeler: oracle, n: 3, overrides: [primitives.crumple_drops=2]}\n"
         f"train: {{_target_: train.run.train_round, overrides: [experiment=lp0ap1], out_root: '{tmp_path / 'train'}'}}\n"
     )
-    cmd = [sys.executable, "-m", "datasets", "dagger", "--recipe", str(recipe), "--out", str(tmp_path / "ds"), "--runs", str(tmp_path / "runs"),
-           *[f"--train-override={o}" for o in QUICK]]
+    cmd = [
+        sys.executable,
+        "-m",
+        "datasets",
+        "dagger",
+        "--recipe",
+        str(recipe),
+        "--out",
+        str(tmp_path / "ds"),
+        "--runs",
+        str(tmp_path / "runs"),
+        *[f"--train-override={o}" for o in QUICK],
+    ]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     assert (tmp_path / "train" / "ds-r0" / "checkpoints" / "best.ckpt").is_file()
@@ -255,7 +324,9 @@ def test_a_dagger_recipe_trains_between_rounds_and_rolls_out_the_new_checkpoint(
     rolled = [read_episode(p) for p in sorted((tmp_path / "runs").rglob("*.mcap"))]
     lp = [s for ep in rolled for s in ep.steps if s.action["policy"] == "lp0ap1"]
     assert len(lp) == 3  # round 1 ran the checkpoint trained on round 0
-    again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)  # a finished recipe: every version kept
+    again = subprocess.run(
+        cmd, cwd=ROOT, capture_output=True, text=True, timeout=300
+    )  # a finished recipe: every version kept
     assert again.returncode == 0 and again.stdout.count("(kept from an earlier run)") == 2, again.stdout + again.stderr
 
 
@@ -286,8 +357,13 @@ def pick_ckpt(tmp_path_factory):
 
     torch.manual_seed(0)
     weights = HeatmapFCN(1, "resnet18").state_dict()
-    meta = {"model": "pick_fcn", "net": {"out_channels": 1, "backbone": "resnet18", "pretrained": None}, "resolution": 64, "crop": 360,
-            "weights_sha256": weights_sha256(weights)}
+    meta = {
+        "model": "pick_fcn",
+        "net": {"out_channels": 1, "backbone": "resnet18", "pretrained": None},
+        "resolution": 64,
+        "crop": 360,
+        "weights_sha256": weights_sha256(weights),
+    }
     path = tmp_path_factory.mktemp("pick") / "pick_fcn.ckpt"
     torch.save({"state_dict": {f"model.{k}": v for k, v in weights.items()}, "foldcell": meta}, path)
     return str(path)

@@ -40,7 +40,11 @@ def blobs(n, side, rng):
         imgs.append(img)
         maps.append(np.exp(-d2 / (2 * 3.0**2))[None])
         centres.append(c)
-    return torch.tensor(np.array(imgs), dtype=torch.float32), torch.tensor(np.array(maps), dtype=torch.float32), np.array(centres)
+    return (
+        torch.tensor(np.array(imgs), dtype=torch.float32),
+        torch.tensor(np.array(maps), dtype=torch.float32),
+        np.array(centres),
+    )
 
 
 def test_fcn_learns_to_locate_a_blob_within_a_few_pixels():

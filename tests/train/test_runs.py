@@ -18,13 +18,25 @@ QUICK = ["model.net.backbone=resnet18", "data.resolution=64", "data.num_workers=
 
 def train(*overrides, multirun=False):
     flags = ["--multirun"] if multirun else []  # Hydra's flags go before the overrides
-    return subprocess.run([sys.executable, "-m", "train", *flags, *QUICK, *overrides], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    return subprocess.run(
+        [sys.executable, "-m", "train", *flags, *QUICK, *overrides],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
 
 
 @pytest.fixture(scope="module")
 def pick_run(labelled_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("pick-run")
-    r = train(f"data.path={labelled_dataset}", "trainer.max_epochs=3", "optimizer.lr=1e-3", "data.val_fraction=0.3", f"hydra.run.dir={out}")
+    r = train(
+        f"data.path={labelled_dataset}",
+        "trainer.max_epochs=3",
+        "optimizer.lr=1e-3",
+        "data.val_fraction=0.3",
+        f"hydra.run.dir={out}",
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return out
 
@@ -36,7 +48,10 @@ def test_a_run_writes_config_logs_best_checkpoint_and_metrics(pick_run):
     assert metrics["best_val_pixel_error_n"] > 0 and 0 <= metrics["best_val_pixel_error_mean"] <= 320 * 2**0.5
     assert metrics["best_val_pixel_error_std"] >= 0
     # the floor to beat, over the same validation points: always the training split's mean pick
-    assert metrics["baseline_val_pixel_error_n"] == metrics["best_val_pixel_error_n"] and metrics["baseline_val_pixel_error_mean"] > 0
+    assert (
+        metrics["baseline_val_pixel_error_n"] == metrics["best_val_pixel_error_n"]
+        and metrics["baseline_val_pixel_error_mean"] > 0
+    )
     assert (pick_run / "checkpoints" / "best.ckpt").exists() and (pick_run / "config.yaml").exists()
     import csv
 
@@ -55,7 +70,9 @@ def test_checkpoint_to_policy_to_one_action_on_the_sim_cell(pick_run, cell):
     obs = cell.observe()
     heat, m = LP0AP1Policy.for_cell(cell, ckpt=ckpt).heatmap(obs.rgb)
     # A threshold the briefly trained net's heatmap exceeds somewhere: the pick must come from it.
-    policy = LP0AP1Policy.for_cell(cell, ckpt=ckpt, threshold=float(np.quantile(heat, 0.99)), recenter=False, recovery=False)
+    policy = LP0AP1Policy.for_cell(
+        cell, ckpt=ckpt, threshold=float(np.quantile(heat, 0.99)), recenter=False, recovery=False
+    )
     policy.reset(rng)
     action = policy.act(obs)
     assert action.primitive == "flatten" and action.info["pick"] == "heatmap"
@@ -85,21 +102,40 @@ def test_bad_inputs_fail_before_training(labelled_dataset, tmp_path):
 
 def test_a_sweep_of_two_runs_through_submitit_local(labelled_dataset, tmp_path):
     r = train(
-        "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=15", f"data.path={labelled_dataset}",
-        "trainer.max_epochs=1", "optimizer.lr=1e-3,1e-4", f"hydra.sweep.dir={tmp_path}", multirun=True,
+        "hydra/launcher=submitit_local",
+        "hydra.launcher.timeout_min=15",
+        f"data.path={labelled_dataset}",
+        "trainer.max_epochs=1",
+        "optimizer.lr=1e-3,1e-4",
+        f"hydra.sweep.dir={tmp_path}",
+        multirun=True,
     )
     assert r.returncode == 0, r.stderr[-3000:]
     runs = sorted(p.parent for p in tmp_path.glob("*/metrics.json"))
     assert len(runs) == 2
-    lrs = sorted(float(next(line for line in (p / "config.yaml").read_text().splitlines() if line.strip().startswith("lr:")).split(":")[1]) for p in runs)
+    lrs = sorted(
+        float(
+            next(line for line in (p / "config.yaml").read_text().splitlines() if line.strip().startswith("lr:")).split(
+                ":"
+            )[1]
+        )
+        for p in runs
+    )
     assert lrs == [1e-4, 1e-3]
 
 
 def test_the_ddp_and_bf16_switches_run_here_on_two_cpu_processes(labelled_dataset, tmp_path):
     """trainer=ddp with the accelerator switched to CPU: two processes (gloo), bf16 autocast, one
     epoch, one metrics.json and a checkpoint a policy loads. (On GPUs the same config uses NCCL.)"""
-    r = train("trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.max_epochs=1", f"data.path={labelled_dataset}",
-              "data.val_fraction=0.3", f"hydra.run.dir={tmp_path}")
+    r = train(
+        "trainer=ddp",
+        "trainer.accelerator=cpu",
+        "trainer.devices=2",
+        "trainer.max_epochs=1",
+        f"data.path={labelled_dataset}",
+        "data.val_fraction=0.3",
+        f"hydra.run.dir={tmp_path}",
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["epochs"] == 1 and np.isfinite(metrics["best_val_pixel_error_mean"])
@@ -113,7 +149,13 @@ def test_the_ddp_and_bf16_switches_run_here_on_two_cpu_processes(labelled_datase
 
 def test_an_experiment_sets_its_hyperparameters_and_the_command_line_still_wins():
     def job(*overrides):
-        r = subprocess.run([sys.executable, "-m", "train", "data.path=x", *overrides, "--cfg", "job"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+        r = subprocess.run(
+            [sys.executable, "-m", "train", "data.path=x", *overrides, "--cfg", "job"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert r.returncode == 0, r.stderr
         import yaml
 

@@ -16,8 +16,14 @@ ENV = {**os.environ, "TQDM_DISABLE": "1"}
 
 
 def train(*overrides):
-    return subprocess.run([sys.executable, "-m", "train", *QUICK, *map(str, overrides)], cwd=ROOT, capture_output=True, text=True, timeout=900,
-                          env=ENV)
+    return subprocess.run(
+        [sys.executable, "-m", "train", *QUICK, *map(str, overrides)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=ENV,
+    )
 
 
 def error_line(stderr: str) -> str:
@@ -32,12 +38,28 @@ def test_bad_train_configs_are_refused_in_one_line_before_training(labelled_data
     cases = [
         ((), 1, "error: data.path: missing; give the dataset directory"),
         ((f"data.path={labelled_dataset}", "optimizer.lr=-1"), 1, "error: optimizer.lr=-1: expected a number > 0"),
-        ((f"data.path={labelled_dataset}", "data.resolution=0"), 1, "error: data.resolution=0: expected an integer > 0 or null"),
-        ((f"data.path={labelled_dataset}", "data.resolution=-64"), 1, "error: data.resolution=-64: expected an integer > 0 or null"),
-        ((f"data.path={labelled_dataset}", "optimzer.lr=1e-3"), 2, "error: optimzer.lr: no such key in the train config"),
+        (
+            (f"data.path={labelled_dataset}", "data.resolution=0"),
+            1,
+            "error: data.resolution=0: expected an integer > 0 or null",
+        ),
+        (
+            (f"data.path={labelled_dataset}", "data.resolution=-64"),
+            1,
+            "error: data.resolution=-64: expected an integer > 0 or null",
+        ),
+        (
+            (f"data.path={labelled_dataset}", "optimzer.lr=1e-3"),
+            2,
+            "error: optimzer.lr: no such key in the train config",
+        ),
         ((f"data.path={labelled_dataset}", "+foo=1"), 1, "error: unknown key(s) ['foo'] (from +key=value?)"),
         ((f"data.path={labelled_dataset}", "+data.shuffle=1"), 1, "error: data: unknown key(s) ['shuffle']"),
-        ((f"data.path={labelled_dataset}", "model=nope"), 2, "error: In 'train': Could not find 'model/nope'; Available options in 'model': crl, "),
+        (
+            (f"data.path={labelled_dataset}", "model=nope"),
+            2,
+            "error: In 'train': Could not find 'model/nope'; Available options in 'model': crl, ",
+        ),
     ]
     for i, (overrides, code, message) in enumerate(cases):
         out = tmp_path / f"run-{i}"
@@ -48,7 +70,9 @@ def test_bad_train_configs_are_refused_in_one_line_before_training(labelled_data
 
 
 def test_a_split_without_validation_episodes_says_so_and_reports_no_validation_figures(labelled_dataset, tmp_path):
-    r = train(f"data.path={labelled_dataset}", "data.val_fraction=0", "trainer.max_epochs=1", f"hydra.run.dir={tmp_path}")
+    r = train(
+        f"data.path={labelled_dataset}", "data.val_fraction=0", "trainer.max_epochs=1", f"hydra.run.dir={tmp_path}"
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert "trained without validation" in r.stdout
     metrics = json.loads((tmp_path / "metrics.json").read_text())
@@ -61,7 +85,9 @@ def _weights(run: Path) -> dict:
     return torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)["state_dict"]
 
 
-def test_a_run_killed_after_an_epoch_resumes_and_ends_with_the_weights_of_one_that_never_stopped(labelled_dataset, tmp_path):
+def test_a_run_killed_after_an_epoch_resumes_and_ends_with_the_weights_of_one_that_never_stopped(
+    labelled_dataset, tmp_path
+):
     # Two loader workers: they prefetch the resumed epoch's first batches before any epoch hook runs.
     args = [f"data.path={labelled_dataset}", "trainer.max_epochs=3", "data.val_fraction=0.3", "data.num_workers=2"]
     straight, stopped = tmp_path / "straight", tmp_path / "stopped"
