@@ -45,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         type=Path,
         default=None,
-        help="run directory (default: resume the latest unfinished runs/<policy>-* of the same config, else a new runs/<policy>-<time>)",
+        help="run directory (default: resume the latest unfinished runs/<policy>-* of the same config, "
+        "else a new runs/<policy>-<time>)",
     )
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (default: cores)")
     parser.add_argument("--seed", type=int, default=0)
@@ -75,7 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--against",
         metavar="CELL",
-        help="bench: also time cell=CELL (e.g. sim_fast), with the same overrides, in the same run and print the ratios",
+        help="bench: also time cell=CELL (e.g. sim_fast), with the same overrides, "
+        "in the same run and print the ratios",
     )
     parser.add_argument(
         "--live",
@@ -84,7 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
         const=8765,
         default=None,
         metavar="PORT",
-        help="serve the running collection to the Foxglove app on ws://127.0.0.1:PORT (default 8765; 0: a free port): each worker's observation, action and coverage. Give it after the overrides, or as --live=PORT",
+        help="serve the running collection to the Foxglove app on ws://127.0.0.1:PORT (default 8765; 0: a free port): "
+        "each worker's observation, action and coverage. Give it after the overrides, or as --live=PORT",
     )
     return parser
 
@@ -132,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.exit(
             2,
-            f"error: +{unknown[0]}: unknown key(s) {unknown}; overrides set keys under cell., primitives. and policy. only\n",
+            f"error: +{unknown[0]}: unknown key(s) {unknown}; overrides set keys under cell., "
+            "primitives. and policy. only\n",
         )
 
     if args.command in policy_names():

@@ -45,21 +45,23 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--json", action="store_true")
     lab = sub.add_parser(
         "label",
-        help="label every unlabelled observation (oracle: from the privileged sim state; actions: with the demonstration's own actions)",
+        help="label every unlabelled observation (oracle: from the privileged sim state; actions: "
+        "with the demonstration's own actions)",
     )
     lab.add_argument("dir", type=Path)
     lab.add_argument(
         "--labeler",
         choices=["oracle", "oracle_aep", "actions", "human"],
         required=True,
-        help="oracle: ORACLE's own pick; oracle_aep: every pick about as good as the best under AEP's place (LP0AP1's labels); "
-        "human: a person labels in the browser (datasets/label_web.py)",
+        help="oracle: ORACLE's own pick; oracle_aep: every pick about as good as the best under AEP's place (LP0AP1's "
+        "labels); human: a person labels in the browser (datasets/label_web.py)",
     )
     lab.add_argument(
         "--kind",
         choices=["fold", "pick", "keypoint"],
         default=None,
-        help="actions: which transitions become labels (fold pairs or picks; default fold); human: what the person labels (required)",
+        help="actions: which transitions become labels (fold pairs or picks; default fold); human: "
+        "what the person labels (required)",
     )
     lab.add_argument("--round", type=int, default=0)
     _human_args(lab)
@@ -122,7 +124,9 @@ def main(argv: list[str] | None = None) -> int:
 
             r = build(args.sources, args.out, ["python", "-m", "datasets", *argv], strict=args.strict)
             print(
-                f"{args.out}: added {r['added']} episodes ({r['already_present']} already present, {r['skipped_partial']} partial skipped); now {r['episodes']} episodes, {r['transitions']} transitions, {r['labels']} labels"
+                f"{args.out}: added {r['added']} episodes ({r['already_present']} already present, "
+                f"{r['skipped_partial']} partial skipped); now {r['episodes']} episodes, "
+                f"{r['transitions']} transitions, {r['labels']} labels"
             )
         elif args.command in ("info", "inspect"):
             from datasets.validate import format_info, info
@@ -149,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
 
             r = export_lerobot(args.dir, args.out, fps=args.fps, depth=args.depth)
             print(
-                f"{args.out}: LeRobot v3.0 dataset, {r['episodes']} episodes, {r['frames']} frames, {r['tasks']} task(s), {r['data_files']} data file(s)"
+                f"{args.out}: LeRobot v3.0 dataset, {r['episodes']} episodes, {r['frames']} frames, "
+                f"{r['tasks']} task(s), {r['data_files']} data file(s)"
             )
         elif args.command == "label" and args.labeler == "human":
             from datasets.label_web import serve_labelling
@@ -160,12 +165,14 @@ def main(argv: list[str] | None = None) -> int:
                 r = serve_labelling(args.dir, args.kind, args.name, args.round, args.host, args.port)
             except KeyboardInterrupt:
                 print(
-                    "stopped (SIGINT): the labels of every observation you moved on from are written; re-run the same command to resume",
+                    "stopped (SIGINT): the labels of every observation you moved on from are written; "
+                    "re-run the same command to resume",
                     file=sys.stderr,
                 )
                 return 130
             print(
-                f"{args.dir}: {r['labels']} human {args.kind} labels on {r['labelled']} observations ({r['skipped']} skipped, {r['remaining']} not reached) by {r['annotator']!r}"
+                f"{args.dir}: {r['labels']} human {args.kind} labels on {r['labelled']} observations ({r['skipped']} "
+                f"skipped, {r['remaining']} not reached) by {r['annotator']!r}"
             )
         elif args.command == "label" and args.labeler == "actions":
             from datasets.labels import label_with_actions
@@ -180,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
             from datasets.validate import format_census
 
             print(
-                f"{args.dir}: {r['labels']} labels on {r['observations']} observations ({r['skipped_no_privileged_state']} without privileged state) -> {r['file']}"
+                f"{args.dir}: {r['labels']} labels on {r['observations']} observations "
+                f"({r['skipped_no_privileged_state']} without privileged state) -> {r['file']}"
             )
             print(f"  census: {format_census(r['census'])}")
         elif args.command == "dagger":
@@ -234,7 +242,8 @@ def main(argv: list[str] | None = None) -> int:
                     split=args.split,
                 )
                 print(
-                    f"round {r['round']}: {r['out']}: +{r['transitions']} transitions in {r['episodes']} episodes, +{r['labels']} labels"
+                    f"round {r['round']}: {r['out']}: +{r['transitions']} transitions in {r['episodes']} episodes, "
+                    f"+{r['labels']} labels"
                 )
                 if r.get("label_census"):
                     print(f"  census: {format_census(r['label_census'])}")
@@ -244,8 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, _Terminated) as err:
         code = 130 if isinstance(err, KeyboardInterrupt) else 143
         print(
-            f"stopped ({'SIGINT' if code == 130 else 'SIGTERM'}): {args.command} did not finish; what was there before is unchanged, "
-            "and what it had staged is removed (now, or by the next run)",
+            f"stopped ({'SIGINT' if code == 130 else 'SIGTERM'}): {args.command} did not finish; "
+            "what was there before is unchanged, and what it had staged is removed (now, or by the next run)",
             file=sys.stderr,
         )
         return code

@@ -165,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(
-        f"{args.dir}: PickHeatmapDataset(augment=True), {len(ds)} observations labelled by {what}; {ds.resolution}x{ds.resolution} output, "
+        f"{args.dir}: PickHeatmapDataset(augment=True), {len(ds)} observations labelled by {what}; "
+        f"{ds.resolution}x{ds.resolution} output, "
         f"batch {args.batch_size}, {args.samples} samples per run, {os.cpu_count()} CPU(s)"
     )
     results = [rate(args.dir, w, args.samples, args.batch_size, args.resolution, args.seed) for w in args.workers]

@@ -87,8 +87,8 @@ def load_manifest(out: Path) -> dict | None:
         raise S.DatasetError(f"{path}: unreadable manifest (a JSON {type(manifest).__name__}, expected an object)")
     if manifest.get("schema_version") != S.SCHEMA_VERSION:
         raise S.DatasetError(
-            f"{path}: built with dataset schema version {manifest.get('schema_version')!r}; this foldcell reads version "
-            f"{S.SCHEMA_VERSION}. Rebuild it from its logs into a new directory."
+            f"{path}: built with dataset schema version {manifest.get('schema_version')!r}; "
+            f"this foldcell reads version {S.SCHEMA_VERSION}. Rebuild it from its logs into a new directory."
         )
     missing = [k for k in ("sources", "counts", "commands") if not isinstance(manifest.get(k), (list, dict))]
     if missing or not all(isinstance(manifest["counts"].get(k), int) for k in ("episodes", "transitions", "labels")):
@@ -123,7 +123,8 @@ def content_problems(out: Path, manifest: dict) -> tuple[list[str], list[str], s
             problems.append(f"{f}: listed in {S.MANIFEST_FILE} but missing")
         elif sha256(f) != digest:
             problems.append(
-                f"{f}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified after it was written)"
+                f"{f}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified after it was "
+                "written)"
             )
             corrupted.add(f)
     for rel, f in on_disk.items():
@@ -198,8 +199,8 @@ def output_path(out: Path, flag: str = "--out") -> Path:
     real = out.resolve()
     if real == cwd or real in cwd.parents:
         raise S.DatasetError(
-            f"{flag} {given}: is the current directory (or holds it); it is written as a whole, so give it from outside, "
-            f"e.g. cd .. and {flag} {real.name or real}"
+            f"{flag} {given}: is the current directory (or holds it); it is written as a whole, "
+            f"so give it from outside, e.g. cd .. and {flag} {real.name or real}"
         )
     return out
 
@@ -218,7 +219,8 @@ def check_dataset_out(out: Path, flag: str = "--out") -> None:
         return
     if (out / RUN_FILE).exists():
         raise S.DatasetError(
-            f"{flag} {out}: is a collection run directory ({RUN_FILE}), not a dataset; give it as a source and a new {flag} for the dataset"
+            f"{flag} {out}: is a collection run directory ({RUN_FILE}), not a dataset; "
+            f"give it as a source and a new {flag} for the dataset"
         )
     if any(out.iterdir()):
         raise S.DatasetError(f"{flag} {out}: holds files but is not a dataset (no {S.MANIFEST_FILE}); {expected}")

@@ -94,7 +94,8 @@ def dagger_round(
     out, runs = Path(out), Path(runs)
     if labeler not in LABELERS:
         raise S.DatasetError(
-            f"--labeler={labeler!r}: expected one of {LABELERS} (other labels arrive through datasets.labels.add_labels)"
+            f"--labeler={labeler!r}: expected one of {LABELERS} (other labels arrive through "
+            "datasets.labels.add_labels)"
         )
     given = out
     out = output_path(out)

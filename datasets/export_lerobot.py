@@ -308,7 +308,8 @@ def verify_files(dataset_dir: Path, manifest: dict, files: list[str]) -> None:
         path = dataset_dir / rel
         if rel not in recorded:
             raise S.DatasetError(
-                f"{path}: not listed in {dataset_dir / S.MANIFEST_FILE}; check the dataset with `python -m datasets validate {dataset_dir}`"
+                f"{path}: not listed in {dataset_dir / S.MANIFEST_FILE}; "
+                f"check the dataset with `python -m datasets validate {dataset_dir}`"
             )
         if not path.is_file():
             raise S.DatasetError(f"{path}: missing; check the dataset with `python -m datasets validate {dataset_dir}`")
@@ -387,7 +388,8 @@ def _export(dataset_dir: Path, out: Path, fps: int, depth: bool, repo_id: str, d
             ).to_pylist()
             if len(rows) != ep["transitions"]:
                 raise S.DatasetError(
-                    f"{dataset_dir}: episode {ep['episode_id']} has {len(rows)} rows, episodes.parquet says {ep['transitions']}"
+                    f"{dataset_dir}: episode {ep['episode_id']} has {len(rows)} rows, "
+                    f"episodes.parquet says {ep['transitions']}"
                 )
             data, stats, h, tasks, nbytes = _episode_rows(ep, rows, i, frames, fps, task_index, depth)
             if writer is not None and file_bytes + nbytes > limit:
@@ -525,7 +527,8 @@ CITATION = """@inproceedings{hoque2022cloudfolding,
 FEATURE_TEXT = {
     RGB_KEY: "overhead RGB camera, o_t (the log's PNG, not re-encoded)",
     DEPTH_KEY: "overhead depth, o_t, uint16 millimetres (deflate TIFF; loads as float32 (1, H, W) in mm)",
-    "observation.state": "coverage of o_t (fraction of the flat shirt's 47,000 px), then the previous action (-1 x 5 at t = 0)",
+    "observation.state": "coverage of o_t (fraction of the flat shirt's 47,000 px), "
+    "then the previous action (-1 x 5 at t = 0)",
     "action": "pick and place pixels (u right, v down; -1 = none) and the primitive's index",
     "next.reward": "coverage after the action minus coverage before",
     "next.done": "true on the episode's last frame",
@@ -555,11 +558,13 @@ def _runs(manifest: dict) -> list[dict]:
 def _cell_line(cell: dict) -> str:
     g, cam, ws, tool = cell.get("garment", {}), cell.get("camera", {}), cell.get("workspace", {}), cell.get("tool", {})
     return (
-        f"cell: {cell.get('_target_', 'collect.cell.sim.SimCell')}; T-shirt chest {g.get('chest_width')} m, body {g.get('body_length')} m, "
-        f"sleeves {g.get('sleeve_length')} m, mesh spacing {g.get('spacing')} m, mass {g.get('mass')} kg, colour {g.get('color')}; "
+        f"cell: {cell.get('_target_', 'collect.cell.sim.SimCell')}; "
+        f"T-shirt chest {g.get('chest_width')} m, body {g.get('body_length')} m, "
+        f"sleeves {g.get('sleeve_length')} m, mesh spacing {g.get('spacing')} m, "
+        f"mass {g.get('mass')} kg, colour {g.get('color')}; "
         f"workspace {ws.get('size_x')} x {ws.get('size_y')} m; camera {cam.get('width')}x{cam.get('height')}, "
-        f"{cam.get('fovy')}° vertical field of view, {cam.get('distance')} m above the mat; tool {tool.get('speed')} m/s, "
-        f"{tool.get('acceleration')} m/s²"
+        f"{cam.get('fovy')}° vertical field of view, {cam.get('distance')} m above the mat; "
+        f"tool {tool.get('speed')} m/s, {tool.get('acceleration')} m/s²"
     )
 
 
@@ -568,8 +573,8 @@ def _run_lines(run: dict) -> list[str]:
     policy = {k: v for k, v in pol.items() if not k.startswith("_")}
     return [
         f"- run `{Path(run['path']).name}`: policy `{pol.get('_target_', '?')}` {json.dumps(policy, sort_keys=True)}, "
-        f"N = {run.get('n')} transitions, seed {run.get('seed')}, a crumple (new episode) every {run.get('episode_length')} actions, "
-        f"stop at flat: {run.get('stop_at_flat')}",
+        f"N = {run.get('n')} transitions, seed {run.get('seed')}, a crumple (new episode) "
+        f"every {run.get('episode_length')} actions, stop at flat: {run.get('stop_at_flat')}",
         f"  - {_cell_line(run.get('cell', {}))}",
         f"  - primitives: {json.dumps(prim, sort_keys=True)}",
     ]
@@ -634,12 +639,14 @@ def dataset_card(
         "lifted and dropped); each frame is the overhead observation before one primitive (a pick-and-place",
         "given as a pick pixel and a place pixel) and that primitive.",
         "",
-        f"Exported from a foldcell dataset (schema v{manifest.get('schema_version')}, `{dataset_dir.name}`) by foldcell {__version__} "
+        f"Exported from a foldcell dataset (schema v{manifest.get('schema_version')}, `{dataset_dir.name}`) "
+        f"by foldcell {__version__} "
         "with `python -m datasets export DIR --format lerobot --out OUT`, written without lerobot.",
         "",
         "## Counts",
         "",
-        f"- {info['total_episodes']} episodes, {info['total_frames']} frames (one per executed action), fps {info['fps']}",
+        f"- {info['total_episodes']} episodes, {info['total_frames']} frames (one per executed action), "
+        f"fps {info['fps']}",
         f"- {info['total_tasks']} task(s): "
         + ", ".join(f'{i} = "{t}"' for t, i in sorted(task_index.items(), key=lambda kv: kv[1])),
     ]
@@ -655,7 +662,8 @@ def dataset_card(
         "",
         "`python -m collect <policy> --n N --seed S --reset-every K` on the simulated cell (MuJoCo flex cloth,",
         "headless rendering); episode i of a run is seeded from (S, i) alone, so the run reproduces from its",
-        "command. Policies (`conf/policy/*.yaml`) include `rand` (pick uniform on the garment mask, place uniform in the workspace), `aep`",
+        "command. Policies (`conf/policy/*.yaml`) include `rand` (pick uniform on the garment mask, "
+        "place uniform in the workspace), `aep`",
         "(analytic edge pull, with recentering and random recovery), `drop` (centre-of-mass drop).",
         "",
     ]
@@ -664,14 +672,16 @@ def dataset_card(
             L += _run_lines(run)
     else:
         L.append(
-            "- The runs' `run.json` files were not found next to the source logs; the per-episode policy and seed are above."
+            "- The runs' `run.json` files were not found next to the source logs; "
+            "the per-episode policy and seed are above."
         )
         L += [f"- {_cell_line(c)}" for c in _logged_cells(episodes)]
     for rd in manifest.get("rounds") or []:
         L.append(f"- DAgger round {rd.get('round')}: {json.dumps(rd, sort_keys=True)}")
     if manifest.get("counts", {}).get("labels"):
         L.append(
-            f"- The foldcell dataset's {manifest['counts']['labels']} labels (pick points, keypoints, folds) are not part of this export."
+            f"- The foldcell dataset's {manifest['counts']['labels']} labels (pick points, keypoints, folds) "
+            "are not part of this export."
         )
     L += [
         "",
@@ -692,9 +702,11 @@ def dataset_card(
         "- One frame per action: frame t is (o_t, a_t). The observation after an episode's last action is not a",
         "  frame (it has no action); its coverage is the last frame's coverage + `next.reward`.",
         "- Primitive indices: " + ", ".join(f"{i} = `{p}`" for i, p in enumerate(PRIMITIVES)) + ".",
-        "  -1 marks a point the primitive does not have (a drop has no place pixel) and the missing previous action at t = 0.",
+        "  -1 marks a point the primitive does not have (a drop has no place pixel) "
+        "and the missing previous action at t = 0.",
         "- Pixels are in the 640x360 overhead image (u right, v down). The robot's own state is not in",
-        "  `observation.state`: the arm is stowed out of view with the gripper open at every observation, so it is constant.",
+        "  `observation.state`: the arm is stowed out of view with the gripper open at every observation, "
+        "so it is constant.",
         "- Coverage is foldcell's perception (colour threshold: blue exceeds red), not privileged simulator state.",
         "- Timestamps are nominal (frame_index / fps); a primitive takes about 4-5 simulated seconds.",
         "- `meta/episodes` also carries `foldcell/*` columns (episode_id = the first 16 hex digits of the source",
@@ -703,7 +715,8 @@ def dataset_card(
     if len(cams) == 1:
         ((K, T),) = cams
         L.append(
-            f"- Camera (all episodes): intrinsics K = {list(K)} (3x3 row-major), world_from_camera = {list(T)} (4x4 row-major)."
+            f"- Camera (all episodes): intrinsics K = {list(K)} (3x3 row-major), "
+            f"world_from_camera = {list(T)} (4x4 row-major)."
         )
     L += [
         "",

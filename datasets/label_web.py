@@ -38,7 +38,8 @@ def _label_point(obj: dict, a: str, b: str, where: str, width: int, height: int)
     u, v = number(obj[a], f"{where}.{a}"), number(obj[b], f"{where}.{b}")
     if not S.point_in_image(u, v, width, height):
         raise WebError(
-            f"{where}: point {a},{b}=({u:g}, {v:g}) outside the {width}x{height} image; expected {S.image_range(width, height)}",
+            f"{where}: point {a},{b}=({u:g}, {v:g}) outside the {width}x{height} image; "
+            f"expected {S.image_range(width, height)}",
             422,
         )
     return u, v
@@ -385,7 +386,8 @@ def serve_labelling(
             server = Server(session, host, port).start()
             try:
                 print(
-                    f"label: {len(session.queue)} observations of {out} to label ({kind}, as {name!r}, round {round_}); open {server.url}",
+                    f"label: {len(session.queue)} observations of {out} to label ({kind}, as {name!r}, "
+                    f"round {round_}); open {server.url}",
                     flush=True,
                 )
                 while not session.finished.wait(0.5):  # Ctrl-C and SIGTERM reach this thread

@@ -2,11 +2,16 @@
 
 | class                     | model   | input                          | target                                    |
 | ------------------------- | ------- | ------------------------------ | ----------------------------------------- |
-| `PickHeatmapDataset`      | LP0AP1  | o_t, 320x320 centre crop       | 1 heatmap: a Gaussian (sigma 8 px) at every pick label, max-combined |
-| `KeypointHeatmapDataset`  | KP      | o_t, 320x320 centre crop       | 3 heatmaps: collar (<= 1), sleeves (<= 2), base corners (<= 2), visible labels only |
-| `FoldHeatmapDataset`      | LP0LP1  | o_t, 320x320 crop at the garment's centre of mass | 2 heatmaps: fold pick, fold place; x20 augmented |
-| `InverseDynamicsDataset`  | IDYN    | o_t and o_t+1, 360x360 centre crops | action (p0u, p0v, p1u, p1v) in [0, 1] of the crop |
-| `CoverageDynamicsDataset` | CRL     | o_t, 360x360 centre crop; action as IDYN | coverage_after - coverage_before (flat-shirt fractions), clipped to [-1, 1] |
+| `PickHeatmapDataset`      | LP0AP1  | o_t, 320x320 centre crop       | \
+1 heatmap: a Gaussian (sigma 8 px) at every pick label, max-combined |
+| `KeypointHeatmapDataset`  | KP      | o_t, 320x320 centre crop       | \
+3 heatmaps: collar (<= 1), sleeves (<= 2), base corners (<= 2), visible labels only |
+| `FoldHeatmapDataset`      | LP0LP1  | o_t, 320x320 crop at the garment's centre of mass | \
+2 heatmaps: fold pick, fold place; x20 augmented |
+| `InverseDynamicsDataset`  | IDYN    | o_t and o_t+1, 360x360 centre crops | \
+action (p0u, p0v, p1u, p1v) in [0, 1] of the crop |
+| `CoverageDynamicsDataset` | CRL     | o_t, 360x360 centre crop; action as IDYN | \
+coverage_after - coverage_before (flat-shirt fractions), clipped to [-1, 1] |
 
 Each item is a dict of tensors: images CHW RGB uint8 (`image`, or `obs`/`next`; `as_float` makes
 them float32 in [0, 1], which the training modules do after the batch reaches the device: a
@@ -115,7 +120,8 @@ class _Index:
         tdir = self.root / S.TRANSITIONS_DIR
         if not tdir.is_dir():
             raise S.DatasetError(
-                f"{self.root}: not a dataset (no {S.TRANSITIONS_DIR}/ directory); build one with `python -m datasets build`"
+                f"{self.root}: not a dataset (no {S.TRANSITIONS_DIR}/ directory); "
+                "build one with `python -m datasets build`"
             )
         self.files: dict[str, Path] = {}
         self.rows: dict[str, int] = {}
@@ -428,7 +434,8 @@ class _HeatmapDataset(_Base):
             eid, k = r["episode_id"], int(r["obs_index"])
             if eid not in self.index.files or not 0 <= k < self.index.observations(eid):
                 raise S.DatasetError(
-                    f"{self.root}: a kind='{self.kind}' label names observation {k} of episode {eid!r}, which the dataset does not hold"
+                    f"{self.root}: a kind='{self.kind}' label names observation {k} of episode {eid!r}, "
+                    "which the dataset does not hold"
                 )
             group = groups[(eid, k)]  # an observation with only hidden keypoints is a sample too (empty heatmaps)
             group.extend(self._label_points(r))
@@ -503,7 +510,8 @@ class KeypointHeatmapDataset(_HeatmapDataset):
             c = KEYPOINT_CLASSES.get(r["keypoint_name"])
         if c is None or not 0 <= int(c) < 3:
             raise S.DatasetError(
-                f"{self.root}: keypoint label of ({r['episode_id']}, obs {r['obs_index']}) has no class (keypoint_class={r['keypoint_class']}, name={r['keypoint_name']!r})"
+                f"{self.root}: keypoint label of ({r['episode_id']}, obs {r['obs_index']}) "
+                f"has no class (keypoint_class={r['keypoint_class']}, name={r['keypoint_name']!r})"
             )
         yield int(c), float(r["u"]), float(r["v"])
 
@@ -622,7 +630,8 @@ class _TransitionDataset(_Base):
         )
         if not self.samples:
             raise S.DatasetError(
-                f"{self.root}: no transition with a pick and a place point inside the {self.crop_side}x{self.crop_side} centre crop ({self.stats})"
+                f"{self.root}: no transition with a pick and a place point inside the "
+                f"{self.crop_side}x{self.crop_side} centre crop ({self.stats})"
             )
 
     def __len__(self) -> int:

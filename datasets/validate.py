@@ -81,7 +81,8 @@ def format_census(c: dict) -> str:
 def format_info(r: dict) -> str:
     c = r["counts"]
     lines = [
-        f"dataset {r['dir']} (schema v{r['schema_version']}): {c['episodes']} episodes, {c['transitions']} transitions, {c['labels']} labels, {r['sources']} source logs"
+        f"dataset {r['dir']} (schema v{r['schema_version']}): {c['episodes']} episodes, "
+        f"{c['transitions']} transitions, {c['labels']} labels, {r['sources']} source logs"
     ]
     lines.append(f"  start-state splits of its logs: {', '.join(r['splits']) or 'none'}")
     for p, n in sorted(r["transitions_per_policy"].items()):
@@ -92,8 +93,10 @@ def format_info(r: dict) -> str:
     if t["with_pick"]:
         sources = ", ".join(f"{s} {n}" for s, n in t["by_source"].items())
         lines.append(
-            f"  pick targets: {t['with_pick']} of {t['observations']} observations carry a pick label ({t['empty']} empty), "
-            f"{t['labels_per_labelled_observation']} labels each on average, at most {t['most_on_one_observation']}; by source: {sources}"
+            f"  pick targets: {t['with_pick']} of {t['observations']} observations carry a pick label "
+            f"({t['empty']} empty), "
+            f"{t['labels_per_labelled_observation']} labels each on average, at most {t['most_on_one_observation']}; "
+            f"by source: {sources}"
         )
     for c in r["label_census"]:
         lines.append(f"  labelled {format_census(c)}")
@@ -170,7 +173,8 @@ def range_problems(f: Path, t, w: int, h: int) -> list[str]:
         if worst:
             i, v, n = worst[0]
             problems.append(
-                f"{f}: {name}: {len(worst)} row(s) with depths outside the sensor's {dlo}..{dhi} mm (or 0, no reading), first row {i}: {n} pixel(s), e.g. {v} mm"
+                f"{f}: {name}: {len(worst)} row(s) with depths outside the sensor's {dlo}..{dhi} mm (or 0, "
+                f"no reading), first row {i}: {n} pixel(s), e.g. {v} mm"
             )
     for name in ("obs_vertices", "next_vertices"):
 
@@ -269,7 +273,8 @@ def _check_tables(
     files = sorted((out / S.TRANSITIONS_DIR).glob("*.parquet"))
     if {f.stem for f in files} != set(ep_rows):
         problems.append(
-            f"{out / S.TRANSITIONS_DIR}: files {sorted({f.stem for f in files} ^ set(ep_rows))} do not match {S.EPISODES_FILE}"
+            f"{out / S.TRANSITIONS_DIR}: files {sorted({f.stem for f in files} ^ set(ep_rows))} do not match "
+            f"{S.EPISODES_FILE}"
         )
     for f in files:
         if f in corrupted:
@@ -352,7 +357,8 @@ def _validate_labels(f: Path, observations: dict[str, int], episodes: dict[str, 
         e = episodes.get(r["episode_id"])
         if e is None or not 0 <= r["obs_index"] < observations.get(r["episode_id"], 0):
             problems.append(
-                f"{f}: row {i} points at observation {r['obs_index']} of episode {r['episode_id']}, which the dataset does not hold"
+                f"{f}: row {i} points at observation {r['obs_index']} of episode {r['episode_id']}, "
+                "which the dataset does not hold"
             )
             continue
         w, h = e["width"], e["height"]
@@ -364,7 +370,8 @@ def _validate_labels(f: Path, observations: dict[str, int], episodes: dict[str, 
                 )
         if r["kind"] not in S.LABEL_KINDS or r["source"] not in S.LABEL_SOURCES:
             problems.append(
-                f"{f}: row {i} kind {r['kind']!r} / source {r['source']!r}: expected {S.LABEL_KINDS} / {S.LABEL_SOURCES}"
+                f"{f}: row {i} kind {r['kind']!r} / source {r['source']!r}: "
+                f"expected {S.LABEL_KINDS} / {S.LABEL_SOURCES}"
             )
         key = (
             r["episode_id"],

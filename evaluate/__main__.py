@@ -7,16 +7,19 @@ import os
 import sys
 from pathlib import Path
 
-EPILOG = """examples:
+EPILOG = (
+    """examples:
   python -m evaluate flatten --policies rand,aep,oracle --trials 10
   python -m evaluate flatten --policies aep,lp0ap1 --trials 10 ckpt.lp0ap1=runs/train/.../best.ckpt
-  python -m evaluate flatten --policies aep --trials 5 --threshold-px 45000 primitives.crumple_drops=2 policy.recovery=false
+  python -m evaluate flatten --policies aep --trials 5 --threshold-px 45000 """
+    """primitives.crumple_drops=2 policy.recovery=false
   python -m evaluate report runs/evaluate/flatten-...
 
 Overrides are Hydra key=value pairs as for python -m collect (cell.*, primitives.*); policy.<key>=value applies
 to each listed policy that has <key>; ckpt.<policy>=PATH gives a learned policy its checkpoint.
 --video writes DIR/videos/<algorithm>/trial-<i>.mp4; --shards K runs the trials as K Hydra launcher jobs
 (add hydra/launcher=submitit_slurm hydra.launcher.partition=... for SLURM)."""
+)
 
 ABLATIONS_EPILOG = """examples:
   python -m evaluate ablations ckpt.lp0ap1=runs/train/lp0ap1/checkpoints/best.ckpt --trials 10
@@ -35,12 +38,15 @@ Every job of MULTIRUN_DIR with checkpoints/best.ckpt is evaluated (as <policy>-<
 crumples; table.md has one row per job with its overrides (.hydra/overrides.yaml) and names the best."""
 
 
-FOLD_EPILOG = """examples:
+FOLD_EPILOG = (
+    """examples:
   python -m evaluate fold --policies fold_oracle,asm --trials 5
-  python -m evaluate fold --policies asm,lp0lp1,a_asm --trials 5 ckpt.lp0lp1=runs/train/fold/.../best.ckpt ckpt.a_asm=runs/train/lp0ap1/.../best.ckpt
+  python -m evaluate fold --policies asm,lp0lp1,a_asm --trials 5 ckpt.lp0lp1=runs/train/fold/.../best.ckpt """
+    """ckpt.a_asm=runs/train/lp0ap1/.../best.ckpt
 
 Folding trials start from the flat shirt at a seeded random rigid pose (A-ASM from the crumple) and end with the
 policy's last fold; the GOAL is the cell's fold demonstration (DIR/goal.npz)."""
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -72,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--reference",
         default=None,
         metavar="NAME",
-        help="the algorithm every other is compared with, trial by trial, in table.md (default: the first listed; kept on re-runs)",
+        help="the algorithm every other is compared with, trial by trial, in table.md "
+        "(default: the first listed; kept on re-runs)",
     )
     a = sub.add_parser(
         "ablations",
@@ -135,7 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser(
         "calibrate",
         help="measure candidate cell configurations on the paper's baseline rows (crumple, RAND, AEP, ORACLE)",
-        description="cell.*/primitives.* overrides after the options (key=a,b sweeps) lay a grid over each configuration: "
+        description="cell.*/primitives.* overrides after the options (key=a,b sweeps) "
+        "lay a grid over each configuration: "
         "one candidate per point, named <config>+<key>=<value>...",
     )
     c.add_argument("--configs", default=None, help="comma-separated names from conf/calibration/*.yaml (default: all)")
@@ -152,11 +160,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=None,
         metavar="REF",
-        help="a candidate's directory from an earlier run (DIR/<config>): report each candidate's paired differences from it",
+        help="a candidate's directory from an earlier run (DIR/<config>): "
+        "report each candidate's paired differences from it",
     )
     pp = sub.add_parser(
         "paper",
-        help="the paper's experiments from nothing: data, labels, DAgger, every model, DROP, Tables 1-3 (resumable by stage)",
+        help="the paper's experiments from nothing: data, labels, DAgger, every model, DROP, Tables 1-3 "
+        "(resumable by stage)",
     )
     pp.add_argument(
         "--profile",
@@ -199,7 +209,8 @@ def _scale_out(p: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar="K",
-        help="run the trials as K Hydra launcher jobs (trial i in shard i %% K) into DIR; with hydra/launcher=submitit_slurm on SLURM",
+        help="run the trials as K Hydra launcher jobs (trial i in shard i %% K) into DIR; "
+        "with hydra/launcher=submitit_slurm on SLURM",
     )
 
 
@@ -280,8 +291,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"error: {err}", file=sys.stderr)
                 return 1
             print(
-                f"DROP: drop below {r['threshold']:.1%}, {r['pnp_policy']} above ({r['pnp_transitions']} pick-and-places, "
-                f"{r['drops']} drops from {len(r['logs'])} logs; the paper: 45 %) -> {args.out / 'drop_fit.json'}, drop_fit.png"
+                f"DROP: drop below {r['threshold']:.1%}, {r['pnp_policy']} above "
+                f"({r['pnp_transitions']} pick-and-places, "
+                f"{r['drops']} drops from {len(r['logs'])} logs; the paper: 45 %) "
+                f"-> {args.out / 'drop_fit.json'}, drop_fit.png"
             )
             print(f"run it: python -m evaluate flatten --policies drop {r['override']} ckpt.drop=PATH")
             return 0
@@ -397,7 +410,8 @@ def main(argv: list[str] | None = None) -> int:
 
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
         print(
-            f"error: {where}{write_problem(err)}; complete trials are kept: fix that and re-run the same command to resume",
+            f"error: {where}{write_problem(err)}; "
+            "complete trials are kept: fix that and re-run the same command to resume",
             file=sys.stderr,
         )
         return 1

@@ -74,11 +74,13 @@ def ablation_settings(
     known = policy_names()
     if policy not in known:
         raise UsageError(
-            f"--policy={policy!r}: not a policy; expected one with recovery, recentering and shrinking (lp0ap1, aep, ...)"
+            f"--policy={policy!r}: not a policy; "
+            "expected one with recovery, recentering and shrinking (lp0ap1, aep, ...)"
         )
     if getattr(policy_class(policy_target(policy)), "task", "flatten") != "flatten":
         raise UsageError(
-            f"--policy={policy}: a folding policy; ablations switch off a flattening policy's recovery, recentering and shrinking"
+            f"--policy={policy}: a folding policy; "
+            "ablations switch off a flattening policy's recovery, recentering and shrinking"
         )
     base = OmegaConf.to_container(compose([f"policy={policy}"]).policy, resolve=False)
     lacking = [k.split(".", 1)[1] for k in SWITCHES if k.split(".", 1)[1] not in base]
@@ -125,12 +127,16 @@ def format_ablation_table(run: dict, rows: list[dict]) -> str:
         "# Ablations (the paper's Table 3)",
         "",
         f"Ours: `{policy}` on the MuJoCo simulated cell, in full and with one of recovery, recentering and shrinking "
-        f"switched off, {trials} trials per variant from the same seeded crumples (trial i: {stream_text(proto.get('split', UNRECORDED), proto['seed'])}), "
-        f"at most {proto['max_actions']} actions, stopping at {rule.describe()}. Paper: LP0AP1 on the real Google Reach cell, "
+        f"switched off, {trials} trials per variant from the same seeded crumples "
+        f"(trial i: {stream_text(proto.get('split', UNRECORDED), proto['seed'])}), "
+        f"at most {proto['max_actions']} actions, stopping at {rule.describe()}. "
+        "Paper: LP0AP1 on the real Google Reach cell, "
         "10 trials, at most 100 actions, C = 45,000 px.",
         "",
-        "| Algorithm | Ours | Override | Trials | % Coverage (max) | paper | Actions | paper | Reached C | Actions to C (reached) "
-        "| Δ Actions vs full (paired) | Δ % Coverage vs full (paired) | Time/Act (s, sim) | paper (s, real) | Wall/Act (s) | Dataset (paper) |",
+        "| Algorithm | Ours | Override | Trials | % Coverage (max) | paper | Actions | paper | Reached C "
+        "| Actions to C (reached) "
+        "| Δ Actions vs full (paired) | Δ % Coverage vs full (paired) "
+        "| Time/Act (s, sim) | paper (s, real) | Wall/Act (s) | Dataset (paper) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name in run["policies"]:
@@ -171,9 +177,12 @@ def format_ablation_table(run: dict, rows: list[dict]) -> str:
     L += [
         "",
         "Mean ± standard deviation (population) over the trials. % Coverage is the maximum coverage of a trial as a "
-        "percentage of the flat shirt's mask; Actions counts the actions executed (the maximum when C was never reached, "
-        "as the paper counts them). Δ columns: the mean ± sd of the per-trial differences (variant − full) over the trials "
-        "both have; trial i of every variant starts from the same crumple, so the differences are paired. Time/Act is the "
+        "percentage of the flat shirt's mask; Actions counts the actions executed "
+        "(the maximum when C was never reached, "
+        "as the paper counts them). Δ columns: the mean ± sd of the per-trial differences (variant − full) "
+        "over the trials "
+        "both have; trial i of every variant starts from the same crumple, so the differences are paired. "
+        "Time/Act is the "
         "simulated cell's clock per action (the paper's is the real robot's); Wall/Act is this machine's.",
     ]
     if policy != "lp0ap1":

@@ -257,11 +257,13 @@ def load_reference(path: Path, seed: int, max_actions: int, split: str = "val") 
         done = json.loads(crumples.read_text())
         if done.get("seed") != seed:
             raise UsageError(
-                f"--against {crumples}: crumpled with seed {done.get('seed')}; this run's --seed is {seed} (paired trials need the same seeds)"
+                f"--against {crumples}: crumpled with seed {done.get('seed')}; this run's --seed is {seed} "
+                "(paired trials need the same seeds)"
             )
         if done.get("split", UNRECORDED) != split:
             raise UsageError(
-                f"--against {crumples}: crumples of the {done.get('split', UNRECORDED)!r} split; this run draws from {split!r} "
+                f"--against {crumples}: crumples of the {done.get('split', UNRECORDED)!r} split; "
+                f"this run draws from {split!r} "
                 "(paired trials need the same starts)"
             )
         ref["coverage"] = done["coverage"]
@@ -269,7 +271,8 @@ def load_reference(path: Path, seed: int, max_actions: int, split: str = "val") 
         run = json.loads((results.parent / "run.json").read_text()) if (results.parent / "run.json").is_file() else {}
         if run.get("seed", seed) != seed or run.get("max_actions", max_actions) != max_actions:
             raise UsageError(
-                f"--against {results.parent}: run with seed {run.get('seed')} and at most {run.get('max_actions')} actions; "
+                f"--against {results.parent}: run with seed {run.get('seed')} "
+                f"and at most {run.get('max_actions')} actions; "
                 f"this run has --seed {seed} and --max-actions {max_actions} (paired trials need the same protocol)"
             )
         ref_split = run.get("protocol", {}).get("split", UNRECORDED)
@@ -328,7 +331,8 @@ def report(
     L = [
         "# Calibration of the simulated cell against the paper's baseline rows",
         "",
-        "Only the baseline rows are used (crumple, RAND, AEP, ORACLE for HUMAN); the learned rows and ablations are held out.",
+        "Only the baseline rows are used (crumple, RAND, AEP, ORACLE for HUMAN); "
+        "the learned rows and ablations are held out.",
         "",
         "| figure | target | paper | " + " | ".join(f"`{n}`" for n in names) + " |",
         "| --- | --- | --- | " + " | ".join("---" for _ in names) + " |",

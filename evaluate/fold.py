@@ -154,13 +154,17 @@ def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
     L = [
         "# Folding (the paper's Table 2)",
         "",
-        f"Ours: MuJoCo simulated cell, {trials} trials per algorithm from the flat shirt at the same seeded random rigid "
-        f"poses (trial i: {stream_text(proto.get('split', UNRECORDED), proto['seed'])}; A-ASM from the seeded crumple), ending with the policy's last fold. "
-        f"Paper: the real Google Reach cell, {paper_numbers.FOLD_TRIALS} trials from a flat shirt (flattened by a person; A-ASM by LP0AP1).",
+        f"Ours: MuJoCo simulated cell, {trials} trials per algorithm from the flat shirt at the same seeded random "
+        f"rigid poses (trial i: {stream_text(proto.get('split', UNRECORDED), proto['seed'])}; "
+        "A-ASM from the seeded crumple), ending with the policy's last fold. "
+        f"Paper: the real Google Reach cell, {paper_numbers.FOLD_TRIALS} trials from a flat shirt "
+        "(flattened by a person; A-ASM by LP0AP1).",
         "",
-        "| Algorithm | Paper row | Trials | IoU (↑) | paper | Wrinkle (↓) | paper | Actions | paper | Time/Act (s, sim) | paper (s, real) | Wall/Act (s) |",
+        "| Algorithm | Paper row | Trials | IoU (↑) | paper | Wrinkle (↓) | paper | Actions | paper "
+        "| Time/Act (s, sim) | paper (s, real) | Wall/Act (s) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
-        f"| GOAL | GOAL | — | {goal['iou']:.2f} | {p_goal.iou[0]:.2f} | {goal['wrinkle']:.3f} | {p_goal.wrinkle[0]:.3f} | N/A | N/A | N/A | N/A | N/A |",
+        f"| GOAL | GOAL | — | {goal['iou']:.2f} | {p_goal.iou[0]:.2f} "
+        f"| {goal['wrinkle']:.3f} | {p_goal.wrinkle[0]:.3f} | N/A | N/A | N/A | N/A | N/A |",
     ]
     notes = []
     for name in run["policies"]:
@@ -199,9 +203,11 @@ def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
         )
     L += [
         "",
-        "Mean ± standard deviation (population) over the trials. IoU: of the final garment mask and the GOAL mask after "
+        "Mean ± standard deviation (population) over the trials. IoU: of the final garment mask and the GOAL mask "
+        "after "
         "the GOAL's best rigid transform (1° sweep, then local refinement); GOAL's own row is the GOAL against itself "
-        "after a seeded random rigid move. Wrinkle: the fraction of the mask's interior (eroded 10 px) that Canny marks "
+        "after a seeded random rigid move. Wrinkle: the fraction of the mask's interior (eroded 10 px) "
+        "that Canny marks "
         "as edges (evaluate/fold_metrics.py). Time/Act is the simulated cell's clock per action.",
     ]
     if notes:

@@ -1,7 +1,8 @@
 """The paper's own flattening numbers, printed beside ours in `table.md`.
 
-Hoque et al., "Learning to Fold Real Garments with One Arm", measured on the real Google Reach cell: 10 trials per algorithm from a crumpled shirt, at most 100
-actions, stopping at the coverage threshold C (45,000 of the flat shirt's 47,000 mask pixels, 96 %).
+Hoque et al., "Learning to Fold Real Garments with One Arm", measured on the real Google Reach cell:
+10 trials per algorithm from a crumpled shirt, at most 100 actions, stopping at the coverage
+threshold C (45,000 of the flat shirt's 47,000 mask pixels, 96 %).
 Values are copied from the LaTeX source as printed (mean, standard deviation).
 """
 
@@ -63,13 +64,16 @@ PAPER_ROW = {
     "crl": "CRL",
     "drop": "DROP",
     "lp0ap1": "LP0AP1",
-    "oracle_aep": "teacher ceiling: ORACLE pick, AEP place",  # a diagnostic row: not in TABLE1, so no paper number beside it
+    # a diagnostic row: not in TABLE1, so no paper number beside it
+    "oracle_aep": "teacher ceiling: ORACLE pick, AEP place",
 }
 
 # Where ours is not the paper's algorithm itself.
 NOTES = {
     "oracle": "stands in for HUMAN (teleoperation): a sim-only supervisor on the privileged cloth state",
-    "oracle_aep": "a diagnostic, not a row of the paper (no paper number): the best LP0AP1 can do with a perfect pick predictor",
+    "oracle_aep": (
+        "a diagnostic, not a row of the paper (no paper number): the best LP0AP1 can do with a perfect pick predictor"
+    ),
 }
 
 

@@ -359,13 +359,15 @@ class Pipeline:
             "# The paper's experiments on the simulated cell",
             "",
             f"Profile `{self.p.get('name')}` ({self.p.get('description', '')}); seed {self.p.get('seed', 0)}; "
-            f"data and models from the train split, tables on the {self.split} split; overrides: {' '.join(self.common) or 'none'}.",
+            f"data and models from the train split, tables on the {self.split} split; "
+            f"overrides: {' '.join(self.common) or 'none'}.",
             "",
         ]
         rule = self.done("pick_rule")
         tried = ", ".join(f"`{r}` {v['reached']}/{v['trials']} reached C" for r, v in rule["scores"].items())
         parts += [
-            f"LP0AP1's pick rule, chosen on the val split ({tried}; {rule['table']}): `{rule['rule']}`, used by every LP0AP1-based row.",
+            f"LP0AP1's pick rule, chosen on the val split ({tried}; {rule['table']}): `{rule['rule']}`, "
+            "used by every LP0AP1-based row.",
             "",
         ]
         for stage in ("flatten", "ablations", "fold"):
@@ -409,8 +411,10 @@ def run_paper(out: Path, profile_name: str, workers: int, split: str = "test") -
     pretrained = profile.get("pretrained")
     if pretrained and not Path(pretrained).is_file():
         raise UsageError(
-            f"profile {profile_name}: pretrained={pretrained}: no such weights file; weights load from a local file only "
-            "(torchvision's ResNet34_Weights.IMAGENET1K_V1, resnet34-b627a593.pth, fetched on a machine that can download)"
+            f"profile {profile_name}: pretrained={pretrained}: no such weights file; "
+            "weights load from a local file only "
+            "(torchvision's ResNet34_Weights.IMAGENET1K_V1, resnet34-b627a593.pth, "
+            "fetched on a machine that can download)"
         )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

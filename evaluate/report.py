@@ -40,8 +40,10 @@ def format_table(run: dict, rows: list[dict]) -> str:
         "# Flattening (the paper's Table 1)",
         "",
         f"Ours: MuJoCo simulated cell, {trials} trials per algorithm from the same seeded crumples (trial i: "
-        f"{stream_text(split_of(run), proto['seed'])}), at most {proto['max_actions']} actions, stopping at {rule.describe()}. "
-        "Paper: the real Google Reach cell, 10 trials, at most 100 actions, C = 45,000 px (96 % of its 47,000 px flat shirt).",
+        f"{stream_text(split_of(run), proto['seed'])}), at most {proto['max_actions']} actions, "
+        f"stopping at {rule.describe()}. "
+        "Paper: the real Google Reach cell, 10 trials, at most 100 actions, "
+        "C = 45,000 px (96 % of its 47,000 px flat shirt).",
         "",
         "| Algorithm | Paper row | Trials | Start coverage % | paper | % Coverage (max) | paper | Actions | paper "
         "| Reached C | Actions to C (reached) | Time/Act (s, sim) | paper (s, real) | Wall/Act (s) | Dataset (paper) |",
@@ -87,7 +89,8 @@ def format_table(run: dict, rows: list[dict]) -> str:
         )
     L += [
         "",
-        "Mean ± standard deviation (population) over the trials; [low, high]: the mean's paired bootstrap 95 % interval "
+        "Mean ± standard deviation (population) over the trials; "
+        "[low, high]: the mean's paired bootstrap 95 % interval "
         "(percentile, 10,000 resamples of the trials from a fixed seed, the same resampled trials for every row). "
         "% Coverage is the maximum coverage of a trial as a "
         "percentage of the flat shirt's mask; Actions counts the actions executed (the maximum when C was never "
@@ -118,8 +121,10 @@ def paired_section(run: dict, rows: list[dict]) -> list[str]:
         "",
         f"## Paired comparison with `{ref}`",
         "",
-        f"Per-trial differences (algorithm − `{ref}`) over the trials both have, mean ± sd [paired bootstrap 95 % interval of "
-        "the mean difference]: trial i of every algorithm starts from the same crumple, so each difference compares the two on "
+        f"Per-trial differences (algorithm − `{ref}`) over the trials both have, "
+        "mean ± sd [paired bootstrap 95 % interval of "
+        "the mean difference]: trial i of every algorithm starts from the same crumple, "
+        "so each difference compares the two on "
         "one start. The reference is the first algorithm listed, or `--reference NAME`.",
         "",
         "| Algorithm | Pairs | Δ % Coverage (max) | Δ Actions |",

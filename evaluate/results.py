@@ -54,7 +54,8 @@ COLUMNS = [
     (
         "actions_to_threshold",
         "int64",
-        "actions before the first observation at the threshold; the maximum actions when never (the paper's convention)",
+        "actions before the first observation at the threshold; "
+        "the maximum actions when never (the paper's convention)",
     ),
     ("ended", "string", "why the episode ended: goal, max_actions, unstable: ..."),
     ("threshold", "string", "the stop rule: coverage>=0.96 or coverage_px>=45000"),
@@ -118,7 +119,8 @@ def unreadable_entry(out: Path, algorithm: str, trial: int, path: Path, err: Bas
 
 def unreadable_warning(u: dict) -> str:
     return (
-        f"warning: {u['algorithm']} trial {u['trial']}: {u['log']} is unreadable ({u['reason']}); left out of the results "
+        f"warning: {u['algorithm']} trial {u['trial']}: {u['log']} is unreadable ({u['reason']}); "
+        "left out of the results "
         "(re-run the evaluation's command to run it again)"
     )
 

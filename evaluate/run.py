@@ -57,7 +57,8 @@ def _check_existing(out: Path, settings: Settings) -> dict | None:
     if not path.exists():
         if (out / LOGS_DIR).exists():
             raise UsageError(
-                f"--out={out}: holds {LOGS_DIR}/ but no {RUN_FILE}; refusing to mix with an unknown run, choose another --out"
+                f"--out={out}: holds {LOGS_DIR}/ but no {RUN_FILE}; "
+                "refusing to mix with an unknown run, choose another --out"
             )
         ours = {".lock", temporary_for(Path(RUN_FILE)).name}  # what an evaluation stopped before its run.json leaves
         foreign = sorted(p.name for p in out.iterdir() if p.name not in ours) if out.is_dir() else []

@@ -235,7 +235,8 @@ def parse_settings(
         )
     if not 0 < max_actions <= MAX_ACTIONS:
         raise UsageError(
-            f"--max-actions={max_actions}: expected a positive number of actions, at most {MAX_ACTIONS:,} (the paper: 100)"
+            f"--max-actions={max_actions}: expected a positive number of actions, "
+            f"at most {MAX_ACTIONS:,} (the paper: 100)"
         )
     if threshold_px is not None and threshold_px <= 0:
         raise UsageError(
@@ -358,7 +359,8 @@ def parse_settings(
     unused = [o for o in scoped if o not in used]
     if unused:
         raise UsageError(
-            f"{unused[0]}: none of the policies {', '.join(names)} has the parameter {_override_key(unused[0])[len('policy.') :]!r}"
+            f"{unused[0]}: none of the policies {', '.join(names)} "
+            f"has the parameter {_override_key(unused[0])[len('policy.') :]!r}"
         )
     if task == "fold":
         if threshold_px is not None:

@@ -134,7 +134,8 @@ def launch(out: Path, jobs: list[Job], trials: int, shards: int, workers: int | 
     missing = [f"{job.name} trial {i}" for job, i in pending if not job.trial_path(i).is_file()]
     if missing:
         raise EvaluationError(
-            f"the shard jobs ended but {len(missing)} trials have no log (e.g. {missing[0]}; output: {log}); re-run to resume"
+            f"the shard jobs ended but {len(missing)} trials have no log "
+            f"(e.g. {missing[0]}; output: {log}); re-run to resume"
         )
     return {"new": len(pending), "seconds": time.perf_counter() - started}
 

@@ -210,9 +210,12 @@ def paired_test_lines(test: dict | None) -> list[str]:
         f"{head}; {a} fewer in {test['fewer']}, more in {test['more']}, equal in {test['equal']}.",
         "",
         (
-            f"{b} is the learned row (one with a checkpoint) with the fewest mean actions to C, then the highest mean max coverage. "
-            "Both tests are two-sided on the per-trial differences, zero differences dropped; the Wilcoxon test ranks their sizes "
-            f"(midranks for ties, exact over all sign assignments up to {stats.EXACT_MAX_N} non-zero pairs), the sign test counts "
+            f"{b} is the learned row (one with a checkpoint) with the fewest mean actions to C, "
+            "then the highest mean max coverage. "
+            "Both tests are two-sided on the per-trial differences, zero differences dropped; "
+            "the Wilcoxon test ranks their sizes "
+            f"(midranks for ties, exact over all sign assignments up to {stats.EXACT_MAX_N} non-zero pairs), "
+            "the sign test counts "
             "their signs alone."
         ),
     ]
@@ -491,7 +494,8 @@ def summary_lines(run: dict, stats: list[dict]) -> list[str]:
             if name == "GOAL":
                 continue
             lines.append(
-                f"{name}: {d['trials']}/{d['trials_planned']} trials, IoU {pm(_g(d, 'iou'), 2)}, wrinkle {pm(_g(d, 'wrinkle'), 3)}, "
+                f"{name}: {d['trials']}/{d['trials_planned']} trials, IoU {pm(_g(d, 'iou'), 2)}, "
+                f"wrinkle {pm(_g(d, 'wrinkle'), 3)}, "
                 f"{pm(_g(d, 'actions'))} actions"
             )
             continue
@@ -502,7 +506,8 @@ def summary_lines(run: dict, stats: list[dict]) -> list[str]:
         )
         if d["pairs"]:
             line += (
-                f"; vs {d['reference']} (paired, n={d['pairs']}): Δ coverage {pm(_g(d, 'd_max_coverage', 100), sign=True)} points, "
+                f"; vs {d['reference']} (paired, n={d['pairs']}): "
+                f"Δ coverage {pm(_g(d, 'd_max_coverage', 100), sign=True)} points, "
                 f"Δ actions {pm(_g(d, 'd_actions'), sign=True)}"
             )
         lines.append(line)
@@ -524,7 +529,8 @@ def performance_lines(stats: list[dict]) -> list[str]:
     for name, p in performance(stats).items():
         share = "" if p["policy_share_of_sim"] is None else f" ({100 * p['policy_share_of_sim']:.1f} % of it)"
         lines.append(
-            f"{name}: policy {_s(p['policy_s_per_action'], 4)} vs simulated action {_s(p['sim_s_per_action'], 2)} per action"
+            f"{name}: policy {_s(p['policy_s_per_action'], 4)} "
+            f"vs simulated action {_s(p['sim_s_per_action'], 2)} per action"
             f"{share}; wall {_s(p['wall_s_per_action'], 2)} per action"
         )
     return lines
@@ -584,4 +590,7 @@ def unreadable_note(unreadable: list[dict]) -> str:
     if not unreadable:
         return ""
     items = "; ".join(f"`{u['log']}` ({u['algorithm']} trial {u['trial']})" for u in unreadable)
-    return f"\nUnreadable trial logs, left out of this table: {items}. Re-run the evaluation's command to run them again.\n"
+    return (
+        f"\nUnreadable trial logs, left out of this table: {items}. "
+        "Re-run the evaluation's command to run them again.\n"
+    )

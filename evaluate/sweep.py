@@ -118,11 +118,13 @@ def sweep_settings(
     multirun = Path(multirun)
     if not multirun.is_dir():
         raise UsageError(
-            f"{multirun}: {'not a directory' if multirun.exists() else 'no such directory'}; expected a Hydra multirun directory (python -m train -m ... writes multirun/train/<time>)"
+            f"{multirun}: {'not a directory' if multirun.exists() else 'no such directory'}; "
+            "expected a Hydra multirun directory (python -m train -m ... writes multirun/train/<time>)"
         )
     if policy not in policy_names():
         raise UsageError(
-            f"--policy={policy!r}: not a policy; expected the learned policy the sweep trained a model for (e.g. lp0ap1)"
+            f"--policy={policy!r}: not a policy; "
+            "expected the learned policy the sweep trained a model for (e.g. lp0ap1)"
         )
     given = [o for o in overrides if o.startswith("ckpt.")]
     if given:
@@ -133,7 +135,8 @@ def sweep_settings(
     with_ckpt = [j for j in jobs if j["ckpt"] is not None]
     if not with_ckpt:
         raise UsageError(
-            f"{multirun}: no job with {CKPT.as_posix()} (expected MULTIRUN_DIR/<job>/{CKPT.as_posix()} of python -m train -m ...)"
+            f"{multirun}: no job with {CKPT.as_posix()} "
+            f"(expected MULTIRUN_DIR/<job>/{CKPT.as_posix()} of python -m train -m ...)"
         )
     for j in jobs:
         if j["ckpt"] is None:
@@ -200,11 +203,14 @@ def format_sweep_table(run: dict, rows: list[dict]) -> str:
     L = [
         f"# Training sweep: `{policy}` checkpoints",
         "",
-        f"Sweep: {info.get('dir', '?')}. Each job's checkpoints/best.ckpt on the MuJoCo simulated cell, {trials} trials per job "
-        f"from the same seeded crumples (trial i: {stream_text(proto.get('split', UNRECORDED), proto['seed'])}), at most {proto['max_actions']} actions, "
+        f"Sweep: {info.get('dir', '?')}. Each job's checkpoints/best.ckpt on the MuJoCo simulated cell, "
+        f"{trials} trials per job "
+        f"from the same seeded crumples (trial i: {stream_text(proto.get('split', UNRECORDED), proto['seed'])}), "
+        f"at most {proto['max_actions']} actions, "
         f"stopping at {rule.describe()}.",
         "",
-        "| Job | Overrides | Train best val_loss | Trials | % Coverage (max) | Actions | Reached C | Actions to C (reached) "
+        "| Job | Overrides | Train best val_loss | Trials | % Coverage (max) | Actions | Reached C "
+        "| Actions to C (reached) "
         "| Time/Act (s, sim) | Wall/Act (s) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
@@ -236,7 +242,8 @@ def format_sweep_table(run: dict, rows: list[dict]) -> str:
     if p is not None:
         L += [
             "",
-            f"The paper's {row_name} (real cell, 10 trials): % Coverage {paper_pm(p.coverage)}, Actions {paper_pm(p.actions)}.",
+            f"The paper's {row_name} (real cell, 10 trials): % Coverage {paper_pm(p.coverage)}, "
+            f"Actions {paper_pm(p.actions)}.",
         ]
     best = best_job(run, rows)
     if best is not None:
@@ -245,7 +252,8 @@ def format_sweep_table(run: dict, rows: list[dict]) -> str:
         L += [
             "",
             f"Best: job {v.get('job')} (`{best}`{', ' + ' '.join(v['swept']) if v.get('swept') else ''}): "
-            f"{sum(r['reached'] for r in mine)}/{len(mine)} trials reached C, {_mean(r['actions'] for r in mine):.1f} actions on average; "
+            f"{sum(r['reached'] for r in mine)}/{len(mine)} trials reached C, "
+            f"{_mean(r['actions'] for r in mine):.1f} actions on average; "
             f"checkpoint {run['algorithms'][best]['policy'].get('ckpt')}.",
         ]
     L += [

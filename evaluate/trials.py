@@ -157,7 +157,8 @@ def prepared(job: Job, trials: list[int]) -> set[int]:
             dest = crashed / f"{part.name[: -len(PART_SUFFIX)]}-{time.strftime('%Y%m%d-%H%M%S')}{PART_SUFFIX}"
             shutil.move(str(part), dest)
             run.log(
-                f"crashed trial {part.name}: moved to {dest.relative_to(job.run_dir)}; it will be run again from its start"
+                f"crashed trial {part.name}: moved to {dest.relative_to(job.run_dir)}; "
+                "it will be run again from its start"
             )
     return {i for i in trials if job.trial_path(i).is_file()}
 

@@ -3,9 +3,9 @@
 `DIR/videos/<algorithm>/trial-<i>.mp4` shows the trial's observations o_0 .. o_T at 2 frames per
 second: frame t is o_t with the action a_t taken from it drawn (pick: green dot, place: red dot,
 an arrow between them), under a banner with the trial, the coverage of o_t and the action (its
-primitive, e.g. a drop, and why the policy chose it); the last frame is o_T with how the trial ended. OpenCV's VideoWriter (MPEG-4 Part 2, `mp4v`, no
-external encoder) writes it. A video newer than its log is kept; `report --video` makes any that
-are missing.
+primitive, e.g. a drop, and why the policy chose it); the last frame is o_T with how the trial
+ended. OpenCV's VideoWriter (MPEG-4 Part 2, `mp4v`, no external encoder) writes it. A video newer
+than its log is kept; `report --video` makes any that are missing.
 """
 
 from __future__ import annotations

@@ -44,7 +44,8 @@ def browser_page(tmp_path: Path, width: int = 1100, height: int = 620):
     """A page of a fresh headless chromium; page errors (JavaScript exceptions) fail the test."""
     if not Path(CHROMIUM).is_file():
         pytest.fail(
-            f"{CHROMIUM}: no chromium; these tests drive Debian's package: apt-get install chromium (scripts/setup.sh does)"
+            f"{CHROMIUM}: no chromium; these tests drive Debian's package: "
+            "apt-get install chromium (scripts/setup.sh does)"
         )
     try:
         from playwright.sync_api import sync_playwright

@@ -50,7 +50,8 @@ def main(cfg: DictConfig) -> float | None:
 
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
         print(
-            f"error: {where}{write_problem(err)}; fix that and re-run the same command (a stopped run resumes from its last.ckpt)",
+            f"error: {where}{write_problem(err)}; fix that and re-run the same command "
+            "(a stopped run resumes from its last.ckpt)",
             file=sys.stderr,
         )
         sys.exit(1)

@@ -116,13 +116,16 @@ def main() -> None:
         return
     print(f"CRL decision over {r['actions']} actions ({a.backbone}, {a.side}x{a.side}, CPU, median of {a.repeats}):")
     print(
-        f"  whole decision (sampling + encode + head): {r['decision_s']:.2f} s   (sampling alone {r['sampling_s'] * 1000:.0f} ms)"
+        "  whole decision (sampling + encode + head): "
+        f"{r['decision_s']:.2f} s   (sampling alone {r['sampling_s'] * 1000:.0f} ms)"
     )
     print(
-        f"  network alone (one encoder pass + batched head): {r['network_s']:.2f} s   -> decision / network = {r['decision_over_network']:.2f} (target <= 1.3)"
+        f"  network alone (one encoder pass + batched head): {r['network_s']:.2f} s   -> decision / network = "
+        f"{r['decision_over_network']:.2f} (target <= 1.3)"
     )
     print(
-        f"  naive (encoder per action, {a.naive_subset} timed, scaled): {r['naive_s']:.0f} s   -> {r['speedup_vs_naive']:.0f}x; the scores agree"
+        f"  naive (encoder per action, {a.naive_subset} timed, scaled): "
+        f"{r['naive_s']:.0f} s   -> {r['speedup_vs_naive']:.0f}x; the scores agree"
     )
 
 

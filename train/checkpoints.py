@@ -144,8 +144,8 @@ def network_settings(meta: dict) -> dict:
 
 
 def check_metadata(meta) -> None:
-    """Raise `CheckpointError` (without the file name) unless `meta` is a foldcell entry of plain values: a known model name, its
-    network settings, the input resolution and crop, and (when recorded) the provenance fields."""
+    """Raise `CheckpointError` (without the file name) unless `meta` is a foldcell entry of plain values: a known
+    model name, its network settings, the input resolution and crop, and (when recorded) the provenance fields."""
     if not isinstance(meta, dict):
         raise _Refused("not a foldcell training checkpoint (no 'foldcell' entry)")
     for where, value in _targets(meta, "foldcell"):

@@ -44,7 +44,8 @@ def _number(key: str, value, kind=float, lo=None, lo_open=False, hi=None, option
             [f"<= {hi}"] if hi is not None else []
         )
         raise TrainError(
-            f"{key}={value!r}: expected {what}{' ' + ' and '.join(bounds) if bounds else ''}{' or null' if optional else ''}"
+            f"{key}={value!r}: "
+            f"expected {what}{' ' + ' and '.join(bounds) if bounds else ''}{' or null' if optional else ''}"
         )
     return kind(value)
 
@@ -59,7 +60,8 @@ def check_config(cfg: DictConfig) -> None:
         raise TrainError(f"data: unknown key(s) {unknown}; expected some of {sorted(DATA_KEYS)}")
     if OmegaConf.is_missing(cfg.data, "path"):
         raise TrainError(
-            "data.path: missing; give the dataset directory, e.g. data.path=data/rand (python -m datasets build makes one)"
+            "data.path: missing; give the dataset directory, "
+            "e.g. data.path=data/rand (python -m datasets build makes one)"
         )
     data = cfg.data
     root = Path(str(data.path))

@@ -227,7 +227,8 @@ def _resumable(out: Path, config: str, dataset: dict) -> str | None:
     if recorded is not None and recorded.get("manifest_sha256") != dataset["manifest_sha256"]:
         raise TrainError(
             f"{out}: holds a training run on another version of {dataset['path']} (manifest "
-            f"{str(recorded.get('manifest_sha256'))[:12]}, now {str(dataset['manifest_sha256'])[:12]}); train into another directory"
+            f"{str(recorded.get('manifest_sha256'))[:12]}, now {str(dataset['manifest_sha256'])[:12]}); "
+            "train into another directory"
         )
     print(f"resuming {out} from {last}")
     return str(last)

@@ -81,13 +81,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     drops = a.crumple_drops if a.crumple_drops is not None else 6
     print(
-        f"{collect.PICK_PLACE_ENV_ID} obs={a.obs} resolution={a.resolution} max_actions={a.max_actions} crumple_drops={drops}, "
-        f"uniform random actions, seed {a.seed}, async envs (spawn):"
+        f"{collect.PICK_PLACE_ENV_ID} obs={a.obs} resolution={a.resolution} max_actions={a.max_actions} "
+        f"crumple_drops={drops}, uniform random actions, seed {a.seed}, async envs (spawn):"
     )
     base = rows[0]["steps_per_second"]
     for r in rows:
         print(
-            f"  {r['num_envs']} env(s): {r['steps_per_second']:.2f} steps/s ({r['steps']} steps in {r['seconds']:.1f} s, "
+            f"  {r['num_envs']} env(s): {r['steps_per_second']:.2f} steps/s "
+            f"({r['steps']} steps in {r['seconds']:.1f} s, "
             f"speed-up {r['steps_per_second'] / base:.2f}x; {r['grasped']} grasped, {r['episode_ends']} episode ends; "
             f"start-up and first crumple {r['startup_s']:.1f} s)"
         )

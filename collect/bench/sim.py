@@ -57,9 +57,12 @@ def format_bench(r: dict) -> str:
     return "\n".join(
         [
             f"cell: {', '.join(f'{k} {v}' for k, v in r['cell'].items())} (medians)",
-            f"  flattening pick-and-place incl. render : {r['pick_and_place_s']:.3f} s   (target <= 0.5 s, n={r['samples']['pick_and_place']})",
-            f"  crumple reset ({r['crumple_drops']} drops)                : {r['crumple_s']:.2f} s    (target <= 5 s, n={r['samples']['crumple']})",
-            f"  RGB+depth render 640x360               : {r['render_ms']:.1f} ms   (target <= 15 ms, n={r['samples']['render']})",
+            f"  flattening pick-and-place incl. render : {r['pick_and_place_s']:.3f} s   (target <= 0.5 s, "
+            f"n={r['samples']['pick_and_place']})",
+            f"  crumple reset ({r['crumple_drops']} drops)                : {r['crumple_s']:.2f} s    (target <= 5 s, "
+            f"n={r['samples']['crumple']})",
+            f"  RGB+depth render 640x360               : {r['render_ms']:.1f} ms   (target <= 15 ms, "
+            f"n={r['samples']['render']})",
             f"  vs the paper's real cell (25.6 s/action): {r['speedup_vs_real_cell']:.0f}x faster (target >= 50x)",
         ]
     )
@@ -103,7 +106,8 @@ def format_collect_bench(r: dict) -> str:
     for w, row in r["per_workers"].items():
         lines.append(
             f"  {w} worker(s): {row['transitions_per_second']:.2f} transitions/s, speed-up {r['speedup'][w]:.2f}x, "
-            f"log writing {row['log_fraction']:.1%} of collection time, 4,402 transitions in ~{r['eta_4402_minutes'][w]:.0f} min"
+            f"log writing {row['log_fraction']:.1%} of collection time, "
+            f"4,402 transitions in ~{r['eta_4402_minutes'][w]:.0f} min"
         )
     lines.append("  (the paper's real cell: about 29 hours for its 4,402 random actions)")
     return "\n".join(lines)

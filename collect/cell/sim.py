@@ -98,14 +98,16 @@ class SimCell(PrivilegedCell):
   <worldbody>
     <light directional="true" pos="0 0 2" dir="0 0 -1" diffuse="0.3 0.3 0.3" specular="0 0 0" castshadow="false"/>
     <!-- A plane collides everywhere; its drawn size only needs to fill the camera's view. -->
-    <geom name="mat" type="plane" size="2 2 0.01" rgba="{mat}" friction="{p.mat_friction} 0.005 0.0001" priority="{p.mat_priority}"/>
+    <geom name="mat" type="plane" size="2 2 0.01" rgba="{mat}" friction="{p.mat_friction} 0.005 0.0001" \
+priority="{p.mat_priority}"/>
     <camera name="overhead" pos="0 0 {cam.distance}" fovy="{cam.fovy}" mode="fixed"/>
     <body name="tool" mocap="true" pos="{STOW_POSITION[0]} {STOW_POSITION[1]} {STOW_POSITION[2]}">
       <geom type="cylinder" size="0.012 0.04" pos="0 0 0.04" rgba="0.6 0.6 0.6 1" contype="0" conaffinity="0"/>
     </body>
     <flexcomp name="shirt" type="direct" dim="2" radius="{r}" mass="{g.mass}" rgba="{rgba}"
               point="{points}" element="{elements}">
-      <elasticity young="{g.young}" poisson="{g.poisson}" thickness="{g.thickness}" elastic2d="both" damping="{g.damping}"/>
+      <elasticity young="{g.young}" poisson="{g.poisson}" thickness="{g.thickness}" elastic2d="both" \
+damping="{g.damping}"/>
       <contact selfcollide="{"auto" if g.selfcollide else "none"}" condim="3" friction="{g.friction}"/>
     </flexcomp>
   </worldbody>

@@ -35,7 +35,8 @@ class FlatTemplate:
             raise TemplateError(f"template rgb: expected an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
         if kp.shape != (len(KEYPOINT_NAMES), 2) or not np.all(np.isfinite(kp)):
             raise TemplateError(
-                f"template keypoints_px: expected {len(KEYPOINT_NAMES)} finite (u, v) rows ({', '.join(KEYPOINT_NAMES)}), got shape {kp.shape}"
+                f"template keypoints_px: expected {len(KEYPOINT_NAMES)} finite (u, v) "
+                f"rows ({', '.join(KEYPOINT_NAMES)}), got shape {kp.shape}"
             )
         object.__setattr__(self, "keypoints_px", kp)
         if self.com is None:

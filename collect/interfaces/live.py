@@ -19,7 +19,8 @@ Channels, for each worker i (`/worker<i>/...`):
 | topic | schema | what |
 |---|---|---|
 | `/worker<i>/camera/rgb` | foxglove.CompressedImage (JPEG) | the worker's current observation |
-| `/worker<i>/camera/annotations` | foxglove.ImageAnnotations | the action that led to it: pick (circle), place (circle), the drag between them |
+| `/worker<i>/camera/annotations` | foxglove.ImageAnnotations | \
+the action that led to it: pick (circle), place (circle), the drag between them |
 | `/worker<i>/action` | JSON | the action: episode, step, primitive, pick/place pixels, policy |
 | `/worker<i>/coverage` | JSON | episode, observation index, coverage (fraction of the flat shirt) and garment pixels |
 

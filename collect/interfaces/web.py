@@ -89,7 +89,8 @@ def pixel(value: Any, name: str, width: int, height: int) -> tuple[float, float]
     u, v = number(value[0], f"{name}[0]"), number(value[1], f"{name}[1]")
     if not (0 <= u <= width - 1 and 0 <= v <= height - 1):
         raise WebError(
-            f"{name}=({u:g}, {v:g}): outside the {width}x{height} image; expected u in [0, {width - 1}], v in [0, {height - 1}]",
+            f"{name}=({u:g}, {v:g}): outside the {width}x{height} image; expected u in [0, {width - 1}], v in [0, "
+            f"{height - 1}]",
             422,
         )
     return u, v
@@ -148,7 +149,8 @@ def make_app(session, token: str | None, loopback: bool):
         "X-Content-Type-Options": "nosniff",
         "Referrer-Policy": "no-referrer",  # the token is in the page's URL
         "X-Frame-Options": "DENY",
-        "Content-Security-Policy": "default-src 'none'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; img-src blob: data:; connect-src 'self'",
+        "Content-Security-Policy": "default-src 'none'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; "
+        "img-src blob: data:; connect-src 'self'",
     }
 
     def error(status: int, message: str):
@@ -162,7 +164,8 @@ def make_app(session, token: str | None, loopback: bool):
             if not is_loopback(name):
                 return error(
                     400,
-                    f"Host {host[:80]!r}: this server answers requests to a loopback address only (127.0.0.1, localhost)",
+                    f"Host {host[:80]!r}: this server answers requests to a loopback address only (127.0.0.1, "
+                    "localhost)",
                 )
         if token is not None:
             given = request.headers.get(TOKEN_HEADER) or request.query_params.get("token") or ""
@@ -239,7 +242,8 @@ class Server:
             sock.close()
             if err.errno == errno.EADDRINUSE:
                 raise WebError(
-                    f"{port_flag}={self.port}: in use on {self.host} (another server, or a second session); choose another (0: a free one)"
+                    f"{port_flag}={self.port}: in use on {self.host} (another server, or a second session); "
+                    "choose another (0: a free one)"
                 ) from None
             raise WebError(
                 f"{host_flag}={self.host} {port_flag}={self.port}: cannot listen ({err.strerror or err})"
@@ -426,7 +430,8 @@ class TeleopSession:
         seq = integer(body["seq"], "seq")
         if self.waiting is None:
             raise WebError(
-                "no observation waits for a decision now (an action is running or an episode is starting); wait for the next image",
+                "no observation waits for a decision now (an action is running or an episode is starting); "
+                "wait for the next image",
                 409,
             )
         if seq != self.seq:

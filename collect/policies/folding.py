@@ -69,7 +69,8 @@ class FoldOraclePolicy(Policy):
     def __init__(self, cell: PrivilegedCell, params=None, *, primitives=None):
         if not isinstance(cell, PrivilegedCell):
             raise ConfigError(
-                f"fold_oracle: needs a simulated cell with privileged state (a PrivilegedCell); {type(cell).__name__} is not one"
+                "fold_oracle: needs a simulated cell with privileged state (a PrivilegedCell); "
+                f"{type(cell).__name__} is not one"
             )
         super().__init__(params, workspace=cell.workspace_bounds, primitives=primitives)
         self.rest = np.asarray(cell.rest_vertices, np.float64)

@@ -34,7 +34,8 @@ class HumanParams:
     primitive: str = param("flatten", doc="what each confirmed pick and place runs: flatten or fold")
     start: str = param(
         "auto",
-        doc="each episode's start state unless the person resets to another: crumpled, flat, flat_pose, or auto (crumpled for flatten, flat for fold)",
+        doc="each episode's start state unless the person resets to another: crumpled, flat, flat_pose, "
+        "or auto (crumpled for flatten, flat for fold)",
     )
     host: str = param("127.0.0.1", doc="the address the page listens on; any but loopback needs the printed token")
     port: int = param(8000, 0, 65535, doc="the page's port (0: a free one)")
@@ -80,7 +81,8 @@ class HumanPolicy(Policy):
             raise CollectError(f"human: {err}") from None
         self.session = session
         print(
-            f"human: open {self.server.url} : the cell's overhead image; click the pick, then the place (or drag), Enter runs it",
+            f"human: open {self.server.url} : the cell's overhead image; click the pick, then the place (or drag), "
+            "Enter runs it",
             flush=True,
         )
 
@@ -90,7 +92,10 @@ class HumanPolicy(Policy):
             self._serve()
         note = None
         if self._pending is not None:
-            note = "the last episode was at its action budget (--reset-every, or the run's --n): your last action was not run."
+            note = (
+                "the last episode was at its action budget (--reset-every, or the run's --n): "
+                "your last action was not run."
+            )
         self._pending, self._acted = None, 0
         self.session.new_episode(note)
         self.start = self.default_start

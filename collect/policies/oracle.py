@@ -288,7 +288,8 @@ class OraclePolicy(Policy):
         return scores
 
 
-# ORACLE's parameters that ORACLE_AEP shares (min_gain is not: every pick it weighs is scored alike, none is a fallback).
+# ORACLE's parameters that ORACLE_AEP shares (min_gain is not: every pick it weighs is scored alike,
+# none is a fallback).
 ORACLE_AEP_SHARED = (
     "visible_layers",
     "margin",

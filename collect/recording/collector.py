@@ -1,8 +1,8 @@
 """Collection runs: N transitions with a policy on the cell, as crash-safe episode logs, in parallel.
 
 Episode i starts with a crumple (a folding policy's from the flat shirt) and is seeded from (split, seed, i) alone
-(`collect.recording.splits`: collection runs draw from the `train` split unless told otherwise), so its bytes do not depend on
-how many workers run or in which order. An episode holds at most `episode_length` transitions
+(`collect.recording.splits`: collection runs draw from the `train` split unless told otherwise), so its bytes do not
+depend on how many workers run or in which order. An episode holds at most `episode_length` transitions
 and ends early when the policy's goal is reached (`stop_at_flat`) or the simulation was unstable.
 The run ends with exactly N transitions in complete episodes: episode i may hold at most
 min(episode_length, N - transitions of episodes 0..i-1), so near the end the scheduler waits for
@@ -395,7 +395,8 @@ def _schedule(
     except OSError as err:
         run.log(f"write error: {err}")
         raise CollectError(
-            f"writing {getattr(err, 'filename', None) or run.episodes_dir}: {write_problem(err)}. Complete episodes are untouched; "
+            f"writing {getattr(err, 'filename', None) or run.episodes_dir}: "
+            f"{write_problem(err)}. Complete episodes are untouched; "
             "free space (or fix permissions) and re-run the same command to resume."
         ) from err
     finally:

@@ -99,7 +99,8 @@ def format_inspection(r: dict) -> str:
     ]
     for name, p in sorted(r["policies"].items()):
         lines.append(
-            f"  policy {name}: {p['episodes']} episodes, {p['transitions']} transitions, {p['missed_picks']} missed picks"
+            f"  policy {name}: {p['episodes']} episodes, {p['transitions']} transitions, "
+            f"{p['missed_picks']} missed picks"
         )
         for k in ("start", "final", "max"):
             s = p[f"coverage_{k}"]

@@ -171,7 +171,8 @@ def check_run_out(out: Path) -> None:
         return
     if (out / "manifest.json").exists():
         raise CollectError(
-            f"--out {out}: is a dataset (manifest.json), not a run directory; collect writes episode logs: choose another --out"
+            f"--out {out}: is a dataset (manifest.json), not a run directory; collect writes episode logs: "
+            "choose another --out"
         )
     ours = {
         ".lock",

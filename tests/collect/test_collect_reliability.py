@@ -198,7 +198,10 @@ def test_a_dead_holders_lock_is_taken_over(tmp_path):
     from collect.recording.locks import acquire
 
     lock = tmp_path / ".lock"
-    code = f"from collect.recording.locks import acquire; import os; acquire({str(lock)!r}, 'x'); print(os.getpid(), flush=True); os.kill(os.getpid(), 9)"
+    code = (
+        f"from collect.recording.locks import acquire; import os; acquire({str(lock)!r}, 'x'); "
+        "print(os.getpid(), flush=True); os.kill(os.getpid(), 9)"
+    )
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     dead = int(r.stdout.split()[0])
     with acquire(lock, "x") as held:

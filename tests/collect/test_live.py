@@ -125,8 +125,9 @@ def test_collect_live_serves_the_spawned_workers(tmp_path):
     err = open(tmp_path / "stderr.txt", "w")
     # The fast cell: with the calibrated pinch a one-drop crumple can slip and leave the shirt at C,
     # ending an episode before its first action.
-    cmd = [sys.executable, "-m", "collect", "rand", "--n", "4", "--reset-every", "2", "--workers", "2", "primitives.crumple_drops=1",
-           "cell=sim_fast", "cell.camera.width=160", "cell.camera.height=90", "--out", str(tmp_path / "run"), "--live=0"]  # fmt: skip
+    cmd = [sys.executable, "-m", "collect", "rand", "--n", "4", "--reset-every", "2", "--workers", "2",
+           "primitives.crumple_drops=1", "cell=sim_fast", "cell.camera.width=160", "cell.camera.height=90",
+           "--out", str(tmp_path / "run"), "--live=0"]  # fmt: skip
     main = subprocess.Popen(
         cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=err, text=True, env={**os.environ, "MUJOCO_GL": "egl"}
     )

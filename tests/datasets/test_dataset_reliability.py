@@ -381,8 +381,8 @@ def test_stale_staging_of_stopped_writers_is_removed_and_a_half_swapped_version_
     r = build([run_dir], ds, ["test"])
     err = capsys.readouterr().err
     assert (
-        f"removed {staging}: the staging directory of a build, label or DAgger round (pid {victim.pid}) that was stopped"
-        in err
+        f"removed {staging}: the staging directory of a build, label or DAgger round (pid {victim.pid}) "
+        "that was stopped" in err
     )
     assert f"removed {export_staging}: the staging directory of an export (pid {dead.pid})" in err
     assert not staging.exists() and not export_staging.exists() and r["episodes"] == 3 and validate(ds) == []
@@ -409,10 +409,12 @@ def test_a_full_disk_during_a_build_is_one_line_and_the_dataset_is_unchanged(run
         "import hashlib, subprocess, sys\n"
         "from pathlib import Path\n"
         "ds = Path(sys.argv[1]) / 'ds'\n"
-        "run = lambda *s: subprocess.run([sys.executable, '-m', 'datasets', 'build', *s, '--out', str(ds)], capture_output=True, text=True)\n"
+        "run = lambda *s: subprocess.run([sys.executable, '-m', 'datasets', 'build', *s, '--out', str(ds)], "
+        "capture_output=True, text=True)\n"
         "first = run(sys.argv[2])\n"
         "assert first.returncode == 0, first.stderr\n"
-        "files = lambda: {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(ds.rglob('*')) if p.is_file()}\n"
+        "files = lambda: {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(ds.rglob('*')) "
+        "if p.is_file()}\n"
         "before = files()\n"
         "full = run(sys.argv[3])\n"
         "print(full.returncode)\n"

@@ -103,7 +103,8 @@ def test_collect_refuses_a_checkpoint_of_another_model_or_a_damaged_one_before_t
         (bad["truncated"], f"ckpt={bad['truncated']}: truncated or damaged ("),
         (
             bad["random"],
-            f"--ckpt {bad['random']}: binary data of another format, not a PyTorch checkpoint; expected a training run's",
+            f"--ckpt {bad['random']}: binary data of another format, not a PyTorch checkpoint; "
+            "expected a training run's",
         ),
         (bad["empty"], f"--ckpt {bad['empty']}: an empty file, not a PyTorch checkpoint"),
     ]
@@ -141,8 +142,8 @@ def test_collect_out_that_is_a_file_read_only_or_on_a_full_disk_is_one_line_and_
     out = tmp_path / "full"
     line = refusal(collect_main, ["rand", "--n", "1", "--out", out, *QUICK], capsys, 1)
     assert (
-        line
-        == f"error: {out / 'run.json'}: cannot write it: the disk is full (no space left on device); fix that and re-run the same command"
+        line == f"error: {out / 'run.json'}: cannot write it: the disk is full (no space left on device); "
+        "fix that and re-run the same command"
     )
     assert not (out / "run.json").exists()
 
@@ -150,8 +151,8 @@ def test_collect_out_that_is_a_file_read_only_or_on_a_full_disk_is_one_line_and_
 def test_collect_inspect_of_a_file_or_a_damaged_run_json_is_one_line(files, tmp_path, capsys):
     line = refusal(collect_main, ["inspect", files["notes"]], capsys, 1)
     assert (
-        line
-        == f"error: {files['notes']}: not a directory; expected a run directory (the --out of python -m collect <policy>)"
+        line == f"error: {files['notes']}: not a directory; expected a run directory (the --out of python -m collect "
+        "<policy>)"
     )
     run = tmp_path / "run"
     run.mkdir()
@@ -187,7 +188,8 @@ def test_build_refuses_damaged_logs_by_name_and_the_dataset_is_byte_identical(fi
         (bad["truncated"], f"{bad['truncated']}: not a readable MCAP episode log: truncated ("),
         (
             bad["random"],
-            f"{bad['random']}: not a readable MCAP episode log: not an MCAP file (it does not begin with the MCAP magic bytes)",
+            f"{bad['random']}: not a readable MCAP episode log: not an MCAP file (it does not begin with the MCAP "
+            "magic bytes)",
         ),
         (bad["empty"], f"{bad['empty']}: not a readable MCAP episode log: an empty file (0 bytes)"),
         (files["parquet"], f"{files['parquet']}: not a readable MCAP episode log: a Parquet file (a dataset's table)"),
@@ -213,8 +215,8 @@ def test_build_out_that_is_a_file_read_only_or_on_a_full_disk_is_one_line_and_no
     with read_only(tmp_path / "locked") as locked:
         line = refusal(datasets_main, ["build", log, "--out", locked / "ds"], capsys, 1)
     assert (
-        line
-        == f"error: {locked / '.ds.lock'}: cannot create the lock file (Permission denied); check that {locked} is writable"
+        line == f"error: {locked / '.ds.lock'}: cannot create the lock file (Permission denied); "
+        f"check that {locked} is writable"
     )
     assert not any(locked.iterdir())
 
@@ -240,7 +242,8 @@ def test_validate_and_info_name_a_truncated_random_or_empty_parquet_file(files, 
         line = refusal(datasets_main, ["validate", bad], capsys, 1)
         assert (
             line
-            == f"error: {bad / table}: content differs from its sha256 in manifest.json (corrupted or modified after it was written)"
+            == f"error: {bad / table}: content differs from its sha256 in manifest.json (corrupted or modified after "
+            "it was written)"
         )
         line = refusal(datasets_main, ["info", bad], capsys, 1)  # info reads each table's footer
         assert line.startswith(f"error: {bad / table}: unreadable as Parquet (") and line.endswith(
@@ -368,12 +371,14 @@ def test_the_labelling_api_answers_malformed_requests_with_a_4xx_naming_the_prob
             (
                 b'{"item": 0, "labels": [{"u": 640, "v": 10}]}',
                 422,
-                "labels[0]: point u,v=(640, 10) outside the 640x360 image; expected u in [-0.5, 639.5), v in [-0.5, 359.5)",
+                "labels[0]: point u,v=(640, 10) outside the 640x360 image; expected u in [-0.5, 639.5), v in [-0.5, "
+                "359.5)",
             ),
             (
                 b'{"item": 0, "labels": [{"u": 10, "v": -1}]}',
                 422,
-                "labels[0]: point u,v=(10, -1) outside the 640x360 image; expected u in [-0.5, 639.5), v in [-0.5, 359.5)",
+                "labels[0]: point u,v=(10, -1) outside the 640x360 image; expected u in [-0.5, 639.5), v in [-0.5, "
+                "359.5)",
             ),
             (b'{"item": 0, "labels": [{"u": "10", "v": 1}]}', 422, 'labels[0].u="10": expected a finite number'),
             (b'{"item": "0", "labels": [{"u": 10, "v": 1}]}', 422, 'item="0": expected an integer'),
@@ -546,7 +551,8 @@ def test_a_logged_cell_config_naming_another_target_is_refused_and_nothing_of_it
         "(a logged cell is one of collect.cell.sim.SimCell)"
     ), body
     assert victim.read_text() == "precious\n"
-    # LP0LP1's dataset crops at the centre of mass, measured on the logged cell: refused as it is built, before any training
+    # LP0LP1's dataset crops at the centre of mass, measured on the logged cell: refused as it is built,
+    # before any training
     from datasets.torch_data import FoldHeatmapDataset
 
     eid = pq.read_table(ds / S.EPISODES_FILE).to_pylist()[0]["episode_id"]

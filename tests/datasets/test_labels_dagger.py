@@ -105,7 +105,8 @@ def test_human_labels_go_through_the_same_api_and_bad_ones_are_refused(dataset):
     # points are continuous pixel coordinates: the last row of pixels covers v in [358.5, 359.5)
     with pytest.raises(
         S.DatasetError,
-        match=r"point u,v=\(100.0, 359.5\) outside the 640x360 image; expected u in \[-0.5, 639.5\), v in \[-0.5, 359.5\)",
+        match=r"point u,v=\(100.0, 359.5\) outside the 640x360 image; expected u in \[-0.5, 639.5\), v in \[-0.5, "
+        r"359.5\)",
     ):
         add_labels(dataset, [{**row, "v": 359.5}], "human-alice")
     assert json.loads((dataset / S.MANIFEST_FILE).read_text())["counts"]["labels"] == 1  # nothing half-written
@@ -150,6 +151,7 @@ def test_a_dagger_round_writes_a_new_version_that_aggregates_its_parent(dataset,
 def test_the_papers_lp0ap1_recipe_is_one_config():
     recipe = load_recipe("lp0ap1")
     assert recipe_totals(recipe) == {"demonstrations": 108, "rounds": 3, "samples": 524}
-    # LP0AP1 learns picks for AEP's place: demonstrated and labelled by ORACLE_AEP, as the paper's people picked seeing AEP's place
+    # LP0AP1 learns picks for AEP's place: demonstrated and labelled by ORACLE_AEP, as the paper's people picked
+    # seeing AEP's place
     assert recipe["demonstrations"]["policy"] == "oracle_aep"
     assert [r["labeler"] for r in [recipe["demonstrations"], *recipe["rounds"]]] == ["oracle_aep"] * 4

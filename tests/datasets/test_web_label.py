@@ -247,12 +247,14 @@ def test_malformed_label_bodies_get_a_4xx_naming_the_problem_and_write_nothing(d
             (
                 {"item": 0, "labels": [{**kp, "u": 640.0}]},
                 422,
-                "labels[0]: point u,v=(640, 100) outside the 640x360 image; expected u in [-0.5, 639.5), v in [-0.5, 359.5)",
+                "labels[0]: point u,v=(640, 100) outside the 640x360 image; expected u in [-0.5, 639.5), v in [-0.5, "
+                "359.5)",
             ),
             (
                 {"item": 0, "labels": [{**kp, "name": "elbow"}]},
                 422,
-                "labels[0].name=\"elbow\": expected one of ['collar', 'left_sleeve', 'right_sleeve', 'left_base', 'right_base']",
+                "labels[0].name=\"elbow\": expected one of ['collar', 'left_sleeve', 'right_sleeve', 'left_base', "
+                "'right_base']",
             ),
             (
                 {"item": 0, "labels": [kp, {**kp, "u": 50.0}]},

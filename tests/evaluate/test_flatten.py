@@ -130,7 +130,8 @@ def test_flatten_pairs_trials_across_algorithms_and_writes_results_table_and_log
     assert "\n  rand: 2/2 trials, max coverage " in r.stdout and "; vs rand (paired, n=2): Δ coverage " in r.stdout
     assert "\n  aep: policy " in r.stdout and " vs simulated action " in r.stdout
 
-    # the figure: coverage against actions and against the sim clock, PNG and SVG (matplotlib); the median trials' filmstrips
+    # the figure: coverage against actions and against the sim clock, PNG and SVG (matplotlib); the median trials'
+    # filmstrips
     import cv2
 
     png = cv2.imread(str(out / "coverage_vs_time.png"))

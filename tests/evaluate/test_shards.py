@@ -34,7 +34,8 @@ def rows(path: Path) -> list[dict]:
 
 
 def trial(path: Path) -> list:
-    """What a trial log holds, but its code version (git commit and dirty flag, which other work in the checkout may change)."""
+    """What a trial log holds, but its code version (git commit and dirty flag, which other work in the checkout
+    may change)."""
     from collect.recording.log import read_episode
 
     ep = read_episode(path, salvage=False)

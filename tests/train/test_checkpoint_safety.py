@@ -342,7 +342,8 @@ def test_a_resume_from_a_crafted_last_checkpoint_is_refused_before_lightning_rea
     errors = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
     assert errors == [
-        f"error: cannot resume: ckpt={run_dir / 'checkpoints' / 'last.ckpt'}: refused, it holds code (pickle global os.system)"
+        f"error: cannot resume: ckpt={run_dir / 'checkpoints' / 'last.ckpt'}: refused, "
+        "it holds code (pickle global os.system)"
     ]
     assert not marker.exists() and not (run_dir / "metrics.json").exists()
 

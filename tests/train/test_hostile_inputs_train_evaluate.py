@@ -110,7 +110,8 @@ def test_train_refuses_bad_overrides_and_values_in_one_line_before_anything_is_w
         (
             ["model.net.backbone=resnet9000"],
             1,
-            "error: model.net (train.models.HeatmapFCN): backbone='resnet9000': expected one of ['resnet18', 'resnet34']",
+            "error: model.net (train.models.HeatmapFCN): backbone='resnet9000': expected one of ['resnet18', "
+            "'resnet34']",
         ),
         (["nosuch=1"], 2, "error: nosuch: no such key in the train config; check its spelling"),
         (["trainer.nosuch=1"], 2, "error: trainer.nosuch: no such key in the train config; check its spelling"),
@@ -118,7 +119,8 @@ def test_train_refuses_bad_overrides_and_values_in_one_line_before_anything_is_w
         (
             ["model=nosuch"],
             2,
-            "error: In 'train': Could not find 'model/nosuch'; Available options in 'model': crl, fold_fcn, idyn, kp_fcn, pick_fcn",
+            "error: In 'train': Could not find 'model/nosuch'; Available options in 'model': crl, fold_fcn, idyn, "
+            "kp_fcn, pick_fcn",
         ),
         (
             [f"data.path={tmp_path / 'nosuch'}"],
@@ -153,8 +155,8 @@ def test_train_run_directory_that_is_a_file_or_read_only_is_one_line(files, tmp_
     with read_only(tmp_path / "locked") as locked:
         line = refusal(train_main, [f"data.path={files['ds']}", *QUICK, f"hydra.run.dir={locked / 'run'}"], capsys, 2)
     assert (
-        line
-        == f"error: hydra.run.dir={locked / 'run'}: cannot create the directory (Permission denied); choose another hydra.run.dir"
+        line == f"error: hydra.run.dir={locked / 'run'}: cannot create the directory (Permission denied); "
+        "choose another hydra.run.dir"
     )
     assert not any(locked.iterdir())
 
@@ -189,7 +191,8 @@ def test_train_inspect_names_a_truncated_random_empty_or_missing_checkpoint(file
         (bad["truncated"], f"error: ckpt={bad['truncated']}: truncated or damaged ("),
         (
             bad["random"],
-            f"error: ckpt={bad['random']}: not a torch checkpoint (its bytes are neither a torch zip archive nor a pickle)",
+            f"error: ckpt={bad['random']}: not a torch checkpoint (its bytes are neither a torch zip archive nor a "
+            "pickle)",
         ),
         (bad["empty"], f"error: ckpt={bad['empty']}: an empty file (0 bytes), not a checkpoint"),
         (tmp_path / "nosuch.ckpt", f"error: ckpt={tmp_path / 'nosuch.ckpt'}: no such checkpoint file"),
@@ -223,7 +226,8 @@ def test_evaluate_refuses_bad_policies_counts_and_overrides_in_one_line(files, t
         (["--policies", "rand", "--workers", "0"], "--workers=0: expected a positive number of processes"),
         (
             ["--policies", "aep", "policy.k_far=abc"],
-            "aep: the policy config (collect.policies.baselines.EdgePullPolicy.for_cell): policy.k_far=abc: expected a number",
+            "aep: the policy config (collect.policies.baselines.EdgePullPolicy.for_cell): policy.k_far=abc: "
+            "expected a number",
         ),
         (
             ["--policies", "aep", "policy.nosuch=1"],
@@ -255,7 +259,8 @@ def test_evaluate_refuses_bad_policies_counts_and_overrides_in_one_line(files, t
         (
             ["fold", "--policies", "fold_oracle", *SMALL, "--demo", bad["random"]],
             2,
-            f"error: demo={bad['random']}: not a fold demonstration (not a .npz archive); expected one written by FoldDemonstration.save",
+            f"error: demo={bad['random']}: not a fold demonstration (not a .npz archive); "
+            "expected one written by FoldDemonstration.save",
         ),
         (
             ["fold", "--policies", "fold_oracle", *SMALL, "--demo", bad["empty"]],
@@ -293,8 +298,8 @@ def test_evaluate_refuses_a_kp_checkpoint_for_lp0ap1_and_damaged_checkpoints_bef
     cases = [
         (
             files["kp"],
-            f"error: lp0ap1: the policy config (train.learned_policies.LP0AP1Policy.for_cell): ckpt={files['kp']}: a 'kp_fcn' checkpoint; "
-            "this policy needs one of ['pick_fcn']",
+            f"error: lp0ap1: the policy config (train.learned_policies.LP0AP1Policy.for_cell): ckpt={files['kp']}: "
+            "a 'kp_fcn' checkpoint; this policy needs one of ['pick_fcn']",
         ),
         (bad["truncated"], f"error: ckpt={bad['truncated']}: truncated or damaged ("),
         (bad["random"], f"error: ckpt={bad['random']}: not a torch checkpoint"),

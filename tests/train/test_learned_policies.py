@@ -297,7 +297,8 @@ def test_a_dagger_recipe_trains_between_rounds_and_rolls_out_the_new_checkpoint(
     recipe.write_text(
         "demonstrations: {policy: oracle, labeler: oracle, n: 8, overrides: [primitives.crumple_drops=2]}\n"
         "rounds:\n  - {policy: lp0ap1, labeler: oracle, n: 3, overrides: [primitives.crumple_drops=2]}\n"
-        f"train: {{_target_: train.run.train_round, overrides: [experiment=lp0ap1], out_root: '{tmp_path / 'train'}'}}\n"
+        f"train: {{_target_: train.run.train_round, overrides: [experiment=lp0ap1], out_root: "
+        f"'{tmp_path / 'train'}'}}\n"
     )
     cmd = [
         sys.executable,
