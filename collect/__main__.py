@@ -9,7 +9,10 @@ import sys
 import time
 from pathlib import Path
 
-from collect.compose import policy_names
+from omegaconf import OmegaConf
+
+from collect.cell.config import PrimitiveConfig
+from collect.compose import compose, hydra_error_line, policy_class, policy_names
 from collect.recording.splits import SplitError, check_split
 
 COMMANDS = {
@@ -119,10 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     except SplitError as err:
         parser.error(str(err))
 
-    from hydra.utils import instantiate
-
-    from collect.cell.config import PrimitiveConfig
-    from collect.compose import compose
+    from hydra.utils import instantiate  # at call time: keeps hydra out of start-up
 
     overrides = list(args.args)
     if args.command in policy_names():
@@ -191,9 +191,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _spec(args, cfg, n: int, policy_cfg: dict | None = None):
-    from omegaconf import OmegaConf
-
-    from collect.recording.run_dir import RunSpec
+    from collect.recording.run_dir import RunSpec  # at call time: keeps mcap out of start-up
 
     return RunSpec(
         policy=policy_cfg or OmegaConf.to_container(cfg.policy, resolve=True),
@@ -208,10 +206,8 @@ def _spec(args, cfg, n: int, policy_cfg: dict | None = None):
 
 
 def _collect(parser, args, cfg) -> int:
-    from omegaconf import OmegaConf
-
-    from collect.recording.collector import MAX_TRANSITIONS, collect
-    from collect.recording.run_dir import CollectError, find_resumable
+    from collect.recording.collector import MAX_TRANSITIONS, collect  # at call time: keeps mcap out of start-up
+    from collect.recording.run_dir import CollectError, find_resumable  # at call time: keeps mcap out of start-up
 
     if args.n is None:
         parser.error(f"{args.command}: --n is required (transitions to collect)")
@@ -230,7 +226,6 @@ def _collect(parser, args, cfg) -> int:
         parser.error(
             f"{args.command}: --ckpt PATH is required (the checkpoint of a training run of this policy's model)"
         )
-    from collect.compose import policy_class
 
     if getattr(policy_class(policy_cfg["_target_"]), "interactive", False) and args.workers != 1:  # a person at a page
         print(
@@ -269,8 +264,6 @@ def _collect(parser, args, cfg) -> int:
 
 
 def _override_error(err: BaseException) -> str:
-    from collect.compose import hydra_error_line
-
     return hydra_error_line(err, "the keys are those of conf/: cell.*, primitives.*, policy.*")
 
 

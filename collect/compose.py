@@ -6,18 +6,24 @@ are collect.cell.config's."""
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from omegaconf import OmegaConf
+
+from collect.cell import Cell
 from collect.cell.config import ConfigError, PrimitiveConfig, SimCellConfig, defaults_of
+from collect.paths import conf_dir
+from collect.paths import conf_dir as _conf_dir
 
 
 def register_configs(policies: list[str] | tuple[str, ...] = ()) -> None:
     """Register the dataclass defaults with Hydra: `cell/sim_base`, `primitives/paper_base` and,
     for each named policy, `policy_defaults/<name>` from its class's `Params` (found through the
     `_target_` of `conf/policy/<name>.yaml`, imported only when that policy is used)."""
-    from hydra.core.config_store import ConfigStore
+    from hydra.core.config_store import ConfigStore  # at call time: keeps hydra out of start-up
 
     cs = ConfigStore.instance()
     cell = {"_target_": "collect.cell.sim.SimCell", "_convert_": "all", **dataclasses.asdict(SimCellConfig())}
@@ -31,16 +37,10 @@ def register_configs(policies: list[str] | tuple[str, ...] = ()) -> None:
 
 
 def policy_names() -> list[str]:
-    from collect.paths import conf_dir
-
     return sorted(p.stem for p in (conf_dir() / "policy").glob("*.yaml"))
 
 
 def policy_target(name: str) -> str:
-    from omegaconf import OmegaConf
-
-    from collect.paths import conf_dir
-
     path = conf_dir() / "policy" / f"{name}.yaml"
     if not path.is_file():
         raise ConfigError(f"policy={name!r}: unknown; expected one of {policy_names()}")
@@ -52,14 +52,13 @@ def policy_target(name: str) -> str:
 
 def policy_class(target: str):
     """The policy class of a `_target_` such as `collect.policies.baselines.RandomPolicy.for_cell`."""
-    from hydra.utils import get_class
+    from hydra.utils import get_class  # at call time: keeps hydra out of start-up
 
     return get_class(target.rsplit(".", 1)[0] if target.endswith(".for_cell") else target)
 
 
 def _default_policy(primary) -> list[str]:
     """The policy a primary config selects in its defaults list, if any."""
-    from omegaconf import OmegaConf
 
     for entry in OmegaConf.load(primary).get("defaults", []) if Path(primary).is_file() else []:
         if isinstance(entry, dict) or hasattr(entry, "keys"):
@@ -70,11 +69,9 @@ def _default_policy(primary) -> list[str]:
 
 def compose(overrides: list[str] | None = None, config_name: str = "collect"):
     """The composed Hydra config of conf/ (the composition root) with command-line overrides."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    from collect.paths import conf_dir as _conf_dir
+    from hydra import compose as hydra_compose  # at call time: keeps hydra out of start-up
+    from hydra import initialize_config_dir  # at call time: keeps hydra out of start-up
+    from hydra.core.global_hydra import GlobalHydra  # at call time: keeps hydra out of start-up
 
     conf_dir = _conf_dir()
     if not conf_dir.is_dir():
@@ -183,9 +180,7 @@ def logged_cell_config(cell: Mapping[str, Any]) -> dict:
 def make_cell(cell=None):
     """A `Cell` from its config: a mapping with a `_target_` (as `conf/cell/*.yaml` compose), a
     mapping of the default simulated cell's overrides, or a cell itself (returned as is)."""
-    from hydra.utils import instantiate
-
-    from collect.cell import Cell
+    from hydra.utils import instantiate  # at call time: keeps hydra out of start-up
 
     if isinstance(cell, Cell):
         return cell
@@ -198,7 +193,6 @@ def make_cell(cell=None):
 def hydra_error_line(err: BaseException, unknown_key_hint: str, config: str = "the config") -> str:
     """Hydra's composition error as one line: the override and what is wrong with it (an unknown
     key gets `unknown_key_hint`: where the keys are)."""
-    import re
 
     text = str(err)
     m = re.search(r"Could not override '([^']+)'", text)

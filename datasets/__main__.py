@@ -6,6 +6,7 @@ import argparse
 import json
 import signal
 import sys
+import threading
 from pathlib import Path
 
 from datasets.schema import DatasetError
@@ -294,8 +295,6 @@ def _human_args(p: argparse.ArgumentParser) -> None:
 
 
 def _main_thread() -> bool:
-    import threading
-
     return threading.current_thread() is threading.main_thread()
 
 

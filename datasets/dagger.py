@@ -9,11 +9,17 @@ config (`conf/dagger/*.yaml`) together; a recipe's `train` step (a Hydra `_targe
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from pathlib import Path
 from typing import Any
 
+from omegaconf import OmegaConf
+
+from collect.compose import compose
+from collect.recording.collector import collect
+from collect.recording.run_dir import RunSpec
 from datasets import schema as S
 from datasets.build import (
     build,
@@ -33,11 +39,6 @@ LABELERS = (*ORACLE_LABELERS, "human")  # human: a person at the labelling page 
 def _spec(
     policy: str, n: int, seed: int, overrides: list[str], ckpt: str | None, episode_length: int, split: str = "train"
 ):
-    from omegaconf import OmegaConf
-
-    from collect.compose import compose
-    from collect.recording.run_dir import RunSpec
-
     try:
         cfg = compose([f"policy={policy}", *overrides])
     except Exception as err:  # Hydra's refusal of an override (an unknown key or config), as one line
@@ -142,8 +143,6 @@ def _round(
     human=None,
     split="train",
 ) -> dict:
-    from collect.recording.collector import collect
-
     parent_manifest = None
     if parent is not None:
         parent_manifest = load_manifest(Path(parent))
@@ -164,8 +163,6 @@ def _round(
 
 
 def _reading(parent):
-    import contextlib
-
     return lock_dataset(Path(parent).resolve(), shared=True) if parent is not None else contextlib.nullcontext()
 
 
@@ -217,8 +214,6 @@ def _aggregate(
 
 
 def load_recipe(name_or_path: str) -> dict:
-    from omegaconf import OmegaConf
-
     path = Path(name_or_path)
     if not path.exists():
         from collect.paths import conf_dir
@@ -242,7 +237,7 @@ def run_recipe(
     `train_fn(dataset_dir) -> checkpoint path` (the recipe's `train` target) runs between rounds;
     without it each round runs its policy as configured (a fixed stand-in learner). Re-running a
     recipe that stopped part way keeps the versions it wrote and goes on from the first missing one."""
-    from hydra.utils import instantiate
+    from hydra.utils import instantiate  # at call time: keeps hydra out of start-up
 
     out = Path(out)
     results = []

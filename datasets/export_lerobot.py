@@ -56,6 +56,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from collect import __version__
 from collect.cell.primitives import PRIMITIVES, primitive_index
 from datasets import schema as S
 from datasets.build import (
@@ -602,8 +603,6 @@ def dataset_card(
     skipped: list[str],
     repo_id: str,
 ) -> str:
-    from collect import __version__
-
     by = {}
     for e in episodes:
         k = (e["policy"], e["seed"])

@@ -14,6 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from collect.cell import perception as P
+from collect.cell.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
+from collect.cell.perception import GarmentPerception
 from collect.interfaces.web import (
     DEFAULT_HOST,
     DEFAULT_PORT,
@@ -25,7 +28,9 @@ from collect.interfaces.web import (
     number,
     queue_item,
 )
+from collect.policies.baselines import EdgePullParams, edge_pull_gain
 from collect.recording.files import write_atomic
+from collect.recording.log import decode_png
 from datasets import schema as S
 from datasets.labels import add_labels, label_queue, writing
 
@@ -92,8 +97,6 @@ class LabelSession:
     # what the page asks
 
     def describe(self) -> dict:
-        from collect.cell.garment import KEYPOINT_NAMES
-
         return {
             "mode": "label",
             "kind": self.kind,
@@ -105,9 +108,9 @@ class LabelSession:
 
     def add_routes(self, app) -> None:
         """The labelling API: the observation on screen and its image, AEP's place for a pick, submit and skip."""
-        from fastapi import Request
-        from fastapi.responses import Response
-        from starlette.concurrency import run_in_threadpool
+        from fastapi import Request  # at call time: keeps fastapi out of start-up
+        from fastapi.responses import Response  # at call time: keeps fastapi out of start-up
+        from starlette.concurrency import run_in_threadpool  # at call time: keeps fastapi out of start-up
 
         @app.get("/api/label/state")
         def label_state():
@@ -179,8 +182,6 @@ class LabelSession:
         return rows[k]
 
     def _perception(self, e: dict):
-        from collect.cell.perception import GarmentPerception
-
         key = e["perception"] or e["cell"]
         if key not in self._perceptions:
             if e["perception"]:
@@ -201,9 +202,6 @@ class LabelSession:
 
     def aep(self, item: str, u: str, v: str) -> dict:
         """Where AEP's analytic edge pull would place a pick at (u, v) of item `item`."""
-        from collect.cell import perception as P
-        from collect.policies.baselines import EdgePullParams, edge_pull_gain
-        from collect.recording.log import decode_png
 
         if self.kind != "pick":
             raise WebError(f"the AEP place is shown for pick labels; this session labels {self.kind}", 409)
@@ -227,8 +225,6 @@ class LabelSession:
         return {"pick": [pu, pv], "place": [float(place[0]), float(place[1])], "k": k}
 
     def _rows(self, labels: Any, eid: str, k: int) -> list[dict]:
-        from collect.cell.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
-
         e = self._episodes[eid]
         w, h = e["width"], e["height"]
         if not isinstance(labels, list):

@@ -9,6 +9,7 @@ dataset and writes them as a new file of `labels/`, atomically with the manifest
 from __future__ import annotations
 
 import collections
+import contextlib
 import hashlib
 import json
 from collections.abc import Iterable
@@ -19,7 +20,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
+from collect.cell import Observation, SimState
+from collect.cell.camera import CameraInfo
 from collect.cell.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
+from collect.compose import logged_cell_config, make_cell
+from collect.policies.oracle import OracleAEPPolicy, OraclePolicy
+from collect.recording.log import decode_depth, decode_png
 from datasets import schema as S
 from datasets.build import (
     clean_stale,
@@ -67,7 +73,6 @@ def check_rows(out: Path, rows: list[dict]) -> pa.Table:
 def writing(out: Path):
     """Hold dataset `out` for writing (refused naming another writer), with what stopped writers
     left beside it cleaned up; a DAgger round's own staging directory is already held."""
-    import contextlib
 
     out = Path(out)
     if own_staging(out):
@@ -261,12 +266,6 @@ def label_with_oracle(out: Path, round_: int = 0, labeler: str = "oracle", episo
 
 
 def _label_with_oracle(out: Path, round_: int, labeler: str, episode_ids) -> dict:
-    from collect.cell import Observation, SimState
-    from collect.cell.camera import CameraInfo
-    from collect.compose import logged_cell_config, make_cell
-    from collect.policies.oracle import OracleAEPPolicy, OraclePolicy
-    from collect.recording.log import decode_depth, decode_png
-
     Teacher = OracleAEPPolicy if labeler == "oracle_aep" else OraclePolicy
     out = Path(out)
     done = labelled(out, "oracle", labeler)

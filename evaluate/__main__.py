@@ -277,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from evaluate.settings import EvaluationError
+    from evaluate.settings import EvaluationError  # at call time: keeps cv2, gymnasium, mcap out of start-up
 
     try:
         if args.command == "drop-fit":

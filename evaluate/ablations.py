@@ -16,6 +16,9 @@ per-trial differences from the full policy.
 
 from __future__ import annotations
 
+from omegaconf import OmegaConf
+
+from collect.compose import compose, policy_class, policy_names, policy_target
 from collect.recording.splits import UNRECORDED, stream_text
 from evaluate import paper_numbers
 from evaluate.protocol import StopRule
@@ -67,9 +70,6 @@ def ablation_settings(
     allow_overlap: bool = False,
 ) -> Settings:
     """The ablation evaluation of `policy`; UsageError naming a bad value."""
-    from omegaconf import OmegaConf
-
-    from collect.compose import compose, policy_class, policy_names, policy_target
 
     known = policy_names()
     if policy not in known:

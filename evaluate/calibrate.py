@@ -41,11 +41,16 @@ import cv2
 import numpy as np
 from omegaconf import OmegaConf
 
+from collect.cell.config import ConfigError, PrimitiveConfig, SimCellConfig
+from collect.compose import compose, make_cell
 from collect.paths import conf_dir
 from collect.recording.files import write_atomic
 from collect.recording.splits import UNRECORDED, SplitError, check_split, start_rng
 from collect.recording.workers import worker_pool
-from evaluate.settings import MAX_ACTIONS, MAX_TRIALS, UsageError, differences
+from evaluate.results import read_csv
+from evaluate.run import run_evaluation
+from evaluate.settings import MAX_ACTIONS, MAX_TRIALS, UsageError, differences, parse_settings
+from evaluate.summary import msd
 
 CRUMPLES_FILE = "crumples.json"
 NAME_BYTES_MAX = 255  # a candidate's name is its directory's: the longest name most filesystems take
@@ -84,7 +89,7 @@ def expand_grid(configs: dict[str, list[str]], grid: list[str]) -> dict[str, lis
     """Each configuration crossed with every point of `grid` (Hydra overrides, `key=a,b` sweeps)."""
     if not grid:
         return configs
-    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.core.override_parser.overrides_parser import OverridesParser  # at call time: keeps hydra out of start-up
 
     axes = []
     for text in grid:
@@ -108,8 +113,6 @@ def expand_grid(configs: dict[str, list[str]], grid: list[str]) -> dict[str, lis
 def _cell_config(overrides: list[str]) -> tuple[dict, dict]:
     """The composed cell and primitives of a candidate, checked here (a value out of range fails by
     name now, not in a crumple worker)."""
-    from collect.cell.config import ConfigError, PrimitiveConfig, SimCellConfig
-    from collect.compose import compose
 
     try:
         cfg = compose(list(overrides))
@@ -129,7 +132,6 @@ def _cell_config(overrides: list[str]) -> tuple[dict, dict]:
 
 def _crumple(cell_cfg: dict, primitives: dict, split: str, seed: int, i: int) -> dict:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from collect.compose import make_cell
 
     global _cached
     key = json.dumps([cell_cfg, primitives], sort_keys=True)
@@ -207,9 +209,6 @@ def flatten_rows(
     out: Path, overrides: list[str], trials: int, max_actions: int, seed: int, workers: int, split: str = "val"
 ) -> tuple[dict, list[dict]]:
     """The flattening figures of a candidate, and its trials (results.csv's rows)."""
-    from evaluate.results import read_csv
-    from evaluate.run import run_evaluation
-    from evaluate.settings import parse_settings
 
     settings = parse_settings(
         "rand,aep,oracle", trials, max_actions, seed, None, [*overrides, *ORACLE_OVERRIDES], split=split
@@ -243,7 +242,6 @@ PAIRED = [
 def load_reference(path: Path, seed: int, max_actions: int, split: str = "val") -> dict:
     """An earlier run's candidate directory to pair against: its crumple coverages and its
     flattening trials, refused unless they were made with this run's split, seed and action limit."""
-    from evaluate.results import read_csv
 
     path = Path(path)
     crumples, results = path / CRUMPLES_FILE, path / "flatten" / "results.csv"
@@ -287,7 +285,6 @@ def load_reference(path: Path, seed: int, max_actions: int, split: str = "val") 
 
 def paired_differences(fig: dict, rows: list[dict], ref: dict) -> dict[str, tuple]:
     """Mean, sd and count of candidate - reference over what both measured, for each PAIRED figure."""
-    from evaluate.summary import msd
 
     out = {}
     for label, what, scale in PAIRED:

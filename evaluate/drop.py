@@ -11,6 +11,7 @@ policy that drops below T = 45 % and runs LP0AP1 above.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -101,7 +102,7 @@ def transitions_from_logs(
     """(before, after) coverage of every flattening pick-and-place that `pnp_policy` chose and the
     coverage after every drop, from complete episode logs (files, or directories searched for
     `*.mcap`), and the logs read."""
-    from collect.recording.log import LogError, read_episode
+    from collect.recording.log import LogError, read_episode  # at call time: keeps cv2, mcap out of start-up
 
     files: list[Path] = []
     for s in sources:
@@ -135,7 +136,6 @@ def write_fit(
     """Fit DROP from the logs under `sources` into `out`: drop_fit.json (the threshold, the policy
     and expected actions per bin, the counts and the logs used) and drop_fit.png (expected actions
     to C of each action by coverage, and the two measured distributions)."""
-    import json
 
     pnp, drops, files = transitions_from_logs(sources, pnp_policy)
     f = fit(pnp, drops, goal_coverage, bins)
@@ -161,7 +161,7 @@ def write_fit(
 def _plot(path: Path, q: np.ndarray, pnp, drops, threshold: float, goal: float, bins: int) -> None:
     """Three panels drawn with OpenCV: expected actions to C by coverage for each action (the
     policy takes the lower), the coverage change of a pick-and-place, the coverage after a drop."""
-    import cv2
+    import cv2  # at call time: keeps cv2 out of start-up
 
     W, H, pad = 1200, 360, 50
     img = np.full((H, W, 3), 255, np.uint8)

@@ -28,6 +28,7 @@ from collect.cell.perception import (
     rigid_matrix,
     warp_mask,
 )
+from collect.compose import make_cell
 from collect.policies.folding import FoldDemonstration, FoldError
 from collect.recording.files import replacing, write_atomic
 from collect.recording.log import LogError, read_episode
@@ -78,7 +79,6 @@ FOLD_COLUMNS = [
 
 def ensure_goal(out: Path, cell_cfg: dict, primitives: dict, demo: Path | None = None) -> FoldDemonstration:
     """DIR's GOAL: kept once written; else the given demonstration file, else recorded on the cell."""
-    from collect.compose import make_cell
 
     path = Path(out) / GOAL_FILE
     if path.is_file():

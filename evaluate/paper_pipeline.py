@@ -38,9 +38,19 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from collect.compose import compose
 from collect.paths import conf_dir
+from collect.policies.folding import FOLD_STEPS
+from collect.recording.collector import collect
 from collect.recording.files import write_atomic
-from evaluate.settings import UsageError
+from collect.recording.run_dir import RunSpec
+from collect.recording.splits import SplitError, check_split
+from evaluate.ablations import ablation_settings
+from evaluate.drop import write_fit
+from evaluate.results import collect_rows
+from evaluate.run import run_evaluation
+from evaluate.settings import UsageError, Variant, parse_settings
+from evaluate.sweep import best_job
 
 STAGES = (
     "rand",
@@ -139,20 +149,14 @@ class Pipeline:
         stop_at_flat: bool = True,
         ckpt: str | None = None,
     ) -> None:
-        from omegaconf import OmegaConf as OC
-
-        from collect.compose import compose
-        from collect.recording.collector import collect
-        from collect.recording.run_dir import RunSpec
-
         cfg = compose([f"policy={policy}", *self.common, *extra])
-        policy_cfg = OC.to_container(cfg.policy, resolve=True)
+        policy_cfg = OmegaConf.to_container(cfg.policy, resolve=True)
         if ckpt:
             policy_cfg["ckpt"] = ckpt
         spec = RunSpec(
             policy_cfg,
-            OC.to_container(cfg.cell, resolve=True),
-            OC.to_container(cfg.primitives, resolve=True),
+            OmegaConf.to_container(cfg.cell, resolve=True),
+            OmegaConf.to_container(cfg.primitives, resolve=True),
             n,
             int(self.p.get("seed", 0)),
             reset_every,
@@ -172,7 +176,7 @@ class Pipeline:
         ]
 
     def _train(self, dataset: Path, experiment: str) -> str:
-        from train.run import train_round
+        from train.run import train_round  # at call time: keeps hydra, lightning, pyarrow out of start-up
 
         return train_round(dataset, self.train_overrides(experiment), out_root=self.out / "train" / experiment)
 
@@ -183,8 +187,8 @@ class Pipeline:
         return {"run": str(self.out / "runs" / "rand"), "transitions": int(r["n"])}
 
     def rand_data(self) -> dict:
-        from datasets.build import build
-        from datasets.labels import label_with_oracle
+        from datasets.build import build  # at call time: keeps pyarrow out of start-up
+        from datasets.labels import label_with_oracle  # at call time: keeps pyarrow out of start-up
 
         data = self.out / "data" / "rand"
         b = build([self.out / "runs" / "rand"], data, ["python", "-m", "evaluate", "paper"])
@@ -195,7 +199,7 @@ class Pipeline:
         return {"ckpt": self._train(Path(self.done("rand_data")["dataset"]), experiment)}
 
     def lp0ap1(self) -> dict:
-        from datasets.dagger import run_recipe
+        from datasets.dagger import run_recipe  # at call time: keeps pyarrow out of start-up
 
         recipe = dict(self.p["dagger"])
         for part in [recipe["demonstrations"], *recipe["rounds"]]:
@@ -216,9 +220,8 @@ class Pipeline:
         }
 
     def lp0lp1(self) -> dict:
-        from collect.policies.folding import FOLD_STEPS
-        from datasets.build import build
-        from datasets.labels import label_with_actions
+        from datasets.build import build  # at call time: keeps pyarrow out of start-up
+        from datasets.labels import label_with_actions  # at call time: keeps pyarrow out of start-up
 
         episodes = int(self.p["fold_demos"]["episodes"])
         run, data = self.out / "runs" / "fold_demos", self.out / "data" / "fold_demos"
@@ -228,8 +231,6 @@ class Pipeline:
         return {"dataset": str(data), "labels": labels["labels"], "ckpt": self._train(data, "lp0lp1")}
 
     def drop(self) -> dict:
-        from evaluate.drop import write_fit
-
         d = self.p["drops"]
         run = self.out / "runs" / "com_drop"
         self._collect("com_drop", int(d["n"]), int(d["reset_every"]), run, stop_at_flat=False)
@@ -254,9 +255,6 @@ class Pipeline:
         }
 
     def _evaluate(self, task: str, policies: list[str], part: dict, out: Path, extra: list[str] = ()) -> dict:
-        from evaluate.run import run_evaluation
-        from evaluate.settings import parse_settings
-
         ckpts = self._ckpts()
         overrides = [*self.common, *extra, *[f"ckpt.{n}={ckpts[n]}" for n in policies if n in ckpts]]
         settings = parse_settings(
@@ -276,11 +274,7 @@ class Pipeline:
         """LP0AP1's pick rule, chosen on `val` (never on the tables' split): each rule flattens the
         same `val` crumples with the last round's model (profile `pick_rule`: trials, max_actions;
         default the flattening table's), ranked as a training sweep's jobs (evaluate.sweep.best_job)."""
-        from evaluate.results import collect_rows
-        from evaluate.run import run_evaluation
-        from evaluate.settings import Variant, parse_settings
-        from evaluate.sweep import best_job
-        from train.learned_policies import PICK_RULES
+        from train.learned_policies import PICK_RULES  # at call time: keeps pyarrow, torch out of start-up
 
         part = self.p.get("pick_rule") or self.p["flatten"]
         out = self.out / "eval" / "pick_rule"
@@ -336,8 +330,6 @@ class Pipeline:
     def ablations(self) -> dict:
         """LP0AP1 in full and without each of its additions (Table 3): `python -m evaluate ablations`
         (evaluate.ablations) into one directory, the four variants on the same paired trials."""
-        from evaluate.ablations import ablation_settings
-        from evaluate.run import run_evaluation
 
         a = self.p["ablations"]
         out = self.out / "eval" / "ablations"
@@ -399,8 +391,6 @@ class Pipeline:
 
 
 def run_paper(out: Path, profile_name: str, workers: int, split: str = "test") -> dict:
-    from collect.recording.splits import SplitError, check_split
-
     try:
         check_split(split)
     except SplitError as err:

@@ -42,7 +42,7 @@ def time_band(curves: list[list[float]], times: list[list[float]], grid: np.ndar
 
 
 def colours(n: int) -> list:
-    import matplotlib
+    import matplotlib  # at call time: keeps matplotlib out of start-up
 
     cmap = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
     return [cmap(k % cmap.N) for k in range(n)]
@@ -56,11 +56,11 @@ def plot_coverage(
     max_actions: int,
 ) -> list[str]:
     """Write DIR/coverage_vs_time.png and .svg; returns their names (none without a complete trial)."""
-    import matplotlib
+    import matplotlib  # at call time: keeps matplotlib out of start-up
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
+    import matplotlib.pyplot as plt  # at call time: keeps matplotlib out of start-up
+    from matplotlib.ticker import MaxNLocator  # at call time: keeps matplotlib out of start-up
 
     names = [k for k, v in curves.items() if v]
     if not names:

@@ -13,6 +13,8 @@ from collect.recording.run_dir import EPISODES_DIR
 from collect.recording.splits import stream_text
 from evaluate import paper_numbers
 from evaluate import summary as S
+from evaluate.filmstrip import filmstrip_name, median_trial, write_filmstrip
+from evaluate.plot import plot_coverage
 from evaluate.protocol import StopRule
 from evaluate.results import (
     RESULTS_CSV,
@@ -27,6 +29,7 @@ from evaluate.results import (
 )
 from evaluate.settings import EvaluationError, checkpoint_mark
 from evaluate.summary import OUTPUTS_NOTE, mean_sd, paper_pm
+from evaluate.video import write_videos
 
 
 def format_table(run: dict, rows: list[dict]) -> str:
@@ -148,8 +151,6 @@ def write_outputs(out: Path, video: bool = False) -> dict:
     (evaluate.video). table.md: Table 1's layout, an ablation evaluation's Table 3's, a sweep's one
     row per job. Returns figures: `table`, `rows`, `plot`, `summary` and `performance` (lines to
     print), `unreadable` (one warning line per trial left out)."""
-    from evaluate.filmstrip import filmstrip_name, median_trial, write_filmstrip
-    from evaluate.plot import plot_coverage
 
     out = Path(out)
     run = load_run(out)
@@ -228,8 +229,6 @@ def write_outputs(out: Path, video: bool = False) -> dict:
 
 
 def _videos(out: Path, run: dict, skip: set[str] = frozenset()) -> str:
-    from evaluate.video import write_videos
-
     return write_videos(out, run, skip)
 
 

@@ -236,8 +236,8 @@ def write_csv(path: Path, rows: list[dict], columns=COLUMNS) -> None:
 
 
 def write_parquet(path: Path, rows: list[dict], columns=COLUMNS) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    import pyarrow as pa  # at call time: keeps pyarrow out of start-up
+    import pyarrow.parquet as pq  # at call time: keeps pyarrow out of start-up
 
     types = {"string": pa.string(), "int64": pa.int64(), "float64": pa.float64(), "bool": pa.bool_()}
     schema = pa.schema([(c, types[t]) for c, t, _ in columns])

@@ -22,8 +22,10 @@ import sys
 import time
 from pathlib import Path
 
+from collect import __version__
 from collect.recording.collector import build_cell_and_policy
 from collect.recording.files import temporary_for, write_atomic
+from collect.recording.log import git_commit, git_dirty
 from collect.recording.run_dir import CollectError
 from evaluate.report import write_outputs
 from evaluate.results import RUN_FILE
@@ -116,9 +118,6 @@ def _lock(out: Path):
 
 
 def _write_run(out: Path, settings: Settings, on_disk: dict | None, command: list[str]) -> dict:
-    from collect import __version__
-    from collect.recording.log import git_commit, git_dirty
-
     now = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     old = on_disk or {}
     algorithms = dict(old.get("algorithms", {}))

@@ -20,6 +20,9 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from omegaconf import OmegaConf
+
+from collect.compose import compose, policy_class, policy_names, policy_target
 from collect.recording.run_dir import RunSpec
 from collect.recording.splits import UNRECORDED, SplitError, check_split
 from evaluate.protocol import StopRule
@@ -217,9 +220,6 @@ def parse_settings(
     `--policies a,b` (one plain algorithm per policy), or the variants an evaluation makes.
     A checkpoint trained on starts of `split` is refused unless `allow_overlap` (then its row is
     marked)."""
-    from omegaconf import OmegaConf
-
-    from collect.compose import compose, policy_class, policy_names, policy_target
 
     try:
         check_split(split)
@@ -400,8 +400,8 @@ def checkpoint_mark(algorithm: dict) -> str:
 def checkpoint_record(arg: str, ckpt: str, split: str, allow_overlap: bool) -> dict:
     """What run.json records of a checkpoint (its hashes and the splits its dataset was drawn from);
     one trained on `split` is refused unless `allow_overlap`."""
-    from train.checkpoints import provenance
-    from train.learned_policies import CheckpointError
+    from train.checkpoints import provenance  # at call time: keeps torch out of start-up
+    from train.learned_policies import CheckpointError  # at call time: keeps pyarrow, torch out of start-up
 
     try:
         record = dict(provenance(ckpt))

@@ -29,10 +29,14 @@ import time
 from pathlib import Path
 
 import hydra
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig
+from tqdm import tqdm
 
 from collect.paths import conf_dir
-from evaluate.settings import LOGS_DIR, EvaluationError, Settings, UsageError
+from evaluate.results import load_run
+from evaluate.settings import LOGS_DIR, EvaluationError, Settings, UsageError, _hydra_message
 from evaluate.trials import Job, prepare, run_trials
 
 SHARDS_DIR = "shards"
@@ -53,10 +57,6 @@ def launcher_overrides(extra: list[str]) -> tuple[list[str], list[str]]:
 def check_launcher(overrides: list[str]) -> None:
     """Compose the shard config with the Hydra overrides (a launcher and its settings) as shard 0
     would: an unknown launcher or setting is refused by name before anything is written."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    from evaluate.settings import _hydra_message
 
     if not overrides:
         return
@@ -108,7 +108,6 @@ def launch(out: Path, jobs: list[Job], trials: int, shards: int, workers: int | 
         f"hydra.sweep.dir={_quote(out / SHARDS_DIR / stamp)}",
         *overrides,
     ]
-    from tqdm import tqdm
 
     bar = tqdm(total=len(pending), unit="trial", desc=f"{len(pending)} trials in {shards} shards")
     with open(log, "w") as f:
@@ -142,7 +141,6 @@ def launch(out: Path, jobs: list[Job], trials: int, shards: int, workers: int | 
 
 def run_shard(out: Path, shard: int, shards: int, names: list[str] | None = None, workers: int | None = None) -> dict:
     """Shard `shard` of `shards`: trials i % shards == shard of the named algorithms of DIR's run.json."""
-    from evaluate.results import load_run
 
     if not 0 <= shard < shards:
         raise UsageError(f"shard={shard}: expected 0 <= shard < shards={shards}")

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from collect.recording.files import write_atomic
 from evaluate import paper_numbers, stats
 from evaluate.results import split_of, write_csv
 
@@ -554,7 +555,6 @@ def write_summary(
     extra: dict | None = None,
 ) -> None:
     """summary.json (keys sorted, floats in full precision)."""
-    from collect.recording.files import write_atomic
 
     keep = (
         "evaluation",

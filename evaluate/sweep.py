@@ -18,7 +18,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import yaml
 
+from collect.compose import policy_names
 from collect.recording.splits import UNRECORDED, stream_text
 from evaluate import paper_numbers
 from evaluate.protocol import StopRule
@@ -51,7 +53,6 @@ def _leaves(d, prefix: str = "") -> dict:
 def find_jobs(multirun: Path) -> list[dict]:
     """The job directories of a Hydra multirun directory, in job order: {"job", "dir", "ckpt"
     (None if it has none), "overrides" (the job's command-line overrides), "metrics"}."""
-    import yaml
 
     multirun = Path(multirun)
     jobs = []
@@ -113,7 +114,6 @@ def sweep_settings(
     allow_overlap: bool = False,
 ) -> Settings:
     """The evaluation of every checkpoint of the sweep in `multirun`; UsageError naming a bad value."""
-    from collect.compose import policy_names
 
     multirun = Path(multirun)
     if not multirun.is_dir():

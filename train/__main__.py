@@ -3,11 +3,16 @@
 
 from __future__ import annotations
 
+import argparse
+import json
 import sys
 from pathlib import Path
 
 import hydra
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import DictConfig
 
 from collect.paths import conf_dir
@@ -35,7 +40,7 @@ _OWN_CONFIG_FLAGS = (
 
 @hydra.main(config_path=CONF, config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
-    from train.config import TrainError, check_config
+    from train.config import TrainError, check_config  # at call time: keeps pyarrow out of start-up
 
     try:
         check_config(cfg)  # before train.run loads torch and Lightning: a bad config is refused at once
@@ -82,7 +87,7 @@ def quote_values(argv: list[str]) -> list[str]:
     """The command line with each override whose value holds non-ASCII characters (a path such as
     data.path=/data/dätä, hydra.run.dir=runs/ü) quoted: Hydra's grammar takes only ASCII unquoted,
     and such a value can only mean the string it is. `inspect`'s arguments are not overrides."""
-    from train.config import hydra_value
+    from train.config import hydra_value  # at call time: keeps pyarrow out of start-up
 
     if argv[:1] == ["inspect"]:
         return list(argv)
@@ -107,9 +112,6 @@ def _compose(argv: list[str]):
     overrides = overrides_of(argv)
     if overrides is None:
         return None, None
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from hydra.core.override_parser.overrides_parser import OverridesParser
 
     try:
         parsed = OverridesParser.create().parse_overrides(overrides)
@@ -138,7 +140,6 @@ def run_dir_error(argv: list[str]) -> str | None:
     """The run directory named on the command line (hydra.run.dir, or hydra.sweep.dir with -m),
     created now, as Hydra would a moment later: a path that is a file, or where nothing can be
     created, is refused in one line instead of Hydra's traceback."""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
 
     key = "hydra.sweep.dir" if any(a in ("-m", "--multirun") for a in argv) else "hydra.run.dir"
     given = [a for a in argv if a.split("=", 1)[0] == key]
@@ -192,8 +193,6 @@ def precheck(argv: list[str]) -> int | None:
 def inspect_main(argv: list[str]) -> int:
     """`python -m train inspect PATH [--json]`: a checkpoint's model, settings and provenance, read with
     `train.checkpoints` (no code from the file runs, nothing is built); a refused file: one line, exit 2."""
-    import argparse
-    import json
 
     parser = argparse.ArgumentParser(
         prog="python -m train inspect", description="print what a foldcell checkpoint records, read safely"
@@ -201,7 +200,7 @@ def inspect_main(argv: list[str]) -> int:
     parser.add_argument("path", type=Path, help="a checkpoint (.ckpt) written by python -m train")
     parser.add_argument("--json", action="store_true", help="also print the figures as JSON")
     args = parser.parse_args(argv)
-    from train.checkpoints import (
+    from train.checkpoints import (  # at call time: keeps torch out of start-up
         CheckpointError,
         best_val_loss,
         file_sha256,
@@ -261,7 +260,7 @@ def inspect_main(argv: list[str]) -> int:
 
 
 def one_line(err: BaseException) -> str:
-    from collect.compose import hydra_error_line
+    from collect.compose import hydra_error_line  # at call time: keeps cv2 out of start-up
 
     return hydra_error_line(err, "`python -m train --cfg job` shows the keys", "the train config")
 

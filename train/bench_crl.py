@@ -54,8 +54,8 @@ def _median(f, repeats: int) -> float:
 def run(
     actions: int = 10_000, naive_subset: int = 20, side: int = 360, backbone: str = "resnet34", repeats: int = 3
 ) -> dict:
-    from collect.compose import make_cell
-    from train.learned_policies import CRLPolicy
+    from collect.compose import make_cell  # at call time: keeps cv2, gymnasium out of start-up
+    from train.learned_policies import CRLPolicy  # at call time: keeps cv2, gymnasium, pyarrow out of start-up
 
     with tempfile.TemporaryDirectory() as tmp, make_cell() as cell:
         ckpt = Path(tmp) / "crl.ckpt"

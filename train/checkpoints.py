@@ -82,7 +82,7 @@ def file_sha256(path: str | Path) -> str:
 
 
 def model_class(name: str):
-    from train import models
+    from train import models  # at call time: keeps torch out of start-up
 
     return getattr(models, MODELS[name])
 
@@ -259,7 +259,7 @@ def load_checkpoint(path: str | Path) -> dict:
 def build_network(meta: dict, path: str | Path | None = None) -> torch.nn.Module:
     """The network of a checked `foldcell` entry, built from foldcell's own classes only (random
     weights: load the checkpoint's into it)."""
-    from train.models import ModelError
+    from train.models import ModelError  # at call time: keeps torch out of start-up
 
     try:
         check_metadata(meta)

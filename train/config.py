@@ -5,6 +5,7 @@ Kept apart from `train.run` (torch, Lightning), so `python -m train` refuses a b
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from hydra.utils import instantiate
@@ -96,7 +97,7 @@ def check_config(cfg: DictConfig) -> None:
 def model_error(err: BaseException) -> str:
     """The first line of the ModelError in `err`'s chain (it names the setting; what it wraps, e.g.
     torch's state-dict mismatch, does not), else of the root cause."""
-    from train.models import ModelError
+    from train.models import ModelError  # at call time: keeps torch out of start-up
 
     e: BaseException | None = err
     while e is not None:
@@ -111,7 +112,6 @@ def hydra_value(value: str) -> str:
     with non-ASCII letters (`data.path=/data/dätä`), brackets or commas, which the grammar does not
     take unquoted. A quote is escaped by a backslash, and so is each backslash just before a quote
     or at the end."""
-    import re
 
     body = re.sub(r"(\\*)'", lambda m: m.group(1) * 2 + "\\'", value)
     body = re.sub(r"(\\+)$", lambda m: m.group(1) * 2, body)

@@ -28,6 +28,7 @@ from pathlib import Path
 import lightning as L
 import numpy as np
 import torch
+from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import DictConfig, OmegaConf
@@ -137,7 +138,7 @@ class FoldcellCheckpoint(L.Callback):
 def dataset_record(root: Path) -> dict:
     """The training dataset as checkpoints and runs record it: path, manifest hash, splits (None
     when its manifest has no such field)."""
-    from datasets.build import load_manifest, manifest_digest
+    from datasets.build import load_manifest, manifest_digest  # at call time: keeps mcap out of start-up
 
     try:
         manifest = load_manifest(Path(root))
@@ -383,7 +384,6 @@ def train_round(
     checkpoint, which the next round's policy runs. A run there of the same resolved config on the
     same dataset manifest is reused (a recipe that stopped part way resumes without training again);
     one of another config or dataset version is moved aside to `out_root/stale-<time>/` and retrained."""
-    from hydra import compose, initialize_config_dir
 
     dataset = Path(dataset)
     out = Path(out_root) / dataset.name

@@ -13,14 +13,13 @@ import argparse
 import json
 import time
 
+import gymnasium as gym
 import numpy as np
 
 import collect
 
 
 def bench_vector(num_envs: int, steps: int, seed: int, env_kwargs: dict) -> dict:
-    import gymnasium as gym
-
     if steps < num_envs:
         raise ValueError(f"steps={steps}: expected at least num_envs={num_envs}")
     t0 = time.perf_counter()

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -78,11 +81,8 @@ def format_ratios(mine: dict, other: dict, other_name: str) -> str:
 
 def run_collect_bench(spec, transitions: int, workers: tuple[int, ...] = (1, 2)) -> dict:
     """Side by side: the same RAND collection with 1 and with 2 workers, in throwaway directories."""
-    import dataclasses
-    import tempfile
-    from pathlib import Path
 
-    from collect.recording.collector import collect
+    from collect.recording.collector import collect  # at call time: keeps mcap out of start-up
 
     spec = dataclasses.replace(spec, n=transitions)
     rows = {}

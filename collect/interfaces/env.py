@@ -34,7 +34,7 @@ if hasattr(os, "register_at_fork"):
 def _refuse_forked_renderer(cell) -> None:
     """Mesa's EGL hangs (measured: forever) on the first render in a child forked after its
     parent rendered; an error is better than a hung vector env."""
-    from collect.cell.sim import SimCell
+    from collect.cell.sim import SimCell  # at call time: keeps mujoco out of start-up
 
     if _FORKED_AFTER_EGL and isinstance(cell, SimCell):
         raise RuntimeError(

@@ -89,7 +89,7 @@ class LiveServer:
     """The Foxglove WebSocket server on 127.0.0.1 and the listener the workers send to."""
 
     def __init__(self, port: int = DEFAULT_PORT, workers: int = 1):
-        import foxglove
+        import foxglove  # at call time: keeps foxglove out of start-up
 
         if not 0 <= port <= 65535:
             raise ValueError(f"--live {port}: expected a TCP port in 0..65535 (0: any free port)")
@@ -113,8 +113,11 @@ class LiveServer:
         threading.Thread(target=self._accept, name="foldcell-live-accept", daemon=True).start()
 
     def _channels(self, worker: int) -> dict:
-        from foxglove import Channel
-        from foxglove.channels import CompressedImageChannel, ImageAnnotationsChannel
+        from foxglove import Channel  # at call time: keeps foxglove out of start-up
+        from foxglove.channels import (  # at call time: keeps foxglove out of start-up
+            CompressedImageChannel,
+            ImageAnnotationsChannel,
+        )
 
         with self._lock:
             if worker not in self._slots:
@@ -150,7 +153,7 @@ class LiveServer:
                 return  # the worker ended (or sent something that is not ours)
 
     def _log(self, ch: dict, m: dict) -> None:
-        from foxglove.messages import CompressedImage, Timestamp
+        from foxglove.messages import CompressedImage, Timestamp  # at call time: keeps foxglove out of start-up
 
         stamp = (
             Timestamp.from_epoch_nanos(m["time_ns"])
@@ -184,7 +187,7 @@ class LiveServer:
 
 def _annotations(stamp, action: dict | None):
     """The action that led to the image: pick (green), place (red) and the drag; none after a crumple."""
-    from foxglove.messages import (
+    from foxglove.messages import (  # at call time: keeps foxglove out of start-up
         CircleAnnotation,
         Color,
         ImageAnnotations,

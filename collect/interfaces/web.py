@@ -139,8 +139,8 @@ def queue_item(text: str, n: int, what: str = "observation") -> int:
 def make_app(session, token: str | None, loopback: bool):
     """The FastAPI app serving the page and `session`'s API (`session.add_routes(app)`: a TeleopSession, or
     datasets.label_web's LabelSession), behind the Host and token guard."""
-    from fastapi import FastAPI, Request
-    from fastapi.responses import HTMLResponse, JSONResponse
+    from fastapi import FastAPI, Request  # at call time: keeps fastapi out of start-up
+    from fastapi.responses import HTMLResponse, JSONResponse  # at call time: keeps fastapi out of start-up
 
     page = (STATIC / "index.html").read_bytes()
     app = FastAPI(docs_url=None, redoc_url=None, openapi_url=None)
@@ -251,7 +251,7 @@ class Server:
         return sock
 
     def start(self) -> "Server":
-        import uvicorn
+        import uvicorn  # at call time: keeps uvicorn out of start-up
 
         sock = self._bind()
         self.port = sock.getsockname()[1]
@@ -329,8 +329,8 @@ class TeleopSession:
 
     def add_routes(self, app) -> None:
         """The teleoperation API: the observation on screen and its image, the person's action or end."""
-        from fastapi import Request
-        from fastapi.responses import Response
+        from fastapi import Request  # at call time: keeps fastapi out of start-up
+        from fastapi.responses import Response  # at call time: keeps fastapi out of start-up
 
         @app.get("/api/teleop/state")
         def teleop_state():
@@ -398,9 +398,9 @@ class TeleopSession:
 
     def wait(self, obs, can_end: bool) -> Decision:
         """Show `obs` and wait for the person's decision (an end only where `can_end`)."""
-        import cv2
+        import cv2  # at call time: keeps cv2 out of start-up
 
-        from collect.recording.run_dir import CollectError
+        from collect.recording.run_dir import CollectError  # at call time: keeps cv2, mcap out of start-up
 
         with self._cv:
             if obs is not self._obs:

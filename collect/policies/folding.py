@@ -30,6 +30,7 @@ from collect.cell.config import ConfigError, param, parse
 from collect.cell.perception import GarmentPerception
 from collect.policies import Action, Policy
 from collect.policies.oracle import fit_rigid_xy, place_pixel
+from collect.recording.rollout import rollout
 
 FOLD_STEPS = ("left sleeve in", "right sleeve in", "hem onto shoulders")
 
@@ -175,7 +176,6 @@ class FoldDemonstration:
     def record(cls, cell: PrivilegedCell, primitives=None) -> FoldDemonstration:
         """The fold demonstrator's run on `cell` from the centred flat shirt; the cell is restored
         to its state before."""
-        from collect.recording.rollout import rollout
 
         if not isinstance(cell, PrivilegedCell):
             raise FoldError(

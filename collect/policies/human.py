@@ -23,6 +23,7 @@ import numpy as np
 
 from collect.cell import START_STATES, Observation
 from collect.cell.config import ConfigError, param
+from collect.interfaces.web import Server, TeleopSession, WebError
 from collect.policies import Action, Policy
 
 PRIMITIVES = ("flatten", "fold")
@@ -69,8 +70,7 @@ class HumanPolicy(Policy):
         self._acted = 0  # actions run in this episode
 
     def _serve(self) -> None:
-        from collect.interfaces.web import Server, TeleopSession, WebError
-        from collect.recording.run_dir import CollectError
+        from collect.recording.run_dir import CollectError  # at call time: keeps mcap out of start-up
 
         session = TeleopSession(self.params.primitive)
         try:

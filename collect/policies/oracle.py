@@ -22,10 +22,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from collect.cell import Observation, PrivilegedCell
+from collect.cell import Observation, PrivilegedCell, SimulationUnstable
 from collect.cell.config import ConfigError, param, parse
+from collect.cell.primitives import pick_and_place
+from collect.compose import make_cell
 from collect.policies import Action, FlatteningPolicy, Policy
 from collect.policies.baselines import EdgePullParams, edge_pull, edge_pull_place
+from collect.recording.rollout import rollout
 from collect.recording.splits import start_rng
 
 
@@ -272,8 +275,6 @@ class OraclePolicy(Policy):
     def try_on_simulator(self, obs: Observation, pairs) -> list[float]:
         """The coverage each (pick, place) pixel pair leaves when run on the simulator from this
         state (snapshot, run, measure, restore; -1 where it went unstable)."""
-        from collect.cell import SimulationUnstable
-        from collect.cell.primitives import pick_and_place
 
         scores = []
         for pick_px, place_px in pairs:
@@ -473,8 +474,6 @@ def evaluate_oracle(
     Returns the actions each took to reach the flat threshold (None: not within `max_actions`),
     their mean over the successes, the success rate and each episode's final coverage.
     """
-    from collect.compose import make_cell
-    from collect.recording.rollout import rollout
 
     own = cell is None
     cell = make_cell(cell)

@@ -30,7 +30,10 @@ from typing import Any
 
 from tqdm import tqdm
 
+from collect import __version__
 from collect.cell.config import PrimitiveConfig
+from collect.interfaces.live import publisher
+from collect.recording.locks import acquire
 from collect.recording.log import (
     EpisodeWriter,
     git_commit,
@@ -62,7 +65,7 @@ _worker: dict[str, Any] = {}
 def build_cell_and_policy(spec_dict: dict):
     """The run's cell and policy from its config, as every worker builds them; a bad value fails
     with a CollectError that names it."""
-    from hydra.utils import instantiate
+    from hydra.utils import instantiate  # at call time: keeps hydra out of start-up
 
     try:
         PrimitiveConfig(**spec_dict["primitives"])
@@ -90,8 +93,6 @@ def collect_episode(
     cell, policy, spec: dict, index: int, max_transitions: int, path: Path, progress=None, parent_pid=None
 ) -> dict:
     """Collect episode `index` into `path` (via `path.part`); returns its summary."""
-    from collect import __version__
-    from collect.interfaces.live import publisher
 
     started = time.perf_counter()
     writer = EpisodeWriter(
@@ -233,7 +234,6 @@ def collect(spec: RunSpec, out: Path, workers: int = 1, label: str = "collect", 
 
 def _lock(out: Path):
     """The run directory's lock (`.lock`, holding the holder's pid, command and start time)."""
-    from collect.recording.locks import acquire
 
     return acquire(out / ".lock", f"{out}: another collection is writing this run directory", error=CollectError)
 
