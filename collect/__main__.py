@@ -11,9 +11,13 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from collect.bench.sim import format_bench, format_collect_bench, format_ratios, run_bench, run_collect_bench
 from collect.cell.config import PrimitiveConfig
 from collect.compose import compose, hydra_error_line, policy_class, policy_names
+from collect.interfaces.live import serve
+from collect.recording.demo import run_demo
 from collect.recording.splits import SplitError, check_split
+from collect.recording.workers import root_cause
 
 COMMANDS = {
     "inspect": "print a run directory's episodes, transitions, coverage statistics and crashed files",
@@ -101,7 +105,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "inspect":
         if len(args.args) != 1:
             parser.error("inspect: expected one run directory, e.g. python -m collect inspect runs/rand-...")
-        from collect.recording.inspection import format_inspection, inspect_run
+        from collect.recording.inspection import (  # at call time: keeps mcap out of start-up
+            format_inspection,
+            inspect_run,
+        )
 
         report = inspect_run(Path(args.args[0]))
         print(format_inspection(report))
@@ -146,26 +153,18 @@ def main(argv: list[str] | None = None) -> int:
         cell = instantiate(cfg.cell)
         prim_cfg = PrimitiveConfig(**cfg.primitives)
     except Exception as err:  # a bad cell or primitives value: the root cause names it
-        from collect.recording.workers import root_cause
-
         parser.exit(1, f"error: {root_cause(err)}\n")
     try:
         if args.command == "demo":
-            from collect.recording.demo import run_demo
-
             out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
             summary = run_demo(cell, prim_cfg, args.seed, args.max_actions or 40, out)
             cov = summary["coverage"]
             print(f"coverage {cov[0]:.1%} after crumple -> {cov[-1]:.1%} after {summary['actions']} edge-pull actions")
             print(f"wrote {out / 'before_after.png'} and {out / 'summary.json'}")
         elif args.command == "bench":
-            from collect.bench.sim import format_bench, run_bench
-
             figures = run_bench(cell, prim_cfg, crumples=args.crumples)
             print(format_bench(figures))
             if args.against:
-                from collect.bench.sim import format_ratios
-
                 try:
                     other_cfg = compose([*overrides, f"cell={args.against}"])
                     other = instantiate(other_cfg.cell)
@@ -179,8 +178,6 @@ def main(argv: list[str] | None = None) -> int:
                 print(format_bench(figures["against"]))
                 print(format_ratios(figures, figures["against"], args.against))
             if args.collect:
-                from collect.bench.sim import format_collect_bench, run_collect_bench
-
                 figures["collect"] = run_collect_bench(_spec(args, cfg, n=args.collect), args.collect)
                 print(format_collect_bench(figures["collect"]))
             if args.json:
@@ -245,8 +242,6 @@ def _collect(parser, args, cfg) -> int:
     ) -> None:  # once the checkpoint and config are accepted: a refusal prints no run directory
         print(f"run directory: {run_dir}", flush=True)
         if args.live is not None:
-            from collect.interfaces.live import serve
-
             serve(args.live, args.workers)  # the Foxglove WebSocket server, until this process ends
 
     try:

@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if _main_thread() else None
     try:
         if args.command == "build":
-            from datasets.build import build
+            from datasets.build import build  # at call time: keeps cv2, gymnasium, mcap out of start-up
 
             r = build(args.sources, args.out, ["python", "-m", "datasets", *argv], strict=args.strict)
             print(
@@ -130,12 +130,12 @@ def main(argv: list[str] | None = None) -> int:
                 f"{r['transitions']} transitions, {r['labels']} labels"
             )
         elif args.command in ("info", "inspect"):
-            from datasets.validate import format_info, info
+            from datasets.validate import format_info, info  # at call time: keeps cv2, gymnasium, mcap out of start-up
 
             r = info(args.dir)
             print(json.dumps(r) if args.json else format_info(r))
         elif args.command == "validate":
-            from datasets.validate import check
+            from datasets.validate import check  # at call time: keeps cv2, gymnasium, mcap out of start-up
 
             problems, notes = check(args.dir)
             for note in notes:
@@ -150,7 +150,9 @@ def main(argv: list[str] | None = None) -> int:
                 return 1
             print(f"{args.dir}: valid")
         elif args.command == "export":
-            from datasets.export_lerobot import export_lerobot
+            from datasets.export_lerobot import (
+                export_lerobot,  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            )
 
             r = export_lerobot(args.dir, args.out, fps=args.fps, depth=args.depth)
             print(
@@ -158,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{r['tasks']} task(s), {r['data_files']} data file(s)"
             )
         elif args.command == "label" and args.labeler == "human":
-            from datasets.label_web import serve_labelling
+            from datasets.label_web import serve_labelling  # at call time: keeps cv2, gymnasium, mcap out of start-up
 
             if args.kind is None:
                 parser.error("label --labeler human: --kind is required (pick, keypoint or fold)")
@@ -176,16 +178,16 @@ def main(argv: list[str] | None = None) -> int:
                 f"skipped, {r['remaining']} not reached) by {r['annotator']!r}"
             )
         elif args.command == "label" and args.labeler == "actions":
-            from datasets.labels import label_with_actions
+            from datasets.labels import label_with_actions  # at call time: keeps cv2, gymnasium, mcap out of start-up
 
             kind = args.kind or "fold"
             r = label_with_actions(args.dir, kind=kind, round_=args.round)
             print(f"{args.dir}: {r['labels']} {kind} labels from the logged actions -> {r['file']}")
         elif args.command == "label":
-            from datasets.labels import label_with_oracle
+            from datasets.labels import label_with_oracle  # at call time: keeps cv2, gymnasium, mcap out of start-up
 
             r = label_with_oracle(args.dir, round_=args.round, labeler=args.labeler)
-            from datasets.validate import format_census
+            from datasets.validate import format_census  # at call time: keeps cv2, gymnasium, mcap out of start-up
 
             print(
                 f"{args.dir}: {r['labels']} labels on {r['observations']} observations "
@@ -193,9 +195,12 @@ def main(argv: list[str] | None = None) -> int:
             )
             print(f"  census: {format_census(r['census'])}")
         elif args.command == "dagger":
-            from collect.recording.splits import SplitError, check_split
-            from datasets import dagger
-            from datasets.validate import format_census
+            from collect.recording.splits import (  # at call time: keeps gymnasium out of start-up
+                SplitError,
+                check_split,
+            )
+            from datasets import dagger  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            from datasets.validate import format_census  # at call time: keeps cv2, gymnasium, mcap out of start-up
 
             try:
                 check_split(args.split)
@@ -220,7 +225,9 @@ def main(argv: list[str] | None = None) -> int:
                 missing = [f"--{k}" for k in ("round", "policy", "n") if getattr(args, k) is None]
                 if missing:
                     parser.error(f"dagger: {', '.join(missing)} required for one round (or give --recipe)")
-                from collect.recording.collector import MAX_TRANSITIONS
+                from collect.recording.collector import (
+                    MAX_TRANSITIONS,  # at call time: keeps cv2, gymnasium, mcap out of start-up
+                )
 
                 if not 0 < args.n <= MAX_TRANSITIONS:
                     parser.error(
@@ -264,8 +271,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {where}{err.strerror or err}", file=sys.stderr)
         return 1
     except Exception as err:  # a collection error inside a DAgger round, with its own message
-        from collect.cell.config import ConfigError
-        from collect.recording.run_dir import CollectError
+        from collect.cell.config import ConfigError  # at call time: keeps cv2, gymnasium out of start-up
+        from collect.recording.run_dir import CollectError  # at call time: keeps cv2, gymnasium, mcap out of start-up
 
         if isinstance(err, ConfigError):  # a dataset's logged config refused (collect.compose.logged_cell_config)
             where = getattr(args, "dir", None) or getattr(args, "out", None)

@@ -18,6 +18,7 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from collect.compose import compose
+from collect.paths import conf_dir
 from collect.recording.collector import collect
 from collect.recording.run_dir import RunSpec
 from datasets import schema as S
@@ -31,6 +32,7 @@ from datasets.build import (
     write_error,
     write_manifest,
 )
+from datasets.label_web import serve_labelling
 from datasets.labels import ORACLE_LABELERS, label_with_oracle
 
 LABELERS = (*ORACLE_LABELERS, "human")  # human: a person at the labelling page (datasets.label_web.serve_labelling)
@@ -177,8 +179,6 @@ def _aggregate(
     if (
         labeler == "human"
     ):  # the round pauses here: a person labels the new observations; each is kept in run_dir too, for a re-run
-        from datasets.label_web import serve_labelling
-
         labels = serve_labelling(
             tmp, round_=round_, episode_ids=new_ids, journal=run_dir / "human-labels", **(human or {})
         )
@@ -216,8 +216,6 @@ def _aggregate(
 def load_recipe(name_or_path: str) -> dict:
     path = Path(name_or_path)
     if not path.exists():
-        from collect.paths import conf_dir
-
         path = conf_dir() / "dagger" / f"{name_or_path}.yaml"
     if not path.exists():
         raise S.DatasetError(f"recipe {name_or_path!r}: no such file or conf/dagger/{name_or_path}.yaml")

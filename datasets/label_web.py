@@ -15,8 +15,10 @@ from typing import Any
 import numpy as np
 
 from collect.cell import perception as P
+from collect.cell.config import ConfigError
 from collect.cell.garment import KEYPOINT_CLASSES, KEYPOINT_NAMES
 from collect.cell.perception import GarmentPerception
+from collect.compose import logged_cell_config, make_cell
 from collect.interfaces.web import (
     DEFAULT_HOST,
     DEFAULT_PORT,
@@ -187,9 +189,6 @@ class LabelSession:
             if e["perception"]:
                 self._perceptions[key] = GarmentPerception.from_dict(json.loads(e["perception"]))
             else:  # a dataset from before logs recorded perception: measure it on the logged cell
-                from collect.cell.config import ConfigError
-                from collect.compose import logged_cell_config, make_cell
-
                 try:
                     cell = make_cell(logged_cell_config(json.loads(e["cell"])) if e["cell"] else {})
                 except ConfigError as err:  # a dataset's cell config that names another class: refused, not built

@@ -34,6 +34,7 @@ from datasets.build import (
     output_path,
     own_staging,
     staged,
+    write_error,
     write_manifest,
 )
 
@@ -103,7 +104,6 @@ def add_labels(out: Path, rows: list[dict], name: str, census: dict | None = Non
         pq.write_table(table, sink)
         data = sink.getvalue().to_pybytes()
         fname = f"{name}-{hashlib.sha256(data).hexdigest()[:12]}.parquet"
-        from datasets.build import write_error
 
         try:
             with staged(out) as tmp:

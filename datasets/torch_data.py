@@ -61,7 +61,9 @@ import torch
 from torch.utils.data import Dataset, default_collate, get_worker_info
 
 from collect.cell import perception
+from collect.cell.config import ConfigError
 from collect.cell.garment import KEYPOINT_CLASSES
+from collect.compose import logged_cell_config, make_cell
 from datasets import augment as A
 from datasets import schema as S
 
@@ -154,9 +156,6 @@ class _Index:
                     )
                 elif r.get("cell"):
                     if r["cell"] not in measured:
-                        from collect.cell.config import ConfigError
-                        from collect.compose import logged_cell_config, make_cell
-
                         try:
                             config = logged_cell_config(json.loads(r["cell"]))
                         except ConfigError as err:  # a cell config that names another class: refused, not built

@@ -50,7 +50,7 @@ from collect.recording.workers import worker_pool
 from evaluate.results import read_csv
 from evaluate.run import run_evaluation
 from evaluate.settings import MAX_ACTIONS, MAX_TRIALS, UsageError, differences, parse_settings
-from evaluate.summary import msd
+from evaluate.summary import msd, pm
 
 CRUMPLES_FILE = "crumples.json"
 NAME_BYTES_MAX = 255  # a candidate's name is its directory's: the longest name most filesystems take
@@ -357,8 +357,6 @@ def report(
         hit, of = score(results[best], crumples)
         L.append(f"Most figures in band: `{best}` ({hit} of {of}{'' if of == len(TARGETS) else ' measured'}).")
     if reference is not None:
-        from evaluate.summary import pm
-
         L += [
             "",
             f"Paired against `{reference['path']}` (candidate minus reference, mean ± sd over the crumples and trials "

@@ -13,7 +13,9 @@ from collect.recording.run_dir import EPISODES_DIR
 from collect.recording.splits import stream_text
 from evaluate import paper_numbers
 from evaluate import summary as S
+from evaluate.ablations import format_ablation_table
 from evaluate.filmstrip import filmstrip_name, median_trial, write_filmstrip
+from evaluate.fold import write_fold_outputs
 from evaluate.plot import plot_coverage
 from evaluate.protocol import StopRule
 from evaluate.results import (
@@ -29,6 +31,7 @@ from evaluate.results import (
 )
 from evaluate.settings import EvaluationError, checkpoint_mark
 from evaluate.summary import OUTPUTS_NOTE, mean_sd, paper_pm
+from evaluate.sweep import format_sweep_table
 from evaluate.video import write_videos
 
 
@@ -155,8 +158,6 @@ def write_outputs(out: Path, video: bool = False) -> dict:
     out = Path(out)
     run = load_run(out)
     if run["evaluation"] == "fold":
-        from evaluate.fold import write_fold_outputs
-
         figures = write_fold_outputs(out)
     else:
         got = collect_rows(out, run)
@@ -164,12 +165,8 @@ def write_outputs(out: Path, video: bool = False) -> dict:
         write_csv(out / RESULTS_CSV, rows)
         write_parquet(out / RESULTS_PARQUET, rows)
         if run["evaluation"] == "ablations":
-            from evaluate.ablations import format_ablation_table
-
             table = format_ablation_table(run, rows)
         elif run["evaluation"] == "sweep":
-            from evaluate.sweep import format_sweep_table
-
             table = format_sweep_table(run, rows)
         else:
             table = format_table(run, rows)

@@ -23,10 +23,12 @@ import time
 from pathlib import Path
 
 from collect import __version__
+from collect.policies.folding import FoldDemonstration, FoldError
 from collect.recording.collector import build_cell_and_policy
 from collect.recording.files import temporary_for, write_atomic
 from collect.recording.log import git_commit, git_dirty
 from collect.recording.run_dir import CollectError
+from evaluate.fold import ensure_goal
 from evaluate.report import write_outputs
 from evaluate.results import RUN_FILE
 from evaluate.settings import (
@@ -180,7 +182,7 @@ def run_evaluation(
     if launcher and shards is None:
         raise UsageError(f"{launcher[0]}: Hydra launcher settings go with --shards K (the trials as K launcher jobs)")
     if shards is not None:
-        from evaluate.shard import check_launcher
+        from evaluate.shard import check_launcher  # at call time: keeps hydra out of start-up
 
         check_launcher(list(launcher))
     out = Path(out) if out is not None else settings.default_out()
@@ -194,8 +196,6 @@ def run_evaluation(
     jobs = [Job(a.name, settings.run_spec(a), out / LOGS_DIR / a.name, a.start) for a in settings.algorithms]
     _validate(settings, jobs)
     if demo is not None:  # a --demo that is no demonstration is refused before anything is written
-        from collect.policies.folding import FoldDemonstration, FoldError
-
         try:
             FoldDemonstration.load(demo)
         except FoldError as err:
@@ -210,13 +210,11 @@ def run_evaluation(
     try:
         _write_run(out, settings, on_disk, command)
         if settings.task == "fold":
-            from evaluate.fold import ensure_goal
-
             ensure_goal(out, settings.cell, settings.primitives, demo)
         if shards is None:
             figures = run_trials(jobs, settings.trials, settings.rule, workers or os.cpu_count() or 1)
         else:
-            from evaluate.shard import launch
+            from evaluate.shard import launch  # at call time: keeps hydra out of start-up
 
             figures = launch(out, jobs, settings.trials, shards, workers, list(launcher))
         figures.update(write_outputs(out, video=video))

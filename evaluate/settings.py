@@ -22,7 +22,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from collect.compose import compose, policy_class, policy_names, policy_target
+from collect.compose import compose, hydra_error_line, policy_class, policy_names, policy_target
 from collect.recording.run_dir import RunSpec
 from collect.recording.splits import UNRECORDED, SplitError, check_split
 from evaluate.protocol import StopRule
@@ -312,8 +312,6 @@ def parse_settings(
         try:
             cfg = compose([f"policy={n}", *common, *mine, *own])
         except Exception as err:  # noqa: BLE001
-            from collect.compose import hydra_error_line
-
             raise UsageError(
                 hydra_error_line(err, "the keys are those of conf/: cell.*, primitives.*, policy.*")
             ) from None

@@ -39,19 +39,20 @@ _OWN_CONFIG_FLAGS = (
 
 
 @hydra.main(config_path=CONF, config_name="train", version_base="1.3")
-def main(cfg: DictConfig) -> float | None:
+def run_job(cfg: DictConfig) -> float | None:
+    """One job of Hydra's (a run, or each of a sweep's): train, then print the best checkpoint."""
     from train.config import TrainError, check_config  # at call time: keeps pyarrow out of start-up
 
     try:
         check_config(cfg)  # before train.run loads torch and Lightning: a bad config is refused at once
-        from train.run import fit
+        from train.run import fit  # at call time: keeps cv2, lightning, pyarrow out of start-up
 
         result = fit(cfg, Path(HydraConfig.get().runtime.output_dir))
     except TrainError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
     except OSError as err:  # a write of the run (its config, a checkpoint) failed: a full disk, permissions
-        from collect.recording.run_dir import write_problem
+        from collect.recording.run_dir import write_problem  # at call time: keeps cv2, mcap out of start-up
 
         where = f"{err.filename}: " if getattr(err, "filename", None) else ""
         print(
@@ -176,7 +177,7 @@ def precheck(argv: list[str]) -> int | None:
     if cfg is not None and not any(
         a.split("=", 1)[0] in _SHOW_FLAGS for a in argv
     ):  # --cfg job shows a config, runs none
-        from train.config import TrainError, check_config
+        from train.config import TrainError, check_config  # at call time: keeps pyarrow out of start-up
 
         try:
             check_config(cfg)
@@ -265,9 +266,16 @@ def one_line(err: BaseException) -> str:
     return hydra_error_line(err, "`python -m train --cfg job` shows the keys", "the train config")
 
 
-if __name__ == "__main__":
-    sys.argv[1:] = quote_values(sys.argv[1:])  # what Hydra reads
-    code = precheck(sys.argv[1:])
+def main(argv: list[str] | None = None) -> int:
+    """`python -m train ARGV`: `inspect`, or the refusals of a bad command line, then Hydra's job(s)."""
+    argv = quote_values(sys.argv[1:] if argv is None else list(argv))
+    code = precheck(argv)
     if code is not None:
-        sys.exit(code)
-    main()
+        return code
+    sys.argv[1:] = argv  # what Hydra reads
+    run_job()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -72,9 +72,14 @@ def run(
             sampling = _median(lambda: policy.candidates(obs), repeats)
             network = _median(lambda: policy.scores(obs, cands), repeats)
             fast = policy.scores(obs, cands)
-            from datasets.augment import transform_points
-            from datasets.torch_data import points_to_unit
-            from train.learned_policies import centre_origin, model_input
+            from datasets.augment import transform_points  # at call time: keeps cv2 out of start-up
+            from datasets.torch_data import (
+                points_to_unit,  # at call time: keeps cv2, gymnasium, pyarrow out of start-up
+            )
+            from train.learned_policies import (  # at call time: keeps cv2, gymnasium, pyarrow out of start-up
+                centre_origin,
+                model_input,
+            )
 
             x, m = model_input(obs.rgb, centre_origin(obs.rgb, 360), 360, side)
             q, _ = transform_points(m, cands[:naive_subset].reshape(-1, 2), (side, side))
