@@ -1,5 +1,5 @@
-# `python -m evaluate.shard --multirun dir=DIR shards=K shard=0,...,K-1`: one shard of an
-# evaluation's trials (evaluate/shard.py). `python -m evaluate flatten|ablations|sweep|fold ...
+# `python -m evaluate.running.shard --multirun dir=DIR shards=K shard=0,...,K-1`: one shard of an
+# evaluation's trials (evaluate/running/shard.py). `python -m evaluate flatten|ablations|sweep|fold ...
 # --shards K [hydra/launcher=submitit_slurm ...]` writes DIR/run.json, prepares DIR and runs this.
 dir: ???        # the evaluation directory (its run.json says what to run)
 shards: ???     # K

@@ -277,13 +277,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from evaluate.settings import EvaluationError  # at call time: keeps cv2, gymnasium, mcap out of start-up
+    from evaluate.running.settings import EvaluationError  # at call time: keeps cv2, gymnasium, mcap out of start-up
 
     try:
         if args.command == "drop-fit":
             if extra:
                 parser.error(f"drop-fit: unexpected {' '.join(extra)}")
-            from evaluate.drop import write_fit  # at call time: keeps gymnasium out of start-up
+            from evaluate.experiments.drop import write_fit  # at call time: keeps gymnasium out of start-up
 
             try:
                 r = write_fit(args.out, args.logs, args.pnp_policy, args.goal)
@@ -301,7 +301,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "paper":
             if extra:
                 parser.error(f"paper: unexpected {' '.join(extra)}; a profile (conf/paper/*.yaml) sets every size")
-            from evaluate.paper_pipeline import run_paper  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            from evaluate.experiments.paper_pipeline import (
+                run_paper,  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            )
 
             r = run_paper(args.out or Path("runs") / f"paper-{args.profile}", args.profile, args.workers, args.split)
             print(Path(r["paper"]).read_text(), end="")
@@ -309,7 +311,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "calibrate":
             _refuse_non_overrides(parser, "calibrate", extra, "a grid of cell.*/primitives.* overrides")
-            from evaluate.calibrate import calibrate  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            from evaluate.experiments.calibrate import (
+                calibrate,  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            )
 
             names = [n.strip() for n in args.configs.split(",")] if args.configs else None
             r = calibrate(
@@ -331,7 +335,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "report":
             if extra:
                 parser.error(f"report: unexpected {' '.join(extra)}; expected only the evaluation directory")
-            from evaluate.report import write_outputs  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            from evaluate.reporting.report import (
+                write_outputs,  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            )
 
             figures = write_outputs(args.dir, video=args.video)
             print(figures["table"], end="")
@@ -343,20 +349,26 @@ def main(argv: list[str] | None = None) -> int:
             return 0
 
         _refuse_non_overrides(parser, args.command, extra, "Hydra key=value overrides")
-        from evaluate.run import run_evaluation  # at call time: keeps cv2, gymnasium, mcap out of start-up
-        from evaluate.settings import parse_settings  # at call time: keeps cv2, gymnasium, mcap out of start-up
-        from evaluate.shard import launcher_overrides  # at call time: keeps cv2, gymnasium, hydra out of start-up
+        from evaluate.running.run import run_evaluation  # at call time: keeps cv2, gymnasium, mcap out of start-up
+        from evaluate.running.settings import parse_settings  # at call time: keeps cv2, gymnasium, mcap out of start-up
+        from evaluate.running.shard import (
+            launcher_overrides,  # at call time: keeps cv2, gymnasium, hydra out of start-up
+        )
 
         threshold = getattr(args, "threshold_px", None)
         launcher, extra = launcher_overrides(extra)
         if args.command == "ablations":
-            from evaluate.ablations import ablation_settings  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            from evaluate.experiments.ablations import (
+                ablation_settings,  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            )
 
             settings = ablation_settings(
                 args.policy, args.trials, args.max_actions, args.seed, threshold, extra, args.split, args.allow_overlap
             )
         elif args.command == "sweep":
-            from evaluate.sweep import sweep_settings  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            from evaluate.experiments.sweep import (
+                sweep_settings,  # at call time: keeps cv2, gymnasium, mcap out of start-up
+            )
 
             settings = sweep_settings(
                 args.multirun,

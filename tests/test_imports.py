@@ -107,7 +107,7 @@ def test_the_checks_see_a_loop_and_skip_only_type_checking_imports(tmp_path):
         "import datasets.schema\nfrom typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from evaluate import report\n"
         "def f():\n    from train import models\n"
     )
-    known = {"datasets.schema": path, "evaluate.report": path, "train.models": path}
+    known = {"datasets.schema": path, "evaluate.reporting.report": path, "train.models": path}
     assert imports_of(path, known) == {
         "datasets.schema",
         "train.models",

@@ -1,5 +1,5 @@
 # Candidate cell configurations for `python -m evaluate calibrate` (each: cell.* / primitives.* overrides).
-# Measured only on the baseline rows (crumple, RAND, AEP, ORACLE); see evaluate/calibrate.py.
+# Measured only on the baseline rows (crumple, RAND, AEP, ORACLE); see evaluate/experiments/calibrate.py.
 # Each starts from the fast cell (cell=sim_fast), so a name means the same
 # cloth whichever cell is the default.
 configs:

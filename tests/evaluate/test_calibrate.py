@@ -9,14 +9,14 @@ import pytest
 
 from collect.cell.config import SimCellConfig
 from collect.recording.splits import start_rng
-from evaluate.calibrate import (
+from evaluate.experiments.calibrate import (
     CRUMPLES_FILE,
     _cell_config,
     calibrate,
     crumple_stats,
     load_configs,
 )
-from evaluate.settings import UsageError
+from evaluate.running.settings import UsageError
 
 
 def test_every_candidate_is_a_valid_cell_and_slip_0475_is_the_default():

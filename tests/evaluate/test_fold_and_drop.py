@@ -6,8 +6,8 @@ import pytest
 from collect.cell import perception as P
 from collect.policies.folding import FOLD_STEPS, ASMPolicy, FoldDemonstration, FoldError
 from collect.recording.rollout import rollout
-from evaluate import drop
-from evaluate.fold_metrics import fold_iou, wrinkle_penalty
+from evaluate.experiments import drop
+from evaluate.reporting.fold_metrics import fold_iou, wrinkle_penalty
 
 
 @pytest.fixture(scope="module")

@@ -55,7 +55,7 @@ def test_the_smoke_profile_runs_the_whole_chain_and_resumes(tmp_path):
 def test_a_stage_stopped_part_way_reports_the_wall_time_of_every_attempt(tmp_path):
     import time
 
-    from evaluate.paper_pipeline import Pipeline
+    from evaluate.experiments.paper_pipeline import Pipeline
 
     pipe = Pipeline(tmp_path, {}, workers=1)
 

@@ -1,5 +1,5 @@
-"""evaluate/stats.py against hand-worked values and brute force, and the tables' intervals, paired test and split
-written from a tiny real evaluation (lp0ap1 and drop from an untrained pick FCN, 2 trials x 1 action)."""
+"""evaluate/reporting/stats.py against hand-worked values and brute force, and the tables' intervals, paired test
+and split written from a tiny real evaluation (lp0ap1 and drop from an untrained pick FCN, 2 trials x 1 action)."""
 
 import csv
 import itertools
@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evaluate import stats
-from evaluate import summary as S
+from evaluate.reporting import stats
+from evaluate.reporting import summary as S
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -268,7 +268,7 @@ def evaluation(tmp_path_factory):
 
 def test_tables_from_real_logs_carry_paired_intervals_the_paired_test_and_the_split(evaluation, tmp_path):
     from collect.recording.splits import stream_text
-    from evaluate.report import write_outputs
+    from evaluate.reporting.report import write_outputs
 
     outputs = ("results.csv", "table.md", "table.csv", "summary.json")
     for split in (None, "val"):  # a run.json from before splits were recorded, and one with its split

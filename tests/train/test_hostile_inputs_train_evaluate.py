@@ -348,7 +348,7 @@ def test_evaluate_out_that_is_a_file_a_dataset_read_only_or_on_a_full_disk_is_on
     )
     assert not any(locked.iterdir())
 
-    monkeypatch.setattr("evaluate.run.write_atomic", disk_full)  # run.json, the evaluation's first file
+    monkeypatch.setattr("evaluate.running.run.write_atomic", disk_full)  # run.json, the evaluation's first file
     out = tmp_path / "full"
     line = refusal(evaluate_main, ["flatten", "--policies", "rand", *SMALL, "--out", out], capsys, 1)
     assert line == (

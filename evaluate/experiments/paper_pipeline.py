@@ -45,12 +45,12 @@ from collect.recording.collector import collect
 from collect.recording.files import write_atomic
 from collect.recording.run_dir import RunSpec
 from collect.recording.splits import SplitError, check_split
-from evaluate.ablations import ablation_settings
-from evaluate.drop import write_fit
-from evaluate.results import collect_rows
-from evaluate.run import run_evaluation
-from evaluate.settings import UsageError, Variant, parse_settings
-from evaluate.sweep import best_job
+from evaluate.experiments.ablations import ablation_settings
+from evaluate.experiments.drop import write_fit
+from evaluate.experiments.sweep import best_job
+from evaluate.reporting.results import collect_rows
+from evaluate.running.run import run_evaluation
+from evaluate.running.settings import UsageError, Variant, parse_settings
 
 STAGES = (
     "rand",
@@ -273,7 +273,7 @@ class Pipeline:
     def pick_rule(self) -> dict:
         """LP0AP1's pick rule, chosen on `val` (never on the tables' split): each rule flattens the
         same `val` crumples with the last round's model (profile `pick_rule`: trials, max_actions;
-        default the flattening table's), ranked as a training sweep's jobs (evaluate.sweep.best_job)."""
+        default the flattening table's), ranked as a training sweep's jobs (evaluate.experiments.sweep.best_job)."""
         from train.learned_policies import PICK_RULES  # at call time: keeps pyarrow, torch out of start-up
 
         part = self.p.get("pick_rule") or self.p["flatten"]
@@ -329,7 +329,7 @@ class Pipeline:
 
     def ablations(self) -> dict:
         """LP0AP1 in full and without each of its additions (Table 3): `python -m evaluate ablations`
-        (evaluate.ablations) into one directory, the four variants on the same paired trials."""
+        (evaluate.experiments.ablations) into one directory, the four variants on the same paired trials."""
 
         a = self.p["ablations"]
         out = self.out / "eval" / "ablations"

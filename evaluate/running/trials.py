@@ -13,7 +13,7 @@ from scratch. Each finished trial's wall-clock time and the time its policy spen
 (`policy_seconds`, the wall time in policy.act; neither is in the deterministic log) are appended
 to `DIR/logs/<algorithm>/trials.jsonl`.
 
-Shards (`evaluate.shard`): shard k of K runs the trials i with i % K == k of every algorithm into
+Shards (`evaluate.running.shard`): shard k of K runs the trials i with i % K == k of every algorithm into
 the same directories, after the coordinator has prepared them (`prepare`, once, before any shard
 starts: no shard moves another's `.part`). Each shard appends its timings to its own
 `trials.shard-<k>-of-<K>.jsonl`, so no two processes append to one file; `read_timings` reads them all.
@@ -37,8 +37,8 @@ from collect.recording.collector import build_cell_and_policy, collect_episode
 from collect.recording.log import PART_SUFFIX
 from collect.recording.run_dir import CRASHED_DIR, EPISODES_DIR, RUN_FILE, CollectError, Run, RunSpec, episode_name
 from collect.recording.workers import parent_pid, root_cause, run_tasks, worker_pool
-from evaluate.protocol import StopRule, TrialPolicy
-from evaluate.settings import EvaluationError
+from evaluate.running.protocol import StopRule, TrialPolicy
+from evaluate.running.settings import EvaluationError
 
 TIMINGS_FILE = "trials.jsonl"
 SHARD_TIMINGS = "trials.shard-{shard}-of-{shards}.jsonl"

@@ -18,7 +18,7 @@ import numpy as np
 from collect.recording.files import replacing
 from collect.recording.log import LogError, decode_png, read_episode, read_rgb_png
 from collect.recording.run_dir import EPISODES_DIR, episode_name
-from evaluate.settings import EvaluationError
+from evaluate.running.settings import EvaluationError
 
 VIDEOS_DIR = "videos"
 FPS = 2

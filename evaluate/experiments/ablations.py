@@ -1,7 +1,7 @@
 """`python -m evaluate ablations`: the paper's ablation study (its Table 3) on the cell.
 
 LP0AP1 (or `--policy`, e.g. aep) in full and with one of the paper's additions switched off, each
-a variant of the policy with its own override (`evaluate.paper_numbers.TABLE3_OVERRIDES`):
+a variant of the policy with its own override (`evaluate.reporting.paper_numbers.TABLE3_OVERRIDES`):
 
     lp0ap1                 full                 the paper's "LP0AP1"
     lp0ap1-no_recovery     policy.recovery=false   "No Recovery"
@@ -20,9 +20,11 @@ from omegaconf import OmegaConf
 
 from collect.compose import compose, policy_class, policy_names, policy_target
 from collect.recording.splits import UNRECORDED, stream_text
-from evaluate import paper_numbers
-from evaluate.protocol import StopRule
-from evaluate.settings import (
+from evaluate.reporting import paper_numbers
+from evaluate.reporting.summary import OUTPUTS_NOTE, mean_sd, paper_pm, pm
+from evaluate.reporting.summary import paired as summary_paired
+from evaluate.running.protocol import StopRule
+from evaluate.running.settings import (
     Settings,
     UsageError,
     Variant,
@@ -30,8 +32,6 @@ from evaluate.settings import (
     checkpoint_mark,
     parse_settings,
 )
-from evaluate.summary import OUTPUTS_NOTE, mean_sd, paper_pm, pm
-from evaluate.summary import paired as summary_paired
 
 FULL = "full"
 FULL_ROW = "LP0AP1"  # Table 3's row of the full policy

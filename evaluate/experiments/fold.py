@@ -1,6 +1,6 @@
 """`python -m evaluate fold`: the paper's folding evaluation (Table 2), from DIR's logs.
 
-Trials run as the flattening ones do (`evaluate.run`: paired seeds, crash-safe logs, resume); a
+Trials run as the flattening ones do (`evaluate.running.run`: paired seeds, crash-safe logs, resume); a
 folding trial starts from the flat shirt at a seeded random rigid pose (the same poses for every
 algorithm; A-ASM from the crumple) and ends with the policy's last fold. Before the trials, the
 cell's fold demonstration is recorded once into `DIR/goal.npz` (the GOAL the metrics compare
@@ -10,8 +10,8 @@ against; a real cell gives a recorded one with `--demo`). Results:
   the best rigid transform, the wrinkle penalty, actions, times.
 - `table.md`: Table 2's columns (IoU, Wrinkle, Actions, Time/Act) beside the paper's, with a GOAL
   row: the GOAL against itself after a seeded random rigid move, and its own wrinkle penalty.
-- `table.csv`, `summary.json`: the table as data, and everything machine-readable (evaluate.summary).
-- `filmstrip-<algorithm>.png`: o_0 .. o_T of the algorithm's median trial by IoU (evaluate.filmstrip).
+- `table.csv`, `summary.json`: the table as data, and everything machine-readable (evaluate.reporting.summary).
+- `filmstrip-<algorithm>.png`: o_0 .. o_T of the algorithm's median trial by IoU (evaluate.reporting.filmstrip).
 
 A complete-looking log that does not read is left out and reported as unreadable; the rest is built.
 """
@@ -34,11 +34,11 @@ from collect.recording.files import replacing, write_atomic
 from collect.recording.log import LogError, read_episode
 from collect.recording.run_dir import EPISODES_DIR, episode_name
 from collect.recording.splits import UNRECORDED, stream_text
-from evaluate import paper_numbers
-from evaluate import summary as S
-from evaluate.filmstrip import filmstrip_name, median_trial, write_filmstrip
-from evaluate.fold_metrics import fold_iou, wrinkle_penalty
-from evaluate.results import (
+from evaluate.reporting import paper_numbers
+from evaluate.reporting import summary as S
+from evaluate.reporting.filmstrip import filmstrip_name, median_trial, write_filmstrip
+from evaluate.reporting.fold_metrics import fold_iou, wrinkle_penalty
+from evaluate.reporting.results import (
     RESULTS_CSV,
     RESULTS_PARQUET,
     TABLE_MD,
@@ -50,8 +50,8 @@ from evaluate.results import (
     write_csv,
     write_parquet,
 )
-from evaluate.settings import EvaluationError, UsageError, checkpoint_mark
-from evaluate.trials import read_timings
+from evaluate.running.settings import EvaluationError, UsageError, checkpoint_mark
+from evaluate.running.trials import read_timings
 
 GOAL_FILE = "goal.npz"
 
@@ -208,7 +208,7 @@ def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
         "the GOAL's best rigid transform (1° sweep, then local refinement); GOAL's own row is the GOAL against itself "
         "after a seeded random rigid move. Wrinkle: the fraction of the mask's interior (eroded 10 px) "
         "that Canny marks "
-        "as edges (evaluate/fold_metrics.py). Time/Act is the simulated cell's clock per action.",
+        "as edges (evaluate/reporting/fold_metrics.py). Time/Act is the simulated cell's clock per action.",
     ]
     if notes:
         L += ["", "\\* where ours is not the paper's algorithm:", *notes]
@@ -216,7 +216,8 @@ def format_fold_table(run: dict, rows: list[dict], goal: dict) -> str:
 
 
 def write_fold_outputs(out: Path) -> dict:
-    """DIR's folding outputs; figures as evaluate.report.write_outputs returns them (`stats`: table.csv's rows)."""
+    """DIR's folding outputs; figures as evaluate.reporting.report.write_outputs returns them (`stats`:
+    table.csv's rows)."""
     out = Path(out)
     run = load_run(out)
     goal_demo = FoldDemonstration.load(out / GOAL_FILE) if (out / GOAL_FILE).is_file() else None

@@ -14,7 +14,7 @@
 The reference of the paired comparisons is `--reference NAME` (run.json's `reference`), else an
 ablation evaluation's full policy, else the first algorithm listed. Beside each mean of a
 flattening row (and each mean paired difference) is its paired bootstrap 95 % interval
-(`bootstrap_intervals`, evaluate/stats.py), and `paired_test` compares LP0AP1 with the next-best
+(`bootstrap_intervals`, evaluate/reporting/stats.py), and `paired_test` compares LP0AP1 with the next-best
 learned row trial by trial (Wilcoxon signed-rank and sign tests on actions to C).
 """
 
@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from collect.recording.files import write_atomic
-from evaluate import paper_numbers, stats
-from evaluate.results import split_of, write_csv
+from evaluate.reporting import paper_numbers, stats
+from evaluate.reporting.results import split_of, write_csv
 
 TABLE_CSV = "table.csv"
 SUMMARY_JSON = "summary.json"

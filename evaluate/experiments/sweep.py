@@ -22,16 +22,16 @@ import yaml
 
 from collect.compose import policy_names
 from collect.recording.splits import UNRECORDED, stream_text
-from evaluate import paper_numbers
-from evaluate.protocol import StopRule
-from evaluate.settings import (
+from evaluate.reporting import paper_numbers
+from evaluate.reporting.summary import OUTPUTS_NOTE, mean_sd, paper_pm
+from evaluate.running.protocol import StopRule
+from evaluate.running.settings import (
     Settings,
     UsageError,
     Variant,
     checkpoint_mark,
     parse_settings,
 )
-from evaluate.summary import OUTPUTS_NOTE, mean_sd, paper_pm
 
 CKPT = Path("checkpoints") / "best.ckpt"
 TRAIN_FIGURES = ("best_val_loss", "best_val_pixel_error_mean", "val_loss")

@@ -8,9 +8,9 @@ least one); every other override (cell, primitives) applies to all. Bad input ra
 
 An algorithm (a row of the tables, a log directory) is a *variant*: a policy under a name, with its
 own overrides after the common ones and optionally its own checkpoint. `flatten`/`fold` make one
-plain variant per listed policy (named as the policy); `ablations` (evaluate/ablations.py) makes
+plain variant per listed policy (named as the policy); `ablations` (evaluate/experiments/ablations.py) makes
 the policy and its ablated versions (`lp0ap1-no_recovery`: `policy.recovery=false`), `sweep`
-(evaluate/sweep.py) one per checkpoint of a training sweep (`lp0ap1-<job>`).
+(evaluate/experiments/sweep.py) one per checkpoint of a training sweep (`lp0ap1-<job>`).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from omegaconf import OmegaConf
 from collect.compose import compose, hydra_error_line, policy_class, policy_names, policy_target
 from collect.recording.run_dir import RunSpec
 from collect.recording.splits import UNRECORDED, SplitError, check_split
-from evaluate.protocol import StopRule
+from evaluate.running.protocol import StopRule
 
 TASKS = ("flatten", "fold")  # the trials' task: the paper's Table 1 (and 3) and Table 2
 # run.json's "evaluation": the command that made DIR (ablations and sweep run flattening trials).

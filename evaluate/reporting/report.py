@@ -1,6 +1,6 @@
 """Reporting an evaluation: table.md (Table 1's, 2's or 3's layout, or a sweep's), table.csv,
 summary.json, the coverage figure, filmstrips and videos, all rebuilt from the directory's logs
-(evaluate.results reads them; evaluate.summary holds the statistics and formats)."""
+(evaluate.reporting.results reads them; evaluate.reporting.summary holds the statistics and formats)."""
 
 from __future__ import annotations
 
@@ -11,14 +11,14 @@ from collect.recording.files import write_atomic
 from collect.recording.log import LogError, episode_summary
 from collect.recording.run_dir import EPISODES_DIR
 from collect.recording.splits import stream_text
-from evaluate import paper_numbers
-from evaluate import summary as S
-from evaluate.ablations import format_ablation_table
-from evaluate.filmstrip import filmstrip_name, median_trial, write_filmstrip
-from evaluate.fold import write_fold_outputs
-from evaluate.plot import plot_coverage
-from evaluate.protocol import StopRule
-from evaluate.results import (
+from evaluate.experiments.ablations import format_ablation_table
+from evaluate.experiments.fold import write_fold_outputs
+from evaluate.experiments.sweep import format_sweep_table
+from evaluate.reporting import paper_numbers
+from evaluate.reporting import summary as S
+from evaluate.reporting.filmstrip import filmstrip_name, median_trial, write_filmstrip
+from evaluate.reporting.plot import plot_coverage
+from evaluate.reporting.results import (
     RESULTS_CSV,
     RESULTS_PARQUET,
     TABLE_MD,
@@ -29,10 +29,10 @@ from evaluate.results import (
     write_csv,
     write_parquet,
 )
-from evaluate.settings import EvaluationError, checkpoint_mark
-from evaluate.summary import OUTPUTS_NOTE, mean_sd, paper_pm
-from evaluate.sweep import format_sweep_table
-from evaluate.video import write_videos
+from evaluate.reporting.summary import OUTPUTS_NOTE, mean_sd, paper_pm
+from evaluate.reporting.video import write_videos
+from evaluate.running.protocol import StopRule
+from evaluate.running.settings import EvaluationError, checkpoint_mark
 
 
 def format_table(run: dict, rows: list[dict]) -> str:
@@ -150,8 +150,8 @@ def paired_section(run: dict, rows: list[dict]) -> list[str]:
 def write_outputs(out: Path, video: bool = False) -> dict:
     """Every output of DIR from its run.json, logs and timing files: results.csv, results.parquet,
     table.md, table.csv, summary.json, coverage_vs_time.png/.svg and filmstrip-<algorithm>.png (a
-    folding evaluation's: evaluate.fold's, without the figure); with `video`, each trial's MP4
-    (evaluate.video). table.md: Table 1's layout, an ablation evaluation's Table 3's, a sweep's one
+    folding evaluation's: evaluate.experiments.fold's, without the figure); with `video`, each trial's MP4
+    (evaluate.reporting.video). table.md: Table 1's layout, an ablation evaluation's Table 3's, a sweep's one
     row per job. Returns figures: `table`, `rows`, `plot`, `summary` and `performance` (lines to
     print), `unreadable` (one warning line per trial left out)."""
 

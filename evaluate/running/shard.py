@@ -4,7 +4,7 @@
 hydra.launcher.partition=...]` is the coordinator (`launch`): it checks the settings, writes
 DIR/run.json and prepares every log directory once (crashed `.part` files to crashed/), then runs
 
-    python -m evaluate.shard --multirun dir=DIR shards=K shard=0,1,...,K-1 [hydra overrides]
+    python -m evaluate.running.shard --multirun dir=DIR shards=K shard=0,1,...,K-1 [hydra overrides]
 
 (this module's `hydra.main`, config conf/evaluate_shard.yaml) and waits for it, showing the trials
 as they complete. Shard k runs the trials i with i % K == k of every algorithm of the command with
@@ -35,9 +35,9 @@ from omegaconf import DictConfig
 from tqdm import tqdm
 
 from collect.paths import conf_dir
-from evaluate.results import load_run
-from evaluate.settings import LOGS_DIR, EvaluationError, Settings, UsageError, _hydra_message
-from evaluate.trials import Job, prepare, run_trials
+from evaluate.reporting.results import load_run
+from evaluate.running.settings import LOGS_DIR, EvaluationError, Settings, UsageError, _hydra_message
+from evaluate.running.trials import Job, prepare, run_trials
 
 SHARDS_DIR = "shards"
 
@@ -98,7 +98,7 @@ def launch(out: Path, jobs: list[Job], trials: int, shards: int, workers: int | 
     cmd = [
         sys.executable,
         "-m",
-        "evaluate.shard",
+        "evaluate.running.shard",
         "--multirun",
         f"dir={_quote(out)}",
         f"shards={shards}",

@@ -17,7 +17,7 @@ import numpy as np
 
 from collect.recording.files import write_atomic
 from collect.recording.log import LogError, decode_png, read_episode, read_rgb_png
-from evaluate.settings import EvaluationError
+from evaluate.running.settings import EvaluationError
 
 MAX_FRAMES = 12
 CAPTION_PX = 22

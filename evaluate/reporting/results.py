@@ -24,9 +24,9 @@ from collect.recording.files import replacing, write_atomic
 from collect.recording.log import LogError, decode_png, episode_summary, read_rgb_png
 from collect.recording.run_dir import EPISODES_DIR, episode_name
 from collect.recording.splits import UNRECORDED
-from evaluate.protocol import StopRule
-from evaluate.settings import EVALUATIONS, EvaluationError, UsageError
-from evaluate.trials import read_timings
+from evaluate.running.protocol import StopRule
+from evaluate.running.settings import EVALUATIONS, EvaluationError, UsageError
+from evaluate.running.trials import read_timings
 
 RUN_FILE = "run.json"
 RESULTS_CSV = "results.csv"

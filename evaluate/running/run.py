@@ -4,10 +4,10 @@ DIR/run.json is the evaluation's identity: the protocol (trials, seed, max actio
 rule, the cell and primitives configs) and each algorithm's composed policy config. Re-running a
 command on its DIR resumes it; a DIR of another protocol, or of the same algorithm with another
 config, is refused; an algorithm new to DIR is added to it (same protocol, so its rows pair with
-the others'). Results are always rebuilt from the logs (`evaluate.report.write_outputs`), so a
+the others'). Results are always rebuilt from the logs (`evaluate.reporting.report.write_outputs`), so a
 resumed run and `python -m evaluate report DIR` write the same results.csv.
 
-With `shards=K` the trials run as K jobs of Hydra's launcher (`evaluate.shard`; SLURM through
+With `shards=K` the trials run as K jobs of Hydra's launcher (`evaluate.running.shard`; SLURM through
 `hydra/launcher=submitit_slurm`): this process checks the settings, writes run.json and prepares
 every log directory once, launches the shards and waits for them, then writes the results.
 """
@@ -28,17 +28,17 @@ from collect.recording.collector import build_cell_and_policy
 from collect.recording.files import temporary_for, write_atomic
 from collect.recording.log import git_commit, git_dirty
 from collect.recording.run_dir import CollectError
-from evaluate.fold import ensure_goal
-from evaluate.report import write_outputs
-from evaluate.results import RUN_FILE
-from evaluate.settings import (
+from evaluate.experiments.fold import ensure_goal
+from evaluate.reporting.report import write_outputs
+from evaluate.reporting.results import RUN_FILE
+from evaluate.running.settings import (
     LOGS_DIR,
     EvaluationError,
     Settings,
     UsageError,
     differences,
 )
-from evaluate.trials import Job, run_trials
+from evaluate.running.trials import Job, run_trials
 
 
 def machine() -> dict:
@@ -182,7 +182,7 @@ def run_evaluation(
     if launcher and shards is None:
         raise UsageError(f"{launcher[0]}: Hydra launcher settings go with --shards K (the trials as K launcher jobs)")
     if shards is not None:
-        from evaluate.shard import check_launcher  # at call time: keeps hydra out of start-up
+        from evaluate.running.shard import check_launcher  # at call time: keeps hydra out of start-up
 
         check_launcher(list(launcher))
     out = Path(out) if out is not None else settings.default_out()
@@ -214,7 +214,7 @@ def run_evaluation(
         if shards is None:
             figures = run_trials(jobs, settings.trials, settings.rule, workers or os.cpu_count() or 1)
         else:
-            from evaluate.shard import launch  # at call time: keeps hydra out of start-up
+            from evaluate.running.shard import launch  # at call time: keeps hydra out of start-up
 
             figures = launch(out, jobs, settings.trials, shards, workers, list(launcher))
         figures.update(write_outputs(out, video=video))

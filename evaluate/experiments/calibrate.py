@@ -47,10 +47,10 @@ from collect.paths import conf_dir
 from collect.recording.files import write_atomic
 from collect.recording.splits import UNRECORDED, SplitError, check_split, start_rng
 from collect.recording.workers import worker_pool
-from evaluate.results import read_csv
-from evaluate.run import run_evaluation
-from evaluate.settings import MAX_ACTIONS, MAX_TRIALS, UsageError, differences, parse_settings
-from evaluate.summary import msd, pm
+from evaluate.reporting.results import read_csv
+from evaluate.reporting.summary import msd, pm
+from evaluate.running.run import run_evaluation
+from evaluate.running.settings import MAX_ACTIONS, MAX_TRIALS, UsageError, differences, parse_settings
 
 CRUMPLES_FILE = "crumples.json"
 NAME_BYTES_MAX = 255  # a candidate's name is its directory's: the longest name most filesystems take
