@@ -144,3 +144,26 @@ def test_policy_params_come_from_one_dataclass_and_overrides_are_typed():
     assert policy.params.recovery is False and policy.params.k_far == 30.0 and policy.params.k_near == 14.0
     assert json.loads(json.dumps(policy.config()))["k_far"] == 30.0
     assert isinstance(policy, Policy)
+
+
+def test_a_run_directory_and_a_logged_cell_of_the_old_module_layout_read_as_todays(tmp_path):
+    """Runs and logs written before the modules moved into subpackages name the old `_target_`s."""
+    from collect.compose import DEFAULT_CELL_TARGET, logged_cell_config
+
+    spec = RunSpec(
+        policy={"_target_": "collect.policies.baselines.EdgePullPolicy.for_cell"},
+        cell={"_target_": "fake_cell.FakeCell"},
+        primitives={"crumple_drops": 2},
+        n=3, seed=3, episode_length=3, stop_at_flat=False,
+    )  # fmt: skip
+    out = tmp_path / "run"
+    collect(spec, out, workers=1)
+    run_file = out / "run.json"
+    old = json.loads(run_file.read_text())
+    old["policy"]["_target_"] = "collect.policies.EdgePullPolicy.for_cell"  # where the class lived before
+    run_file.write_text(json.dumps(old))
+    before = {p.name: p.read_bytes() for p in (out / "episodes").iterdir()}
+    assert collect(spec, out, workers=1)["new_transitions"] == 0  # the same run: resumed, nothing redone
+    assert {p.name: p.read_bytes() for p in (out / "episodes").iterdir()} == before
+    cell = logged_cell_config({"_target_": "collect.sim.SimCell", "garment": {"color": "red"}})
+    assert cell["_target_"] == DEFAULT_CELL_TARGET == "collect.cell.sim.SimCell"
