@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from collect import __version__
+from collect.compose import current_targets
 from collect.policies.folding import FoldDemonstration, FoldError
 from collect.recording.collector import build_cell_and_policy
 from collect.recording.files import temporary_for, write_atomic
@@ -77,10 +78,11 @@ def _check_existing(out: Path, settings: Settings) -> dict | None:
         raise UsageError(f"--out={out}: its {RUN_FILE} is unreadable ({err}); choose another --out") from None
     if not isinstance(on_disk, dict) or on_disk.get("evaluation") != settings.kind or "protocol" not in on_disk:
         raise UsageError(f"--out={out}: its {RUN_FILE} is not a {settings.kind} evaluation's; choose another --out")
-    diff = differences(on_disk["protocol"], settings.protocol())
+    diff = differences(current_targets(on_disk["protocol"]), settings.protocol())  # old module paths as today's
     for alg in settings.algorithms:
         if alg.name in on_disk.get("algorithms", {}):
-            diff += differences(on_disk["algorithms"][alg.name]["policy"], alg.policy, f"{alg.name}.policy.")
+            old_policy = current_targets(on_disk["algorithms"][alg.name]["policy"])
+            diff += differences(old_policy, alg.policy, f"{alg.name}.policy.")
     if diff:
         raise UsageError(
             f"--out={out} holds another evaluation (its {RUN_FILE} differs: "

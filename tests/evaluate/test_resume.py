@@ -74,3 +74,16 @@ def test_kill_minus_nine_mid_run_then_rerun_gives_the_single_worker_runs_trials(
     } == finished  # ... nor rewritten
     assert logs(out) == logs(ref) and len(logs(ref)) == 3  # byte-identical trial logs, 1 worker or 2, killed or not
     assert results(out) == results(ref)
+
+
+def test_an_evaluation_written_with_the_old_module_paths_resumes_with_nothing_run_again(tmp_path):
+    out = tmp_path / "eval"
+    args = ["flatten", "--policies", "rand", "--trials", "1", "--max-actions", "1", "primitives.crumple_drops=1"]
+    evaluate(*args, "--out", out)
+    before = logs(out)
+    for run_json in out.rglob("run.json"):  # as an older foldcell wrote them
+        text = run_json.read_text().replace("collect.policies.baselines.RandomPolicy", "collect.policies.RandomPolicy")
+        run_json.write_text(text.replace("collect.cell.sim.SimCell", "collect.sim.SimCell"))
+    assert "collect.sim.SimCell" in (out / "run.json").read_text()
+    r = evaluate(*args, "--out", out)
+    assert "(0 run now" in r.stdout and logs(out) == before
