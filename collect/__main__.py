@@ -11,7 +11,15 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from collect.bench.sim import format_bench, format_collect_bench, format_ratios, run_bench, run_collect_bench
+from collect.bench.sim import (
+    format_bench,
+    format_collect_bench,
+    format_family_bench,
+    format_ratios,
+    run_bench,
+    run_collect_bench,
+    run_family_bench,
+)
 from collect.cell.config import PrimitiveConfig
 from collect.compose import compose, hydra_error_line, policy_class, policy_names
 from collect.interfaces.live import serve
@@ -89,6 +97,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         metavar="N",
         help="bench: also time a RAND collection of N transitions with 1 and 2 workers",
+    )
+    parser.add_argument(
+        "--families",
+        default=None,
+        metavar="LIST",
+        help="bench: time each garment family (comma-separated, or all) beside the default shirt in the same run",
     )
     parser.add_argument("--json", action="store_true", help="bench/inspect: print the figures as JSON too")
     parser.add_argument(
@@ -200,6 +214,21 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"\nagainst cell={args.against}:")
                 print(format_bench(figures["against"]))
                 print(format_ratios(figures, figures["against"], args.against))
+            if args.families:
+                from collect.cell.garment import FAMILIES  # at call time: keeps the meshing out of start-up
+
+                names = list(FAMILIES) if args.families == "all" else [f.strip() for f in args.families.split(",")]
+                unknown = [f for f in names if f not in FAMILIES]
+                if unknown:
+                    parser.exit(
+                        2, f"error: --families: {unknown[0]!r} is not a family; expected some of {list(FAMILIES)}\n"
+                    )
+
+                def family_cell(family, overrides=overrides):
+                    return instantiate(compose([*overrides, f"garment={family}"]).cell)
+
+                figures["families"] = run_family_bench(family_cell, names, prim_cfg, crumples=args.crumples)
+                print(format_family_bench(figures["families"]))
             if args.collect:
                 figures["collect"] = run_collect_bench(_spec(args, cfg, n=args.collect), args.collect)
                 print(format_collect_bench(figures["collect"]))

@@ -1,4 +1,4 @@
-"""`python -m evaluate flatten|fold|ablations|sweep|report ...`: the evaluation stage (docs/evaluate.md)."""
+"""`python -m evaluate flatten|fold|ablations|sweep|generalise|report ...`: the evaluation stage (docs/evaluate.md)."""
 
 from __future__ import annotations
 
@@ -49,6 +49,14 @@ FOLD_EPILOG = (
 Folding trials start from the flat shirt at a seeded random rigid pose (A-ASM from the crumple) and end with the
 policy's last fold; the GOAL is the cell's fold demonstration (DIR/goal.npz)."""
 )
+
+GENERALISE_EPILOG = """examples:
+  python -m evaluate generalise --policies aep,oracle --starts 4
+  python -m evaluate generalise --policies aep,oracle,lp0ap1 --garments seen,unseen --starts 4 ckpt.lp0ap1=PATH
+
+Each garment of each set is a flattening evaluation in DIR/<set>/<garment>/ (resumable as evaluate flatten); DIR
+gets results.csv (one row per trial), table.md / table.csv (policy x set x metric, and per family) and
+coverage_by_set.png. Garments and sets: conf/generalise/garments.yaml or --sets FILE."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -124,6 +132,28 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=None,
         help="a recorded fold demonstration (.npz) as the GOAL (default: the sim cell records one)",
+    )
+    g = sub.add_parser(
+        "generalise",
+        help="flattening on seen and unseen garments (conf/generalise/garments.yaml): peak, final and AUC coverage",
+        epilog=GENERALISE_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    g.add_argument("--policies", required=True, help="comma-separated flattening policies, e.g. aep,oracle,lp0ap1")
+    g.add_argument("--garments", default="seen,unseen", help="comma-separated garment sets (default: seen,unseen)")
+    g.add_argument("--starts", type=int, default=4, help="seeded start states per garment, one trial each (default 4)")
+    g.add_argument(
+        "--sets", type=Path, default=None, help="the garment sets file (default: conf/generalise/garments.yaml)"
+    )
+    g.add_argument("--max-actions", type=int, default=100, help="the action budget per trial (default 100)")
+    g.add_argument(
+        "--threshold-px", type=int, default=None, metavar="N", help="stop at coverage_px >= N instead of 96%% coverage"
+    )
+    g.add_argument("--seed", type=int, default=0, help="trial i starts from the crumple of (split, seed, i)")
+    _split_options(g, "test", "the reported tables")
+    g.add_argument("--workers", type=int, default=None, help="parallel processes (default: cores)")
+    g.add_argument(
+        "--out", type=Path, default=None, help="the run's directory (default: runs/evaluate/generalise-<policies>)"
     )
     d = sub.add_parser(
         "drop-fit", help="fit DROP's drop threshold by Q-iteration from logged pick-and-places and drops"
@@ -334,9 +364,42 @@ def main(argv: list[str] | None = None) -> int:
             print(r["table"], end="")
             print(f"{args.out}: calibration.md, calibration.json, crumples.png")
             return 0
+        if args.command == "generalise":
+            _refuse_non_overrides(parser, "generalise", extra, "Hydra key=value overrides")
+            from evaluate.experiments.generalise import (  # at call time: keeps cv2, gymnasium, mcap out of start-up
+                generalise_settings,
+                run_generalise,
+            )
+
+            identity, evaluations = generalise_settings(
+                args.policies,
+                args.garments,
+                args.starts,
+                args.max_actions,
+                args.seed,
+                args.threshold_px,
+                extra,
+                args.split,
+                args.allow_overlap,
+                args.sets,
+            )
+            out = args.out or Path("runs") / "evaluate" / f"generalise-{'+'.join(identity['policies'])}"
+            r = run_generalise(identity, evaluations, out, args.workers, ["python", "-m", "evaluate", *argv])
+            print(r["table"], end="")
+            print(
+                f"{out}: {r['rows']} trials ({r['new']} run now) -> results.csv, table.md, table.csv; plot: {r['plot']}"
+            )
+            return 0
         if args.command == "report":
             if extra:
                 parser.error(f"report: unexpected {' '.join(extra)}; expected only the evaluation directory")
+            from evaluate.experiments.generalise import is_generalise_dir, write_generalise_outputs
+
+            if is_generalise_dir(args.dir):
+                r = write_generalise_outputs(args.dir)
+                print(r["table"], end="")
+                print(f"{args.dir}: {r['rows']} trials -> results.csv, table.md, table.csv; plot: {r['plot']}")
+                return 0
             from evaluate.reporting.report import (
                 write_outputs,  # at call time: keeps cv2, gymnasium, mcap out of start-up
             )

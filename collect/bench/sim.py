@@ -111,3 +111,58 @@ def format_collect_bench(r: dict) -> str:
         )
     lines.append("  (the paper's real cell: about 29 hours for its 4,402 random actions)")
     return "\n".join(lines)
+
+
+def run_family_bench(make_cell, families: list[str], cfg: PrimitiveConfig, crumples: int = 5) -> dict:
+    """Each family's figures beside the default shirt's, in one run: the shirt first and again last
+    (its two runs show how much the machine drifted), each other family in between.
+    `make_cell(family)` builds the cell of that family with the run's other overrides."""
+    order = ["tshirt", *[f for f in families if f != "tshirt"], "tshirt"]
+    runs = []
+    for family in order:
+        with make_cell(family) as cell:
+            r = run_bench(cell, cfg, crumples=crumples)
+            r.update(family=family, vertices=len(cell.mesh.vertices), area_m2=cell.mesh.area)
+        runs.append(r)
+    first, last = runs[0], runs[-1]
+    shirt = {k: (first[k] + last[k]) / 2 for k in ("pick_and_place_s", "crumple_s", "area_m2")}
+    rows = []
+    for r in runs[1:-1]:
+        rows.append(
+            {
+                "family": r["family"],
+                "vertices": r["vertices"],
+                "area_m2": r["area_m2"],
+                "area_ratio": r["area_m2"] / shirt["area_m2"],
+                "pick_and_place_s": r["pick_and_place_s"],
+                "pick_and_place_ratio": r["pick_and_place_s"] / shirt["pick_and_place_s"],
+                "crumple_s": r["crumple_s"],
+                "crumple_ratio": r["crumple_s"] / shirt["crumple_s"],
+            }
+        )
+    return {
+        "shirt": {**shirt, "vertices": first["vertices"], "runs": [first, last]},
+        "families": rows,
+        "drift": last["pick_and_place_s"] / first["pick_and_place_s"],
+        "crumples": crumples,
+    }
+
+
+def format_family_bench(r: dict) -> str:
+    s = r["shirt"]
+    lines = [
+        f"per family, beside the default shirt in one run ({r['crumples']} crumples each, medians; goal: <= 1.5x the "
+        "shirt's for a garment of similar area):",
+        f"  {'family':<11} {'vertices':>8} {'area m2':>8} {'area/shirt':>10} {'pick-place s':>12} {'/shirt':>7} "
+        f"{'crumple s':>10} {'/shirt':>7}",
+        f"  {'tshirt':<11} {s['vertices']:>8} {s['area_m2']:>8.4f} {1:>10.2f} {s['pick_and_place_s']:>12.3f} {1:>7.2f} "
+        f"{s['crumple_s']:>10.2f} {1:>7.2f}",
+    ]
+    for f in r["families"]:
+        lines.append(
+            f"  {f['family']:<11} {f['vertices']:>8} {f['area_m2']:>8.4f} {f['area_ratio']:>10.2f} "
+            f"{f['pick_and_place_s']:>12.3f} {f['pick_and_place_ratio']:>7.2f} {f['crumple_s']:>10.2f} "
+            f"{f['crumple_ratio']:>7.2f}"
+        )
+    lines.append(f"  the shirt's second run / its first (the machine's drift): {r['drift']:.2f}x pick-and-place")
+    return "\n".join(lines)

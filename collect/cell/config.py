@@ -58,7 +58,10 @@ class GarmentConfig:
     mesh_path: str | None = None  # family "mesh": an OBJ or PLY file, metres, flat at z = 0
     spacing: float = 0.035  # m, mesh edge length (the resolution; a mesh file keeps its own triangles)
     color: Any = "blue"
-    mass: float = 0.10  # kg
+    mass: float = 0.10  # kg, the whole garment's (unless areal_density is set)
+    # kg/m^2 of the flat garment: when set, the mass is this times the garment's area, so a larger
+    # garment of one fabric weighs more (the material presets, conf/garment/material/, set it).
+    areal_density: float | None = None
     young: float = 2e5  # Pa, membrane stiffness (stretch and bending)
     poisson: float = 0.3
     # m, shell thickness: sets the bending stiffness (~thickness^3). Calibrated: 0.5 mm, 27x softer
@@ -170,6 +173,8 @@ class GarmentConfig:
             )
         _check("garment.spacing", self.spacing, 0.005, 0.2, lo_open=True)
         _check("garment.mass", self.mass, 0.0, 10.0, lo_open=True)
+        if self.areal_density is not None:
+            _check("garment.areal_density", self.areal_density, 0.0, 10.0, lo_open=True)
         _check("garment.young", self.young, 0.0, 1e9, lo_open=True)
         _check("garment.poisson", self.poisson, 0.0, 0.49)
         _check("garment.thickness", self.thickness, 0.0, 0.05, lo_open=True)

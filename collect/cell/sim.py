@@ -104,7 +104,7 @@ priority="{p.mat_priority}"/>
     <body name="tool" mocap="true" pos="{STOW_POSITION[0]} {STOW_POSITION[1]} {STOW_POSITION[2]}">
       <geom type="cylinder" size="0.012 0.04" pos="0 0 0.04" rgba="0.6 0.6 0.6 1" contype="0" conaffinity="0"/>
     </body>
-    <flexcomp name="shirt" type="direct" dim="2" radius="{r}" mass="{g.mass}" rgba="{rgba}"
+    <flexcomp name="shirt" type="direct" dim="2" radius="{r}" mass="{self.garment_mass}" rgba="{rgba}"
               point="{points}" element="{elements}">
       <elasticity young="{g.young}" poisson="{g.poisson}" thickness="{g.thickness}" elastic2d="both" \
 damping="{g.damping}"/>
@@ -115,6 +115,12 @@ damping="{g.damping}"/>
 {slots}
   </equality>
 </mujoco>"""
+
+    @property
+    def garment_mass(self) -> float:
+        """kg: the garment's areal density times its flat area when the config gives one, else its mass."""
+        g = self.config.garment
+        return g.mass if g.areal_density is None else g.areal_density * self.mesh.area
 
     # ---- Cell interface ----------------------------------------------------------------------
     @property

@@ -33,6 +33,18 @@ from collect.policies.oracle import fit_rigid_xy, place_pixel
 from collect.recording.rollout import rollout
 
 FOLD_STEPS = ("left sleeve in", "right sleeve in", "hem onto shoulders")
+# The garment families the fold sequence is written for (sleeves folded in, then the body in half);
+# the others have no sleeves or no body to fold this way (docs/garments.md).
+FOLDABLE_FAMILIES = ("tshirt", "longsleeve")
+
+
+def check_foldable(family: str, where: str) -> None:
+    """Refuse folding a garment family the fold sequence is not written for, naming it and the ones it is."""
+    if family not in FOLDABLE_FAMILIES:
+        raise ConfigError(
+            f"{where}: cell.garment.family={family!r} cannot be folded: the folds (sleeves in, then the body in "
+            f"half) are written for the shirt families {', '.join(FOLDABLE_FAMILIES)}; flatten it instead"
+        )
 
 
 def fold_sequence(rest: np.ndarray, keypoints: dict[str, int]) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -73,6 +85,9 @@ class FoldOraclePolicy(Policy):
                 "fold_oracle: needs a simulated cell with privileged state (a PrivilegedCell); "
                 f"{type(cell).__name__} is not one"
             )
+        mesh = getattr(cell, "mesh", None)
+        if mesh is not None:
+            check_foldable(mesh.family, "fold_oracle")
         super().__init__(params, workspace=cell.workspace_bounds, primitives=primitives)
         self.rest = np.asarray(cell.rest_vertices, np.float64)
         self.sequence = fold_sequence(self.rest, cell.privileged().keypoint_ids)

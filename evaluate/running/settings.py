@@ -22,6 +22,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from collect.cell.config import ConfigError
 from collect.compose import compose, hydra_error_line, policy_class, policy_names, policy_target
 from collect.recording.run_dir import RunSpec
 from collect.recording.sharding import hydra_message
@@ -356,6 +357,14 @@ def parse_settings(
             f"has the parameter {_override_key(unused[0])[len('policy.') :]!r}"
         )
     if task == "fold":
+        from collect.policies.folding import check_foldable  # at call time: keeps the policies out of start-up
+
+        family = (cell.get("garment") or {}).get("family") if isinstance(cell, dict) else None
+        if family is not None:  # a simulated cell's garment (a real cell's is whatever lies on the mat)
+            try:
+                check_foldable(family, "evaluate fold")
+            except ConfigError as err:
+                raise UsageError(str(err)) from None
         if threshold_px is not None:
             raise UsageError(
                 "--threshold-px: folding trials end with the policy's last fold, not at a coverage threshold"

@@ -3,6 +3,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -45,3 +47,16 @@ def test_bench_times_two_cells_side_by_side():
     assert "ratios, this cell / cell=sim_fast:" in r.stdout
     r = run("bench", "--crumples", "1", "--against", "nosuchcell")
     assert r.returncode == 2 and "nosuchcell" in r.stderr
+
+
+@pytest.mark.slow  # three benches of the cell: over a minute on 2 cores
+def test_bench_times_families_beside_the_shirt_in_one_run():
+    r = run("bench", "--crumples", "1", "--families", "towel", "--json", "cell=sim_fast", "primitives.crumple_drops=1")
+    assert r.returncode == 0, r.stderr
+    fam = json.loads(r.stdout.strip().splitlines()[-1])["families"]
+    assert [f["family"] for f in fam["families"]] == ["towel"] and len(fam["shirt"]["runs"]) == 2
+    towel = fam["families"][0]
+    assert towel["pick_and_place_ratio"] == towel["pick_and_place_s"] / fam["shirt"]["pick_and_place_s"]
+    assert towel["vertices"] != fam["shirt"]["vertices"]  # a towel's mesh, not the shirt's
+    r = run("bench", "--families", "skirt")
+    assert r.returncode == 2 and "'skirt' is not a family" in r.stderr

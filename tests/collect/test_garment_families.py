@@ -490,3 +490,121 @@ def test_every_family_name_is_documented_with_its_ranges():
     for name, fam in FAMILIES.items():
         for f, (lo, hi, default) in fam.sizes.items():
             assert f"{f} {lo:g}–{hi:g} ({default:g})" in doc, (name, f)
+
+
+# ---- conf/garment/: the family group and the material presets ------------------------------------
+
+
+def _composed_cell(overrides: list[str]) -> dict:
+    from omegaconf import OmegaConf
+
+    from collect.compose import compose
+
+    return OmegaConf.to_container(compose(overrides).cell, resolve=True)
+
+
+def test_the_garment_group_has_every_family_and_chooses_it():
+    from collect.paths import conf_dir
+
+    files = {p.stem for p in (conf_dir() / "garment").glob("*.yaml")}
+    assert files == set(FAMILY_NAMES)
+    for name in PROCEDURAL:
+        cell = _composed_cell(["cell=sim_fast", f"garment={name}"])
+        assert cell["garment"]["family"] == name
+        assert cell["garment"]["thickness"] == _fast_cell_config()["garment"]["thickness"]  # the cell's cloth kept
+    with pytest.raises(Exception, match=r"family='mesh' needs the path of an OBJ or PLY file"):
+        from collect.compose import make_cell
+
+        make_cell(_composed_cell(["garment=mesh"]))
+
+
+MATERIALS = ("light_cotton", "heavy_cotton", "knit", "terry")
+
+
+def test_the_material_presets_set_mass_by_area_and_leave_the_default_shirt_alone():
+    from collect.paths import conf_dir
+
+    assert {p.stem for p in (conf_dir() / "garment" / "material").glob("*.yaml")} == set(MATERIALS)
+    default = SimCellConfig.from_dict(_composed_cell([])).garment
+    assert default.areal_density is None and default.mass == 0.1  # the calibrated shirt: its mass as before
+    densities = {}
+    for m in MATERIALS:
+        g = SimCellConfig.from_dict(_composed_cell([f"garment/material={m}"])).garment
+        densities[m] = g.areal_density
+    # light cotton is the calibrated cloth's own mass per area; terry the heaviest, knit the stretchiest
+    shirt_area = build_garment(GarmentConfig()).area
+    assert densities["light_cotton"] * shirt_area == pytest.approx(0.1, rel=0.01)
+    assert max(densities, key=densities.get) == "terry"
+    knit = SimCellConfig.from_dict(_composed_cell(["garment/material=knit"])).garment
+    assert knit.young < default.young
+
+
+@pytest.mark.parametrize("material", MATERIALS)
+def test_a_garment_of_each_material_weighs_its_density_times_its_area_and_lies_still(material):
+    raw = _composed_cell(["cell=sim_fast", "garment=towel", f"garment/material={material}"])
+    with SimCell({k: v for k, v in raw.items() if not k.startswith("_")}) as cell:
+        density = cell.config.garment.areal_density
+        assert cell.garment_mass == pytest.approx(density * cell.mesh.area)
+        assert float(cell.model.body_mass[1:].sum() - cell.model.body_mass[cell.model.body("tool").id]) == (
+            pytest.approx(cell.garment_mass, rel=1e-6)
+        )
+        cell.lay_flat()
+        mujoco.mj_step(cell.model, cell.data, nstep=30)
+        assert np.abs(cell.vertices[:, :2] - cell.mesh.vertices).max() < 1e-3
+
+
+def test_a_bad_areal_density_is_refused():
+    with pytest.raises(ConfigError, match=r"garment.areal_density=-1: expected > 0.0"):
+        GarmentConfig(areal_density=-1)
+
+
+# ---- the analytic policies and the demonstrators on every family --------------------------------
+
+
+@pytest.mark.parametrize("name", PROCEDURAL)
+def test_rand_aep_and_oracle_pick_on_every_family(name):
+    """Each policy reads the family's own outline, mask and keypoints: its picks land on the garment."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from collect.compose import compose
+    from collect.recording.rollout import rollout
+
+    for policy in ("rand", "aep", "oracle"):
+        cfg = compose(["cell=sim_fast", f"garment={name}", f"policy={policy}", "primitives.crumple_drops=1"])
+        spec = OmegaConf.to_container(cfg, resolve=True)
+        with instantiate(spec["cell"]) as cell:
+            pol = instantiate(spec["policy"], cell=cell, primitives=spec["primitives"])
+            steps = []
+            got = rollout(
+                cell,
+                pol,
+                np.random.default_rng(3),
+                max_actions=2,
+                primitive_config=spec["primitives"],
+                on_step=steps.append,
+            )
+            assert len(steps) == got.transitions > 0, (name, policy, got.ended)
+            picks = [tr for tr in steps if tr.action.pick_px is not None]
+            assert picks, (name, policy, [tr.action.primitive for tr in steps])
+            for tr in picks:
+                near = cv2.dilate(tr.observation.mask.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+                u, v = np.round(tr.action.pick_px).astype(int)
+                assert near[v, u], (name, policy, tr.index, (u, v))
+
+
+def test_folding_is_refused_on_a_family_that_has_no_folds_and_runs_on_the_long_sleeve():
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from collect.compose import compose
+
+    for name, ok in (("towel", False), ("shorts", False), ("longsleeve", True)):
+        spec = OmegaConf.to_container(compose(["cell=sim_fast", f"garment={name}", "policy=fold_oracle"]), resolve=True)
+        with instantiate(spec["cell"]) as cell:
+            if ok:
+                pol = instantiate(spec["policy"], cell=cell, primitives=spec["primitives"])
+                assert len(pol.sequence) == 3
+            else:
+                with pytest.raises(Exception, match=rf"family='{name}' cannot be folded"):
+                    instantiate(spec["policy"], cell=cell, primitives=spec["primitives"])

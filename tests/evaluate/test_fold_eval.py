@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from collect.policies.folding import FOLD_STEPS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -119,3 +121,14 @@ def test_drop_fit_from_logged_drops_and_pulls(tmp_path):
     assert len(fit["policy"]) == 200 and fit["override"] in r.stdout and (tmp_path / "fit" / "drop_fit.png").is_file()
     r = run("evaluate", "drop-fit", str(tmp_path / "drops"), "--out", str(tmp_path / "fit2"), check=False)
     assert r.returncode == 1 and "needs pick-and-place and drop transitions" in r.stderr
+
+
+def test_evaluate_fold_refuses_a_garment_family_without_folds():
+    from evaluate.running.settings import UsageError, parse_settings
+
+    with pytest.raises(
+        UsageError, match=r"evaluate fold: cell.garment.family='towel' cannot be folded.*tshirt, longsleeve"
+    ):
+        parse_settings("fold_oracle", 1, 3, 0, None, ["garment=towel"], task="fold")
+    settings = parse_settings("fold_oracle", 1, 3, 0, None, ["garment=longsleeve"], task="fold")
+    assert settings.cell["garment"]["family"] == "longsleeve"
