@@ -102,6 +102,10 @@ ADDED_CELL_KEYS = {
     ("tool", "edge_catch_radius"): None,
 }
 
+# Sections added to the simulated cell's config after logs were first written, whose defaults give
+# the cell as it was before (`look`: no randomisation).
+ADDED_CELL_SECTIONS = ("look",)
+
 
 # The cells a config read back from a log (or a dataset) may rebuild. A log may come from anyone, so
 # it does not choose what is built: any other `_target_`, at any depth, is refused, never instantiated.
@@ -169,9 +173,11 @@ def logged_cell_config(cell: Mapping[str, Any]) -> dict:
     if "_target_" in cfg:
         cfg["_target_"] = target
     if cfg.get("_target_", DEFAULT_CELL_TARGET) != DEFAULT_CELL_TARGET or not all(
-        f.name in cfg for f in dataclasses.fields(SimCellConfig)
+        f.name in cfg for f in dataclasses.fields(SimCellConfig) if f.name not in ADDED_CELL_SECTIONS
     ):
         return cfg
+    for section in ADDED_CELL_SECTIONS:  # a log from before the section: its defaults are the cell it had
+        cfg.setdefault(section, {})
     for (section, key), before in ADDED_CELL_KEYS.items():
         cfg[section].setdefault(key, before)
     return cfg

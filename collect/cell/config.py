@@ -296,12 +296,53 @@ class WorkspaceConfig:
 
 
 @dataclass(frozen=True)
+class LookConfig:
+    """Domain randomisation of what the camera sees, drawn per episode from the episode's seed
+    (collect.cell.look). Off by default: then garment.color, physics.mat_color, the lights and the
+    camera are as configured, and the model is the one from before looks existed."""
+
+    randomize: bool = False
+    garment_color: bool = True  # a random base colour (any hue) instead of garment.color
+    # the garment's print, one drawn per episode: solid, two_tone (upper and lower half), stripes, checks
+    patterns: Any = ("solid", "two_tone", "stripes", "checks")
+    mat_color: bool = True  # a random light mat colour instead of physics.mat_color
+    mat_texture: float = 0.08  # the mat's checker texture: its squares' brightness differs by up to this
+    light_intensity: Any = (0.7, 1.3)  # the lights' brightness, x the default, uniform in [lo, hi]
+    light_tilt: float = 30.0  # degrees from straight down of the directional light, at a random azimuth
+    camera_shift: float = 0.01  # m, uniform +- of the camera's x and y over the workspace centre
+    camera_height: float = 0.01  # m, uniform +- of its height
+
+    PATTERNS = ("solid", "two_tone", "stripes", "checks")
+
+    def __post_init__(self):
+        for f in ("randomize", "garment_color", "mat_color"):
+            if not isinstance(getattr(self, f), bool):
+                raise ConfigError(f"look.{f}={getattr(self, f)!r}: expected true or false")
+        patterns = (self.patterns,) if isinstance(self.patterns, str) else tuple(self.patterns)
+        if not patterns or any(p not in self.PATTERNS for p in patterns):
+            raise ConfigError(f"look.patterns={list(patterns)!r}: expected a non-empty list of {list(self.PATTERNS)}")
+        object.__setattr__(self, "patterns", patterns)
+        _check("look.mat_texture", self.mat_texture, 0.0, 0.3)
+        try:
+            lo, hi = (float(v) for v in self.light_intensity)
+        except (TypeError, ValueError):
+            raise ConfigError(f"look.light_intensity={self.light_intensity!r}: expected [lo, hi]") from None
+        if not 0.2 <= lo <= hi <= 2.0:
+            raise ConfigError(f"look.light_intensity={[lo, hi]!r}: expected 0.2 <= lo <= hi <= 2.0")
+        object.__setattr__(self, "light_intensity", (lo, hi))
+        _check("look.light_tilt", self.light_tilt, 0.0, 60.0)
+        _check("look.camera_shift", self.camera_shift, 0.0, 0.05)
+        _check("look.camera_height", self.camera_height, 0.0, 0.05)
+
+
+@dataclass(frozen=True)
 class SimCellConfig:
     garment: GarmentConfig = field(default_factory=GarmentConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     tool: ToolConfig = field(default_factory=ToolConfig)
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    look: LookConfig = field(default_factory=LookConfig)
 
     @classmethod
     def from_dict(cls, raw: Mapping[str, Any] | None = None) -> SimCellConfig:

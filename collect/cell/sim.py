@@ -30,9 +30,15 @@ from collect.cell import (
 from collect.cell.camera import CameraInfo, overhead_camera
 from collect.cell.config import SimCellConfig
 from collect.cell.garment import KEYPOINT_NAMES, GarmentMesh, build_garment
+from collect.cell.look import MAT_CHECKS, Look, draw_look
+from collect.cell.look import TEXTURE_PX as LOOK_TEXTURE_PX
 from collect.cell.perception import GarmentPerception
 
 STOW_POSITION = np.array([0.0, 0.0, 1.5])  # above and behind the camera: out of its view
+HEADLIGHT = 0.45  # the headlight's ambient and diffuse level
+DIRECTIONAL_LIGHT = 0.3  # the overhead directional light's diffuse level
+LOOK_ATTEMPTS = 20  # looks drawn at most until the colour rule finds the flat garment
+LOOK_MIN_IOU = 0.97  # the colour rule's mask of the flat garment against its true pixels
 GRASP_SLOT = "grasp{}"
 
 
@@ -72,6 +78,7 @@ class SimCell(PrivilegedCell):
         self.instabilities = 0  # how often the cell had to be reset after an unstable step
         self.grasp_slips = 0  # how often a grasp slipped out of the jaws (tool.grasp_strength)
         self._perception: GarmentPerception | None = None
+        self.look: Look | None = None  # this episode's drawn look (cell.look.randomize), None: as configured
         self.lay_flat()
 
     # ---- model -------------------------------------------------------------------------------
@@ -83,6 +90,22 @@ class SimCell(PrivilegedCell):
         elements = " ".join(f"{a} {b} {e}" for a, b, e in self.mesh.triangles)
         rgba = " ".join(f"{v:.4f}" for v in (*g.color, 1.0))
         mat = " ".join(f"{v:.4f}" for v in (*p.mat_color, 1.0))
+        headlight, light = " ".join([str(HEADLIGHT)] * 3), " ".join([str(DIRECTIONAL_LIGHT)] * 3)
+        if c.look.randomize:  # textures whose pixels apply_look writes; the default model has none
+            v = self.mesh.vertices
+            uv = (v - v.min(0)) / np.maximum(v.max(0) - v.min(0), 1e-9)
+            n, k = LOOK_TEXTURE_PX, MAT_CHECKS
+            assets = f"""
+  <asset>
+    <texture name="garment_tex" type="2d" builtin="flat" rgb1="1 1 1" width="{n}" height="{n}"/>
+    <material name="garment_mat" texture="garment_tex" specular="0"/>
+    <texture name="mat_tex" type="2d" builtin="flat" rgb1="1 1 1" width="{n}" height="{n}"/>
+    <material name="mat_mat" texture="mat_tex" texrepeat="{k} {k}" specular="0"/>
+  </asset>"""
+            mat_look = 'material="mat_mat"'
+            cloth_look = 'material="garment_mat" texcoord="' + " ".join(f"{a:.6f} {b:.6f}" for a, b in uv) + '"'
+        else:
+            assets, mat_look, cloth_look = "", f'rgba="{mat}"', f'rgba="{rgba}"'
         slots = "\n".join(
             f'    <connect name="{GRASP_SLOT.format(i)}" body1="tool" body2="shirt_0" anchor="0 0 0" active="false"/>'
             for i in range(c.tool.max_grasp_vertices)
@@ -92,19 +115,19 @@ class SimCell(PrivilegedCell):
   <option timestep="{p.timestep}" integrator="discrete" solver="CG" iterations="{p.iterations}" cone="{p.cone}"/>
   <visual>
     <global offwidth="{cam.width}" offheight="{cam.height}"/>
-    <headlight ambient="0.45 0.45 0.45" diffuse="0.45 0.45 0.45" specular="0 0 0"/>
+    <headlight ambient="{headlight}" diffuse="{headlight}" specular="0 0 0"/>
     <map znear="0.05" zfar="4"/>
-  </visual>
+  </visual>{assets}
   <worldbody>
-    <light directional="true" pos="0 0 2" dir="0 0 -1" diffuse="0.3 0.3 0.3" specular="0 0 0" castshadow="false"/>
+    <light directional="true" pos="0 0 2" dir="0 0 -1" diffuse="{light}" specular="0 0 0" castshadow="false"/>
     <!-- A plane collides everywhere; its drawn size only needs to fill the camera's view. -->
-    <geom name="mat" type="plane" size="2 2 0.01" rgba="{mat}" friction="{p.mat_friction} 0.005 0.0001" \
+    <geom name="mat" type="plane" size="2 2 0.01" {mat_look} friction="{p.mat_friction} 0.005 0.0001" \
 priority="{p.mat_priority}"/>
     <camera name="overhead" pos="0 0 {cam.distance}" fovy="{cam.fovy}" mode="fixed"/>
     <body name="tool" mocap="true" pos="{STOW_POSITION[0]} {STOW_POSITION[1]} {STOW_POSITION[2]}">
       <geom type="cylinder" size="0.012 0.04" pos="0 0 0.04" rgba="0.6 0.6 0.6 1" contype="0" conaffinity="0"/>
     </body>
-    <flexcomp name="shirt" type="direct" dim="2" radius="{r}" mass="{self.garment_mass}" rgba="{rgba}"
+    <flexcomp name="shirt" type="direct" dim="2" radius="{r}" mass="{self.garment_mass}" {cloth_look}
               point="{points}" element="{elements}">
       <elasticity young="{g.young}" poisson="{g.poisson}" thickness="{g.thickness}" elastic2d="both" \
 damping="{g.damping}"/>
@@ -140,9 +163,60 @@ damping="{g.damping}"/>
     def time(self) -> float:
         return float(self.data.time) + self._skipped_time
 
+    def reset(self, start: str = "flat", rng: np.random.Generator | None = None, primitives=None) -> None:
+        if self.config.look.randomize and rng is not None:
+            self.randomize_look(rng.spawn(1)[0])  # a child generator: the episode's own draws are unchanged
+        super().reset(start, rng, primitives)
+
+    def randomize_look(self, rng: np.random.Generator) -> Look:
+        """Draw looks from `rng` until the colour rule finds the flat garment (mask IoU >= LOOK_MIN_IOU)
+        and apply it; a cell whose configured looks never pass raises ValueError."""
+        cfg = self.config
+        worst = None
+        for _ in range(LOOK_ATTEMPTS):
+            look = draw_look(cfg.look, rng, cfg.garment.color, cfg.physics.mat_color)
+            self.apply_look(look)
+            try:
+                obs, _ = self.flat_view()
+            except ValueError as err:  # garment and mat colours too alike
+                worst = str(err)
+                continue
+            truth = self.true_coverage_mask(self._flat_data().flexvert_xpos)
+            iou = float((obs.mask & truth).sum() / max(1, (obs.mask | truth).sum()))
+            if iou >= LOOK_MIN_IOU:
+                return look
+            worst = f"mask IoU {iou:.3f} < {LOOK_MIN_IOU}"
+        raise ValueError(f"cell.look: no look of {LOOK_ATTEMPTS} drawn is one the colour rule can see ({worst})")
+
+    def apply_look(self, look: Look) -> None:
+        """Put `look` in the model: textures, lights and the camera (a cell built with look.randomize)."""
+        if not self.config.look.randomize:
+            raise ValueError("apply_look: the cell was built without cell.look.randomize=true (it has no textures)")
+        m = self.model
+        for name, image in (("garment_tex", look.garment_texture), ("mat_tex", look.mat_texture)):
+            tex = m.texture(name)
+            adr, size = int(m.tex_adr[tex.id]), image.size
+            m.tex_data[adr : adr + size] = image.reshape(-1)
+            if self._gl is not None:
+                self._gl.make_current()
+                mujoco.mjr_uploadTexture(m, self._mjr, tex.id)
+        m.vis.headlight.ambient[:] = HEADLIGHT * look.light_scale
+        m.vis.headlight.diffuse[:] = HEADLIGHT * look.light_scale
+        m.light_diffuse[0] = DIRECTIONAL_LIGHT * look.light_scale
+        m.light_dir[0] = look.light_dir
+        cam = self.config.camera
+        dx, dy, dz = look.camera_offset
+        m.cam_pos[m.camera("overhead").id] = (dx, dy, cam.distance + dz)
+        self._camera = overhead_camera(cam.width, cam.height, cam.fovy, (dx, dy), cam.distance + dz)
+        mujoco.mj_forward(m, self.data)
+        self._flat = None  # rebuilt with the moved camera
+        self._perception = None  # measured again on this look
+        self.look = look
+
     @property
     def perception(self) -> GarmentPerception:
-        """Measured once on this cell's own flat shirt: its rendered colours and mask area."""
+        """Measured on this cell's own flat garment (again after each new look): its rendered
+        colours and mask area."""
         if self._perception is None:
             obs, _ = self.flat_view(measure=False)
             self._perception = GarmentPerception.measure(

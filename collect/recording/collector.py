@@ -108,28 +108,32 @@ def collect_episode(
     """Collect episode `index` into `path` (via `path.part`); returns its summary."""
 
     started = time.perf_counter()
-    writer = EpisodeWriter(
-        path,
-        {
-            "episode_index": str(index),
-            "policy_name": policy.name,
-            "seed": str(spec["seed"]),
-            "split": spec["split"],
-            "policy": spec["policy"],
-            "policy_params": policy.config(),
-            "cell": spec["cell"],
-            "perception": cell.perception.to_dict(),
-            "primitives": spec["primitives"],
-            "max_transitions": str(max_transitions),
-            "foldcell_version": __version__,
-            "git_commit": git_commit(),
-            "git_dirty": git_dirty(),
-        },
-    )
+    metadata = {
+        "episode_index": str(index),
+        "policy_name": policy.name,
+        "seed": str(spec["seed"]),
+        "split": spec["split"],
+        "policy": spec["policy"],
+        "policy_params": policy.config(),
+        "cell": spec["cell"],
+        "primitives": spec["primitives"],
+        "max_transitions": str(max_transitions),
+        "foldcell_version": __version__,
+        "git_commit": git_commit(),
+        "git_dirty": git_dirty(),
+    }
+    # Opened at o_0: the perception logged is the one of this episode's start (a randomised look is
+    # drawn when the cell is reset).
+    writer: EpisodeWriter | None = None
 
     live = publisher()  # None unless the run has --live (collect/interfaces/live.py)
 
     def log_start(obs, state) -> None:
+        nonlocal writer
+        keys = list(metadata)
+        at = keys.index("cell") + 1  # where it always was: the same bytes as before looks existed
+        ordered = {k: metadata[k] for k in keys[:at]} | {"perception": obs.perception.to_dict()}
+        writer = EpisodeWriter(path, ordered | {k: metadata[k] for k in keys[at:]})
         writer.write_observation(0, obs, state)
         if live is not None:
             live.start(index, obs)
@@ -168,8 +172,9 @@ def collect_episode(
         writer.close(ended=result.ended)
     except CellFault as err:
         # A real cell's fault: the arm is stopped; what was logged is kept, marked, and the run stops.
-        if writer.steps == 0:  # nothing to keep: the episode is redone when the run resumes
-            writer.abandon()
+        if writer is None or writer.steps == 0:  # nothing to keep: the episode is redone when the run resumes
+            if writer is not None:
+                writer.abandon()
             kept = "No transition was logged"
         else:
             path = writer.close(ended=f"faulted: {err}")
@@ -179,7 +184,8 @@ def collect_episode(
             "command to resume"
         ) from err
     except BaseException:
-        writer.abandon()
+        if writer is not None:
+            writer.abandon()
         raise
     return {
         "index": index,

@@ -56,6 +56,17 @@ def test_same_command_same_bytes_whatever_the_workers(reference, tmp_path):
     assert hashes(out) == hashes(reference)
 
 
+def test_randomised_looks_are_the_same_bytes_whatever_the_workers_and_differ_per_episode(tmp_path):
+    looks = ["rand", "--n", "4", "--reset-every", "2", "--seed", "5", "primitives.crumple_drops=1", "cell=sim_fast"]
+    one, two = tmp_path / "one", tmp_path / "two"
+    run(*looks, "cell.look.randomize=true", "--workers", "1", out=one)
+    run(*looks, "cell.look.randomize=true", "--workers", "2", out=two)
+    assert hashes(one) == hashes(two)
+    episodes = [read_episode(p) for p in sorted((one / "episodes").glob("*.mcap"))]
+    perceptions = [e.metadata["perception"] for e in episodes]
+    assert len(set(perceptions)) == len(episodes)  # each episode's own colours, measured on its own look
+
+
 def test_kill_minus_nine_then_rerun_resumes_to_the_same_episodes(reference, tmp_path):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "collect", *BASE, "--workers", "1", "--out", str(out)]

@@ -441,8 +441,10 @@ def _fast_cell_config() -> dict:
 
 
 COLOURS = {
+    "blue garment, pink mat (the default)": {},
     "red garment, pink mat": {"garment": {"color": "red"}},
     "blue garment, grey mat": {"physics": {"mat_color": [0.85, 0.85, 0.8]}},
+    "green garment, grey mat": {"garment": {"color": "green"}, "physics": {"mat_color": [0.72, 0.72, 0.7]}},
 }
 
 
