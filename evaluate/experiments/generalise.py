@@ -118,6 +118,47 @@ def check_disjoint(cells: dict[tuple[str, str], dict]) -> None:
                     )
 
 
+def trained_garments(ckpt: str) -> list[dict] | None:
+    """The simulated cells a checkpoint's dataset was collected on (one per distinct logged cell),
+    from the dataset's episodes.parquet; None when the dataset is not on this machine."""
+    import pyarrow.parquet as pq  # at call time: keeps pyarrow out of start-up
+
+    from collect.compose import logged_cell_config
+    from train.checkpoints import load_checkpoint  # at call time: keeps torch out of start-up
+
+    dataset = (load_checkpoint(ckpt)["foldcell"].get("dataset") or {}).get("path")
+    episodes = Path(dataset) / "episodes.parquet" if dataset else None
+    if episodes is None or not episodes.is_file():
+        return None
+    cells = set(pq.read_table(episodes, columns=["cell"]).column("cell").to_pylist())
+    return [logged_cell_config(json.loads(c)) for c in sorted(cells) if c]
+
+
+def check_trained_on_seen(ckpts: dict[str, str], cells: dict[tuple[str, str], dict]) -> dict[str, str]:
+    """Each checkpoint's garments against the sets: a model trained on a garment that shares its shape
+    or its look with a garment outside `seen` is refused. Returns what run.json records of each."""
+    record = {}
+    for name, ckpt in ckpts.items():
+        trained = trained_garments(ckpt)
+        if trained is None:
+            record[name] = "unknown: its dataset is not on this machine"
+            continue
+        keys = [garment_keys(c) for c in trained]
+        for (s, g), cell in cells.items():
+            if s == "seen":
+                continue
+            shape, look = garment_keys(cell)
+            for t_shape, t_look in keys:
+                if shape == t_shape or look == t_look:
+                    what = "shape" if shape == t_shape else "look"
+                    raise UsageError(
+                        f"ckpt.{name}={ckpt}: its dataset holds a garment with the {what} of {s}.{g}; "
+                        "models are trained on the seen set only (train on seen garments, or move it to seen)"
+                    )
+        record[name] = f"{len(keys)} garment(s), none with the shape or look of a garment outside seen"
+    return record
+
+
 def generalise_settings(
     policies: str,
     sets_arg: str,
@@ -172,6 +213,7 @@ def generalise_settings(
             if s in chosen:
                 evaluations.append((s, name, settings))
     check_disjoint(cells)
+    trained_on = check_trained_on_seen(evaluations[0][2].ckpts, cells) if evaluations else {}
     identity = {
         "evaluation": EVALUATION,
         "policies": [a.name for a in evaluations[0][2].algorithms],
@@ -184,6 +226,7 @@ def generalise_settings(
         "threshold": evaluations[0][2].rule.to_dict(),
         "overrides": [o for o in overrides if not o.startswith("ckpt.")],
         "ckpt": evaluations[0][2].ckpts,
+        "trained_on": trained_on,
     }
     return identity, evaluations
 

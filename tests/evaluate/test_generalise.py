@@ -132,3 +132,38 @@ def test_default_sets_are_disjoint_and_build():
     assert identity["families"]["seen.tshirt"] == "tshirt"
     assert len({identity["families"][k] for k in identity["families"] if k.startswith("unseen.")}) >= 4
     assert len(evaluations) == sum(len(g) for g in identity["sets"].values())
+
+
+def _checkpoint_on(tmp_path: Path, name: str, overrides: list[str]) -> Path:
+    """A pick FCN checkpoint (random weights) whose dataset is a real one, collected with `overrides`."""
+    torch = pytest.importorskip("torch")
+    from train.models import HeatmapFCN
+
+    run, data = tmp_path / f"{name}-run", tmp_path / f"{name}-data"
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    for cmd in (
+        ["collect", "rand", "--n", "1", "--out", run, "cell=sim_fast", "primitives.crumple_drops=1", *overrides],
+        ["datasets", "build", run, "--out", data],
+    ):
+        r = subprocess.run([sys.executable, "-m", *map(str, cmd)], cwd=ROOT, capture_output=True, text=True, env=env)
+        assert r.returncode == 0, r.stderr[-2000:]
+    net = HeatmapFCN(1, "resnet18", None).eval()
+    meta = {
+        "model": "pick_fcn",
+        "net": {"_target_": "train.models.HeatmapFCN", "out_channels": 1, "backbone": "resnet18", "pretrained": None},
+        "resolution": 64,
+        "crop": 320,
+        "dataset": {"path": str(data), "manifest_sha256": None, "splits": ["train"]},
+    }
+    path = tmp_path / f"{name}.ckpt"
+    torch.save({"state_dict": {f"model.{k}": v for k, v in net.state_dict().items()}, "foldcell": meta}, path)
+    return path
+
+
+def test_a_model_trained_on_an_unseen_garment_is_refused(tmp_path):
+    towel = _checkpoint_on(tmp_path, "towel", ["garment=towel", "cell.garment.color=green"])
+    with pytest.raises(UsageError, match=r"its dataset holds a garment with the (shape|look) of unseen\.(towel_green|tshirt_small_green)"):
+        generalise_settings("lp0ap1", "seen,unseen", 1, 1, 0, None, [f"ckpt.lp0ap1={towel}", "cell=sim_fast"])
+    shirt = _checkpoint_on(tmp_path, "shirt", [])
+    identity, _ = generalise_settings("lp0ap1", "seen,unseen", 1, 1, 0, None, [f"ckpt.lp0ap1={shirt}", "cell=sim_fast"])
+    assert identity["trained_on"]["lp0ap1"].startswith("1 garment(s), none with the shape or look")
