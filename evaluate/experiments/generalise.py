@@ -248,7 +248,11 @@ def run_generalise(
             raise UsageError(f"{path}: unreadable ({err}); choose another --out") from None
         if on_disk.get("evaluation") != EVALUATION:
             raise UsageError(f"--out={out}: holds an evaluation of another kind; choose another --out")
-        diff = differences({k: v for k, v in on_disk.items() if k != "command"}, identity)
+        recorded = ("command", "trained_on")  # what was checked may differ by machine; the settings may not
+        diff = differences(
+            {k: v for k, v in on_disk.items() if k not in recorded},
+            {k: v for k, v in identity.items() if k not in recorded},
+        )
         if diff:
             raise UsageError(
                 f"--out={out}: holds a generalisation run of other settings ({diff[0]}); choose another --out"

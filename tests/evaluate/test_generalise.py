@@ -162,7 +162,8 @@ def _checkpoint_on(tmp_path: Path, name: str, overrides: list[str]) -> Path:
 
 def test_a_model_trained_on_an_unseen_garment_is_refused(tmp_path):
     towel = _checkpoint_on(tmp_path, "towel", ["garment=towel", "cell.garment.color=green"])
-    with pytest.raises(UsageError, match=r"its dataset holds a garment with the (shape|look) of unseen\.(towel_green|tshirt_small_green)"):
+    unseen = r"its dataset holds a garment with the (shape|look) of unseen\.(towel_green|tshirt_small_green)"
+    with pytest.raises(UsageError, match=unseen):
         generalise_settings("lp0ap1", "seen,unseen", 1, 1, 0, None, [f"ckpt.lp0ap1={towel}", "cell=sim_fast"])
     shirt = _checkpoint_on(tmp_path, "shirt", [])
     identity, _ = generalise_settings("lp0ap1", "seen,unseen", 1, 1, 0, None, [f"ckpt.lp0ap1={shirt}", "cell=sim_fast"])
