@@ -1,9 +1,11 @@
-# The paper's protocol with models sized for a laptop CPU (ResNet-18 at 128 px, few epochs); target <= 4 h on 2 cores.
+# The paper's protocol with models sized for a laptop CPU (ResNet-18 at 128 px; LP0AP1 20 epochs, the others 4); target <= 4 h on 2 cores.
 description: the paper's data and trial counts, CPU-sized models (ResNet-18, 128 px)
 seed: 0
 overrides: []
 rand: {n: 4402, reset_every: 100}
 train_overrides: [model.net.backbone=resnet18, data.resolution=128, data.num_workers=2, trainer.max_epochs=4]
+# LP0AP1's epochs chosen on val (4, 10 or 20 at 128 px: docs/results/2026-12-22-cpu-budget-val.md)
+experiment_overrides: {lp0ap1: [trainer.max_epochs=20]}
 dagger:
   demonstrations: {policy: oracle_aep, labeler: oracle_aep, n: 108}
   rounds:
