@@ -155,6 +155,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--out", type=Path, default=None, help="the run's directory (default: runs/evaluate/generalise-<policies>)"
     )
+    g.add_argument(
+        "--shards",
+        type=int,
+        default=None,
+        metavar="K",
+        help="run each garment's trials as K Hydra launcher jobs (hydra/launcher=submitit_slurm on SLURM)",
+    )
     d = sub.add_parser(
         "drop-fit", help="fit DROP's drop threshold by Q-iteration from logged pick-and-places and drops"
     )
@@ -366,6 +373,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "generalise":
             _refuse_non_overrides(parser, "generalise", extra, "Hydra key=value overrides")
+            launcher, extra = launcher_overrides(extra)
             from evaluate.experiments.generalise import (  # at call time: keeps cv2, gymnasium, mcap out of start-up
                 generalise_settings,
                 run_generalise,
@@ -384,7 +392,8 @@ def main(argv: list[str] | None = None) -> int:
                 args.sets,
             )
             out = args.out or Path("runs") / "evaluate" / f"generalise-{'+'.join(identity['policies'])}"
-            r = run_generalise(identity, evaluations, out, args.workers, ["python", "-m", "evaluate", *argv])
+            command = ["python", "-m", "evaluate", *argv]
+            r = run_generalise(identity, evaluations, out, args.workers, command, args.shards, launcher)
             print(r["table"], end="")
             print(
                 f"{out}: {r['rows']} trials ({r['new']} run now) -> results.csv, table.md, table.csv; plot: {r['plot']}"

@@ -224,7 +224,8 @@ def generalise_settings(
         "seed": seed,
         "split": split,
         "threshold": evaluations[0][2].rule.to_dict(),
-        "overrides": [o for o in overrides if not o.startswith("ckpt.")],
+        # cell and primitives overrides; a policy's own (policy.*, ckpt.*) are its evaluations' to check
+        "overrides": [o for o in overrides if not o.lstrip("+~").startswith(("ckpt.", "policy."))],
         "ckpt": evaluations[0][2].ckpts,
         "trained_on": trained_on,
     }
@@ -237,8 +238,11 @@ def run_generalise(
     out: Path,
     workers: int | None,
     command: list[str],
+    shards: int | None = None,
+    launcher: list[str] | tuple[str, ...] = (),
 ) -> dict:
-    """Run (or resume) every garment's evaluation into DIR/<set>/<garment>/, then write DIR's outputs."""
+    """Run (or resume) every garment's evaluation into DIR/<set>/<garment>/, then write DIR's outputs.
+    `shards`, `launcher`: each garment's trials as that many Hydra launcher jobs (as `evaluate flatten --shards`)."""
     out = Path(out)
     path = out / RUN_FILE
     if path.is_file():
@@ -248,24 +252,39 @@ def run_generalise(
             raise UsageError(f"{path}: unreadable ({err}); choose another --out") from None
         if on_disk.get("evaluation") != EVALUATION:
             raise UsageError(f"--out={out}: holds an evaluation of another kind; choose another --out")
-        recorded = ("command", "trained_on")  # what was checked may differ by machine; the settings may not
+        # Policies may be added to a run, as to an `evaluate flatten` directory; the rest must match.
+        per_policy = ("command", "commands", "policies", "ckpt", "trained_on")
         diff = differences(
-            {k: v for k, v in on_disk.items() if k not in recorded},
-            {k: v for k, v in identity.items() if k not in recorded},
+            {k: v for k, v in on_disk.items() if k not in per_policy},
+            {k: v for k, v in identity.items() if k not in per_policy},
         )
         if diff:
             raise UsageError(
                 f"--out={out}: holds a generalisation run of other settings ({diff[0]}); choose another --out"
             )
+    else:
+        on_disk = {}
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise UsageError(f"--out={out}: cannot create the directory ({err.strerror or err})") from None
-    write_atomic(path, json.dumps({**identity, "command": command}, indent=1, sort_keys=True))
+    policies = list(on_disk.get("policies", []))
+    policies += [p for p in identity["policies"] if p not in policies]
+    commands = list(on_disk.get("commands", []))
+    commands += [command] if command not in commands else []
+    record = {
+        **identity,
+        "policies": policies,
+        "ckpt": {**on_disk.get("ckpt", {}), **identity["ckpt"]},
+        "trained_on": {**on_disk.get("trained_on", {}), **identity["trained_on"]},
+        "command": command,
+        "commands": commands,
+    }
+    write_atomic(path, json.dumps(record, indent=1, sort_keys=True))
     new = 0
     for k, (s, name, settings) in enumerate(evaluations, 1):
         print(f"[{k}/{len(evaluations)}] {s}.{name} ({settings.cell['garment']['family']})", flush=True)
-        figures = run_evaluation(settings, out / s / name, workers, command)
+        figures = run_evaluation(settings, out / s / name, workers, command, shards=shards, launcher=launcher)
         new += int(figures.get("new", 0))
     return {**write_generalise_outputs(out), "new": new}
 
@@ -461,6 +480,7 @@ def write_generalise_outputs(out: Path) -> dict:
 def is_generalise_dir(path: Path) -> bool:
     p = Path(path) / RUN_FILE
     try:
-        return p.is_file() and json.loads(p.read_text()).get("evaluation") == EVALUATION
-    except ValueError:
-        return False
+        run = json.loads(p.read_text()) if p.is_file() else None
+    except (OSError, ValueError):
+        return False  # not readable as a generalisation run: `report` names what is wrong with it
+    return isinstance(run, dict) and run.get("evaluation") == EVALUATION

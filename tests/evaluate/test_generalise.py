@@ -168,3 +168,42 @@ def test_a_model_trained_on_an_unseen_garment_is_refused(tmp_path):
     shirt = _checkpoint_on(tmp_path, "shirt", [])
     identity, _ = generalise_settings("lp0ap1", "seen,unseen", 1, 1, 0, None, [f"ckpt.lp0ap1={shirt}", "cell=sim_fast"])
     assert identity["trained_on"]["lp0ap1"].startswith("1 garment(s), none with the shape or look")
+
+
+def test_a_policy_added_later_runs_only_its_own_trials(run):
+    """Last in this file: it adds ORACLE to the module's run."""
+    sets, out, _ = run
+    before = [r for r in rows(out / "results.csv")]
+    r = evaluate("generalise", "--policies", "oracle", "--sets", sets, "--out", out, *SMALL)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "(4 run now)" in r.stdout
+    after = rows(out / "results.csv")
+    assert [x for x in after if x["policy"] == "aep"] == before
+    assert sorted((x["set"], x["trial"]) for x in after if x["policy"] == "oracle") == sorted(
+        (x["set"], x["trial"]) for x in before
+    )
+    run_json = json.loads((out / "run.json").read_text())
+    assert run_json["policies"] == ["aep", "oracle"] and len(run_json["commands"]) == 2
+
+
+@pytest.mark.slow  # two submitit jobs per garment: a minute or more on 2 cores
+def test_shards_give_the_single_machine_results(run, tmp_path):
+    sets, out, _ = run
+    sharded = tmp_path / "sharded"
+    r = evaluate(
+        "generalise",
+        "--policies",
+        "aep",
+        "--sets",
+        sets,
+        "--out",
+        sharded,
+        *SMALL,
+        "--shards",
+        "2",
+        "hydra/launcher=submitit_local",
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    keep = ("policy", "set", "garment", "trial", "start_coverage", "peak_coverage", "final_coverage", "auc_coverage")
+    mine = [{k: x[k] for k in keep} for x in rows(sharded / "results.csv")]
+    assert mine == [{k: x[k] for k in keep} for x in rows(out / "results.csv") if x["policy"] == "aep"]
