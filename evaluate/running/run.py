@@ -83,6 +83,7 @@ def _check_existing(out: Path, settings: Settings) -> dict | None:
         if alg.name in on_disk.get("algorithms", {}):
             old_policy = current_targets(on_disk["algorithms"][alg.name]["policy"])
             diff += differences(old_policy, alg.policy, f"{alg.name}.policy.")
+            diff += _checkpoint_changed(alg, on_disk["algorithms"][alg.name].get("checkpoint"))
     if diff:
         raise UsageError(
             f"--out={out} holds another evaluation (its {RUN_FILE} differs: "
@@ -90,6 +91,16 @@ def _check_existing(out: Path, settings: Settings) -> dict | None:
             + "); choose another --out, or repeat its own command to resume it"
         )
     return on_disk
+
+
+def _checkpoint_changed(alg, recorded: dict | None) -> list[str]:
+    """The checkpoint file's sha256 on disk vs now, where it changed: a model retrained at the same
+    path is another config, whose trials must not be mixed with the kept ones."""
+    now = (alg.checkpoint or {}).get("file_sha256")
+    then = (recorded or {}).get("file_sha256")
+    if not now or not then or now == then:
+        return []
+    return [f"{alg.name}.checkpoint ({alg.policy.get('ckpt')}): file sha256 {then[:12]} on disk vs {now[:12]} now"]
 
 
 def _validate(settings: Settings, jobs: list[Job]) -> None:

@@ -372,3 +372,29 @@ def test_an_evaluation_of_a_checkpoint_at_a_path_with_spaces_and_non_ascii_lette
         rows = list(csv.DictReader(f))
     assert [(r["algorithm"], r["trial"]) for r in rows] == [("lp0ap1", "0")] and (out / rows[0]["log"]).is_file()
     assert f"{out}: 1 trials (1 run now" in stdout
+
+
+def test_resuming_an_evaluation_whose_checkpoint_was_retrained_at_the_same_path_is_refused(files, tmp_path, capsys):
+    """Trials of the old model are not mixed with the new one's: the checkpoint file's sha256 is
+    part of what a resumed evaluation must match."""
+    torch = pytest.importorskip("torch")
+    from train.checkpoints import network_weights, weights_sha256
+
+    assert files["train"].returncode == 0, files["train"].stderr[-3000:]
+    ckpt = tmp_path / "model.ckpt"
+    shutil.copy(files["run"] / "checkpoints" / "best.ckpt", ckpt)
+    out = tmp_path / "eval"
+    argv = ["flatten", "--policies", "lp0ap1", f"ckpt.lp0ap1={ckpt}", *SMALL, "--out", out]
+    code, _, err = cli(evaluate_main, argv, capsys)
+    assert code == 0, err[-3000:]
+    saved = torch.load(ckpt, map_location="cpu", weights_only=False)  # our own file, just written
+    key = next(k for k, v in saved["state_dict"].items() if v.is_floating_point())
+    saved["state_dict"][key] = saved["state_dict"][key] + 1.0
+    saved["foldcell"]["weights_sha256"] = weights_sha256(network_weights(saved["state_dict"]))
+    torch.save(saved, ckpt)  # "retrained": the same path, other (consistent) weights
+    before = snapshot(out)
+    line = refusal(evaluate_main, argv, capsys, 2)
+    differs = f"error: --out={out} holds another evaluation (its run.json differs: lp0ap1.checkpoint ({ckpt})"
+    assert line.startswith(differs)
+    assert "file sha256" in line and "choose another --out" in line
+    assert snapshot(out) == before
