@@ -114,6 +114,13 @@ def worker_init_fn(worker_id: int) -> None:  # noqa: ARG001 (DataLoader's signat
 # --- the dataset directory --------------------------------------------------------------------
 
 
+def read_columns(file: Path, columns: list[str]) -> pa.Table:
+    """Columns of one Parquet file, in this thread. `ParquetFile.read`, not `pq.read_table`: the
+    latter's dataset layer costs 1.5-3.5 ms a call, most of a random sample's read (measured)."""
+    with pq.ParquetFile(file) as f:
+        return f.read(columns=list(columns), use_threads=False)
+
+
 class _Index:
     """Episodes of a dataset directory and the small per-transition columns, no image bytes."""
 
@@ -129,7 +136,7 @@ class _Index:
         self.rows: dict[str, int] = {}
         self.meta: dict[str, dict[str, list]] = {}
         for f in sorted(tdir.glob("*.parquet")):
-            t = pq.read_table(f, columns=_META_COLUMNS)
+            t = read_columns(f, _META_COLUMNS)
             if t.num_rows == 0:
                 continue
             eid = t.column("episode_id")[0].as_py()
@@ -213,7 +220,7 @@ class _PngStore:
         key = (str(file), column)
         arr = self.cache.get(key)
         if arr is None:
-            arr = pq.read_table(file, columns=[column], use_threads=False).column(0).combine_chunks()
+            arr = read_columns(file, [column]).column(0).combine_chunks()
             if column == "next_rgb":  # only the final observation is needed from it
                 arr = pa.array([arr[len(arr) - 1].as_py()], pa.binary())
             self.cache.put(key, arr)
