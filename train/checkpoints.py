@@ -25,6 +25,8 @@ from pathlib import Path
 
 import torch
 
+from collect.recording.files import file_sha256
+
 # Model name (conf/model/<name>.yaml `name`) -> the class of train.models it builds. The only networks
 # a checkpoint can ask for.
 MODELS = {
@@ -67,14 +69,6 @@ def weights_sha256(weights: dict[str, torch.Tensor]) -> str:
         t = weights[name].detach().cpu().contiguous()
         h.update(f"{name}\0{t.dtype}\0{tuple(t.shape)}\0{t.numel() * t.element_size()}\0".encode())
         h.update(t.reshape(-1).view(torch.uint8).numpy())  # raw bytes of any dtype (bf16 has no numpy type)
-    return h.hexdigest()
-
-
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
     return h.hexdigest()
 
 

@@ -52,6 +52,7 @@ from collect.recording.run_dir import (
     RunSpec,
     check_run_out,
     episode_name,
+    with_checkpoint_hash,
     write_problem,
 )
 from collect.recording.splits import SplitError, check_split, start_rng
@@ -255,6 +256,7 @@ def collect(
         raise CollectError(str(err)) from None
     _check_primitives(spec.primitives)
     _check_ckpt(spec.policy)
+    spec = with_checkpoint_hash(spec)  # its identity: a retrained model at the same path is another run
     # SIGINT and SIGTERM from here on stop the run cleanly (at the scheduler's next look).
     with _StopSignals() as stop:
         # Build the cell and policy once here: a bad config value or checkpoint is refused with its own

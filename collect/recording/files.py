@@ -5,6 +5,7 @@ leaves the old file or the new one, never a part. Directories (datasets) have th
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -38,3 +39,11 @@ def write_atomic(path: Path, data: bytes | str) -> None:
     """Replace `path` by `data` (a str is written as UTF-8), whole or not at all."""
     with replacing(path) as tmp:
         tmp.write_bytes(data.encode() if isinstance(data, str) else data)
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

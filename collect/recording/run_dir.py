@@ -13,13 +13,13 @@ import errno
 import json
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from tqdm import tqdm
 
 from collect.compose import current_targets
-from collect.recording.files import temporary_for, write_atomic
+from collect.recording.files import file_sha256, temporary_for, write_atomic
 from collect.recording.log import LOG_SCHEMA_VERSION, PART_SUFFIX, LogError, episode_summary
 
 RUN_FILE = "run.json"
@@ -44,6 +44,9 @@ class RunSpec:
     episode_length: int
     stop_at_flat: bool
     split: str = "train"  # collect.recording.splits: the stream its start states are drawn from
+    # sha256 of the policy's checkpoint file (`with_checkpoint_hash`): a model retrained at the same
+    # path is another run. None for a policy without one, and then not in run.json.
+    ckpt_sha256: str | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -56,7 +59,16 @@ class RunSpec:
             "stop_at_flat": self.stop_at_flat,
             "split": self.split,
             "log_schema_version": LOG_SCHEMA_VERSION,
-        }
+        } | ({} if self.ckpt_sha256 is None else {"ckpt_sha256": self.ckpt_sha256})
+
+
+def with_checkpoint_hash(spec: RunSpec) -> RunSpec:
+    """`spec` with its policy's checkpoint file hashed in, if it loads one that exists: resuming a
+    run after a retrain in place would otherwise mix the old model's episodes with the new one's."""
+    ckpt = spec.policy.get("ckpt")
+    if not isinstance(ckpt, str) or not Path(ckpt).is_file():
+        return spec
+    return replace(spec, ckpt_sha256=file_sha256(ckpt))
 
 
 def episode_name(i: int) -> str:
@@ -72,6 +84,21 @@ def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
         elif va != vb:
             out.append(f"{prefix}{k}: {va!r} on disk vs {vb!r} now")
     return out
+
+
+def _checkpoint_changed(out: Path, ckpt, on_disk: dict) -> str:
+    then = on_disk.get("ckpt_sha256")
+    why = (
+        f"its {RUN_FILE} records no checkpoint hash (made by an older foldcell), so nothing tells that "
+        f"{ckpt} is the model that collected its episodes"
+        if then is None
+        else f"its episodes were collected with another file at {ckpt} (sha256 {then[:12]}... then, "
+        "another now: retrained or replaced)"
+    )
+    return (
+        f"{out}: {why}. Refusing to resume: move that directory aside (or choose another --out) "
+        "to collect with this checkpoint."
+    )
 
 
 class Run:
@@ -109,7 +136,10 @@ class Run:
                 on_disk = json.loads(run_file.read_text())
             except ValueError as err:
                 raise CollectError(f"{run_file}: unreadable ({err}); this directory is not a foldcell run") from err
-            diff = _differences(current_targets(on_disk), wanted)
+            on_disk = current_targets(on_disk)
+            diff = _differences(on_disk, wanted)
+            if diff and all(d.startswith("ckpt_sha256:") for d in diff):
+                raise CollectError(_checkpoint_changed(self.out, wanted["policy"].get("ckpt"), on_disk))
             if diff:
                 raise CollectError(
                     f"{self.out} holds another run's logs (its {RUN_FILE} differs: "
@@ -189,7 +219,7 @@ def check_run_out(out: Path) -> None:
 
 def find_resumable(root: Path, policy: str, spec: RunSpec) -> Path | None:
     """The newest unfinished `root/<policy>-*` run of exactly this spec (so a bare re-run resumes)."""
-    wanted = spec.to_dict()
+    wanted = with_checkpoint_hash(spec).to_dict()
     for run_dir in sorted(root.glob(f"{policy}-*"), reverse=True):
         try:
             if json.loads((run_dir / RUN_FILE).read_text()) != wanted:

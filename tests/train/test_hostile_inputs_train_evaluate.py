@@ -11,6 +11,8 @@ tests/datasets/test_hostile_inputs_collect_datasets.py; every input and its line
 """
 
 import csv
+import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -29,11 +31,13 @@ from hostile import (
     snapshot,
 )
 
+from collect.__main__ import main as collect_main
 from evaluate.__main__ import main as evaluate_main
 from train.__main__ import precheck
 
 ROOT = Path(__file__).resolve().parents[2]
 QUICK = ["model.net.backbone=resnet18", "data.resolution=64", "data.num_workers=0"]
+COLLECT_QUICK = ["--workers", "1", "--reset-every", "1", "primitives.crumple_drops=2"]
 SMALL = ["--trials", "1", "--max-actions", "1", "--workers", "1", "primitives.crumple_drops=2"]
 
 
@@ -374,12 +378,21 @@ def test_an_evaluation_of_a_checkpoint_at_a_path_with_spaces_and_non_ascii_lette
     assert f"{out}: 1 trials (1 run now" in stdout
 
 
-def test_resuming_an_evaluation_whose_checkpoint_was_retrained_at_the_same_path_is_refused(files, tmp_path, capsys):
-    """Trials of the old model are not mixed with the new one's: the checkpoint file's sha256 is
-    part of what a resumed evaluation must match."""
+def retrain_in_place(ckpt: Path) -> None:
+    """Other, consistent weights at the same path, as a retraining there (`train_round`) leaves them."""
     torch = pytest.importorskip("torch")
     from train.checkpoints import network_weights, weights_sha256
 
+    saved = torch.load(ckpt, map_location="cpu", weights_only=False)  # our own file, just written
+    key = next(k for k, v in saved["state_dict"].items() if v.is_floating_point())
+    saved["state_dict"][key] = saved["state_dict"][key] + 1.0
+    saved["foldcell"]["weights_sha256"] = weights_sha256(network_weights(saved["state_dict"]))
+    torch.save(saved, ckpt)
+
+
+def test_resuming_an_evaluation_whose_checkpoint_was_retrained_at_the_same_path_is_refused(files, tmp_path, capsys):
+    """Trials of the old model are not mixed with the new one's: the checkpoint file's sha256 is
+    part of what a resumed evaluation must match."""
     assert files["train"].returncode == 0, files["train"].stderr[-3000:]
     ckpt = tmp_path / "model.ckpt"
     shutil.copy(files["run"] / "checkpoints" / "best.ckpt", ckpt)
@@ -387,14 +400,31 @@ def test_resuming_an_evaluation_whose_checkpoint_was_retrained_at_the_same_path_
     argv = ["flatten", "--policies", "lp0ap1", f"ckpt.lp0ap1={ckpt}", *SMALL, "--out", out]
     code, _, err = cli(evaluate_main, argv, capsys)
     assert code == 0, err[-3000:]
-    saved = torch.load(ckpt, map_location="cpu", weights_only=False)  # our own file, just written
-    key = next(k for k, v in saved["state_dict"].items() if v.is_floating_point())
-    saved["state_dict"][key] = saved["state_dict"][key] + 1.0
-    saved["foldcell"]["weights_sha256"] = weights_sha256(network_weights(saved["state_dict"]))
-    torch.save(saved, ckpt)  # "retrained": the same path, other (consistent) weights
+    retrain_in_place(ckpt)
     before = snapshot(out)
     line = refusal(evaluate_main, argv, capsys, 2)
     differs = f"error: --out={out} holds another evaluation (its run.json differs: lp0ap1.checkpoint ({ckpt})"
     assert line.startswith(differs)
     assert "file sha256" in line and "choose another --out" in line
+    assert snapshot(out) == before
+
+
+def test_resuming_a_collection_whose_checkpoint_was_retrained_at_the_same_path_is_refused(files, tmp_path, capsys):
+    """`collect <learned policy>` and a DAgger round's rollouts: the checkpoint file's sha256 is part
+    of the run's identity (run.json), so the old model's episodes are not resumed under the new one."""
+    assert files["train"].returncode == 0, files["train"].stderr[-3000:]
+    ckpt = tmp_path / "model.ckpt"
+    shutil.copy(files["run"] / "checkpoints" / "best.ckpt", ckpt)
+    out = tmp_path / "rollouts"
+    argv = ["lp0ap1", "--n", "2", "--ckpt", ckpt, "--out", out, *COLLECT_QUICK]
+    code, _, err = cli(collect_main, argv, capsys)
+    assert code == 0, err[-3000:]
+    assert json.loads((out / "run.json").read_text())["ckpt_sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    code, _, err = cli(collect_main, argv, capsys)  # the same file: resumes, nothing left to do
+    assert code == 0, err[-3000:]
+    retrain_in_place(ckpt)
+    before = snapshot(out)
+    line = refusal(collect_main, argv, capsys, 1)
+    assert line.startswith(f"error: {out}: its episodes were collected with another file at {ckpt} (sha256 "), line
+    assert "retrained or replaced" in line and "move that directory aside" in line
     assert snapshot(out) == before
