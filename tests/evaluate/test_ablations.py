@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from random_models import random_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = ["--trials", "2", "--max-actions", "1", "primitives.crumple_drops=2"]
@@ -37,27 +38,10 @@ def rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def pick_checkpoint(path: Path, seed: int = 0) -> Path:
-    """A pick_fcn checkpoint in the training format (conf/model/pick_fcn.yaml's net at ResNet-18), random weights."""
-    torch = pytest.importorskip("torch")
-    from train.models import HeatmapFCN
-
-    torch.manual_seed(seed)
-    net = HeatmapFCN(1, "resnet18", None).eval()
-    meta = {
-        "model": "pick_fcn",
-        "net": {"_target_": "train.models.HeatmapFCN", "out_channels": 1, "backbone": "resnet18", "pretrained": None},
-        "resolution": 64,
-        "crop": 320,
-    }
-    torch.save({"state_dict": {f"model.{k}": v for k, v in net.state_dict().items()}, "foldcell": meta}, path)
-    return path
-
-
 @pytest.fixture(scope="module")
 def ablation(tmp_path_factory):
     base = tmp_path_factory.mktemp("ablations")
-    ckpt = pick_checkpoint(base / "pick.ckpt")
+    ckpt = random_checkpoint(base / "pick.ckpt")
     out = base / "eval"
     cmd = ["ablations", f"ckpt.lp0ap1={ckpt}", *SMALL, "--workers", "2", "--out", out]
     r = evaluate(*cmd)
@@ -97,7 +81,7 @@ def test_ablations_run_four_paired_variants_into_one_directory_with_table3_besid
 
     md = (out / "table.md").read_text()
     assert "# Ablations (the paper's Table 3)" in md
-    # pick_checkpoint's file records no dataset: every row says its provenance is unknown
+    # random_checkpoint's file records no dataset: every row says its provenance is unknown
     for paper in (
         "| LP0AP1 | `lp0ap1` (provenance unknown) | none (full) | 2/2 |",
         "97.7 ± 1.4 |",

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from random_models import random_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = ["--trials", "2", "--max-actions", "3", "primitives.crumple_drops=2"]
@@ -226,19 +227,7 @@ def test_a_learned_policy_without_its_checkpoint_is_refused_by_name_before_anyth
 
 def test_a_learned_policy_runs_from_its_ckpt_argument_with_the_pixel_threshold(tmp_path):
     """An untrained pick FCN checkpoint (ResNet-18, 64 px): the ckpt.<name>=PATH plumbing and --threshold-px."""
-    torch = pytest.importorskip("torch")
-    from train.models import HeatmapFCN
-
-    torch.manual_seed(0)
-    net = HeatmapFCN(1, "resnet18", None).eval()
-    ckpt = tmp_path / "pick.ckpt"
-    meta = {
-        "model": "pick_fcn",
-        "net": {"_target_": "train.models.HeatmapFCN", "out_channels": 1, "backbone": "resnet18", "pretrained": None},
-        "resolution": 64,
-        "crop": 320,
-    }
-    torch.save({"state_dict": {f"model.{k}": v for k, v in net.state_dict().items()}, "foldcell": meta}, ckpt)
+    ckpt = random_checkpoint(tmp_path / "pick.ckpt")
     out = tmp_path / "eval"
     r = evaluate(
         "flatten",

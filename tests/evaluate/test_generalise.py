@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from random_models import random_checkpoint
 
 from evaluate.experiments.generalise import auc, generalise_settings, load_sets
 from evaluate.running.settings import UsageError
@@ -136,9 +137,6 @@ def test_default_sets_are_disjoint_and_build():
 
 def _checkpoint_on(tmp_path: Path, name: str, overrides: list[str]) -> Path:
     """A pick FCN checkpoint (random weights) whose dataset is a real one, collected with `overrides`."""
-    torch = pytest.importorskip("torch")
-    from train.models import HeatmapFCN
-
     run, data = tmp_path / f"{name}-run", tmp_path / f"{name}-data"
     env = {**os.environ, "MUJOCO_GL": "egl"}
     for cmd in (
@@ -147,17 +145,8 @@ def _checkpoint_on(tmp_path: Path, name: str, overrides: list[str]) -> Path:
     ):
         r = subprocess.run([sys.executable, "-m", *map(str, cmd)], cwd=ROOT, capture_output=True, text=True, env=env)
         assert r.returncode == 0, r.stderr[-2000:]
-    net = HeatmapFCN(1, "resnet18", None).eval()
-    meta = {
-        "model": "pick_fcn",
-        "net": {"_target_": "train.models.HeatmapFCN", "out_channels": 1, "backbone": "resnet18", "pretrained": None},
-        "resolution": 64,
-        "crop": 320,
-        "dataset": {"path": str(data), "manifest_sha256": None, "splits": ["train"]},
-    }
-    path = tmp_path / f"{name}.ckpt"
-    torch.save({"state_dict": {f"model.{k}": v for k, v in net.state_dict().items()}, "foldcell": meta}, path)
-    return path
+    dataset = {"path": str(data), "manifest_sha256": None, "splits": ["train"]}
+    return random_checkpoint(tmp_path / f"{name}.ckpt", dataset=dataset)
 
 
 def test_a_model_trained_on_an_unseen_garment_is_refused(tmp_path):

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from random_models import random_checkpoint
 
 from evaluate.reporting import stats
 from evaluate.reporting import summary as S
@@ -235,10 +236,8 @@ def _per_trial(results: list[dict], name: str, key: str) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def evaluation(tmp_path_factory):
-    from tests.evaluate.test_ablations import pick_checkpoint
-
     base = tmp_path_factory.mktemp("stats")
-    ckpt = pick_checkpoint(base / "pick.ckpt")
+    ckpt = random_checkpoint(base / "pick.ckpt")
     out = base / "eval"
     cmd = [
         sys.executable,

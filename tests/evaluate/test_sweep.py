@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from random_models import random_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL = ["--trials", "1", "--max-actions", "2", "primitives.crumple_drops=2"]
@@ -31,30 +32,10 @@ def rows(path: Path) -> list[dict]:
 def write_job(job: Path, overrides: list[str], seed: int, model: str = "pick_fcn") -> None:
     """One job directory of a training sweep: checkpoints/best.ckpt (conf/model/<model>.yaml's net
     at ResNet-18 with random weights, as train.bench_crl writes one), .hydra/overrides.yaml, metrics.json."""
-    torch = pytest.importorskip("torch")
-    from train.models import CoverageCRL, HeatmapFCN
-
-    torch.manual_seed(seed)
-    if model == "pick_fcn":
-        net = HeatmapFCN(1, "resnet18", None).eval()
-        cfg = {"_target_": "train.models.HeatmapFCN", "out_channels": 1, "backbone": "resnet18", "pretrained": None}
-        meta = {"model": "pick_fcn", "net": cfg, "resolution": 64, "crop": 320}
-    else:
-        net = CoverageCRL("resnet18").eval()
-        meta = {
-            "model": "crl",
-            "net": {"_target_": "train.models.CoverageCRL", "backbone": "resnet18", "pretrained": None},
-            "resolution": 64,
-            "crop": 360,
-        }
-    (job / "checkpoints").mkdir(parents=True)
+    random_checkpoint(job / "checkpoints" / "best.ckpt", model, seed)
     (job / ".hydra").mkdir()
-    torch.save(
-        {"state_dict": {f"model.{k}": v for k, v in net.state_dict().items()}, "foldcell": meta},
-        job / "checkpoints" / "best.ckpt",
-    )
     (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
-    (job / "metrics.json").write_text(json.dumps({"model": meta["model"], "best_val_loss": 0.1 * (seed + 1)}))
+    (job / "metrics.json").write_text(json.dumps({"model": model, "best_val_loss": 0.1 * (seed + 1)}))
 
 
 def test_a_sweep_evaluates_every_checkpoint_with_paired_trials_one_row_per_job(tmp_path):
