@@ -14,10 +14,12 @@ or deleted. Staging directories left by stopped processes are removed at the nex
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import errno
 import glob
 import hashlib
+import itertools
 import json
 import os
 import re
@@ -48,6 +50,8 @@ PARQUET_OPTIONS = dict(
     use_dictionary=["episode_id", "policy", "primitive"],
     write_statistics=["episode_id", "step"],
 )
+IN_FLIGHT_PER_WORKER = 4  # tasks queued per build worker: enough to keep it busy, few to hold
+EPISODE_BATCH = 256  # episode rows kept as Python dicts before they become one Arrow batch
 
 
 def sha256(path: Path) -> str:
@@ -484,9 +488,28 @@ def _pool(workers: int, tasks: int):
         pool.shutdown(wait=True, cancel_futures=True)  # a failed build stops at once, its staging still there
 
 
-def _map(pool, fn, items: list, chunksize: int = 1):
-    """`fn` over `items`, in their order, in the pool's workers or (no pool) here, lazily."""
-    return map(fn, items) if pool is None else pool.map(fn, items, chunksize=chunksize)
+def _map(pool, fn, items: list, chunksize: int = 1, in_flight: int = 0):
+    """`fn` over `items`, in their order, in the pool's workers or (no pool) here, lazily; with
+    `in_flight`, at most that many tasks submitted at a time."""
+    if pool is None:
+        return map(fn, items)
+    if in_flight:
+        return _in_order(pool, fn, items, in_flight)
+    return pool.map(fn, items, chunksize=chunksize)
+
+
+def _in_order(pool, fn, items: list, in_flight: int):
+    """`pool.map(fn, items)` with at most `in_flight` tasks submitted at a time: `pool.map` submits
+    every task at once, and a build of 10,000 logs held 10,000 futures in the main process."""
+    pending: collections.deque = collections.deque()
+    todo = iter(items)
+    for item in itertools.islice(todo, in_flight):
+        pending.append(pool.submit(fn, item))
+    while pending:
+        result = pending.popleft().result()
+        for item in itertools.islice(todo, 1):
+            pending.append(pool.submit(fn, item))
+        yield result
 
 
 def _build(complete: list[Path], partial: list[Path], out: Path, command: list[str], workers: int = 1) -> dict:
@@ -513,10 +536,15 @@ def _build(complete: list[Path], partial: list[Path], out: Path, command: list[s
                 new.append((path, digests[path], tmp / S.TRANSITIONS_DIR))
             # Only the small episode rows come back: each log's transitions are written by the
             # process that read it, so memory holds one episode per process, whatever the size.
-            episodes = []
+            # The rows become Arrow batches as they come: as Python dicts they cost far more.
+            batches, rows = [], []
             hashes = manifest.setdefault(S.MANIFEST_FILES, {})  # write_manifest keeps a hash it is given
-            for episode, digest in tqdm(_map(pool, _episode_file, new), total=len(new), desc="build", unit="episode"):
-                episodes.append(episode)
+            results = _map(pool, _episode_file, new, in_flight=IN_FLIGHT_PER_WORKER * workers)
+            for episode, digest in tqdm(results, total=len(new), desc="build", unit="episode"):
+                rows.append(episode)
+                if len(rows) == EPISODE_BATCH:
+                    batches.append(pa.RecordBatch.from_pylist(rows, schema=S.EPISODES))
+                    rows = []
                 hashes[f"{S.TRANSITIONS_DIR}/{episode['episode_id']}.parquet"] = digest
                 manifest["sources"].append(
                     {
@@ -527,7 +555,8 @@ def _build(complete: list[Path], partial: list[Path], out: Path, command: list[s
                         "split": episode["split"],
                     }
                 )
-            table = _episodes_table(out, episodes)
+            batches.append(pa.RecordBatch.from_pylist(rows, schema=S.EPISODES))
+            table = _episodes_table(out, batches)
             manifest["sources"].sort(key=lambda s: s["episode_id"])
             (tmp / S.EPISODES_FILE).unlink(missing_ok=True)  # a link to the old version: replace, never modify
             pq.write_table(table, tmp / S.EPISODES_FILE)
@@ -543,15 +572,14 @@ def _build(complete: list[Path], partial: list[Path], out: Path, command: list[s
             f"{out}: a build worker process died ({err}; killed, or out of memory?); the dataset there (if any) is "
             "unchanged and the partial new version was removed"
         ) from None
-    added = len(episodes)
+    added = sum(b.num_rows for b in batches)
     return {"added": added, "already_present": skipped_dupes, "skipped_partial": len(partial), **manifest["counts"]}
 
 
-def _episodes_table(out: Path, new: list[dict]) -> pa.Table:
-    """The dataset's episodes and the `new` ones as one table sorted by episode_id, as Arrow
-    (not Python rows): one contiguous chunk, so its Parquet bytes are those of the same rows
-    written in one go."""
-    table = pa.Table.from_pylist(new, schema=S.EPISODES)
+def _episodes_table(out: Path, new: list[pa.RecordBatch]) -> pa.Table:
+    """The dataset's episodes and the `new` ones as one table sorted by episode_id: one contiguous
+    chunk, so its Parquet bytes are those of the same rows written in one go."""
+    table = pa.Table.from_batches(new, schema=S.EPISODES)
     path = out / S.EPISODES_FILE
     if path.exists():
         old = S.read_table(path)

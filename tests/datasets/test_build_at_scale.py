@@ -11,6 +11,7 @@ import pyarrow.parquet as pq
 from hostile import cli, refusal
 
 from collect.recording.log import read_episode
+from datasets import build as build_module
 from datasets import schema as S
 from datasets.__main__ import main as datasets_main
 from datasets.bench_scale import replicate, seed_logs, sources_file
@@ -38,9 +39,12 @@ def split_runs(run_dir: Path, root: Path) -> tuple[Path, Path]:
     return a, b
 
 
-def test_two_workers_write_the_same_bytes_as_one(run_dir, tmp_path, capsys):
+def test_two_workers_write_the_same_bytes_as_one(run_dir, tmp_path, capsys, monkeypatch):
     one, two = tmp_path / "one", tmp_path / "two"
     build([run_dir], one, ["test"], workers=1)
+    # The episode rows in Arrow batches of 2 and one task in flight per worker: the same bytes.
+    monkeypatch.setattr(build_module, "EPISODE_BATCH", 2)
+    monkeypatch.setattr(build_module, "IN_FLIGHT_PER_WORKER", 1)
     build([run_dir], two, ["test"], workers=2)
     assert digests(one) == digests(two)  # the manifest too: its file hashes and its own
     assert validate(two) == []
