@@ -48,11 +48,8 @@ decoded images per process, for small labelled sets trained for many epochs.
 from __future__ import annotations
 
 import collections
-import ctypes
 import json
 import math
-import mmap
-import sys
 from pathlib import Path
 
 import cv2
@@ -61,7 +58,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
-from torch.utils.data import Dataset, get_worker_info
+from torch.utils.data import Dataset, default_collate, get_worker_info
 
 from collect.cell import perception
 from collect.cell.config import ConfigError
@@ -97,8 +94,6 @@ _META_COLUMNS = [
     "coverage_after_px",
 ]
 _cv2_threads_set = False
-_MADV_POPULATE_WRITE = 23  # <linux/mman.h>
-_madvise = None
 
 
 def single_threaded_opencv() -> None:
@@ -237,38 +232,12 @@ class _PngStore:
         return self._column(file, "next_rgb")[0].as_py()
 
 
-def _populate_for_writing(storage: torch.UntypedStorage) -> None:
-    """Fault in a fresh shared-memory storage's pages with one madvise call (Linux >= 5.14), where
-    writing them would fault page by page: 0.5 ms of a 320 px sample's 0.9 ms collate (measured in
-    a worker on this 2-core VM). Elsewhere, or if refused, the pages fault on write as before."""
-    if not sys.platform.startswith("linux") or storage.nbytes() == 0:
-        return
-    global _madvise
-    if _madvise is None:
-        _madvise = ctypes.CDLL(None, use_errno=True).madvise
-        _madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
-    start = storage.data_ptr() - storage.data_ptr() % mmap.PAGESIZE
-    _madvise(start, storage.data_ptr() + storage.nbytes() - start, _MADV_POPULATE_WRITE)
-
-
-def _stack_shared(tensors: list[torch.Tensor]) -> torch.Tensor:
-    """`torch.stack` into a new shared-memory tensor, as `default_collate` does in a worker (the
-    batch then reaches the main process as a file descriptor, not through a pipe), pages populated."""
-    first = tensors[0]
-    shape = (len(tensors), *first.shape)
-    storage = torch.UntypedStorage._new_shared(math.prod(shape) * first.element_size())
-    _populate_for_writing(storage)
-    out = torch.empty(0, dtype=first.dtype).set_(storage, 0, shape)
-    return torch.stack(tensors, 0, out=out)
-
-
 def collate(batch: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-    """DataLoader collate_fn for the dicts of tensors these datasets give: in a worker, each key
-    stacked into shared memory (`_stack_shared`, one torch thread); in the main process
-    (num_workers=0), numpy stacking, where torch's intra-op threads made stacking 6x slower than
-    the whole sample on this busy 2-core machine."""
+    """DataLoader collate_fn: `default_collate` in a worker (it writes into shared memory there, one
+    torch thread), numpy stacking in the main process (num_workers=0), where torch's intra-op
+    threads made stacking 6x slower than the whole sample on this busy 2-core machine."""
     if get_worker_info() is not None:
-        return {k: _stack_shared([b[k] for b in batch]) for k in batch[0]}
+        return default_collate(batch)
     return {k: torch.from_numpy(np.stack([b[k].numpy() for b in batch])) for k in batch[0]}
 
 
