@@ -111,6 +111,27 @@ class CurrentEpoch(L.Callback):
         return int(self.trainer.fit_loop.epoch_progress.current.processed) if self.trainer is not None else 0
 
 
+class LastEpochCheckpoint(ModelCheckpoint):
+    """`checkpoints/last.ckpt` at the end of every epoch, the state a stopped run resumes from.
+    Lightning's own `save_last=True` rewrites last.ckpt only in an epoch that saved a new best."""
+
+    def __init__(self, dirpath: Path):
+        super().__init__(dirpath=dirpath, filename="last", monitor=None, save_top_k=1, enable_version_counter=False)
+
+    @property
+    def state_key(self) -> str:
+        return self._generate_state_key(checkpoint="last_epoch")  # not the best checkpoint's key, whatever it monitors
+
+
+def checkpoint_callbacks(dirpath: Path, validation: bool) -> tuple[ModelCheckpoint, LastEpochCheckpoint]:
+    """`best.ckpt`, the lowest validation loss (without validation episodes, the last epoch's: nothing
+    is held out to pick a best by), and `last.ckpt`, the last finished epoch."""
+    best = ModelCheckpoint(
+        dirpath=dirpath, filename="best", monitor="val_loss" if validation else None, mode="min", save_top_k=1
+    )
+    return best, LastEpochCheckpoint(dirpath)
+
+
 class FoldcellCheckpoint(L.Callback):
     """Stores what a policy needs to rebuild the network from a checkpoint alone, as plain values
     (`train.checkpoints` reads them), and where its weights came from: their hash and the dataset."""
@@ -285,15 +306,7 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     epoch = CurrentEpoch()
     train_loader = DataLoader(train_ds, sampler=EpochShuffle(len(train_ds), int(cfg.seed), epoch, train_full), **loader)
     val_loader = DataLoader(val_ds, shuffle=False, **loader) if validation else None
-    # Without validation episodes the checkpoint is the last epoch's (nothing held out to pick a best by).
-    best = ModelCheckpoint(
-        dirpath=out / "checkpoints",
-        filename="best",
-        monitor="val_loss" if validation else None,
-        mode="min",
-        save_top_k=1,
-        save_last=True,
-    )
+    best, last = checkpoint_callbacks(out / "checkpoints", validation)
     model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
     try:
         with lightning_notices_hidden():
@@ -302,6 +315,7 @@ def fit(cfg: DictConfig, out: Path) -> dict:
                 logger=instantiate(cfg.logger, save_dir=str(out)),
                 callbacks=[
                     best,
+                    last,  # after `best`: last.ckpt holds the state of this epoch's best
                     FoldcellCheckpoint(model_cfg, train_full.resolution, train_full.crop_side, dataset),
                     epoch,
                 ],

@@ -106,6 +106,8 @@ def test_a_run_killed_after_an_epoch_resumes_and_ends_with_the_weights_of_one_th
     a, b = _weights(straight), _weights(stopped)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert json.loads((stopped / "metrics.json").read_text())["epochs"] == 3
+    for run in (straight, stopped):  # last.ckpt is the last epoch's, whichever epoch was best
+        assert torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)["epoch"] == 2
 
     # Another config into that directory is refused, and nothing there changes.
     before = last.read_bytes()
@@ -113,3 +115,36 @@ def test_a_run_killed_after_an_epoch_resumes_and_ends_with_the_weights_of_one_th
     assert r.returncode == 1
     assert error_line(r.stderr).startswith(f"error: {stopped}: holds a training run of another config")
     assert last.read_bytes() == before
+
+
+def test_last_ckpt_is_the_last_epoch_even_when_an_earlier_epoch_was_the_best(tmp_path):
+    """Lightning's own save_last rewrites last.ckpt only in an epoch with a new best."""
+    import lightning as L
+    from torch.utils.data import DataLoader, TensorDataset
+
+    from train.run import checkpoint_callbacks
+
+    class WorseEachEpoch(L.LightningModule):
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.zeros(1))
+
+        def training_step(self, batch, i):
+            return (self.w - batch[0]).pow(2).mean()
+
+        def validation_step(self, batch, i):
+            self.log("val_loss", float(self.current_epoch))  # the lowest in epoch 0
+
+        def configure_optimizers(self):
+            return torch.optim.SGD(self.parameters(), lr=0.1)
+
+    data = DataLoader(TensorDataset(torch.ones(4, 1)), batch_size=2)
+    best, last = checkpoint_callbacks(tmp_path, validation=True)
+    trainer = L.Trainer(
+        max_epochs=3, callbacks=[best, last], logger=False, enable_progress_bar=False, enable_model_summary=False
+    )
+    trainer.fit(WorseEachEpoch(), data, data)
+    saved = {name: torch.load(tmp_path / f"{name}.ckpt", weights_only=False) for name in ("best", "last")}
+    assert saved["best"]["epoch"] == 0 and saved["last"]["epoch"] == 2
+    assert not torch.equal(saved["best"]["state_dict"]["w"], saved["last"]["state_dict"]["w"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["best.ckpt", "last.ckpt"]
