@@ -33,6 +33,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
+from collect.recording.files import file_sha256
 from collect.recording.locks import acquire, alive
 from collect.recording.log import PART_SUFFIX, LogError, read_episode
 from collect.recording.splits import UNRECORDED
@@ -52,14 +53,6 @@ PARQUET_OPTIONS = dict(
 )
 IN_FLIGHT_PER_WORKER = 4  # tasks queued per build worker: enough to keep it busy, few to hold
 EPISODE_BATCH = 256  # episode rows kept as Python dicts before they become one Arrow batch
-
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def expand_sources(sources: list) -> list[Path]:
@@ -183,7 +176,7 @@ def content_problems(out: Path, manifest: dict) -> tuple[list[str], list[str], s
         f = out / rel
         if rel not in on_disk:
             problems.append(f"{f}: listed in {S.MANIFEST_FILE} but missing")
-        elif sha256(f) != digest:
+        elif file_sha256(f) != digest:
             problems.append(
                 f"{f}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified after it was "
                 "written)"
@@ -441,7 +434,7 @@ def episode_file(path: Path, digest: str, transitions_dir: Path) -> tuple[dict, 
         raise S.DatasetError(str(err)) from err
     f = transitions_dir / f"{episode['episode_id']}.parquet"
     pq.write_table(table, f, **PARQUET_OPTIONS)
-    return episode, sha256(f)  # hashed here, where the file was written: not again in the main process
+    return episode, file_sha256(f)  # hashed here, where the file was written: not again in the main process
 
 
 def _episode_file(task: tuple[Path, str, Path]) -> tuple[dict, str]:
@@ -525,7 +518,7 @@ def _build(complete: list[Path], partial: list[Path], out: Path, command: list[s
     known = {s["sha256"] for s in manifest["sources"]}
     try:
         with staged(out) as tmp, _pool(workers, len(complete)) as pool:
-            hashed = _map(pool, sha256, complete, chunksize=16)
+            hashed = _map(pool, file_sha256, complete, chunksize=16)
             digests = dict(zip(complete, tqdm(hashed, total=len(complete), desc="hash", unit="log", leave=False)))
             new, skipped_dupes = [], 0
             for path in complete:
@@ -655,7 +648,7 @@ def parquet_hashes(root: Path, recorded: dict, changed: set[str]) -> dict[str, s
     out = {}
     for f in parquet_files(root):
         rel = f.relative_to(root).as_posix()
-        out[rel] = recorded[rel] if rel in recorded and rel not in changed else sha256(f)
+        out[rel] = recorded[rel] if rel in recorded and rel not in changed else file_sha256(f)
     return out
 
 

@@ -59,13 +59,13 @@ import pyarrow.parquet as pq
 from collect import __version__
 from collect.cell.config import GarmentConfig
 from collect.cell.primitives import PRIMITIVES, primitive_index
+from collect.recording.files import file_sha256
 from datasets import schema as S
 from datasets.build import (
     clean_stale,
     load_manifest,
     lock_dataset,
     output_path,
-    sha256,
     write_error,
 )
 
@@ -315,7 +315,7 @@ def verify_files(dataset_dir: Path, manifest: dict, files: list[str]) -> None:
             )
         if not path.is_file():
             raise S.DatasetError(f"{path}: missing; check the dataset with `python -m datasets validate {dataset_dir}`")
-        if sha256(path) != recorded[rel]:
+        if file_sha256(path) != recorded[rel]:
             raise S.DatasetError(
                 f"{path}: content differs from its sha256 in {S.MANIFEST_FILE} (corrupted or modified); "
                 f"check the dataset with `python -m datasets validate {dataset_dir}`"

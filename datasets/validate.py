@@ -13,13 +13,13 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from collect.recording.files import file_sha256
 from datasets import schema as S
 from datasets.build import (
     content_problems,
     count_labels,
     load_manifest,
     manifest_splits,
-    sha256,
 )
 
 
@@ -303,7 +303,7 @@ def _check_tables(
         problems.append(f"{out / S.EPISODES_FILE}: duplicate episode_id")
     for src in manifest["sources"]:
         f = Path(str(src.get("path")))
-        if check_sources and f.is_file() and sha256(f) != src.get("sha256"):
+        if check_sources and f.is_file() and file_sha256(f) != src.get("sha256"):
             problems.append(f"{f}: content hash differs from the manifest (the log changed after the build)")
     observations: dict[str, int] = {}
     total = 0
