@@ -24,12 +24,12 @@ import pyarrow.parquet as pq
 import torch
 from torch.utils.data import DataLoader, RandomSampler
 
+from collect.recording.log import decode_png
 from datasets import augment as A
 from datasets import schema as S
 from datasets.torch_data import (
     PickHeatmapDataset,
     collate,
-    decode_bgr,
     gaussian_heatmap,
     to_chw,
     worker_init_fn,
@@ -131,10 +131,10 @@ def profile(root: Path, n: int = 200, resolution: int | None = None, seed: int =
         t = [time.perf_counter()]
         png = ds._store.png(ds.index.files[eid], ds.index.rows[eid], k)
         t.append(time.perf_counter())
-        bgr = decode_bgr(png)
+        rgb = decode_png(png)
         t.append(time.perf_counter())
-        m = ds.matrix(ds._crop_origin(eid, bgr), ds.augmentation.sample(rng, (ds.crop_side, ds.crop_side)))
-        img = A.warp_image(bgr, m, (side, side))
+        m = ds.matrix(ds._crop_origin(eid, rgb), ds.augmentation.sample(rng, (ds.crop_side, ds.crop_side)))
+        img = A.warp_image(rgb, m, (side, side))
         t.append(time.perf_counter())
         q, inside = A.transform_points(m, xy, (side, side))
         heat = torch.from_numpy(gaussian_heatmap(q[inside], side, ds.sigma)[None])

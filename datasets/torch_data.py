@@ -64,6 +64,7 @@ from collect.cell import perception
 from collect.cell.config import ConfigError
 from collect.cell.garment import KEYPOINT_CLASSES
 from collect.compose import logged_cell_config, make_cell
+from collect.recording.log import LogError, decode_png
 from datasets import augment as A
 from datasets import schema as S
 
@@ -116,8 +117,9 @@ def worker_init_fn(worker_id: int) -> None:  # noqa: ARG001 (DataLoader's signat
 
 def read_columns(file: Path, columns: list[str]) -> pa.Table:
     """Columns of one Parquet file, in this thread. `ParquetFile.read`, not `pq.read_table`: the
-    latter's dataset layer costs 1.5-3.5 ms a call, most of a random sample's read (measured)."""
-    with pq.ParquetFile(file) as f:
+    latter's dataset layer costs 1.5-3.5 ms a call, most of a random sample's read; an open
+    `OSFile`, not a path, which pyarrow would first resolve to a filesystem (measured)."""
+    with pa.OSFile(str(file)) as source, pq.ParquetFile(source) as f:
         return f.read(columns=list(columns), use_threads=False)
 
 
@@ -272,17 +274,10 @@ def com_crop_origin(mask: np.ndarray, side: int) -> tuple[int, int]:
     return int(np.clip(round(com[0]) - half, 0, w - side)), int(np.clip(round(com[1]) - half, 0, h - side))
 
 
-def decode_bgr(png: bytes) -> np.ndarray:
-    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        raise S.DatasetError("an RGB PNG in the dataset does not decode")
-    return img
-
-
-def to_chw(bgr: np.ndarray) -> torch.Tensor:
-    """(H, W, 3) uint8 BGR -> uint8 (3, H, W) RGB."""
+def to_chw(rgb: np.ndarray) -> torch.Tensor:
+    """(H, W, 3) uint8 RGB -> uint8 (3, H, W) RGB."""
     # numpy, not torch ops: torch's intra-op threads cost 40x here on a busy 2-core machine
-    return torch.from_numpy(np.ascontiguousarray(bgr.transpose(2, 0, 1)[::-1]))
+    return torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1)))
 
 
 def as_float(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -392,23 +387,27 @@ class _Base(Dataset):
     def _rng(self, i: int) -> np.random.Generator:
         return np.random.default_rng([self.seed, self._epoch.get(), i])
 
-    def _bgr(self, eid: str, k: int) -> np.ndarray:
+    def _rgb(self, eid: str, k: int) -> np.ndarray:
         single_threaded_opencv()  # a spawned worker unpickles the dataset without running __init__
         img = self._decoded.get((eid, k))
         if img is None:
-            img = decode_bgr(self._store.png(self.index.files[eid], self.index.rows[eid], k))
+            file = self.index.files[eid]
+            try:
+                img = decode_png(self._store.png(file, self.index.rows[eid], k))
+            except LogError:
+                raise S.DatasetError(f"{file}: observation {k} of episode {eid}: its RGB PNG does not decode") from None
             self._decoded.put((eid, k), img)
         return img
 
-    def _crop_origin(self, eid: str, bgr: np.ndarray) -> tuple[int, int]:
+    def _crop_origin(self, eid: str, rgb: np.ndarray) -> tuple[int, int]:
         w, h = self.index.image_size(eid)
         return A.center_crop_origin(w, h, self.crop_side)
 
     def matrix(self, origin: tuple[int, int], aug: np.ndarray | None) -> np.ndarray:
         return view_matrix(origin, self.crop_side, self.resolution, aug)
 
-    def warp(self, bgr: np.ndarray, m: np.ndarray) -> torch.Tensor:
-        return to_chw(A.warp_image(bgr, m, (self.resolution, self.resolution)))
+    def warp(self, rgb: np.ndarray, m: np.ndarray) -> torch.Tensor:
+        return to_chw(A.warp_image(rgb, m, (self.resolution, self.resolution)))
 
 
 # --- heatmap datasets (LP0AP1, KP, LP0LP1) ----------------------------------------------------
@@ -477,14 +476,14 @@ class _HeatmapDataset(_Base):
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         (eid, k, ch, xy), rng = self._sample(i)
-        bgr = self._bgr(eid, k)
+        rgb = self._rgb(eid, k)
         aug = None if rng is None else self.augmentation.sample(rng, (self.crop_side, self.crop_side))
-        m = self.matrix(self._crop_origin(eid, bgr), aug)
+        m = self.matrix(self._crop_origin(eid, rgb), aug)
         q, inside = A.transform_points(m, xy, (self.resolution, self.resolution))
         heat = np.stack(
             [gaussian_heatmap(q[inside & (ch == c)], self.resolution, self.sigma) for c in range(self.channels)]
         )
-        return {"image": self.warp(bgr, m), "heatmap": torch.from_numpy(heat)}
+        return {"image": self.warp(rgb, m), "heatmap": torch.from_numpy(heat)}
 
     def key(self, i: int) -> tuple[str, int]:
         """(episode_id, obs_index) of item i."""
@@ -573,10 +572,10 @@ class FoldHeatmapDataset(_HeatmapDataset):
         super()._sample_index(i)
         return i // self.copies if self.augment else i
 
-    def _crop_origin(self, eid: str, bgr: np.ndarray) -> tuple[int, int]:
+    def _crop_origin(self, eid: str, rgb: np.ndarray) -> tuple[int, int]:
         if self.crop == "center":
-            return A.center_crop_origin(bgr.shape[1], bgr.shape[0], self.crop_side)
-        return com_crop_origin(self.index.perception(eid).mask(np.ascontiguousarray(bgr[..., ::-1])), self.crop_side)
+            return A.center_crop_origin(rgb.shape[1], rgb.shape[0], self.crop_side)
+        return com_crop_origin(self.index.perception(eid).mask(rgb), self.crop_side)
 
 
 # --- transition datasets (IDYN, CRL) ----------------------------------------------------------
@@ -676,8 +675,8 @@ class InverseDynamicsDataset(_TransitionDataset):
         eid, t, xy, _ = self.samples[i]
         m, action = self._geometry(i, eid, xy)
         return {
-            "obs": self.warp(self._bgr(eid, t), m),
-            "next": self.warp(self._bgr(eid, t + 1), m),
+            "obs": self.warp(self._rgb(eid, t), m),
+            "next": self.warp(self._rgb(eid, t + 1), m),
             "action": torch.from_numpy(action),
         }
 
@@ -700,7 +699,7 @@ class CoverageDynamicsDataset(_TransitionDataset):
         eid, t, xy, delta = self.samples[i]
         m, action = self._geometry(i, eid, xy)
         return {
-            "obs": self.warp(self._bgr(eid, t), m),
+            "obs": self.warp(self._rgb(eid, t), m),
             "action": torch.from_numpy(action),
             "delta": torch.tensor([delta], dtype=torch.float32),
         }

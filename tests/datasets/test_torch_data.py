@@ -428,3 +428,20 @@ def test_workers_decode_and_the_main_process_does_not(ds_dir):
     main = list(DataLoader(ds, batch_size=50, num_workers=0, collate_fn=collate))
     for b, c in zip(batches, main):
         assert torch.equal(b["image"], c["image"]) and torch.equal(b["heatmap"], c["heatmap"])
+
+
+def test_a_png_that_does_not_decode_is_named_by_file_episode_and_observation(run_dir, tmp_path):
+    root = tmp_path / "ds"
+    build([run_dir], root, ["test"])
+    file, table = next(
+        (f, t) for f in sorted((root / S.TRANSITIONS_DIR).glob("*.parquet")) if (t := pq.read_table(f)).num_rows >= 2
+    )
+    broken = table["obs_rgb"].to_pylist()
+    broken[1] = b"\x89PNG\r\n\x1a\n not the rest of a PNG"
+    pq.write_table(table.set_column(table.schema.get_field_index("obs_rgb"), "obs_rgb", pa.array(broken)), file)
+    ds = InverseDynamicsDataset(root)
+    eid = table["episode_id"][0].as_py()
+    item = {ds.key(i): i for i in range(len(ds))}
+    for step in (0, 1):  # step 1's o_t, and step 0's o_t+1
+        with pytest.raises(S.DatasetError, match=re.escape(f"{file}: observation 1 of episode {eid}: its RGB PNG")):
+            ds[item[(eid, step)]]
