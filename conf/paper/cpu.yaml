@@ -6,7 +6,8 @@ rand: {n: 4402, reset_every: 100}
 train_overrides: [model.net.backbone=resnet18, data.resolution=128, data.num_workers=2, trainer.max_epochs=4]
 # LP0AP1's epochs chosen on val (4, 10 or 20 at 128 px: docs/results/2026-12-22-cpu-budget-val.md)
 # KP's 4 epochs chosen on val over 10 (docs/results/2026-12-22-cpu-budget-val-kp.md); CRL's 4 too, 10 giving
-# the same epoch-0 model (docs/results/2026-12-25-cpu-budget-val-crl.md); IDYN's not chosen
+# the same epoch-0 model (docs/results/2026-12-25-cpu-budget-val-crl.md); IDYN's 4 too, 10 giving the same
+# epoch-1 model and its last epoch no better (docs/results/2026-12-25-cpu-budget-val-idyn.md)
 experiment_overrides: {lp0ap1: [trainer.max_epochs=20]}
 dagger:
   demonstrations: {policy: oracle_aep, labeler: oracle_aep, n: 108}
