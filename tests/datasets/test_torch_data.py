@@ -433,15 +433,17 @@ def test_workers_decode_and_the_main_process_does_not(ds_dir):
 def test_a_png_that_does_not_decode_is_named_by_file_episode_and_observation(run_dir, tmp_path):
     root = tmp_path / "ds"
     build([run_dir], root, ["test"])
-    file, table = next(
-        (f, t) for f in sorted((root / S.TRANSITIONS_DIR).glob("*.parquet")) if (t := pq.read_table(f)).num_rows >= 2
-    )
-    broken = table["obs_rgb"].to_pylist()
-    broken[1] = b"\x89PNG\r\n\x1a\n not the rest of a PNG"
-    pq.write_table(table.set_column(table.schema.get_field_index("obs_rgb"), "obs_rgb", pa.array(broken)), file)
+    clean = InverseDynamicsDataset(root)
+    eid, t = clean.key(0)
+    file = clean.index.files[eid]
+    table = pq.read_table(file)
+    k = t + 1  # item 0's o_t+1: a row's obs_rgb, or the last row's next_rgb
+    column, row = ("obs_rgb", k) if k < table.num_rows else ("next_rgb", table.num_rows - 1)
+    pngs = table[column].to_pylist()
+    pngs[row] = b"\x89PNG\r\n\x1a\n not the rest of a PNG"
+    pq.write_table(table.set_column(table.schema.get_field_index(column), column, pa.array(pngs)), file)
     ds = InverseDynamicsDataset(root)
-    eid = table["episode_id"][0].as_py()
-    item = {ds.key(i): i for i in range(len(ds))}
-    for step in (0, 1):  # step 1's o_t, and step 0's o_t+1
-        with pytest.raises(S.DatasetError, match=re.escape(f"{file}: observation 1 of episode {eid}: its RGB PNG")):
-            ds[item[(eid, step)]]
+    items = {ds.key(i): i for i in range(len(ds))}
+    for i in [0] + ([items[(eid, k)]] if (eid, k) in items else []):  # as o_t+1, and as o_t where it is one
+        with pytest.raises(S.DatasetError, match=re.escape(f"{file}: observation {k} of episode {eid}: its RGB PNG")):
+            ds[i]
