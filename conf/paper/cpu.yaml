@@ -1,5 +1,6 @@
-# The paper's protocol with models sized for a laptop CPU (ResNet-18 at 128 px; LP0AP1 20 epochs, the others 4); target <= 4 h on 2 cores.
-description: the paper's data and trial counts, CPU-sized models (ResNet-18, 128 px)
+# The paper's protocol with models sized for a laptop CPU (ResNet-18 at 128 px, LP0LP1 at 320; LP0AP1 and LP0LP1 20 epochs,
+# the others 4); target <= 4 h on 2 cores.
+description: the paper's data and trial counts, CPU-sized models (ResNet-18, 128 px; LP0LP1 320 px)
 seed: 0
 overrides: []
 rand: {n: 4402, reset_every: 100}
@@ -8,7 +9,12 @@ train_overrides: [model.net.backbone=resnet18, data.resolution=128, data.num_wor
 # KP's 4 epochs chosen on val over 10 (docs/results/2026-12-22-cpu-budget-val-kp.md); CRL's 4 too, 10 giving
 # the same epoch-0 model (docs/results/2026-12-25-cpu-budget-val-crl.md); IDYN's 4 too, 10 giving the same
 # epoch-1 model and its last epoch no better (docs/results/2026-12-25-cpu-budget-val-idyn.md)
-experiment_overrides: {lp0ap1: [trainer.max_epochs=20]}
+# KP's 128 px kept over 192 (docs/results/2026-12-25-cpu-budget-val-kp-size.md)
+# LP0LP1's ResNet-18 at 320 px for 20 epochs, over 128 px, 4-100 epochs and ResNet-34
+# (docs/results/2026-12-25-cpu-budget-val-lp0lp1.md)
+experiment_overrides:
+  lp0ap1: [trainer.max_epochs=20]
+  lp0lp1: [data.resolution=320, trainer.max_epochs=20]
 dagger:
   demonstrations: {policy: oracle_aep, labeler: oracle_aep, n: 108}
   rounds:
