@@ -9,7 +9,7 @@ train_overrides: [model.net.backbone=resnet18, data.resolution=128, data.num_wor
 # KP's 4 epochs chosen on val over 10 (docs/results/2026-12-22-cpu-budget-val-kp.md); CRL's 4 too, 10 giving
 # the same epoch-0 model (docs/results/2026-12-25-cpu-budget-val-crl.md); IDYN's 4 too, 10 giving the same
 # epoch-1 model and its last epoch no better (docs/results/2026-12-25-cpu-budget-val-idyn.md)
-# KP's 128 px kept over 192 (docs/results/2026-12-25-cpu-budget-val-kp-size.md)
+# KP's ResNet-18 at 128 px kept over 192 px and over ResNet-34 (docs/results/2026-12-25-cpu-budget-val-kp-size.md)
 # LP0LP1's ResNet-18 at 320 px for 20 epochs, over 128 px, 4-100 epochs and ResNet-34
 # (docs/results/2026-12-25-cpu-budget-val-lp0lp1.md)
 experiment_overrides:
