@@ -426,12 +426,13 @@ def episode_tables(path: Path, digest: str) -> tuple[pa.Table, dict]:
 
 def episode_file(path: Path, digest: str, transitions_dir: Path) -> tuple[dict, str]:
     """Read one log and write its transitions file into `transitions_dir`: its `episodes.parquet`
-    row (with its split) and the file's sha256. A file depends on its log alone, so the workers of
+    row (with its split and content hash) and the file's sha256. A file depends on its log alone, so the workers of
     a build may write them in any order."""
     try:
         table, episode = episode_tables(path, digest)
     except LogError as err:
         raise S.DatasetError(str(err)) from err
+    episode["content_sha256"] = S.content_sha256(table)  # the manifest's too, not a column
     f = transitions_dir / f"{episode['episode_id']}.parquet"
     pq.write_table(table, f, **PARQUET_OPTIONS)
     return episode, file_sha256(f)  # hashed here, where the file was written: not again in the main process
@@ -546,11 +547,16 @@ def _build(complete: list[Path], partial: list[Path], out: Path, command: list[s
                         "episode_id": episode["episode_id"],
                         "transitions": episode["transitions"],
                         "split": episode["split"],
+                        "content_sha256": episode["content_sha256"],
                     }
                 )
             batches.append(pa.RecordBatch.from_pylist(rows, schema=S.EPISODES))
             table = _episodes_table(out, batches)
             manifest["sources"].sort(key=lambda s: s["episode_id"])
+            for src in manifest["sources"]:  # a dataset built before foldcell recorded content hashes
+                if "content_sha256" not in src:
+                    file = tmp / S.TRANSITIONS_DIR / f"{src['episode_id']}.parquet"
+                    src["content_sha256"] = S.content_sha256(S.read_table(file))
             (tmp / S.EPISODES_FILE).unlink(missing_ok=True)  # a link to the old version: replace, never modify
             pq.write_table(table, tmp / S.EPISODES_FILE)
             manifest["counts"]["episodes"] = table.num_rows

@@ -12,6 +12,9 @@ Observation k of an episode is o_t of step t = k and o_t+1 of step t = k - 1.
 
 from __future__ import annotations
 
+import hashlib
+import struct
+
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -139,6 +142,47 @@ def point_in_image(u, v, width: int, height: int) -> bool:
 
 def image_range(width: int, height: int) -> str:
     return f"u in [-0.5, {width - 0.5}), v in [-0.5, {height - 0.5})"
+
+
+# Not hashed into content_sha256: the log file's id, and the raw depth images, 94 % of an episode's
+# bytes (with them, writing an episode's file took 1.8x as long; without, 1.06x: docs/benchmarks.md).
+CONTENT_UNHASHED = ("episode_id", "obs_depth", "next_depth")
+
+
+def content_sha256(transitions: pa.Table) -> str:
+    """sha256 of an episode's transitions, value by value, but for `CONTENT_UNHASHED`: what the
+    episode holds, not which log file held it. The same episode logged at another commit, path or
+    time (metadata that changes the log's bytes, so its `episode_id`) keeps it, so training orders
+    and splits by it."""
+    h = hashlib.sha256()
+    for name in transitions.schema.names:
+        if name not in CONTENT_UNHASHED:
+            _hash(h, name)
+            for value in transitions.column(name).to_pylist():
+                _hash(h, value)
+    return h.hexdigest()
+
+
+def _hash(h, value) -> None:
+    """Feed a value as typed, length-prefixed bytes: no two different values (or sequences) share them."""
+    if value is None:
+        h.update(b"N")
+    elif isinstance(value, bool):
+        h.update(b"T" if value else b"F")
+    elif isinstance(value, int):
+        h.update(b"i" + struct.pack("<q", value))
+    elif isinstance(value, float):
+        h.update(b"f" + struct.pack("<d", value))
+    elif isinstance(value, (str, bytes)):
+        data = value.encode() if isinstance(value, str) else value
+        h.update((b"s" if isinstance(value, str) else b"b") + struct.pack("<q", len(data)))
+        h.update(data)
+    elif isinstance(value, list):
+        h.update(b"l" + struct.pack("<q", len(value)))
+        for v in value:
+            _hash(h, v)
+    else:
+        raise TypeError(f"content_sha256: a {type(value).__name__} value; expected a Parquet column's Python value")
 
 
 class DatasetError(ValueError):

@@ -146,6 +146,7 @@ class _Index:
             self.meta[eid] = t.to_pydict()
         if not self.files:
             raise S.DatasetError(f"{self.root}: no transitions in {tdir}")
+        self.content = self._content_hashes()
         self._perception: dict[str, perception.GarmentPerception] | None = None
 
     def perception(self, eid: str) -> perception.GarmentPerception:
@@ -179,6 +180,21 @@ class _Index:
                 f"{self.root}: episode {eid} has neither a recorded perception nor a cell config to measure one on"
             )
         return self._perception[eid]
+
+    def _content_hashes(self) -> dict[str, str] | None:
+        """Each episode's content hash from the manifest, or None where one is missing (a dataset
+        built before foldcell recorded them: episodes are then ordered by their ids)."""
+        try:
+            sources = json.loads((self.root / S.MANIFEST_FILE).read_text())["sources"]
+            content = {s["episode_id"]: s["content_sha256"] for s in sources}
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+        return content if all(isinstance(content.get(e), str) for e in self.files) else None
+
+    def episode_key(self, eid: str) -> tuple[str, str]:
+        """What orders and splits episodes: their content first, so that the same episodes logged at
+        another commit (other log bytes, other ids) give the same items in the same order."""
+        return ((self.content or {}).get(eid, eid), eid)
 
     def observations(self, eid: str) -> int:
         return self.rows[eid] + 1
@@ -384,6 +400,9 @@ class _Base(Dataset):
     def set_epoch(self, epoch: int) -> None:
         self._epoch.set(epoch)
 
+    def episode_key(self, eid: str) -> tuple[str, str]:
+        return self.index.episode_key(eid)
+
     def _rng(self, i: int) -> np.random.Generator:
         return np.random.default_rng([self.seed, self._epoch.get(), i])
 
@@ -445,7 +464,8 @@ class _HeatmapDataset(_Base):
             group = groups[(eid, k)]  # an observation with only hidden keypoints is a sample too (empty heatmaps)
             group.extend(self._label_points(r))
         self.samples = []  # (episode_id, obs_index, channels (N,), points (N, 2))
-        for (eid, k), pts in sorted(groups.items()):
+        in_order = sorted(groups.items(), key=lambda item: (self.index.episode_key(item[0][0]), item[0][1]))
+        for (eid, k), pts in in_order:
             pts = self._cap(pts)
             ch = np.array([p[0] for p in pts], np.int64)
             xy = np.array([(p[1], p[2]) for p in pts], np.float64).reshape(-1, 2)
@@ -605,7 +625,7 @@ class _TransitionDataset(_Base):
             raise ValueError(f"outside={outside!r}: expected 'skip' or 'clip'")
         self.samples = []  # (episode_id, step, points (2, 2), delta coverage)
         rows = no_action = out_of_crop = clipped = 0
-        for eid in sorted(self.index.files):
+        for eid in sorted(self.index.files, key=self.index.episode_key):
             m = self.index.meta[eid]
             origin = A.center_crop_origin(*self.index.image_size(eid), self.crop_side)
             for j in range(self.index.rows[eid]):

@@ -49,16 +49,18 @@ from train.checkpoints import (
 from train.config import TrainError, check_config, hydra_value
 
 
-def _held_out(episode_id: str, fraction: float) -> bool:
-    """Whole episodes to validation, by a hash of their id: stable as a dataset grows."""
-    return int(hashlib.sha256(episode_id.encode()).hexdigest()[:8], 16) / 0xFFFFFFFF < fraction
+def _held_out(key: str, fraction: float) -> bool:
+    """Whole episodes to validation, by a hash of their key: stable as a dataset grows."""
+    return int(hashlib.sha256(key.encode()).hexdigest()[:8], 16) / 0xFFFFFFFF < fraction
 
 
 def split(train_full, val_full, fraction: float, max_samples: int | None):
     """Train items from `train_full`, validation items from `val_full` (they may differ in length:
-    an augmented dataset can hold several copies of a sample), split by whole episodes."""
-    episodes = sorted({train_full.key(i)[0] for i in range(len(train_full))})
-    held = {e for e in episodes if _held_out(e, fraction)}
+    an augmented dataset can hold several copies of a sample), split by whole episodes. Episodes
+    are held out and ordered by `episode_key` (their content), not by id: the same episodes logged
+    at another commit give the same split."""
+    episodes = sorted({train_full.key(i)[0] for i in range(len(train_full))}, key=train_full.episode_key)
+    held = {e for e in episodes if _held_out(train_full.episode_key(e)[0], fraction)}
     # Few episodes: the hash may hold out none or all of them; keep one on each side.
     if len(episodes) == 1:
         held = set()  # train on it; validation falls back to its first item
@@ -339,6 +341,7 @@ def fit(cfg: DictConfig, out: Path) -> dict:
     result = {
         "model": cfg.model.name,
         "validation": "held-out episodes" if validation else "none",
+        "episodes_ordered_by": "content" if train_full.index.content else "episode_id (built before content hashes)",
         "train_samples": len(train_ds),
         "val_samples": len(val_ds),
         "epochs": trainer.current_epoch,

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -52,6 +53,35 @@ def test_build_is_complete_deterministic_and_incremental(run_dir, tmp_path):
     assert after == digests(once)  # same logs, same bytes, however they were added
     assert validate(inc) == []
     assert info(inc)["counts"] == {"episodes": 3, "transitions": 7, "labels": 0}
+
+
+def test_each_source_records_its_content_hash_and_an_older_dataset_gets_them_on_its_next_build(run_dir, tmp_path):
+    from datasets.torch_data import InverseDynamicsDataset
+
+    logs = sorted((run_dir / "episodes").glob("*.mcap"))
+    ds = tmp_path / "ds"
+    build(logs[:2], ds, ["test"])
+    sources = json.loads((ds / S.MANIFEST_FILE).read_text())["sources"]
+    tables = {s["episode_id"]: pq.read_table(ds / S.TRANSITIONS_DIR / f"{s['episode_id']}.parquet") for s in sources}
+    content = {s["episode_id"]: s["content_sha256"] for s in sources}
+    assert content == {e: S.content_sha256(t) for e, t in tables.items()} and len(set(content.values())) == 2
+    eid, table = next(iter(tables.items()))
+    other_id = table.set_column(0, "episode_id", pa.array(["0" * 16] * table.num_rows))
+    assert S.content_sha256(other_id) == content[eid]  # the id is not content
+    moved = table.set_column(table.schema.get_field_index("pick_u"), "pick_u", pa.array([1.0] * table.num_rows))
+    assert S.content_sha256(moved) != content[eid]
+
+    m = json.loads((ds / S.MANIFEST_FILE).read_text())
+    for s in m["sources"]:
+        del s["content_sha256"]  # as written before foldcell recorded them
+    write_manifest(ds, m)
+    assert InverseDynamicsDataset(ds).index.content is None  # training falls back to the ids
+    build(logs, ds, ["test"])
+    sources = json.loads((ds / S.MANIFEST_FILE).read_text())["sources"]
+    backfilled = {s["episode_id"]: s["content_sha256"] for s in sources if s["episode_id"] in content}
+    assert len(sources) == 3 and backfilled == content
+    assert InverseDynamicsDataset(ds).index.content == {s["episode_id"]: s["content_sha256"] for s in sources}
+    assert validate(ds) == []
 
 
 def test_partial_logs_are_skipped_or_refused(run_dir, tmp_path):

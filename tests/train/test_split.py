@@ -18,6 +18,9 @@ class Items:
     def key(self, i):
         return self.keys[i]
 
+    def episode_key(self, eid):
+        return (eid, eid)
+
 
 def ids(n, salt):
     return [hashlib.sha256(f"{salt}-{i}".encode()).hexdigest()[:16] for i in range(n)]

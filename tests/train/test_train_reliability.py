@@ -3,6 +3,7 @@ that resume after a kill (issue 11)."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -148,3 +149,70 @@ def test_last_ckpt_is_the_last_epoch_even_when_an_earlier_epoch_was_the_best(tmp
     assert saved["best"]["epoch"] == 0 and saved["last"]["epoch"] == 2
     assert not torch.equal(saved["best"]["state_dict"]["w"], saved["last"]["state_dict"]["w"])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["best.ckpt", "last.ckpt"]
+
+
+def _relogged(src: Path, dst: Path, git_commit: str) -> None:
+    """The log `src` rewritten with another recorded commit: the same episode, other file bytes."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    with open(src, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        metadata = list(reader.iter_metadata())
+        messages = [(ch.id, m) for _, ch, m in reader.iter_messages(log_time_order=False)]
+    with open(dst, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile="", library="foldcell")
+        sids = {i: w.register_schema(s.name, s.encoding, s.data) for i, s in summary.schemas.items()}
+        cids = {
+            i: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id], c.metadata)
+            for i, c in summary.channels.items()
+        }
+        w.add_metadata(metadata[0].name, {**metadata[0].metadata, "git_commit": git_commit})
+        for cid, m in messages:
+            w.add_message(cids[cid], m.log_time, m.data, m.publish_time, m.sequence)
+        for record in metadata[1:]:
+            w.add_metadata(record.name, record.metadata)
+        w.finish()
+
+
+def test_the_same_episodes_logged_at_another_commit_train_the_same_model(labelled_dataset, tmp_path):
+    """Episodes are split and ordered by their content, not by their log's bytes: a dataset of the same
+    episodes whose logs record another commit (so other episode ids, in another id order) trains the
+    very same weights."""
+    from datasets.build import build
+    from datasets.labels import label_with_oracle
+
+    run = labelled_dataset.parent / "run"
+    logs = sorted((run / "episodes").glob("*.mcap"))
+    manifest = json.loads((labelled_dataset / "manifest.json").read_text())
+    by_id = sorted(manifest["sources"], key=lambda s: s["episode_id"])
+    for n in range(100):  # a commit whose ids order the episodes the other way round
+        other = tmp_path / f"run-{n}" / "episodes"
+        other.mkdir(parents=True)
+        shutil.copy(run / "run.json", other.parent / "run.json")
+        for log in logs:
+            _relogged(log, other / log.name, f"{n:040x}")
+        ds = tmp_path / f"ds-{n}"
+        build([other.parent], ds, ["test"])
+        relogged = json.loads((ds / "manifest.json").read_text())["sources"]
+        if [s["content_sha256"] for s in sorted(relogged, key=lambda s: s["episode_id"])] != [
+            s["content_sha256"] for s in by_id
+        ]:
+            break
+    else:
+        raise AssertionError("no commit string reorders the episode ids")
+    assert {s["episode_id"] for s in relogged}.isdisjoint(s["episode_id"] for s in by_id)
+    assert sorted(s["content_sha256"] for s in relogged) == sorted(s["content_sha256"] for s in by_id)
+    label_with_oracle(ds)
+    args = ["trainer.max_epochs=1", "data.val_fraction=0.5", "data.augment=true"]
+    first, second = tmp_path / "first", tmp_path / "second"
+    assert train(f"data.path={labelled_dataset}", *args, f"hydra.run.dir={first}").returncode == 0
+    r = train(f"data.path={ds}", *args, f"hydra.run.dir={second}")
+    assert r.returncode == 0, r.stderr[-3000:]
+    a, b = _weights(first), _weights(second)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    metrics = [json.loads((d / "metrics.json").read_text()) for d in (first, second)]
+    assert metrics[0]["episodes_ordered_by"] == "content" and metrics[0]["val_samples"] > 0
+    assert [m["val_loss"] for m in metrics] == [metrics[0]["val_loss"]] * 2
