@@ -11,7 +11,8 @@ train_overrides: [model.net.backbone=resnet18, data.resolution=128, data.num_wor
 # epoch-1 model and its last epoch no better (docs/results/2026-12-25-cpu-budget-val-idyn.md)
 # KP's ResNet-18 at 128 px kept over 192 px and over ResNet-34 (docs/results/2026-12-25-cpu-budget-val-kp-size.md)
 # LP0LP1's ResNet-18 at 320 px for 20 epochs, over 128 px, 4-100 epochs and ResNet-34
-# (docs/results/2026-12-25-cpu-budget-val-lp0lp1.md)
+# (docs/results/2026-12-25-cpu-budget-val-lp0lp1.md); one demonstration to learn from and the other to pick the
+# epoch, over both for 10, 20 or 40 epochs (docs/results/2026-12-25-cpu-budget-val-lp0lp1-demos.md)
 experiment_overrides:
   lp0ap1: [trainer.max_epochs=20]
   lp0lp1: [data.resolution=320, trainer.max_epochs=20]

@@ -10,7 +10,7 @@ train_overrides: [trainer=gpu, trainer.max_epochs=100, data.resolution=null]
 experiment_overrides:
   lp0ap1: [model.net.decoder=dilated8]
   kp: [model.net.decoder=dilated8]
-  lp0lp1: [model.net.decoder=dilated8]
+  lp0lp1: [model.net.decoder=dilated8, data.val_fraction=0]  # both demonstrations, the last epoch: as the paper
 pretrained: null
 dagger:
   demonstrations: {policy: oracle_aep, labeler: oracle_aep, n: 108}
