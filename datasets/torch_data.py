@@ -67,6 +67,7 @@ from collect.compose import logged_cell_config, make_cell
 from collect.recording.log import LogError, decode_png
 from datasets import augment as A
 from datasets import schema as S
+from datasets.build import load_manifest
 
 HEATMAP_CROP = 320  # LP0AP1, KP, LP0LP1 input side
 DYNAMICS_CROP = 360  # IDYN, CRL input side
@@ -184,11 +185,10 @@ class _Index:
     def _content_hashes(self) -> dict[str, str] | None:
         """Each episode's content hash from the manifest, or None where one is missing (a dataset
         built before foldcell recorded them: episodes are then ordered by their ids)."""
-        try:
-            sources = json.loads((self.root / S.MANIFEST_FILE).read_text())["sources"]
-            content = {s["episode_id"]: s["content_sha256"] for s in sources}
-        except (OSError, ValueError, KeyError, TypeError):
+        manifest = load_manifest(self.root)  # an unreadable one is refused, naming the file
+        if manifest is None:
             return None
+        content = {s.get("episode_id"): s.get("content_sha256") for s in manifest["sources"]}
         return content if all(isinstance(content.get(e), str) for e in self.files) else None
 
     def episode_key(self, eid: str) -> tuple[str, str]:
