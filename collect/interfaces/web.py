@@ -29,8 +29,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
 TOKEN_HEADER = "X-Foldcell-Token"
@@ -398,18 +396,16 @@ class TeleopSession:
 
     def wait(self, obs, can_end: bool) -> Decision:
         """Show `obs` and wait for the person's decision (an end only where `can_end`)."""
-        import cv2  # at call time: keeps cv2 out of start-up
-
-        from collect.recording.run_dir import CollectError  # at call time: keeps cv2, mcap out of start-up
+        from collect.recording.log import LogError, encode_png  # at call time: keeps cv2, mcap out of start-up
+        from collect.recording.run_dir import CollectError
 
         with self._cv:
             if obs is not self._obs:
-                ok, png = cv2.imencode(
-                    ".png", np.ascontiguousarray(obs.rgb[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1]
-                )
-                if not ok:
-                    raise CollectError("human: PNG encoding of the observation failed")
-                self._obs, self._png = obs, png.tobytes()
+                try:
+                    png = encode_png(obs.rgb, "human: the observation")
+                except LogError as err:
+                    raise CollectError(str(err)) from None
+                self._obs, self._png = obs, png
                 self.seq += 1
                 self.height, self.width = obs.rgb.shape[:2]
                 self.coverage, self.flat = float(obs.coverage), bool(obs.flat)

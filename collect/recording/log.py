@@ -262,10 +262,8 @@ class EpisodeWriter:
             self._add("/camera/calibration", t_ns, calibration.SerializeToString(), 0)
             pose = np.asarray(cam.world_from_camera, dtype=np.float64)
             self._camera_pose = (pose[:3, 3].copy(), quaternion_from_matrix(pose[:3, :3]))
-        ok, png = cv2.imencode(".png", np.ascontiguousarray(obs.rgb[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1])
-        if not ok:
-            raise LogError(f"{self.part}: PNG encoding of observation {k} failed")
-        rgb = CompressedImage(timestamp=ts, frame_id=CAMERA_FRAME, format="png", data=png.tobytes())
+        png = encode_png(obs.rgb, f"{self.part}: observation {k}")
+        rgb = CompressedImage(timestamp=ts, frame_id=CAMERA_FRAME, format="png", data=png)
         self._add("/camera/rgb", t_ns, rgb.SerializeToString(), k)
         depth_mm = np.clip(np.round(obs.depth * 1000.0), 0, 65535).astype("<u2")
         depth = RawImage(
@@ -369,6 +367,20 @@ class LoggedObservation:
     @property
     def depth(self) -> np.ndarray:
         return decode_depth(self.depth_u16, self.height, self.width)
+
+
+# Fast zlib and no scanline filter: decoding is most of a training sample's cost, and an unfiltered
+# PNG decodes 1.5-2x faster and encodes 3x faster than libpng's adaptive filters choose, for 6 %
+# more bytes (`python -m collect.bench.png`).
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+
+
+def encode_png(rgb: np.ndarray, what: str = "image") -> bytes:
+    """(H, W, 3) uint8 RGB -> PNG bytes, as logs store observations."""
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]), PNG_PARAMS)
+    if not ok:
+        raise LogError(f"{what}: PNG encoding failed")
+    return png.tobytes()
 
 
 def decode_png(png: bytes, what: str = "image") -> np.ndarray:

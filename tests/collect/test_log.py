@@ -299,3 +299,44 @@ def test_rerun_decodes_images_depth_pinhole_and_transforms(logged):
     cam = [t[0] for t, c in zip(tf["Transform3D:translation"], tf["Transform3D:child_frame"]) if c == ["overhead"]]
     np.testing.assert_allclose(cam[0], seen[0].camera.world_from_camera[:3, 3], rtol=1e-6)
     assert rgb["CoordinateFrame:frame"][0] == depth["CoordinateFrame:frame"][0] == pinhole["Pinhole:child_frame"][0]
+
+
+def _png_scanline_filters(png: bytes) -> set[int]:
+    """The filter type byte of every scanline of an 8-bit RGB, non-interlaced PNG."""
+    import struct
+    import zlib
+
+    pos, idat, width, height = 8, b"", 0, 0
+    while pos < len(png):
+        (n,) = struct.unpack(">I", png[pos : pos + 4])
+        kind, body = png[pos + 4 : pos + 8], png[pos + 8 : pos + 8 + n]
+        if kind == b"IHDR":
+            width, height, depth, colour, _, _, interlace = struct.unpack(">IIBBBBB", body)
+            assert (depth, colour, interlace) == (8, 2, 0)
+        elif kind == b"IDAT":
+            idat += body
+        pos += 12 + n
+    raw = zlib.decompress(idat)
+    stride = 1 + 3 * width
+    assert len(raw) == stride * height
+    return {raw[row * stride] for row in range(height)}
+
+
+def test_observations_are_logged_as_unfiltered_pngs_that_decode_to_the_same_pixels(logged):
+    """Unfiltered scanlines: a loader decodes them about twice as fast as libpng's adaptive choice."""
+    path, _, seen = logged
+    for k, obs in enumerate(seen):
+        png = read_rgb_png(path, k)
+        assert _png_scanline_filters(png) == {0}
+        np.testing.assert_array_equal(decode_png(png), obs.rgb)
+
+
+def test_the_png_bench_times_every_setting_on_the_logged_observations(logged, capsys):
+    from collect.bench.png import CANDIDATES, main
+
+    path, _, seen = logged
+    assert main([str(path), "--images", "3", "--rounds", "1"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"3 RGB observations at {seen[0].rgb.shape[1]}x{seen[0].rgb.shape[0]}")
+    assert all(name in out for name in CANDIDATES)
+    assert main([str(path.parent / "missing")]) == 2
