@@ -101,9 +101,10 @@ def format_run(r: dict) -> str:
         f"{'setting':<44} {'kB':>6} {'encode':>7} {'decode':>7}  vs the logs' setting: bytes, encode, decode",
     ]
     for name, s in r["settings"].items():
+        ratios = (s[k] / logs[k] for k in ("kb", "encode_ms", "decode_ms"))
         lines.append(
             f"{name:<44} {s['kb']:6.1f} {s['encode_ms']:7.2f} {s['decode_ms']:7.2f}  "
-            f"{s['kb'] / logs['kb']:.2f}x {s['encode_ms'] / logs['encode_ms']:.2f}x {s['decode_ms'] / logs['decode_ms']:.2f}x"
+            + " ".join(f"{x:.2f}x" for x in ratios)
         )
     return "\n".join(lines)
 
