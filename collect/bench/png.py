@@ -116,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=5, help="alternated timing rounds (default 5)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON too")
     args = p.parse_args(argv)
+    for flag, value in (("--images", args.images), ("--rounds", args.rounds)):
+        if value < 1:
+            p.error(f"{flag}={value}: expected at least 1")
     try:
         images = observations(args.paths, args.images)
     except (LogError, OSError) as err:

@@ -340,3 +340,6 @@ def test_the_png_bench_times_every_setting_on_the_logged_observations(logged, ca
     assert out.startswith(f"3 RGB observations at {seen[0].rgb.shape[1]}x{seen[0].rgb.shape[0]}")
     assert all(name in out for name in CANDIDATES)
     assert main([str(path.parent / "missing")]) == 2
+    with pytest.raises(SystemExit) as refused:
+        main([str(path), "--images", "0"])
+    assert refused.value.code == 2 and "--images=0: expected at least 1" in capsys.readouterr().err
