@@ -370,8 +370,8 @@ class LoggedObservation:
 
 
 # Fast zlib and no scanline filter: decoding is most of a training sample's cost, and an unfiltered
-# PNG decodes 1.5-2x faster and encodes 3x faster than libpng's adaptive filters choose, for 6 %
-# more bytes (`python -m collect.bench.png`).
+# PNG decodes 2.3-2.5x faster and encodes 3-4x faster than with libpng's adaptive filters, for
+# 3-4 % more bytes (`python -m collect.bench.png`).
 PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
 
 
