@@ -8,6 +8,7 @@ import stat
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -240,9 +241,10 @@ def test_bad_values_and_overrides_are_one_line_before_the_run_directory_exists(t
             f"error: --ckpt {log}: an MCAP episode log, not a PyTorch checkpoint",
         ),
     ]
-    for i, (args, code, message) in enumerate(cases):
-        out = tmp_path / f"run-{i}"
-        r = run(*args, out=out, check=False)
+    outs = [tmp_path / f"run-{i}" for i in range(len(cases))]
+    with ThreadPoolExecutor(max_workers=3) as pool:  # side by side: each is mostly Python starting up
+        results = list(pool.map(lambda case, out: run(*case[0], out=out, check=False), cases, outs))
+    for (args, code, message), out, r in zip(cases, outs, results):
         assert r.returncode == code, (args, r.stderr)
         one_line(r.stderr, message)
         assert not out.exists(), args
