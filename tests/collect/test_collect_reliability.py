@@ -8,10 +8,10 @@ import stat
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from side_by_side import side_by_side
 
 ROOT = Path(__file__).resolve().parents[2]
 BASE = ["rand", "--n", "7", "--reset-every", "3", "--seed", "5", "primitives.crumple_drops=2"]
@@ -242,8 +242,7 @@ def test_bad_values_and_overrides_are_one_line_before_the_run_directory_exists(t
         ),
     ]
     outs = [tmp_path / f"run-{i}" for i in range(len(cases))]
-    with ThreadPoolExecutor(max_workers=3) as pool:  # side by side: each is mostly Python starting up
-        results = list(pool.map(lambda case, out: run(*case[0], out=out, check=False), cases, outs))
+    results = side_by_side(lambda i: run(*cases[i][0], out=outs[i], check=False), range(len(cases)))
     for (args, code, message), out, r in zip(cases, outs, results):
         assert r.returncode == code, (args, r.stderr)
         one_line(r.stderr, message)

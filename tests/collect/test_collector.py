@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from side_by_side import side_by_side
 
 from collect.recording.inspection import inspect_run
 from collect.recording.log import read_episode
@@ -128,19 +129,19 @@ def test_refuses_to_mix_runs_and_bad_input(reference, tmp_path):
 
 
 def test_a_bad_config_value_is_refused_by_name_before_the_run_directory_exists(tmp_path):
-    r = run("rand", "--n", "3", "cell.garment.color=purple", out=tmp_path / "bad-cell", check=False)
-    assert r.returncode == 1 and "garment.color='purple': expected one of" in r.stderr
-    r = run("oracle", "--n", "3", "policy.lookahead=-2", out=tmp_path / "bad-policy", check=False)
-    assert r.returncode == 1 and "policy.lookahead=-2: expected >= 0" in r.stderr
-    for override, message in (
-        ("policy.recovery=no", "policy.recovery=no: expected true or false"),
-        ("policy.k_far=abc", "policy.k_far=abc: expected a number"),
-        ("policy.edge_band_px=2.5", "policy.edge_band_px=2.5: expected an integer"),
-    ):
-        r = run("aep", "--n", "3", override, out=tmp_path / "bad-aep", check=False)
-        assert r.returncode == 1 and message in r.stderr, r.stderr
-    r = run("lp0ap1", "--n", "3", "--ckpt", str(tmp_path / "missing.ckpt"), out=tmp_path / "bad-ckpt", check=False)
-    assert r.returncode == 1 and "missing.ckpt: no such checkpoint file" in r.stderr
+    cases = [
+        (("rand", "cell.garment.color=purple"), "bad-cell", "garment.color='purple': expected one of"),
+        (("oracle", "policy.lookahead=-2"), "bad-policy", "policy.lookahead=-2: expected >= 0"),
+        (("aep", "policy.recovery=no"), "bad-aep-1", "policy.recovery=no: expected true or false"),
+        (("aep", "policy.k_far=abc"), "bad-aep-2", "policy.k_far=abc: expected a number"),
+        (("aep", "policy.edge_band_px=2.5"), "bad-aep-3", "policy.edge_band_px=2.5: expected an integer"),
+        (("lp0ap1", "--ckpt", str(tmp_path / "missing.ckpt")), "bad-ckpt", "missing.ckpt: no such checkpoint file"),
+    ]
+    results = side_by_side(
+        lambda case: run(case[0][0], "--n", "3", *case[0][1:], out=tmp_path / case[1], check=False), cases
+    )
+    for (args, _, message), r in zip(cases, results):
+        assert r.returncode == 1 and message in r.stderr, (args, r.stderr)
     assert not any(tmp_path.glob("bad-*"))
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from side_by_side import side_by_side
 
 from collect.cell import primitives
 
@@ -139,13 +140,15 @@ def test_a_target_in_the_metadata_is_refused_with_its_key_path(real_state, tmp_p
             "foldcell.dataset.splits[0]._target_='os.system'",
         ),
     }
-    for name, (foldcell, where) in cases.items():
-        ckpt = crafted(tmp_path / f"{name}.ckpt", real_state, foldcell)
+    ckpts = {name: crafted(tmp_path / f"{name}.ckpt", real_state, foldcell) for name, (foldcell, _) in cases.items()}
+    inspected = dict(zip(ckpts, side_by_side(lambda ckpt: run("train", "inspect", ckpt), ckpts.values())))
+    for name, (_, where) in cases.items():
+        ckpt = ckpts[name]
         for read, args in ((load_network, (ckpt, ("pick_fcn",))), (provenance, (ckpt,))):
             with pytest.raises(CheckpointError, match="refused, ") as err:
                 read(*args)
             assert str(err.value) == f"ckpt={ckpt}: refused, {where}: a checkpoint does not choose what is built"
-        line = one_line(run("train", "inspect", ckpt))
+        line = one_line(inspected[name])
         assert line == f"error: ckpt={ckpt}: refused, {where}: a checkpoint does not choose what is built"
     refused_everywhere(tmp_path / "system.ckpt", tmp_path, "refused, foldcell.net._target_='os.system'")
     assert not marker.exists() and victim.is_dir()
@@ -194,13 +197,14 @@ def test_truncated_random_and_empty_files_each_get_their_own_line(pick_ckpt, tmp
         "random.ckpt": (np.random.default_rng(0).bytes(4096), "not a torch checkpoint"),
         "empty.ckpt": (b"", "an empty file (0 bytes)"),
     }
-    for name, (content, why) in files.items():
+    for name, (content, _) in files.items():
+        (tmp_path / name).write_bytes(content)
+    inspected = side_by_side(lambda name: run("train", "inspect", tmp_path / name), files)
+    for (name, (_, why)), r in zip(files.items(), inspected):
         ckpt = tmp_path / name
-        ckpt.write_bytes(content)
         with pytest.raises(CheckpointError) as err:
             load_network(ckpt, ("pick_fcn",))
         assert str(err.value).startswith(f"ckpt={ckpt}: {why}"), str(err.value)
-        r = run("train", "inspect", ckpt)
         assert r.returncode == 2 and one_line(r).startswith(f"error: ckpt={ckpt}: {why}")
     torch.save({"state_dict": {"w": torch.zeros(1)}}, tmp_path / "plain.ckpt")
     with pytest.raises(CheckpointError, match="not a foldcell training checkpoint"):

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import torch
+from side_by_side import side_by_side
 
 ROOT = Path(__file__).resolve().parents[2]
 QUICK = ["model.net.backbone=resnet18", "data.resolution=64", "data.num_workers=0", "trainer.log_every_n_steps=1"]
@@ -62,9 +63,9 @@ def test_bad_train_configs_are_refused_in_one_line_before_training(labelled_data
             "error: In 'train': Could not find 'model/nope'; Available options in 'model': crl, ",
         ),
     ]
-    for i, (overrides, code, message) in enumerate(cases):
-        out = tmp_path / f"run-{i}"
-        r = train(*overrides, f"hydra.run.dir={out}")
+    outs = [tmp_path / f"run-{i}" for i in range(len(cases))]
+    results = side_by_side(lambda i: train(*cases[i][0], f"hydra.run.dir={outs[i]}"), range(len(cases)))
+    for (overrides, code, message), out, r in zip(cases, outs, results):
         assert r.returncode == code, (overrides, r.stderr[-2000:])
         assert error_line(r.stderr).startswith(message), (overrides, r.stderr)
         assert not (out / "checkpoints").exists()
