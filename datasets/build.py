@@ -556,8 +556,7 @@ def _build(complete: list[Path], partial: list[Path], out: Path, command: list[s
             for src in manifest["sources"]:  # a dataset built before foldcell recorded content hashes
                 if "content_sha256" not in src:
                     file = tmp / S.TRANSITIONS_DIR / f"{src['episode_id']}.parquet"
-                    hashed = [n for n in S.TRANSITIONS.names if n not in S.CONTENT_UNHASHED]
-                    src["content_sha256"] = S.content_sha256(S.read_table(file, columns=hashed))  # no depth read
+                    src["content_sha256"] = S.content_sha256(S.read_table(file, columns=S.CONTENT_COLUMNS))
             (tmp / S.EPISODES_FILE).unlink(missing_ok=True)  # a link to the old version: replace, never modify
             pq.write_table(table, tmp / S.EPISODES_FILE)
             manifest["counts"]["episodes"] = table.num_rows

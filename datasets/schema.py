@@ -147,6 +147,7 @@ def image_range(width: int, height: int) -> str:
 # Not hashed into content_sha256: the log file's id, and the raw depth images, 94 % of an episode's
 # bytes (with them, writing an episode's file took 1.8x as long; without, 1.06x: docs/benchmarks.md).
 CONTENT_UNHASHED = ("episode_id", "obs_depth", "next_depth")
+CONTENT_COLUMNS = [n for n in TRANSITIONS.names if n not in CONTENT_UNHASHED]  # what a content hash reads
 
 
 def content_sha256(transitions: pa.Table) -> str:
