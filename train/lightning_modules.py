@@ -44,6 +44,12 @@ class _Base(L.LightningModule):
         labelled; `loss_and_errors` measures its predictions against these."""
         raise NotImplementedError
 
+    def errors(self, predicted: torch.Tensor, batch) -> torch.Tensor:
+        """The `metric` of (B, K, D) predictions in its units, one per labelled point: the distance
+        from the true point (or value) of `targets`."""
+        true, has = self.targets(batch)
+        return (predicted - true).norm(dim=2)[has]
+
     def loss_and_metrics(self, batch) -> tuple[torch.Tensor, dict[str, Any]]:
         loss, errors = self.loss_and_errors(batch)
         return loss, {self.metric: errors.mean() if errors.numel() else torch.tensor(float("nan"))}
@@ -60,7 +66,7 @@ class _Base(L.LightningModule):
 
 
 class HeatmapModule(_Base):
-    """LP0AP1 / KP / LP0LP1: BCE on Gaussian heatmap targets; metric: pixel error of the peaks."""
+    """LP0AP1 / KP / LP0LP1: BCE on Gaussian targets; metric: the peaks' pixel error from the nearest label."""
 
     def __init__(self, model: HeatmapFCN, optimizer, crop_px: int = HEATMAP_CROP):
         super().__init__(model, optimizer)
@@ -68,18 +74,33 @@ class HeatmapModule(_Base):
         self.save_hyperparameters(ignore=["model", "optimizer"])
 
     def loss_and_errors(self, batch):
-        """BCE, and per labelled channel the distance of the predicted peak from the label's, in
-        pixels of the crop (whatever the training resolution)."""
+        """BCE, and per labelled channel the distance of the predicted peak from the nearest label,
+        in pixels of the crop (whatever the training resolution)."""
         logits = self.model(batch["image"])
         loss = nn.functional.binary_cross_entropy_with_logits(logits, batch["heatmap"])
-        true, has = self.targets(batch)
-        err = (heatmap_peaks(logits) * (self.crop_px / logits.shape[-1]) - true).norm(dim=2)
-        return loss, err[has]
+        return loss, self.errors(heatmap_peaks(logits) * (self.crop_px / logits.shape[-1]), batch)
 
     def targets(self, batch):
         target = batch["heatmap"]
         has = target.flatten(2).amax(2) > 0.5  # channels with a label
         return heatmap_peaks(target) * (self.crop_px / target.shape[-1]), has
+
+    def errors(self, predicted, batch):
+        """Distance to the nearest label: a pick target holds a Gaussian at each of several equally
+        good picks, and a prediction on any of them is right. The labels are the target's local
+        maxima above 0.5."""
+        target = batch["heatmap"]
+        side = target.shape[-1]
+        labels = (target > 0.5) & (target == nn.functional.max_pool2d(target, 3, stride=1, padding=1))
+        v, u = torch.meshgrid(
+            torch.arange(target.shape[-2], device=target.device),
+            torch.arange(side, device=target.device),
+            indexing="ij",
+        )
+        at = predicted * (side / self.crop_px)  # in the target's pixels
+        d = ((u - at[..., 0, None, None]) ** 2 + (v - at[..., 1, None, None]) ** 2).sqrt()
+        nearest = d.masked_fill(~labels, float("inf")).flatten(2).amin(2) * (self.crop_px / side)
+        return nearest[labels.flatten(2).any(2)]
 
 
 class IDYNModule(_Base):

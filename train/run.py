@@ -215,9 +215,11 @@ def mean_target_baseline(module, train_loader, val_loader) -> dict[str, float]:
     errors = None
     if total is not None:
         mean = total / count.clamp(min=1)
-        errors = torch.cat(
-            [(true - mean).norm(dim=2)[has] for true, has in (module.targets(as_float(b)) for b in val_loader)]
-        )
+        errors = []
+        for b in val_loader:
+            b = as_float(b)
+            errors.append(module.errors(mean.expand_as(module.targets(b)[0]), b))
+        errors = torch.cat(errors)
     return _distribution(f"baseline_val_{module.metric}", errors)
 
 

@@ -90,3 +90,34 @@ def test_the_mean_target_baseline_answers_the_training_mean_per_point():
     assert r["baseline_val_pixel_error_n"] == 2
     assert r["baseline_val_pixel_error_mean"] == pytest.approx(35.0, abs=1e-4)
     assert r["baseline_val_pixel_error_std"] == pytest.approx(5.0, abs=1e-4)
+
+
+def test_a_pick_heatmap_error_is_the_distance_to_the_nearest_of_its_labels():
+    from datasets.torch_data import gaussian_heatmap
+    from train.lightning_modules import HeatmapModule
+    from train.run import mean_target_baseline
+
+    module = HeatmapModule(
+        HeatmapFCN(2, "resnet18"), optimizer=torch.optim.SGD, crop_px=128
+    )  # 64 px maps: 2 crop px each
+    two_labels = gaussian_heatmap(np.array([[10.0, 10.0], [50.0, 40.0]]), 64, 4.0)
+    batch = {"heatmap": torch.tensor(np.stack([two_labels, np.zeros_like(two_labels)]))[None]}  # channel 2 unlabelled
+    on_second = module.errors(torch.tensor([[[100.0, 80.0], [0.0, 0.0]]]), batch)
+    assert on_second.shape == (1,) and float(on_second[0]) == pytest.approx(0.0, abs=1e-4)
+    near_first = module.errors(torch.tensor([[[24.0, 20.0], [0.0, 0.0]]]), batch)
+    assert float(near_first[0]) == pytest.approx(4.0, abs=1e-4)  # 2 map px from (10, 10)
+
+    # the mean training pick (30, 30) is itself one of the validation target's two labels
+    train = [
+        {"heatmap": torch.tensor(np.stack([gaussian_heatmap(np.array([[x, 30.0]]), 64, 4.0)] * 2))[None]}
+        for x in (20.0, 40.0)
+    ]
+    val = [
+        {
+            "heatmap": torch.tensor(np.stack([gaussian_heatmap(np.array([[60.0, 5.0], [30.0, 30.0]]), 64, 4.0)] * 2))[
+                None
+            ]
+        }
+    ]
+    r = mean_target_baseline(module, train, val)
+    assert r["baseline_val_pixel_error_n"] == 2 and r["baseline_val_pixel_error_mean"] == pytest.approx(0.0, abs=1e-4)
