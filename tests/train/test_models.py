@@ -97,27 +97,20 @@ def test_a_pick_heatmap_error_is_the_distance_to_the_nearest_of_its_labels():
     from train.lightning_modules import HeatmapModule
     from train.run import mean_target_baseline
 
-    module = HeatmapModule(
-        HeatmapFCN(2, "resnet18"), optimizer=torch.optim.SGD, crop_px=128
-    )  # 64 px maps: 2 crop px each
-    two_labels = gaussian_heatmap(np.array([[10.0, 10.0], [50.0, 40.0]]), 64, 4.0)
-    batch = {"heatmap": torch.tensor(np.stack([two_labels, np.zeros_like(two_labels)]))[None]}  # channel 2 unlabelled
-    on_second = module.errors(torch.tensor([[[100.0, 80.0], [0.0, 0.0]]]), batch)
+    def target(*channels):  # each channel: its labels' (u, v) in the 64 px map (none: unlabelled)
+        maps = [gaussian_heatmap(np.array(labels, np.float64).reshape(-1, 2), 64, 4.0) for labels in channels]
+        return {"heatmap": torch.tensor(np.stack(maps))[None]}
+
+    # 64 px maps of a 128 px crop: one map pixel is 2 crop pixels
+    module = HeatmapModule(HeatmapFCN(2, "resnet18"), optimizer=torch.optim.SGD, crop_px=128)
+    two_labels = target([(10, 10), (50, 40)], [])
+    on_second = module.errors(torch.tensor([[[100.0, 80.0], [0.0, 0.0]]]), two_labels)
     assert on_second.shape == (1,) and float(on_second[0]) == pytest.approx(0.0, abs=1e-4)
-    near_first = module.errors(torch.tensor([[[24.0, 20.0], [0.0, 0.0]]]), batch)
+    near_first = module.errors(torch.tensor([[[24.0, 20.0], [0.0, 0.0]]]), two_labels)
     assert float(near_first[0]) == pytest.approx(4.0, abs=1e-4)  # 2 map px from (10, 10)
 
-    # the mean training pick (30, 30) is itself one of the validation target's two labels
-    train = [
-        {"heatmap": torch.tensor(np.stack([gaussian_heatmap(np.array([[x, 30.0]]), 64, 4.0)] * 2))[None]}
-        for x in (20.0, 40.0)
-    ]
-    val = [
-        {
-            "heatmap": torch.tensor(np.stack([gaussian_heatmap(np.array([[60.0, 5.0], [30.0, 30.0]]), 64, 4.0)] * 2))[
-                None
-            ]
-        }
-    ]
+    # the mean training pick, (30, 30), is one of the validation target's two labels
+    train = [target([(x, 30)], [(x, 30)]) for x in (20, 40)]
+    val = [target([(60, 5), (30, 30)], [(60, 5), (30, 30)])]
     r = mean_target_baseline(module, train, val)
     assert r["baseline_val_pixel_error_n"] == 2 and r["baseline_val_pixel_error_mean"] == pytest.approx(0.0, abs=1e-4)
