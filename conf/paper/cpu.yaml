@@ -1,6 +1,6 @@
-# The paper's protocol with models sized for a laptop CPU (ResNet-18 at 128 px, IDYN at 192, LP0LP1 at 320; LP0AP1 and LP0LP1 20 epochs,
-# the others 4); target <= 4 h on 2 cores.
-description: the paper's data and trial counts, CPU-sized models (ResNet-18, 128 px; IDYN 192, LP0LP1 320 px)
+# The paper's protocol with models sized for a laptop CPU (ResNet-18 at 128 px, IDYN a ResNet-34 at 192, LP0LP1 at 320;
+# LP0AP1 and LP0LP1 20 epochs, the others 4); target <= 4 h on 2 cores.
+description: the paper's data and trial counts, CPU-sized models (ResNet-18, 128 px; IDYN ResNet-34 192, LP0LP1 320 px)
 seed: 0
 overrides: []
 rand: {n: 4402, reset_every: 100}
@@ -14,9 +14,11 @@ train_overrides: [model.net.backbone=resnet18, data.resolution=128, data.num_wor
 # (docs/results/2026-12-25-cpu-budget-val-lp0lp1.md); one demonstration to learn from and the other to pick the
 # epoch, over both for 10, 20 or 40 epochs (docs/results/2026-12-25-cpu-budget-val-lp0lp1-demos.md)
 # IDYN at 192 px over 128, CRL at 128 over 192 (docs/results/2026-12-25-cpu-budget-val-idyn-crl-size.md)
+# LP0AP1's ResNet-18 at 128 px kept over 192 px and ResNet-34; CRL's ResNet-18 over ResNet-34; IDYN's ResNet-34
+# over ResNet-18 by the val rule, +0.2 points, a tie (docs/results/2026-12-25-cpu-budget-val-backbones.md)
 experiment_overrides:
   lp0ap1: [trainer.max_epochs=20]
-  idyn: [data.resolution=192]
+  idyn: [data.resolution=192, model.net.backbone=resnet34]
   lp0lp1: [data.resolution=320, trainer.max_epochs=20]
 dagger:
   demonstrations: {policy: oracle_aep, labeler: oracle_aep, n: 108}
